@@ -50,7 +50,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 
 VARIABLE_TYPES = ("Real", "Integer", "Boolean")
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])?(\.[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])?)*$")
+_PART = r"[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+(,[0-9]+)*\])?"
+_NAME = re.compile(rf"^{_PART}(\.{_PART})*$")
 FUNCTION_NAMES = ("derivatives", "outputs", "update", "initial")
 
 
