@@ -1,0 +1,217 @@
+"""The trajectory block: an ellipse in Cartesian space, in joint space (SYSTEM.md).
+
+Path (phase chosen so the lap starts on the positive x semi-axis and runs
+counter-clockwise for ``omega > 0``)::
+
+    xd = xc + a cos(omega t),   yd = yc + b sin(omega t)
+
+Joint space by closed-form inverse kinematics::
+
+    r^2 = xd^2 + yd^2,   c2 = (r^2 - l1^2 - l2^2) / (2 l1 l2)
+    qd2 = elbow * acos(c2)
+    qd1 = phi - atan2(l2 sin qd2, l1 + l2 cos qd2)
+
+with ``phi`` the polar angle of the tip, *unwrapped* so ``qd1`` is continuous
+through +-pi. Velocities and accelerations use the arm's Jacobian::
+
+    dqd  = J(qd)^-1 xd'
+    ddqd = J(qd)^-1 (xd'' - J'(qd, dqd) dqd)
+
+Unwrapping the polar angle
+--------------------------
+``atan2(yd, xd)`` jumps by 2 pi where the path crosses the negative x-axis,
+which the default path (centred on the base) does once per lap. The block
+uses an angle that is continuous by construction, with no state and no
+sampling, valid for any centre:
+
+1. Map the path by ``A = diag(1/a, 1/b)`` (``a, b > 0``): it becomes the unit
+   circle ``P' = c' + u(s)``, ``c' = (xc/a, yc/b)``, ``u = (cos s, sin s)``,
+   ``s = omega t``. A linear map with positive determinant maps rays from the
+   base to rays from the base, preserving their order.
+2. In the mapped plane the angle of ``P'`` is, without any jump,
+
+   * base inside the ellipse (``|c'| < 1``, the path circles the base):
+     ``s + atan2(u x P', u . P')``, since ``u . P' >= 1 - |c'| > 0``; the angle
+     winds once per lap with ``s``;
+   * base outside (``|c'| > 1``, the path does not circle the base):
+     ``atan2(c') + atan2(c' x P', c' . P')``, since ``c' . P' >= |c'|^2 - |c'| > 0``;
+     the angle oscillates and returns to its start after every lap.
+3. Back to the real plane: ``phi = angle(P') + atan2(P' x P, P' . P)``, where
+   ``P' . P = a P'x^2 + b P'y^2 > 0``.
+
+Each ``atan2`` therefore has a positive second argument (its value lies in
+``(-pi/2, pi/2)``), so none can jump. Finally a parameter-only multiple of
+2 pi makes ``phi(0)`` equal to the principal ``atan2(yd(0), xd(0))``, so both
+branches start where a plain inverse kinematics would. ``|c'| = 1`` puts the
+base on the path (radius 0), refused by the workspace check unless
+``l1 = l2``, in which case the path runs through the arm's singularity.
+
+Checks at initialization
+------------------------
+* the path stays in the reachable annulus ``|l1 - l2| <= r <= l1 + l2``: the
+  lap ``0 <= t < 2 pi / |omega|`` is sampled at :data:`CHECK_SAMPLES` points
+  and the first sample outside is reported with its time and radius (on the
+  annulus' boundary itself the inverse kinematics is singular: ``dqd`` is
+  unbounded there, as for any arm);
+* the semi-axes are positive (the direction of travel is the sign of ``omega``);
+* ``elbow`` is +1 or -1.
+"""
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+
+from models import arm
+from models.block import Block, Check, Named, Variable, make_functions, symbols, vector_variables
+
+#: Number of samples over one lap used by the workspace check.
+CHECK_SAMPLES = 2000
+
+
+def _parameters():
+    return [
+        Variable("xc", "centre of the ellipse, x", "m", 0.0),
+        Variable("yc", "centre of the ellipse, y", "m", 0.0),
+        Variable("a", "semi-axis of the ellipse along x (positive)", "m", 1.5),
+        Variable("b", "semi-axis of the ellipse along y (positive)", "m", 1.0),
+        Variable("omega", "angular rate of the ellipse parameter (one lap takes 2 pi/|omega|; "
+                          "sign = direction, positive counter-clockwise)", "rad/s", 1.0),
+        Variable("elbow", "elbow branch of the inverse kinematics, +1 or -1 (qd2 = elbow*acos(...))",
+                 "1", 1.0),
+        Variable("l1", "length of link 1", "m", arm.NOMINAL["l1"]),
+        Variable("l2", "length of link 2", "m", arm.NOMINAL["l2"]),
+    ]
+
+
+def _outputs():
+    return (vector_variables("qd", 2, "desired angle of joint {i}", "rad")
+            + vector_variables("dqd", 2, "desired velocity of joint {i}", "rad/s")
+            + vector_variables("ddqd", 2, "desired acceleration of joint {i}", "rad/s2")
+            + [Variable("xd", "desired tip position along x", "m"),
+               Variable("yd", "desired tip position along y", "m")])
+
+
+def _cross(u, v):
+    return u[0] * v[1] - u[1] * v[0]
+
+
+def _dot(u, v):
+    return u[0] * v[0] + u[1] * v[1]
+
+
+def _solve2(A, rhs):
+    """A^-1 rhs for a 2x2 matrix, in closed form."""
+    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    return ca.vertcat(A[1, 1] * rhs[0] - A[0, 1] * rhs[1],
+                      -A[1, 0] * rhs[0] + A[0, 0] * rhs[1]) / det
+
+
+def ellipse(s, xc, yc, a, b):
+    """Tip position on the ellipse at parameter ``s = omega t``."""
+    return ca.vertcat(xc + a * ca.cos(s), yc + b * ca.sin(s))
+
+
+def polar_angle(s, xc, yc, a, b):
+    """Continuous polar angle of the ellipse point at ``s`` (see module doc).
+
+    Parameters
+    ----------
+    s : casadi.SX
+        Ellipse parameter ``omega t`` (rad).
+    xc, yc, a, b : casadi.SX
+        Centre and positive semi-axes (m).
+
+    Returns
+    -------
+    casadi.SX
+        ``phi(s)`` with ``(cos phi, sin phi)`` the direction of the point, free
+        of 2 pi jumps, and equal to the principal ``atan2`` at ``s = 0``.
+    """
+    def raw(s):
+        P = ellipse(s, xc, yc, a, b)
+        c = ca.vertcat(xc / a, yc / b)
+        u = ca.vertcat(ca.cos(s), ca.sin(s))
+        Pm = c + u
+        inside = s + ca.atan2(_cross(u, Pm), _dot(u, Pm))
+        outside = ca.atan2(c[1], c[0]) + ca.atan2(_cross(c, Pm), _dot(c, Pm))
+        angle_m = ca.if_else(_dot(c, c) < 1, inside, outside)
+        return angle_m + ca.atan2(_cross(Pm, P), _dot(Pm, P))
+
+    P0 = ellipse(0, xc, yc, a, b)
+    offset = raw(0) - ca.atan2(P0[1], P0[0])
+    return raw(s) - 2 * math.pi * ca.floor(offset / (2 * math.pi) + 0.5)
+
+
+def desired_joint_motion(t, xc, yc, a, b, omega, elbow, l1, l2):
+    """Desired joint angles, velocities, accelerations and tip position at ``t``.
+
+    Returns
+    -------
+    tuple of casadi.SX
+        ``(qd, dqd, ddqd, xy)``, each 2x1.
+    """
+    s = omega * t
+    xy = ellipse(s, xc, yc, a, b)
+    dxy = ca.vertcat(-a * omega * ca.sin(s), b * omega * ca.cos(s))
+    ddxy = ca.vertcat(-a * omega**2 * ca.cos(s), -b * omega**2 * ca.sin(s))
+    c2 = (_dot(xy, xy) - l1**2 - l2**2) / (2 * l1 * l2)
+    q2 = elbow * ca.acos(c2)
+    q1 = polar_angle(s, xc, yc, a, b) - ca.atan2(l2 * ca.sin(q2), l1 + l2 * ca.cos(q2))
+    qd = ca.vertcat(q1, q2)
+    J = arm.jacobian(qd, l1, l2)
+    dqd = _solve2(J, dxy)
+    ddqd = _solve2(J, ddxy - arm.jacobian_dot(qd, dqd, l1, l2) @ dqd)
+    return qd, dqd, ddqd, xy
+
+
+def _workspace_check(p, P):
+    """First sample of the lap outside the reachable annulus."""
+    xc, yc, a, b, omega = (P[n] for n in ("xc", "yc", "a", "b", "omega"))
+    l1, l2 = P["l1"], P["l2"]
+    rmin, rmax = ca.fabs(l1 - l2), l1 + l2
+    lap = ca.if_else(omega != 0, 2 * math.pi / ca.fabs(omega), 0)
+    violated, t_first, r_first = 0, 0, 0
+    for k in reversed(range(CHECK_SAMPLES)):      # the earliest violation wins
+        tk = lap * k / CHECK_SAMPLES
+        xy = ellipse(omega * tk, xc, yc, a, b)
+        r = ca.sqrt(_dot(xy, xy))
+        bad = ca.logic_or(r > rmax, r < rmin)
+        violated = ca.if_else(bad, 1, violated)
+        t_first = ca.if_else(bad, tk, t_first)
+        r_first = ca.if_else(bad, r, r_first)
+    f = ca.Function("workspace", [p], [ca.vertcat(violated, t_first, r_first, rmin, rmax)])
+    return Check(f, "trajectory: path leaves the workspace at t=%g s: radius %g m outside "
+                    "[%g, %g] m; shrink a/b or move xc/yc")
+
+
+def trajectory_block() -> Block:
+    """The desired path: ellipse, closed-form IK, J^-1 velocities and accelerations.
+
+    Returns
+    -------
+    Block
+        Named ``"trajectory"``: no inputs, no states; outputs ``qd[1..2]``,
+        ``dqd[1..2]``, ``ddqd[1..2]``, ``xd``, ``yd`` as pure functions of
+        ``t`` and the parameters (see module doc for the formulas and checks).
+    """
+    parameters, outputs = _parameters(), _outputs()
+    t, x, z, u, p = symbols({"p": len(parameters)})
+    P = Named(parameters, p)
+    qd, dqd, ddqd, xy = desired_joint_motion(
+        t, *(P[n] for n in ("xc", "yc", "a", "b", "omega", "elbow", "l1", "l2")))
+    functions = make_functions(t, x, z, u, p, y=ca.vertcat(qd, dqd, ddqd, xy))
+    checks = [
+        Check(ca.Function("semi_axes", [p], [ca.vertcat(
+            ca.logic_or(P["a"] <= 0, P["b"] <= 0), P["a"], P["b"])]),
+            "trajectory: semi-axes a=%g m, b=%g m must be positive; "
+            "set the direction of travel with the sign of omega"),
+        Check(ca.Function("elbow", [p], [ca.vertcat(
+            ca.logic_and(P["elbow"] != 1, P["elbow"] != -1), P["elbow"])]),
+            "trajectory: elbow=%g must be +1 or -1"),
+        _workspace_check(p, P),
+    ]
+    return Block(name="trajectory",
+                 description="Ellipse in Cartesian space, joint space by closed-form inverse "
+                             "kinematics; desired velocity and acceleration by the inverse Jacobian",
+                 parameters=parameters, inputs=[], outputs=outputs, checks=checks, **functions)
