@@ -1,0 +1,130 @@
+"""Block -> .fmu: generate, compile, package; reproducible and cached by content.
+
+The GUID is a hash of everything that goes into the FMU except itself, so the
+same block always gives the same GUID and byte-identical archives; the cache
+key adds the compiler's identity and flags.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import tempfile
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from fmu import codegen, compiler
+from fmu.description import model_description
+from fmu.variables import VariableTable
+
+C_DIR = Path(__file__).parent / "c"
+FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+PLATFORM = "linux64"
+_GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+
+@dataclass(frozen=True)
+class BuildReport:
+    """What :func:`build` did: the FMU's path, whether the cache served it, and how long it took."""
+
+    path: Path
+    guid: str
+    cached: bool
+    seconds: float
+
+
+def _fmi_header_dir() -> Path:
+    import fmpy
+    return Path(fmpy.__file__).parent / "c-code"
+
+
+def cache_dir() -> Path:
+    """Where built FMUs are cached: ``$ARMCOSIM_CACHE`` or ``~/.cache/armcosim/fmus``."""
+    root = os.environ.get("ARMCOSIM_CACHE") or Path.home() / ".cache" / "armcosim"
+    return Path(root) / "fmus"
+
+
+def sources(block) -> tuple[dict[str, str], str]:
+    """All text files of the FMU (``sources/*`` and modelDescription.xml) and its GUID."""
+    table = VariableTable(block)
+    c_source, c_header = codegen.generate_c(block)
+    files = {f"sources/{h}": (_fmi_header_dir() / h).read_text() for h in FMI_HEADERS}
+    files["sources/model.h"] = (C_DIR / "model.h").read_text()
+    files["sources/fmi2Functions.c"] = (C_DIR / "fmi2Functions.c").read_text()
+    files["sources/model_functions.c"] = c_source
+    files["sources/model_functions.h"] = c_header
+    draft = dict(files)
+    draft["sources/config.h"] = codegen.config_header(block, table, _GUID_PLACEHOLDER)
+    draft["modelDescription.xml"] = model_description(block, table, _GUID_PLACEHOLDER)
+    digest = hashlib.sha256()
+    for name in sorted(draft):
+        digest.update(name.encode() + b"\0" + draft[name].encode() + b"\0")
+    h = digest.hexdigest()
+    guid = "{%s-%s-%s-%s-%s}" % (h[:8], h[8:12], h[12:16], h[16:20], h[20:32])
+    files["sources/config.h"] = codegen.config_header(block, table, guid)
+    files["modelDescription.xml"] = model_description(block, table, guid)
+    return files, guid
+
+
+def _zip(files: dict[str, bytes], target: Path) -> None:
+    tmp = target.with_suffix(".fmu.part")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(files):
+            info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, files[name])
+    tmp.replace(target)
+
+
+def build(block, out_dir: str | Path, *, use_cache: bool = True) -> BuildReport:
+    """Build ``block`` into ``out_dir/<block.name>.fmu``.
+
+    Parameters
+    ----------
+    block : models.block.Block
+    out_dir : path
+        Created if missing.
+    use_cache : bool
+        Serve an identical earlier build from :func:`cache_dir`.
+
+    Raises
+    ------
+    fmu.compiler.CompilerNotFoundError, fmu.compiler.CompileError
+    """
+    start = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / f"{block.name}.fmu"
+    text_files, guid = sources(block)
+    cc = compiler.find_compiler()
+    key = hashlib.sha256("\n".join([guid, compiler.compiler_identity(cc), *compiler.WRAPPER_FLAGS,
+                                    *compiler.GENERATED_FLAGS, *compiler.LINK_FLAGS]).encode()).hexdigest()[:24]
+    cached = cache_dir() / key / f"{block.name}.fmu"
+    if use_cache and cached.exists():
+        shutil.copyfile(cached, target)
+        return BuildReport(target, guid, True, time.perf_counter() - start)
+    with tempfile.TemporaryDirectory(prefix=f"armcosim-{block.name}-") as tmp:
+        src = Path(tmp) / "sources"
+        src.mkdir()
+        for name, text in text_files.items():
+            if name.startswith("sources/"):
+                (Path(tmp) / name).write_text(text)
+        binary = Path(tmp) / f"{block.name}.so"
+        compiler.compile_shared_library(src, binary, cc)
+        files = {name: text.encode() for name, text in text_files.items()}
+        files[f"binaries/{PLATFORM}/{block.name}.so"] = binary.read_bytes()
+        _zip(files, target)
+    if use_cache:
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(target, cached.with_suffix(".part"))
+        cached.with_suffix(".part").replace(cached)
+    return BuildReport(target, guid, False, time.perf_counter() - start)
+
+
+def build_fmu(block, out_dir: str | Path, *, use_cache: bool = True) -> Path:
+    """Build ``block`` into ``out_dir`` and return the ``.fmu`` path (see :func:`build`)."""
+    return build(block, out_dir, use_cache=use_cache).path

@@ -1,0 +1,49 @@
+/* The contract between one generated block (config.h + model_functions.c)
+ * and the generic FMI 2 layer (fmi2Functions.c), in the manner of the
+ * Modelica Reference-FMUs' include/model.h.
+ *
+ * config.h, generated per block, must define:
+ *   MODEL_IDENTIFIER_STRING, INSTANTIATION_TOKEN
+ *   NX (continuous states), NZ (discrete states), NU (inputs), NY (outputs),
+ *   NP (parameters), NVR (value references), NCHECKS
+ *   HAS_MODEL_EXCHANGE, HAS_JVP (0/1)
+ *   SAMPLE_PERIOD_INDEX, SOLVER_STEP_INDEX (index into p, or -1)
+ *   SZ_ARG, SZ_RES, SZ_IW, SZ_W (largest CasADi work sizes)
+ *   VARIABLES[NVR] (VariableInfo), P_START[NP], U_START[NU],
+ *   CHECK_MESSAGES[NCHECKS]
+ * and include the CasADi header declaring
+ *   mdl_derivatives, mdl_outputs, mdl_update, mdl_initial  (t, x, z, u, p)
+ *   mdl_jvp (t, x, z, u, p, dx, du) -> (dxdot, dy)        if HAS_JVP
+ *   mdl_checks (p) -> 5 values per check                   if NCHECKS
+ */
+#ifndef ARMCOSIM_MODEL_H
+#define ARMCOSIM_MODEL_H
+
+typedef enum { KIND_PARAMETER, KIND_INPUT, KIND_OUTPUT, KIND_STATE, KIND_DERIVATIVE } VariableKind;
+typedef enum { TYPE_REAL, TYPE_INTEGER, TYPE_BOOLEAN } VariableType;
+
+typedef struct {
+    const char *name;
+    VariableKind kind;
+    VariableType type;
+    int index;        /* into p, u, y, x or xdot according to kind */
+    int state;        /* continuous state this variable holds, or -1 */
+    int tunable;      /* parameters: may change after initialization */
+} VariableInfo;
+
+/* Instance states, one bit each so that every entry point checks a mask. */
+typedef enum {
+    StartAndEnd        = 1 << 0,
+    Instantiated       = 1 << 1,
+    InitializationMode = 1 << 2,
+    EventMode          = 1 << 3,
+    ContinuousTimeMode = 1 << 4,
+    StepComplete       = 1 << 5,
+    StepFailed         = 1 << 6,
+    Terminated         = 1 << 7,
+    ErrorState         = 1 << 8
+} ModelState;
+
+#define ALLOC_SIZE(n) ((n) > 0 ? (n) : 1)
+
+#endif

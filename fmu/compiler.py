@@ -1,0 +1,73 @@
+"""Compile an FMU's sources into its platform binary with the system C compiler."""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from functools import lru_cache
+from pathlib import Path
+
+#: The wrapper is ours: every warning is an error.
+WRAPPER_FLAGS = ["-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-Wpedantic", "-Werror"]
+#: CasADi's generated code declares parameters it does not use.
+GENERATED_FLAGS = ["-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-Werror",
+                   "-Wno-unused-parameter", "-Wno-unused-variable", "-Wno-unused-function"]
+LINK_FLAGS = ["-shared", "-s", "-Wl,--build-id=none"]
+
+
+class CompilerNotFoundError(RuntimeError):
+    """No usable C compiler on PATH (or in $CC)."""
+
+
+class CompileError(RuntimeError):
+    """The C compiler rejected the sources; the message carries its output."""
+
+
+def find_compiler() -> str:
+    """Path of the C compiler: ``$CC`` if set, else ``cc`` or ``gcc`` on PATH.
+
+    Raises
+    ------
+    CompilerNotFoundError
+        With what to install, if none is found.
+    """
+    candidates = [os.environ["CC"]] if os.environ.get("CC") else ["cc", "gcc", "clang"]
+    for name in candidates:
+        path = shutil.which(name)
+        if path:
+            return path
+    raise CompilerNotFoundError(
+        f"no C compiler found (tried {', '.join(candidates)}); install gcc (e.g. apt-get install gcc) "
+        "or set CC to a C compiler")
+
+
+@lru_cache(maxsize=None)
+def compiler_identity(cc: str) -> str:
+    """The compiler's version line, part of the build cache key."""
+    out = subprocess.run([cc, "--version"], capture_output=True, text=True)
+    return (out.stdout or out.stderr).splitlines()[0] if (out.stdout or out.stderr) else cc
+
+
+def _run(cmd: list[str], cwd: Path) -> None:
+    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise CompileError(f"{' '.join(cmd)} failed in {cwd}:\n{proc.stderr.strip()}")
+
+
+def compile_shared_library(sources_dir: Path, output: Path, cc: str | None = None) -> Path:
+    """Compile ``fmi2Functions.c`` and ``model_functions.c`` in ``sources_dir``
+    into the shared library ``output`` (only fmi2 symbols exported)."""
+    cc = cc or find_compiler()
+    build = output.parent / ".obj"
+    build.mkdir(parents=True, exist_ok=True)
+    for name in ("fmi2Functions.c", "model_functions.c"):
+        if not (sources_dir / name).exists():
+            raise CompileError(f"missing source {sources_dir / name}")
+    # Relative file names keep absolute paths out of the binary (reproducibility).
+    _run([cc, *WRAPPER_FLAGS, "-I.", "-c", "fmi2Functions.c", "-o", str(build / "fmi2Functions.o")], sources_dir)
+    _run([cc, *GENERATED_FLAGS, "-I.", "-c", "model_functions.c", "-o", str(build / "model_functions.o")],
+         sources_dir)
+    _run([cc, *LINK_FLAGS, "-o", str(output), str(build / "fmi2Functions.o"), str(build / "model_functions.o"),
+          "-lm"], sources_dir)
+    shutil.rmtree(build, ignore_errors=True)
+    return output

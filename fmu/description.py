@@ -1,0 +1,111 @@
+"""modelDescription.xml (FMI 2.0) from a block's variable table."""
+from __future__ import annotations
+
+from xml.sax.saxutils import quoteattr
+
+from fmu import codegen
+from fmu.units import base_exponents
+from fmu.variables import VariableTable
+
+GENERATION_TOOL = "armcosim fmu 0.1"
+SOURCE_FILES = ("fmi2Functions.c", "model_functions.c")
+
+
+def _num(v: float, type_: str) -> str:
+    if type_ == "Boolean":
+        return "true" if v else "false"
+    if type_ == "Integer":
+        return str(int(round(v)))
+    return repr(float(v))
+
+
+def _variability(block, r) -> str:
+    if r.kind == "parameter":
+        return "tunable" if r.tunable else "fixed"
+    if r.type != "Real":
+        return "discrete"
+    if r.kind == "output" and block.discrete_states:
+        return "discrete"
+    return "continuous"
+
+
+def _scalar_variable(block, table, r) -> str:
+    attrs = [f'name={quoteattr(r.name)}', f'valueReference="{r.vr}"',
+             f'description={quoteattr(r.description)}', f'causality="{r.causality}"',
+             f'variability="{_variability(block, r)}"']
+    if r.kind == "parameter":
+        attrs.append('initial="exact"')
+    elif r.kind != "input":
+        attrs.append('initial="calculated"')
+    inner = []
+    if r.start is not None and r.kind in ("parameter", "input"):
+        inner.append(f'start="{_num(r.start, r.type)}"')
+    if r.type == "Real":
+        inner.append(f'unit={quoteattr(r.unit or "1")}')
+        if r.derivative_of >= 0:
+            inner.append(f'derivative="{table.state_variable(r.derivative_of).vr + 1}"')
+    return (f'    <ScalarVariable {" ".join(attrs)}>\n'
+            f'      <{r.type} {" ".join(inner)}/>\n    </ScalarVariable>')
+
+
+def _unit_definitions(table) -> str:
+    units = sorted({r.unit or "1" for r in table.rows if r.type == "Real"})
+    out = ["  <UnitDefinitions>"]
+    for u in units:
+        exps = base_exponents(u)
+        base = " ".join(f'{b}="{e}"' for b, e in sorted(exps.items()))
+        out.append(f'    <Unit name={quoteattr(u)}><BaseUnit {base}/></Unit>' if base
+                   else f'    <Unit name={quoteattr(u)}><BaseUnit/></Unit>')
+    out.append("  </UnitDefinitions>")
+    return "\n".join(out)
+
+
+def _unknowns(tag, items, deps) -> str:
+    if not items:
+        return ""
+    rows = []
+    for r in items:
+        d = deps.get(r.vr)
+        dep = "" if d is None else f' dependencies="{" ".join(str(v + 1) for v in d)}"'
+        rows.append(f'      <Unknown index="{r.vr + 1}"{dep}/>')
+    return f"    <{tag}>\n" + "\n".join(rows) + f"\n    </{tag}>\n"
+
+
+def model_description(block, table: VariableTable, guid: str, stop_time: float = 6.28,
+                      step_size: float = 1e-3) -> str:
+    """The complete modelDescription.xml text (deterministic: no timestamps)."""
+    caps = (f'canGetAndSetFMUstate="true" canSerializeFMUstate="true" '
+            f'providesDirectionalDerivative="{str(codegen.has_jvp(block)).lower()}" '
+            f'canNotUseMemoryManagementFunctions="true"')
+    sources = "      <SourceFiles>\n" + "\n".join(
+        f'        <File name="{f}"/>' for f in SOURCE_FILES) + "\n      </SourceFiles>\n"
+    parts = ['<?xml version="1.0" encoding="UTF-8"?>',
+             f'<fmiModelDescription fmiVersion="2.0" modelName={quoteattr(block.name)} guid="{guid}" '
+             f'description={quoteattr(block.description)} version={quoteattr(block.version)} '
+             f'generationTool="{GENERATION_TOOL}" variableNamingConvention="structured" '
+             f'numberOfEventIndicators="0">']
+    if codegen.model_exchange(block):
+        parts.append(f'  <ModelExchange modelIdentifier="{block.name}" {caps}>\n{sources}  </ModelExchange>')
+    parts.append(f'  <CoSimulation modelIdentifier="{block.name}" canHandleVariableCommunicationStepSize="true" '
+                 f'{caps}>\n{sources}  </CoSimulation>')
+    parts.append(_unit_definitions(table))
+    parts.append('  <LogCategories>\n    <Category name="logStatusError" description="errors and misuse"/>\n'
+                 '    <Category name="logAll" description="everything"/>\n  </LogCategories>')
+    parts.append(f'  <DefaultExperiment startTime="0.0" stopTime="{stop_time!r}" stepSize="{step_size!r}"/>')
+    parts.append("  <ModelVariables>")
+    parts += [_scalar_variable(block, table, r) for r in table.rows]
+    parts.append("  </ModelVariables>")
+    deps = codegen.dependencies(block, table)
+    outputs = [r for r in table.rows if r.kind == "output"]
+    derivs = [table.derivative_variable(i) for i in range(len(block.states))]
+    initial = sorted({r.vr: r for r in outputs + derivs +
+                      [table.state_variable(i) for i in range(len(block.states))]}.values(),
+                     key=lambda r: r.vr)
+    if not codegen.model_exchange(block):
+        initial = outputs
+    structure = ("  <ModelStructure>\n" + _unknowns("Outputs", outputs, deps)
+                 + _unknowns("Derivatives", derivs, deps)
+                 + _unknowns("InitialUnknowns", initial, {}) + "  </ModelStructure>")
+    parts.append(structure)
+    parts.append("</fmiModelDescription>\n")
+    return "\n".join(parts)

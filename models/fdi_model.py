@@ -1,0 +1,231 @@
+"""fdi_model: analytic-redundancy fault detection and isolation on the CasADi arm model.
+
+SYSTEM.md, *fdi_model*. Same outputs as ``fdi_pca`` (``alarm``, ``sensor``,
+``T``, ``T_limit``, ``Q``, ``Q_limit``, ``DF[1..6]``, ``zhat[1..6]``) so either
+drops into the ``fdi`` slot; inputs are the six measured channels ``z`` and
+the commanded torque ``tau``.
+
+Method: a dedicated observer scheme
+-----------------------------------
+Six extended Kalman filters (:mod:`models.observer`), one per channel ``j``.
+Observer ``j`` is driven by the torque balance
+``tau = M(q) q'' + C(q, q') q' + G(q) - d`` (the CasADi arm model; the
+disturbance ``d`` is one of its states, so an unknown constant disturbance is
+estimated, not alarmed) and by every sensor channel *except* ``j``. Its
+prediction of ``z_j`` therefore never absorbs a fault on ``j``: a position bias
+keeps showing for as long as it lasts, where the kinematic consistency
+``q(k) - q(k-1)`` vs. the velocities would see it only at onset.
+
+Per sample ``k`` and channel ``j``: the normalised residual
+``nu_j = (z_j - zest_j) / (scale_j sqrt(sigma_j^2 + P_jj))``, its EWMA
+``e_j = (1 - lambda) e_j + lambda nu_j`` and the decision function
+``DF_j = e_j^2 (2 - lambda) / lambda`` (chi-square(1) for white unit residuals).
+
+- detection: ``T = max_j DF_j`` against ``T_limit``, the chi-square(1)
+  quantile at ``alpha / 6`` (Bonferroni over the six channels), so the
+  false-alarm rate per sample is at most ``alpha`` (default 1e-3);
+- isolation: ``sensor = argmax_j DF_j`` when ``alarm``;
+- ``Q = sum_j DF_j`` against the chi-square(6) quantile at ``alpha``
+  (Wilson-Hilferty), reported, not used for the alarm;
+- accommodation: ``zhat`` is ``z`` with channel ``sensor`` replaced by its
+  dedicated observer's estimate ``zest_sensor``.
+
+Two mechanisms keep a fault on channel ``j`` out of the *other* observers
+(so that only ``DF_j`` rises): a channel whose innovation exceeds ``gate``
+standard deviations is skipped for that sample, and the channel isolated at
+the previous sample is excluded from every observer.
+
+Discrete state (all of it held between samples): a sample counter, each
+observer's state and covariance, the EWMAs, the model estimates and the
+test outputs. Outputs at a sample instant read the *updated* state (see
+:mod:`models.block`); alarms are suppressed for the first ``n_warmup``
+samples while the disturbance estimate settles.
+"""
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from models import arm, observer
+from models.block import Block, Named, Variable, make_functions, symbols, vector_variables
+
+#: Measured channels, in ``z`` order.
+CHANNELS = ("q[1]", "q[2]", "dq[1]", "dq[2]", "ddq[1]", "ddq[2]")
+UNITS = ("rad", "rad", "rad/s", "rad/s", "rad/s2", "rad/s2")
+#: Default noise standard deviations of the six channels (SYSTEM.md, sensors).
+SIGMA_DEFAULT = (1e-3, 1e-3, 5e-3, 5e-3, 5e-2, 5e-2)
+NZ = observer.NZ
+NX = observer.NX
+
+
+class CalibrationError(ValueError):
+    """Fault-free records unusable for calibrating fdi_model."""
+
+
+def _parameters():
+    return ([Variable("m1", "model: point mass at the tip of link 1", "kg", arm.NOMINAL["m1"]),
+             Variable("m2", "model: point mass at the tip of link 2", "kg", arm.NOMINAL["m2"]),
+             Variable("l1", "model: length of link 1", "m", arm.NOMINAL["l1"]),
+             Variable("l2", "model: length of link 2", "m", arm.NOMINAL["l2"]),
+             Variable("g", "model: gravitational acceleration", "m/s2", arm.NOMINAL["g"]),
+             Variable("Ts", "sample period of the detector", "s", 0.01)]
+            + [Variable(f"sigma[{i + 1}]", f"noise std of channel {i + 1} ({CHANNELS[i]})",
+                        UNITS[i], SIGMA_DEFAULT[i], tunable=True) for i in range(NZ)]
+            + [Variable("sigma_tau", "std of the torque-balance pseudo-measurement "
+                        "(sampled command vs. torque the plant saw)", "N.m", 0.05, tunable=True),
+               Variable("sigma_jerk", "process noise: std of the joint jerk", "rad/s3", 20.0,
+                        tunable=True),
+               Variable("sigma_d", "process noise: disturbance random walk per sample", "N.m",
+                        1e-3, tunable=True),
+               Variable("d_std0", "prior std of the unknown disturbance torque", "N.m", 5.0),
+               Variable("gate", "innovation gate: a channel further than this many std from "
+                        "an observer's prediction is skipped by it", "1", 6.0, tunable=True),
+               Variable("alpha", "false-alarm probability per sample of the detection test",
+                        "1", 1e-3, tunable=True),
+               Variable("lambda", "EWMA weight of the newest normalised residual (1: none)",
+                        "1", 0.5, tunable=True),
+               Variable("n_warmup", "samples at the start with alarms suppressed", "1", 10,
+                        "Integer")]
+            + [Variable(f"scale[{i + 1}]", f"calibrated std of the normalised residual of "
+                        f"channel {i + 1} on fault-free data", "1", 1.0, tunable=True)
+               for i in range(NZ)])
+
+
+def _discrete_states():
+    states = [Variable("k", "samples processed so far", "1")]
+    for j in range(1, NZ + 1):
+        states += vector_variables(f"obs[{j}].x", NX, f"observer {j} (without channel {j}): "
+                                   "state {i} of [q, dq, ddq, d]")
+        states += [Variable(f"obs[{j}].P[{r},{c}]", f"observer {j}: covariance entry ({r},{c})")
+                   for c in range(1, NX + 1) for r in range(1, NX + 1)]
+    states += vector_variables("e", NZ, "EWMA of the normalised residual of channel {i}")
+    states += vector_variables("zest", NZ, "channel {i} estimated by the observer without it")
+    states += vector_variables("DF", NZ, "decision function of channel {i}")
+    states += [Variable("T", "detection statistic"), Variable("Q", "sum of decision functions"),
+               Variable("alarm", "fault detected"), Variable("sensor", "isolated channel, 0 = none")]
+    return states
+
+
+def _outputs():
+    return ([Variable("alarm", "a sensor fault is detected", type="Boolean"),
+             Variable("sensor", "isolated faulty channel (1..6), 0 = none", type="Integer"),
+             Variable("T", "detection statistic max_j DF_j"),
+             Variable("T_limit", "limit of T: chi-square(1) quantile at alpha/6"),
+             Variable("Q", "sum of the decision functions"),
+             Variable("Q_limit", "limit of Q: chi-square(6) quantile at alpha (Wilson-Hilferty)")]
+            + vector_variables("DF", NZ, "decision function of channel {i}")
+            + [Variable(f"zhat[{i + 1}]", f"accommodated measurement of channel {i + 1}", UNITS[i])
+               for i in range(NZ)])
+
+
+def _inputs():
+    return ([Variable(f"z[{i + 1}]", f"measured {CHANNELS[i]}", UNITS[i]) for i in range(NZ)]
+            + vector_variables("tau", 2, "commanded torque at joint {i}", "N.m"))
+
+
+def limits(alpha):
+    """``(T_limit, Q_limit)`` for a per-sample false-alarm level ``alpha`` (SX or float).
+
+    ``T_limit`` is the chi-square(1) quantile at ``alpha / 6``; ``Q_limit`` the
+    chi-square(6) quantile at ``alpha`` by the Wilson-Hilferty approximation.
+    """
+    erfinv = ca.erfinv if isinstance(alpha, (ca.SX, ca.MX)) else _erfinv
+    t = 2 * erfinv(1 - alpha / NZ) ** 2
+    zq = math.sqrt(2) * erfinv(1 - 2 * alpha)
+    k = NZ
+    q = k * (1 - 2 / (9 * k) + zq * math.sqrt(2 / (9 * k))) ** 3
+    return t, q
+
+
+def _erfinv(y):
+    from scipy.special import erfinv
+    return float(erfinv(y))
+
+
+def _observer_step(j, x, P, first, zin, tau, excluded, par):
+    """One sample of the observer without channel ``j`` (0-based)."""
+    x0 = ca.vertcat(zin, 0, 0)
+    P0 = ca.diag(ca.vertcat(par["sigma"] ** 2, par["d_std0"] ** 2, par["d_std0"] ** 2))
+    xp, Pp = observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"])
+    x = ca.if_else(first, x0, xp)
+    P = ca.if_else(first, P0, Pp)
+    x, P = observer.torque_update(x, P, tau, par["sigma_tau"], par["model"])
+    for c in range(NZ):
+        if c == j:
+            continue
+        innovation = zin[c] - x[c]
+        r = par["sigma"][c] ** 2
+        s = P[c, c] + r
+        w = (1 - first) * (excluded != c + 1) * (innovation**2 < par["gate"] ** 2 * s)
+        h = ca.SX.zeros(1, NX)
+        h[c] = 1
+        x, P = observer.scalar_update(x, P, innovation, h, r, w)
+    return x, P
+
+
+def _unpack(zs):
+    """Split the discrete-state vector into named pieces."""
+    i = 0
+    k = zs[i]; i += 1
+    obs = []
+    for _ in range(NZ):
+        x = zs[i:i + NX]; i += NX
+        P = ca.reshape(zs[i:i + NX * NX], NX, NX); i += NX * NX
+        obs.append((x, P))
+    e = zs[i:i + NZ]; i += NZ
+    zest = zs[i:i + NZ]; i += NZ
+    DF = zs[i:i + NZ]; i += NZ
+    T, Q, alarm, sensor = zs[i], zs[i + 1], zs[i + 2], zs[i + 3]
+    return k, obs, e, zest, DF, T, Q, alarm, sensor
+
+
+def fdi_model_block() -> Block:
+    """The model-based detector block (see module docstring)."""
+    parameters, inputs, outputs = _parameters(), _inputs(), _outputs()
+    discrete = _discrete_states()
+    t, x, zs, u, p = symbols({"z": len(discrete), "u": len(inputs), "p": len(parameters)})
+    P_, U = Named(parameters, p), Named(inputs, u)
+    par = {n: P_[n] for n in ("Ts", "sigma_tau", "sigma_jerk", "sigma_d", "d_std0", "gate")}
+    par["sigma"] = P_.vector("sigma", NZ)
+    par["model"] = tuple(P_[n] for n in ("m1", "m2", "l1", "l2", "g"))
+    scale, lam, alpha = P_.vector("scale", NZ), P_["lambda"], P_["alpha"]
+    zin, tau = U.vector("z", NZ), U.vector("tau", 2)
+
+    k, obs, e, _, _, _, _, _, sensor_prev = _unpack(zs)
+    first = k < 0.5
+    new_obs, e_new, zest, DF = [], [], [], []
+    for j in range(NZ):
+        xj, Pj = _observer_step(j, obs[j][0], obs[j][1], first, zin, tau, sensor_prev, par)
+        new_obs.append((xj, Pj))
+        nu = (zin[j] - xj[j]) / (scale[j] * ca.sqrt(par["sigma"][j] ** 2 + Pj[j, j]))
+        ej = ca.if_else(first, 0, (1 - lam) * e[j] + lam * nu)
+        e_new.append(ej)
+        zest.append(xj[j])
+        DF.append(ej**2 * (2 - lam) / lam)
+    T_limit, _ = limits(alpha)
+    T = DF[0]
+    best = ca.SX(1)
+    for j in range(1, NZ):
+        best = ca.if_else(DF[j] > T, j + 1, best)
+        T = ca.fmax(T, DF[j])
+    Q = sum(DF)
+    alarm = (k + 1 > P_["n_warmup"]) * (T > T_limit)
+    sensor = alarm * best
+    z_next = ca.vertcat(k + 1, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in new_obs],
+                        *e_new, *zest, *DF, T, Q, alarm, sensor)
+
+    # outputs read the (updated) discrete state; zhat needs the current input
+    _, _, _, zest_s, DF_s, T_s, Q_s, alarm_s, sensor_s = _unpack(zs)
+    T_lim, Q_lim = limits(alpha)
+    zhat = ca.vertcat(*[ca.if_else(sensor_s == j + 1, zest_s[j], zin[j]) for j in range(NZ)])
+    y = ca.vertcat(alarm_s, sensor_s, T_s, T_lim, Q_s, Q_lim, DF_s, zhat)
+
+    functions = make_functions(t, x, zs, u, p, y=y, z_next=z_next,
+                               z0=ca.DM([v.start for v in discrete]))
+    return Block(name="fdi_model",
+                 description="model-based sensor FDI: dedicated EKF bank on the CasADi arm model "
+                             "(torque balance with estimated disturbance, constant-jerk kinematics)",
+                 parameters=parameters, inputs=inputs, outputs=outputs,
+                 discrete_states=discrete, sample_period="Ts", **functions)
