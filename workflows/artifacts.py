@@ -1,0 +1,67 @@
+"""Make what a scenario needs when it is missing: FMUs and fitted parameter sets.
+
+cosim/ calls :func:`ensure` through the ``armcosim.artifacts`` entry point, so
+``armcosim run nn`` on a fresh checkout builds the FMUs and trains the
+controller instead of failing.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from workflows.paths import fmu_dir, params_dir
+
+#: parameter-set name -> (module, function) making it; each takes ``out=`` and returns a path-like result.
+PARAMETER_SETS = {
+    "nn_theta": ("workflows.train", "train"),
+    "fdi_pca": ("workflows.fit_fdi", "fit_fdi"),
+    "fdi_model": ("workflows.fit_fdi", "fit_fdi"),
+}
+
+
+def ensure_fmus(names=None, out_dir: str | Path | None = None, *, quiet: bool = False) -> dict[str, Path]:
+    """Build (or take from the cache) the named FMUs; all shipped blocks by default."""
+    from fmu.build import build
+    from models.registry import block_names, make_block
+    out = Path(out_dir) if out_dir else fmu_dir()
+    paths = {}
+    for name in names or block_names():
+        report = build(make_block(name), out)
+        if not quiet:
+            how = "cached" if report.cached else f"built in {report.seconds:.2f} s"
+            print(f"{report.path} ({how})", file=sys.stderr)
+        paths[name] = report.path
+    return paths
+
+
+def ensure(key: str) -> Path:
+    """Path of the artefact ``key``, making it if missing.
+
+    Parameters
+    ----------
+    key : str
+        ``"fmu:<block>"`` (e.g. ``"fmu:arm2dof"``) or ``"params:<set>"``
+        (``nn_theta``, ``fdi_pca``, ``fdi_model``).
+
+    Raises
+    ------
+    KeyError
+        For an unknown key, listing the known ones.
+    """
+    kind, _, name = key.partition(":")
+    if kind == "fmu":
+        target = fmu_dir() / f"{name}.fmu"
+        return target if target.exists() else ensure_fmus([name])[name]
+    if kind == "params":
+        if name not in PARAMETER_SETS:
+            raise KeyError(f"unknown parameter set {name!r}; known: {', '.join(PARAMETER_SETS)}")
+        target = params_dir() / f"{name}.ssv"
+        if not target.exists():
+            from importlib import import_module
+            module, function = PARAMETER_SETS[name]
+            print(f"{target} is missing: running {module}.{function} to make it", file=sys.stderr)
+            getattr(import_module(module), function)()
+        if not target.exists():
+            raise FileNotFoundError(f"{target} was not produced by {PARAMETER_SETS[name][0]}")
+        return target
+    raise KeyError(f"unknown artefact {key!r}: expected 'fmu:<block>' or 'params:<set>'")

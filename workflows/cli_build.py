@@ -1,0 +1,62 @@
+"""``armcosim build`` and ``armcosim validate``."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+class UsageError(ValueError):
+    """A user mistake on the command line; the CLI prints it and exits 1."""
+
+
+def register_build(subparsers) -> None:
+    """Add ``build [--out DIR] [BLOCK ...]``."""
+    p = subparsers.add_parser("build", help="generate, compile and package FMUs (default: all blocks)")
+    p.add_argument("blocks", nargs="*", metavar="BLOCK", help="block names (default: all)")
+    p.add_argument("--out", default=None, help="output directory (default build/fmus)")
+    p.add_argument("--no-cache", action="store_true", help="rebuild even if an identical build is cached")
+    p.set_defaults(func=run_build)
+
+
+def register_validate(subparsers) -> None:
+    """Add ``validate FMU ...``."""
+    p = subparsers.add_parser("validate", help="check FMUs (fmpy validator, archive, binary); exit 1 on problems")
+    p.add_argument("fmus", nargs="+", metavar="FMU")
+    p.set_defaults(func=run_validate)
+
+
+def run_build(args) -> int:
+    from fmu.build import build
+    from fmu.compiler import CompileError, CompilerNotFoundError
+    from models.registry import block_names, make_block
+    from workflows.paths import fmu_dir
+    names = args.blocks or block_names()
+    unknown = [n for n in names if n not in block_names()]
+    if unknown:
+        raise UsageError(f"unknown block {', '.join(unknown)}; known blocks: {', '.join(block_names())}")
+    out = Path(args.out) if args.out else fmu_dir()
+    for name in names:
+        try:
+            report = build(make_block(name), out, use_cache=not args.no_cache)
+        except CompilerNotFoundError as err:
+            raise UsageError(str(err)) from None
+        except CompileError as err:
+            raise UsageError(f"building {name}: {err}") from None
+        size = report.path.stat().st_size / 1024
+        how = "cache hit" if report.cached else "built"
+        print(f"{report.path}  {size:.0f} KiB  {how} in {report.seconds:.2f} s  guid {report.guid}")
+    return 0
+
+
+def run_validate(args) -> int:
+    from fmu.validate import validate
+    bad = 0
+    for path in args.fmus:
+        problems = validate(path)
+        if problems:
+            bad += 1
+            for p in problems:
+                print(p, file=sys.stderr)
+        else:
+            print(f"{path}: ok")
+    return 1 if bad else 0
