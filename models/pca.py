@@ -42,13 +42,14 @@ ALPHA_DEFAULT = 0.1
 PLACEHOLDER_LOADINGS = np.array([
     [1.0, 0.0, 0.0],
     [0.6, 0.8, 0.0],
-    [0.0, 1.0, 0.0],
+    [0.0, 1.0, 0.2],
     [0.0, 0.6, 0.8],
-    [0.0, 0.0, 1.0],
-    [0.8, 0.0, 0.6],
+    [0.3, 0.0, 1.0],
+    [0.8, -0.4, 0.5],
 ])
-#: Variance of the independent part of each channel of that distribution.
-PLACEHOLDER_NOISE = 0.05
+#: Variances of the independent part of each channel of that distribution
+#: (distinct, so that every eigenvalue is simple and the loadings unique).
+PLACEHOLDER_NOISE = np.array([0.01, 0.02, 0.03, 0.05, 0.07, 0.1])
 
 
 def chi2_limit(dof: int, alpha: float) -> float:
@@ -246,11 +247,11 @@ def fit(Z, dp: int = DP_DEFAULT, alpha: float = ALPHA_DEFAULT) -> PCAModel:
 def placeholder_correlation() -> np.ndarray:
     """Correlation matrix of the synthetic distribution behind :func:`placeholder_model`.
 
-    ``z = L f + e`` with ``f ~ N(0, I_3)``, ``e ~ N(0, PLACEHOLDER_NOISE I_6)`` and
+    ``z = L f + e`` with ``f ~ N(0, I_3)``, ``e ~ N(0, diag(PLACEHOLDER_NOISE))`` and
     ``L = PLACEHOLDER_LOADINGS``, normalised to unit variances. It is not a model
     of the arm: it only makes the block well defined before ``fit-fdi`` ran.
     """
-    C = PLACEHOLDER_LOADINGS @ PLACEHOLDER_LOADINGS.T + PLACEHOLDER_NOISE * np.eye(6)
+    C = PLACEHOLDER_LOADINGS @ PLACEHOLDER_LOADINGS.T + np.diag(PLACEHOLDER_NOISE)
     d = np.sqrt(np.diag(C))
     return C / np.outer(d, d)
 
