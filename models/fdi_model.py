@@ -229,3 +229,134 @@ def fdi_model_block() -> Block:
                              "(torque balance with estimated disturbance, constant-jerk kinematics)",
                  parameters=parameters, inputs=inputs, outputs=outputs,
                  discrete_states=discrete, sample_period="Ts", **functions)
+
+
+def parameter_vector(block, params=None):
+    """Default parameter vector of ``block`` with ``{name: value}`` overrides."""
+    p = np.array(block.default_vector("p"))
+    for name, value in (params or {}).items():
+        p[block.index("p", name)] = value
+    return p
+
+
+def run(block, Z, TAU, params=None, Ts=0.01):
+    """Evaluate the detector block over ``R`` sampled runs at once (numpy in, numpy out).
+
+    The discrete update and the outputs are called as an FMU calls them at
+    each sample instant (update, then outputs with the updated state).
+
+    Parameters
+    ----------
+    block : Block
+        :func:`fdi_model_block` (or any block with the same ports).
+    Z : ndarray, shape (R, n, 6)
+        Measured channels at the sample instants.
+    TAU : ndarray, shape (n, 2) or (R, n, 2)
+        Commanded torque at the sample instants.
+    params : dict, optional
+        Parameter overrides ``{name: value}``.
+
+    Returns
+    -------
+    dict
+        ``alarm`` (bool), ``sensor`` (int), ``T``, ``Q`` of shape (R, n);
+        ``DF``, ``zhat`` of shape (R, n, 6); ``T_limit``, ``Q_limit`` (floats).
+    """
+    Z = np.asarray(Z, float)
+    R, n, _ = Z.shape
+    TAU = np.broadcast_to(np.asarray(TAU, float), (R, n, 2))
+    p = parameter_vector(block, params)
+    upd, outf = block.update.map(R), block.outputs_function.map(R)
+    nz, nu = len(block.discrete_states), len(block.inputs)
+    zs = np.tile(np.array(block.initial(0, [], np.zeros(nz), np.zeros(nu), p)[1]), (1, R))
+    ys = np.empty((n, len(block.outputs), R))
+    empty = ca.DM(0, R)
+    for k in range(n):
+        u = np.vstack([Z[:, k, :].T, TAU[:, k, :].T])
+        zs = upd(k * Ts, empty, zs, u, p)
+        ys[k] = np.array(outf(k * Ts, empty, zs, u, p))
+    ys = ys.transpose(2, 0, 1)
+    col = {v.name: i for i, v in enumerate(block.outputs)}
+    return {"alarm": ys[:, :, col["alarm"]] > 0.5,
+            "sensor": ys[:, :, col["sensor"]].round().astype(int),
+            "T": ys[:, :, col["T"]], "Q": ys[:, :, col["Q"]],
+            "T_limit": float(ys[0, 0, col["T_limit"]]), "Q_limit": float(ys[0, 0, col["Q_limit"]]),
+            "DF": ys[:, :, col["DF[1]"]:col["DF[1]"] + NZ],
+            "zhat": ys[:, :, col["zhat[1]"]:col["zhat[1]"] + NZ]}
+
+
+#: Columns calibrate_fdi_model reads from each record.
+Z_COLUMNS = tuple(f"sensors.z[{i}]" for i in range(1, NZ + 1))
+TAU_COLUMNS = ("controller.tau[1]", "controller.tau[2]")
+
+
+def _sampled(record, index, Ts):
+    """Columns ``z`` (n x 6) and ``tau`` (n x 2) of one record at the sample instants."""
+    for name in ("time",) + Z_COLUMNS + TAU_COLUMNS:
+        try:
+            record[name]
+        except (KeyError, ValueError, IndexError):
+            raise CalibrationError(
+                f"fdi_model calibration: record {index} has no column {name!r}; record the "
+                f"sensors' z[1..6] and the controller's tau[1..2] (fault-free runs)") from None
+    t = np.asarray(record["time"], float)
+    # keep rows at sample instants only (results may be recorded every communication step)
+    phase = np.abs(t / Ts - np.round(t / Ts))
+    rows = phase < 1e-6
+    if rows.sum() < 2:
+        raise CalibrationError(
+            f"fdi_model calibration: record {index} has {rows.sum()} rows at multiples of "
+            f"Ts = {Ts} s; record at least every Ts")
+    z = np.column_stack([np.asarray(record[c], float)[rows] for c in Z_COLUMNS])
+    tau = np.column_stack([np.asarray(record[c], float)[rows] for c in TAU_COLUMNS])
+    return z, tau
+
+
+def calibrate_fdi_model(records, base=None) -> dict:
+    """Calibrate the residual scales of fdi_model on fault-free records.
+
+    Runs the detector (with ``base`` parameters and unit scales) over each
+    record and sets ``scale[j]`` to the RMS of the decision-function root of
+    channel ``j`` after warm-up, so that ``DF_j`` has unit mean on nominal
+    data and the chi-square limit at ``alpha`` holds as stated (the observers'
+    covariances do not know the unmodelled effects: torque sampled at 10 ms,
+    the plant's own transients).
+
+    Parameters
+    ----------
+    records : sequence of mappings
+        Fault-free runs, each with columns ``time``, ``sensors.z[1..6]`` and
+        ``controller.tau[1..2]`` (dicts of arrays, numpy structured arrays or
+        DataFrames), sampled every ``Ts`` (finer rows are subsampled).
+    base : dict, optional
+        Detector parameters to calibrate for (``Ts``, ``sigma[j]``, ``lambda``...).
+
+    Returns
+    -------
+    dict
+        ``{"scale[j]": value}`` for j = 1..6, ready for an .ssv parameter set.
+
+    Raises
+    ------
+    CalibrationError
+        No records, a record without a needed column, or too few samples.
+    """
+    base = dict(base or {})
+    block = fdi_model_block()
+    p = parameter_vector(block, base)
+    Ts = float(p[block.index("p", "Ts")])
+    n_warm = int(p[block.index("p", "n_warmup")])
+    if not records:
+        raise CalibrationError("fdi_model calibration: no records given; pass fault-free runs")
+    base.update({f"scale[{j}]": 1.0 for j in range(1, NZ + 1)})
+    sums, count = np.zeros(NZ), 0
+    for i, record in enumerate(records):
+        z, tau = _sampled(record, i, Ts)
+        if len(z) <= n_warm + 1:
+            raise CalibrationError(
+                f"fdi_model calibration: record {i} has {len(z)} samples, needs more than "
+                f"n_warmup + 1 = {n_warm + 1}; record longer fault-free runs")
+        DF = run(block, z[None], tau[None], base, Ts)["DF"][0, n_warm:]
+        sums += DF.sum(axis=0)
+        count += len(DF)
+    return {f"scale[{j + 1}]": float(np.sqrt(sums[j] / count)) for j in range(NZ)}

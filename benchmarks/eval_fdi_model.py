@@ -1,0 +1,257 @@
+"""Evaluate the fdi_model detector on simulated closed-loop data (no FMUs needed).
+
+The closed loop is simulated in numpy around the CasADi arm model: the plant's
+dynamics (``models.plant.plant_block``) integrated with RK4 at 1 ms, an exact
+computed-torque controller on the true state (Kp 200, Kv 10) tracking the
+ellipse of SYSTEM.md (semi-axes 1.5 m, 1 m, centred on the base, omega 1 rad/s),
+the plant started at 95 % of the desired state and disturbed by
+``d = [1, 1] N.m`` (the nn scenario's setup, unknown to the detector). The
+detector sees the true signals sampled at 10 ms with Gaussian noise and
+bias faults added in numpy, and the commanded torque; its block functions
+(``update``, ``outputs_function``) are evaluated as the FMU would, vectorised
+over runs with ``casadi.Function.map``.
+
+Since the controller is fed the true state (the ``fdi_model`` scenario), the
+true trajectory does not depend on noise or faults: one lap is simulated once
+and reused for every seed and fault.
+
+Reproduce the report's numbers::
+
+    python benchmarks/eval_fdi_model.py            # full run, a few minutes
+    python benchmarks/eval_fdi_model.py --quick    # fewer seeds
+
+Metrics (SYSTEM.md section 3), per faulty channel:
+detection rate (alarmed share of faulty samples), isolation accuracy (share of
+alarmed faulty samples naming the faulty channel), detection delay (first
+alarm after onset, ms; also the first correct isolation), false alarms per
+sample on fault-free runs, and the "hangover" (alarms in the 5 samples after a
+fault ends, which are not counted as false alarms).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from models import arm  # noqa: E402
+from models.fdi_model import SIGMA_DEFAULT, calibrate_fdi_model, fdi_model_block, run  # noqa: E402
+from models.plant import plant_block  # noqa: E402
+
+TS = 0.01            # detector / sensor sample period (s)
+H = 0.001            # plant and controller step (s)
+N_LAP = 628          # samples in one lap
+#: Fault windows (sample indices, [on, off)): periods 2, 4, 6 of six equal periods.
+BOUNDS = [round(k * N_LAP / 6) for k in range(7)]
+WINDOWS = [(BOUNDS[1], BOUNDS[2]), (BOUNDS[3], BOUNDS[4]), (BOUNDS[5], BOUNDS[6])]
+
+
+def desired_functions(a=1.5, b=1.0, omega=1.0, l1=1.0, l2=1.0):
+    """CasADi function t -> (qd, dqd, ddqd) for the ellipse, elbow branch +acos."""
+    t = ca.SX.sym("t")
+    x, y = a * ca.cos(omega * t), b * ca.sin(omega * t)
+    c2 = (x**2 + y**2 - l1**2 - l2**2) / (2 * l1 * l2)
+    q2 = ca.acos(c2)
+    # atan2 of the tip angle is continuous here except at the branch cut; unwrap by
+    # writing the tip angle as omega-dependent phase: atan2(b sin, a cos) jumps at pi,
+    # so differentiate it symbolically and integrate numerically instead (below).
+    q1 = ca.atan2(y, x) - ca.atan2(l2 * ca.sin(q2), l1 + l2 * ca.cos(q2))
+    qd = ca.vertcat(q1, q2)
+    dqd = ca.jacobian(qd, t)
+    ddqd = ca.jacobian(dqd, t)
+    return ca.Function("desired", [t], [qd, dqd, ddqd])
+
+
+def simulate_lap(n_samples=N_LAP, d=(1.0, 1.0), start_fraction=0.95, Kp=200.0, Kv=10.0):
+    """One lap of the closed loop; returns the sampled truth at 10 ms.
+
+    Returns
+    -------
+    dict
+        ``time`` (n), ``q``, ``dq``, ``ddq``, ``tau`` (n x 2) at the sample instants;
+        ``ddq`` is the plant's acceleration under the torque applied at the instant.
+    """
+    plant = plant_block()
+    p_plant = ca.DM(plant.default_vector("p"))
+    desired = desired_functions()
+    xs, us = ca.SX.sym("x", 4), ca.SX.sym("u", 4)
+    f = ca.Function("f", [xs, us], [plant.derivatives(0, xs, ca.DM(0, 1), us, p_plant)])
+    # computed torque with the exact model, on the true state
+    qd, dqd, ddqd = ca.SX.sym("qd", 2), ca.SX.sym("dqd", 2), ca.SX.sym("ddqd", 2)
+    q, dq = xs[0:2], xs[2:4]
+    m = [arm.NOMINAL[k] for k in ("m1", "m2", "l1", "l2")]
+    v = ddqd + Kv * (dqd - dq) + Kp * (qd - q)
+    ctl = ca.Function("ct", [xs, qd, dqd, ddqd],
+                      [arm.inverse_dynamics(q, dq, v, *m, arm.NOMINAL["g"])])
+    # an RK4 step of 1 ms with the torque held
+    u = ca.vertcat(us)
+    k1 = f(xs, u)
+    k2 = f(xs + H / 2 * k1, u)
+    k3 = f(xs + H / 2 * k2, u)
+    k4 = f(xs + H * k3, u)
+    step = ca.Function("step", [xs, us], [xs + H / 6 * (k1 + 2 * k2 + 2 * k3 + k4), k1])
+
+    n_steps = n_samples * round(TS / H)
+    tgrid = np.arange(n_steps) * H
+    des = desired.map(n_steps)(tgrid.reshape(1, -1))
+    qd_all, dqd_all, ddqd_all = (np.array(des[i]) for i in range(3))
+    qd_all[0] = np.unwrap(qd_all[0])
+    x = np.concatenate([start_fraction * qd_all[:, 0], start_fraction * dqd_all[:, 0]])
+    dist = np.asarray(d, float)
+    out = {k: [] for k in ("time", "q", "dq", "ddq", "tau", "qd")}
+    per = round(TS / H)
+    for n in range(n_steps):
+        tau = np.array(ctl(x, qd_all[:, n], dqd_all[:, n], ddqd_all[:, n])).ravel()
+        x_next, xdot = step(x, np.concatenate([tau, dist]))
+        if n % per == 0:
+            out["time"].append(tgrid[n])
+            out["q"].append(x[0:2].copy())
+            out["dq"].append(x[2:4].copy())
+            out["ddq"].append(np.array(xdot).ravel()[2:4])
+            out["tau"].append(tau)
+            out["qd"].append(qd_all[:, n])
+        x = np.array(x_next).ravel()
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def measure(truth, rng, sigma=SIGMA_DEFAULT, faults=()):
+    """Noisy channels ``z`` (n x 6) and the truth mask (n x 6).
+
+    ``faults`` is a sequence of ``(channel 0..5, size, k_on, k_off)`` biases.
+    """
+    clean = np.hstack([truth["q"], truth["dq"], truth["ddq"]])
+    z = clean + rng.standard_normal(clean.shape) * np.asarray(sigma)
+    active = np.zeros(clean.shape, bool)
+    for c, size, k_on, k_off in faults:
+        z[k_on:k_off, c] += size
+        active[k_on:k_off, c] = True
+    return z, active
+
+
+def run_detector(block, Z, TAU, params=None):
+    """Run the detector over R runs at once (see :func:`models.fdi_model.run`)."""
+    return run(block, Z, TAU, params, TS)
+
+
+def fault_metrics(res, channel, windows):
+    """Detection, isolation, delays and hangover for bias runs on one channel."""
+    alarm, sensor = res["alarm"], res["sensor"]
+    faulty = np.zeros(alarm.shape[1], bool)
+    for on, off in windows:
+        faulty[on:off] = True
+    a = alarm[:, faulty]
+    s = sensor[:, faulty]
+    detected = a.mean()
+    isolated = (s[a] == channel + 1).mean() if a.any() else float("nan")
+    delays, iso_delays, hang = [], [], []
+    for on, off in windows:
+        for r in range(alarm.shape[0]):
+            hits = np.flatnonzero(alarm[r, on:off])
+            delays.append(hits[0] * TS * 1e3 if hits.size else np.inf)
+            good = np.flatnonzero(sensor[r, on:off] == channel + 1)
+            iso_delays.append(good[0] * TS * 1e3 if good.size else np.inf)
+        if off < alarm.shape[1]:
+            hang.append(alarm[:, off:off + 5].mean())
+    return {"detection": float(detected), "isolation": float(isolated),
+            "delay_mean_ms": float(np.mean(delays)), "delay_max_ms": float(np.max(delays)),
+            "isolation_delay_max_ms": float(np.max(iso_delays)),
+            "hangover": float(np.mean(hang)) if hang else 0.0}
+
+
+def records_from(truth, Z):
+    """Fault-free runs as the record dicts calibrate_fdi_model takes."""
+    recs = []
+    for z in Z:
+        r = {"time": truth["time"]}
+        for i in range(6):
+            r[f"sensors.z[{i + 1}]"] = z[:, i]
+        for i in range(2):
+            r[f"controller.tau[{i + 1}]"] = truth["tau"][:, i]
+        recs.append(r)
+    return recs
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20, help="noise seeds per 10-sigma channel run")
+    ap.add_argument("--free", type=int, default=50, help="fault-free runs for the false-alarm rate")
+    ap.add_argument("--curve-seeds", type=int, default=5, help="seeds per point of the size curve")
+    ap.add_argument("--sizes", default="1,2,3,4,5,6,8,10,15,20", help="fault sizes (noise stds)")
+    ap.add_argument("--calibrate", type=int, default=10,
+                    help="fault-free runs (other seeds) for calibrate_fdi_model; 0 = defaults")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a detector parameter")
+    ap.add_argument("--quick", action="store_true", help="few seeds (smoke run)")
+    ap.add_argument("--out", type=Path, help="write the numbers as JSON here")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.seeds, args.free, args.curve_seeds, args.calibrate = 4, 10, 2, 4
+    sigma = np.array(SIGMA_DEFAULT)
+    t0 = time.time()
+    truth = simulate_lap()
+    block = fdi_model_block()
+    print(f"lap simulated in {time.time() - t0:.1f} s; "
+          f"final error qd - q = {np.degrees(truth['qd'][-1] - truth['q'][-1])} deg")
+
+    params = dict(kv.split("=") for kv in args.set)
+    params = {k: float(v) for k, v in params.items()}
+    if args.calibrate:
+        rng = np.random.default_rng(10_000)
+        Zc = np.stack([measure(truth, rng)[0] for _ in range(args.calibrate)])
+        cal = calibrate_fdi_model(records_from(truth, Zc), base=params)
+        print("calibration:", {k: round(v, 4) for k, v in cal.items()})
+        params.update(cal)
+
+    report = {"params": params}
+    # false alarms on fault-free runs
+    rng = np.random.default_rng(1)
+    Z = np.stack([measure(truth, rng)[0] for _ in range(args.free)])
+    res = run_detector(block, Z, truth["tau"], params)
+    far = res["alarm"].mean()
+    report["far"] = float(far)
+    report["far_samples"] = int(res["alarm"].size)
+    print(f"false alarms per sample (fault-free, {args.free} runs x {N_LAP}): {far:.2e} "
+          f"(nominal alpha {params.get('alpha', 1e-3):g}); T_limit {res['T_limit']:.2f}")
+
+    # 10 sigma on each channel
+    report["ten_sigma"] = {}
+    print(f"\nbias 10 sigma, faults in samples {WINDOWS}, {args.seeds} seeds")
+    print("channel  detect  isolate  delay_mean  delay_max  iso_delay_max  hangover")
+    for c in range(6):
+        Z = np.stack([measure(truth, rng, faults=[(c, 10 * sigma[c], on, off) for on, off in WINDOWS])[0]
+                      for _ in range(args.seeds)])
+        m = fault_metrics(run_detector(block, Z, truth["tau"], params), c, WINDOWS)
+        report["ten_sigma"][c + 1] = m
+        print(f"z[{c + 1}]    {m['detection']:7.4f} {m['isolation']:8.4f} {m['delay_mean_ms']:9.1f} ms"
+              f" {m['delay_max_ms']:7.0f} ms {m['isolation_delay_max_ms']:10.0f} ms {m['hangover']:8.3f}")
+
+    # detection and isolation against fault size
+    sizes = [float(s) for s in args.sizes.split(",")]
+    report["curve"] = {}
+    print(f"\ndetection rate (isolation) against bias size in noise stds, {args.curve_seeds} seeds")
+    print("size   " + "".join(f"  z[{c + 1}]          " for c in range(6)))
+    for size in sizes:
+        row = []
+        for c in range(6):
+            Z = np.stack([measure(truth, rng, faults=[(c, size * sigma[c], on, off)
+                                                      for on, off in WINDOWS])[0]
+                          for _ in range(args.curve_seeds)])
+            m = fault_metrics(run_detector(block, Z, truth["tau"], params), c, WINDOWS)
+            report["curve"].setdefault(c + 1, {})[size] = m
+            row.append(f"{m['detection']:6.3f} ({m['isolation']:5.3f})")
+        print(f"{size:5g}  " + "  ".join(row))
+    print(f"\ntotal {time.time() - t0:.0f} s")
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=1, default=float))
+    return report
+
+
+if __name__ == "__main__":
+    main()
