@@ -236,3 +236,79 @@ def test_window_edges_tolerate_rounding_of_sample_times(block):
     assert active_at(0.3 - 1e-6) == 0.0
     assert active_at(0.6 - 1e-12) == 0.0      # t_off excluded even if rounded below
     assert active_at(0.6 - 1e-6) == 1.0
+
+
+# ---------------------------------------------------------------- the FMU
+def _fmu_run(path, values, inputs, step=TS):
+    """Drive sensors.fmu: at each t_k set the true inputs, read z and fault_active, step."""
+    from fmi_harness import harness
+    n = len(inputs)
+    with harness(path) as h:
+        h.setup(**{k.replace(".", "__"): v for k, v in values.items()})
+        zvr = [h.vr[f"z[{i}]"] for i in range(1, 7)]
+        avr = [h.vr[f"fault_active[{i}]"] for i in range(1, 7)]
+        uvr = [h.vr[name] for name in sensors.CHANNELS]
+        z, a = np.empty((n, 6)), np.empty((n, 6), bool)
+        per_sample = int(round(TS / step))
+        for k in range(n):
+            h.fmu.setReal(uvr, list(inputs[k]))
+            z[k] = h.fmu.getReal(zvr)
+            a[k] = h.fmu.getBoolean(avr)
+            for j in range(per_sample):       # integer time steps, as the master counts them
+                h.fmu.doStep((k * per_sample + j) * step, step)
+    return z, a
+
+
+FMU_FAULTS = {"seed": 3, "fault[1].sensor": 2, "fault[1].kind": BIAS, "fault[1].size": 0.25,
+              "fault[1].t_on": 0.5, "fault[1].t_off": 1.0,
+              "fault[2].sensor": 5, "fault[2].kind": STUCK, "fault[2].t_on": 1.5,
+              "fault[3].sensor": 4, "fault[3].kind": GAIN, "fault[3].size": -0.3, "fault[3].t_on": 0.2,
+              "fault[3].t_off": 2.0}
+DRIFT_FAULT = {"seed": 3, "fault[1].sensor": 4, "fault[1].kind": DRIFT, "fault[1].size": -0.3,
+               "fault[1].t_on": 0.2, "fault[1].t_off": 2.0}
+
+
+def _compare_with_casadi(block, path, values, step):
+    u = true_signals(250, seed=4)
+    p = np.array(block.default_vector("p"))
+    for name, value in values.items():
+        p[block.index("p", name)] = value
+    z_ref, a_ref, _ = run(block, p, 250, u)
+    z, a = _fmu_run(path, values, u, step)
+    np.testing.assert_array_equal(a, a_ref.astype(bool))
+    return z, z_ref, a
+
+
+@pytest.mark.parametrize("step", [TS, TS / 10])
+def test_fmu_equals_casadi_bit_for_bit(block, build_block, step):
+    z, z_ref, a = _compare_with_casadi(block, build_block("sensors"), FMU_FAULTS, step)
+    assert z.tobytes() == z_ref.tobytes()          # noise identical to the last bit
+    assert a[:, 1].any() and a[:, 3].any() and a[:, 4].any()
+
+
+@pytest.mark.xfail(reason="fmu/c/fmi2Functions.c compute() evaluates the shown sample at the "
+                          "master's time (t_{k-1} + h), commit_sample at t_k = k Ts: the drift "
+                          "term differs in the last bit (reported to the toolchain owner)")
+def test_fmu_drift_uses_the_sample_instant(block, build_block):
+    z, z_ref, _ = _compare_with_casadi(block, build_block("sensors"), DRIFT_FAULT, TS)
+    np.testing.assert_allclose(z, z_ref, rtol=0, atol=1e-15)   # always within rounding
+    assert z.tobytes() == z_ref.tobytes()
+
+
+def test_fmu_same_seed_same_bytes(build_block):
+    path = build_block("sensors")
+    u = np.zeros((100, 6))
+    a, _ = _fmu_run(path, {"seed": 11}, u)
+    b, _ = _fmu_run(path, {"seed": 11}, u)
+    c, _ = _fmu_run(path, {"seed": 12}, u)
+    assert a.tobytes() == b.tobytes() and not np.any(a == c)
+
+
+def test_fmu_refuses_a_bad_fault_kind(build_block):
+    from fmi_harness import harness
+    with harness(build_block("sensors")) as h:
+        h.fmu.setupExperiment(startTime=0.0)
+        h.fmu.enterInitializationMode()
+        h.set(**{"fault[2]__sensor": 3, "fault[2]__kind": 9})
+        msg = h.expect_error(h.fmu.exitInitializationMode)
+    assert "fault[2].kind=9 must be 1 (bias), 2 (drift), 3 (stuck) or 4 (gain)" in msg
