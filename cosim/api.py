@@ -1,0 +1,233 @@
+"""The Python API: load a system, set and override values, simulate.
+
+>>> import cosim                                        # doctest: +SKIP
+>>> system = cosim.load("nn")                           # doctest: +SKIP
+>>> system.set("sensors.seed", 3)                       # doctest: +SKIP
+>>> system.override(t=1.0, target="sensors.fault[1].size", value=0.25)  # doctest: +SKIP
+>>> res = system.simulate()                             # doctest: +SKIP
+>>> res["plant.q[1]"]                                   # doctest: +SKIP
+
+Scenario names
+--------------
+``load(name)`` accepts a shipped scenario name (``cosim/scenarios/<name>.ssd``;
+see :func:`scenarios`), or a path to an ``.ssd`` or ``.ssp`` file. The
+relative ``source`` URIs of a *shipped* scenario (``fmus/arm2dof.fmu``,
+``params/nn_theta.ssv``) resolve against the build root
+(``$ARMCOSIM_BUILD``, default ``./build``), as if the scenario file lived
+there; those of any other ``.ssd`` resolve against the file's own directory
+(the SSP rule), and those of an ``.ssp`` against the archive's root.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+from .algorithm import ALGORITHMS, build_schedule, make_grid, schedule_events
+from .errors import BadFileError, ModelError, SystemStructureError
+from .execution import Interrupted, execute
+from .observers import Results, read_results
+from .ssp import SystemDescription, read_ssd, read_ssp, write_ssp
+from .system import LoadedSystem, build_root, closest, coerce, load_system, parse_value
+
+SCENARIO_DIR = Path(__file__).with_name("scenarios")
+
+
+def scenarios() -> dict[str, str]:
+    """Shipped scenarios: name -> one-line description."""
+    out = {}
+    for p in sorted(SCENARIO_DIR.glob("*.ssd")):
+        out[p.stem] = read_ssd(p, base=build_root()).description
+    return out
+
+
+def _order(names):
+    pref = ["pd", "ct_exact", "ct_mismatch", "adaptive", "nn", "fdi_paper", "fdi_model", "fdi_closed_loop"]
+    return sorted(names, key=lambda n: (pref.index(n) if n in pref else len(pref), n))
+
+
+def describe(name_or_path) -> SystemDescription:
+    """Read a scenario or system file without opening its FMUs."""
+    s = str(name_or_path)
+    p = Path(s)
+    if s.endswith(".ssp"):
+        return read_ssp(p)
+    if s.endswith(".ssd"):
+        return read_ssd(p)
+    shipped = SCENARIO_DIR / f"{s}.ssd"
+    if "/" not in s and shipped.is_file():
+        return read_ssd(shipped, base=build_root())
+    names = _order(p.stem for p in SCENARIO_DIR.glob("*.ssd"))
+    raise BadFileError(f"unknown scenario {s!r}{closest(s, names)}; shipped scenarios: {', '.join(names)} "
+                       "(or give a path to an .ssd or .ssp file)")
+
+
+def load(name_or_path) -> "System":
+    """Load and check a system (no FMU is instantiated).
+
+    Parameters
+    ----------
+    name_or_path : str or os.PathLike
+        A shipped scenario name, or a path to an ``.ssd`` / ``.ssp`` file.
+
+    Returns
+    -------
+    System
+
+    Raises
+    ------
+    cosim.errors.BadFileError, cosim.errors.MissingFileError
+        The file cannot be read or parsed.
+    cosim.errors.SystemStructureError
+        Listing every problem of the system at once.
+    """
+    return System(load_system(describe(name_or_path)))
+
+
+class System:
+    """A loaded system ready to simulate (see the module docstring).
+
+    A System can be simulated many times; ``set`` and ``override`` accumulate
+    until :meth:`reset`.
+    """
+
+    def __init__(self, loaded: LoadedSystem):
+        self.loaded = loaded
+        self._starts: dict[int, dict] = {}
+        self._overrides: list[tuple] = []
+
+    # ---------------------------------------------------------------- info
+    @property
+    def description(self) -> SystemDescription:
+        return self.loaded.description
+
+    @property
+    def components(self) -> list[str]:
+        return [c.name for c in self.loaded.components]
+
+    def variables(self, component: str, causality: str | None = None) -> list[str]:
+        """Variable names of ``component`` (optionally of one causality)."""
+        c = self.loaded.components[self.loaded.index(component)]
+        return [v.name for v in c.md.variables if causality is None or v.causality == causality]
+
+    def start_value(self, target: str):
+        """The start value ``target`` will get (set > binding > FMU default)."""
+        ci, var = self.loaded.resolve(target)
+        if var.name in self._starts.get(ci, {}):
+            return self._starts[ci][var.name]
+        return self.loaded.components[ci].starts.get(var.name, var.start)
+
+    # ---------------------------------------------------------------- setup
+    def set(self, target: str, value) -> "System":
+        """Set a parameter or an input's start value before the run.
+
+        Parameters
+        ----------
+        target : str
+            ``"component.variable"``.
+        value : float, int or bool, or str
+            A string is parsed by the variable's type (as ``--set`` does).
+        """
+        ci, var = self.loaded.resolve(target, settable=True)
+        where = f"{self.loaded.origin}: set {target}"
+        value = parse_value(var, value, where) if isinstance(value, str) else coerce(var, value, where)
+        self._starts.setdefault(ci, {})[var.name] = value
+        return self
+
+    def override(self, t: float, target: str, value) -> "System":
+        """Change a tunable parameter or an input at time ``t`` (s).
+
+        A connected input is disconnected from ``t`` on and held at ``value``.
+        Applied at the component's first communication point at or after ``t``.
+        """
+        ci, var = self.loaded.resolve(target, settable=True)
+        if var.causality == "parameter" and var.variability != "tunable":
+            raise SystemStructureError(
+                f"{self.loaded.origin}: override of {target} at t={t:g}: {target} is a {var.variability} "
+                "parameter and cannot change during the run; set it before the run with set()")
+        where = f"{self.loaded.origin}: override {target}"
+        value = parse_value(var, value, where) if isinstance(value, str) else coerce(var, value, where)
+        self._overrides.append((float(t), target, value))
+        return self
+
+    def reset(self) -> "System":
+        """Forget every ``set`` and ``override``."""
+        self._starts.clear()
+        self._overrides.clear()
+        return self
+
+    def copy(self) -> "System":
+        """An independent System sharing the loaded FMUs."""
+        s = System(self.loaded)
+        s._starts = copy.deepcopy(self._starts)
+        s._overrides = list(self._overrides)
+        return s
+
+    # ---------------------------------------------------------------- run
+    def simulate(self, stop_time=None, step=None, algorithm="gauss-seidel", record=None, out=None,
+                 progress=None, *, start_time=None, native=True, timing=True) -> Results:
+        """Run the system.
+
+        Parameters
+        ----------
+        stop_time, step : float, optional
+            Default: the system's DefaultExperiment and base step.
+        algorithm : {"gauss-seidel", "jacobi"}
+            See :mod:`cosim.algorithm`.
+        record : list of str, optional
+            ``component.variable`` names; default every output.
+        out : str or os.PathLike, optional
+            Also write the results there (CSV, or Parquet for ``.parquet``);
+            on a model error or Ctrl-C the partial results are written too.
+        progress : bool, optional
+            Progress bar (default: on for long runs in a terminal).
+        native : bool
+            Use the compiled stepping core (default) or the Python loop;
+            both give identical results.
+        timing : bool
+            Measure per-component doStep time (``Results.timing``).
+
+        Raises
+        ------
+        cosim.errors.SystemStructureError
+            Bad times or steps, an algebraic loop, bad record names or overrides.
+        cosim.errors.ModelError
+            An FMU failed or produced a non-finite value; ``.partial`` holds
+            the results up to there.
+        cosim.execution.Interrupted
+            Ctrl-C (a KeyboardInterrupt), with ``.partial``.
+        """
+        if algorithm not in ALGORITHMS:
+            raise SystemStructureError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
+        grid = make_grid(self.loaded, start_time, stop_time, step)
+        schedule = build_schedule(self.loaded, algorithm, record)
+        schedule_events(self.loaded, schedule, grid, self._overrides)
+
+        def flush(partial):
+            if out is not None:
+                partial.save(out)
+
+        try:
+            res = execute(self.loaded, schedule, grid, starts=self._starts, native=native,
+                          progress=progress, timing=timing, on_partial=flush)
+        except (ModelError, Interrupted):
+            raise
+        res.meta["algorithm"] = algorithm
+        if out is not None:
+            res.save(out)
+        return res
+
+    def export(self, path) -> Path:
+        """Write the system (with this System's ``set`` values) as a self-contained ``.ssp``."""
+        desc = copy.deepcopy(self.loaded.description)
+        for comp, lc in zip(desc.components, self.loaded.components):
+            comp.path = lc.fmu
+            extra = self._starts.get(self.loaded.index(lc.name))
+            if extra:
+                from .ssp import Binding
+
+                comp.bindings.append(Binding(values=dict(extra), name="set"))
+        return write_ssp(desc, path)
+
+
+__all__ = ["load", "System", "scenarios", "read_results", "Results", "describe"]

@@ -1,0 +1,236 @@
+"""Observers: recorded results (CSV, Parquet), progress bar, doStep timing.
+
+Results format (SYSTEM.md section 4): first column ``time``, then one column
+per recorded variable named ``<component>.<variable>``, one row per
+communication point, the row at ``t`` holding the values at ``t``. Reals are
+written in shortest round-trip form (``repr``), so a CSV read back is bit-for-
+bit the recorded array; Integers as integers, Booleans as 0/1. Parquet keeps
+the types (float64, int32, bool).
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import BadFileError, MissingFileError
+
+_NP = {"Real": np.float64, "Integer": np.int64, "Boolean": np.bool_}
+
+
+@dataclass
+class ComponentTiming:
+    """doStep wall-clock statistics of one component (seconds)."""
+
+    calls: int
+    total: float
+    max: float
+
+    @property
+    def mean(self) -> float:
+        return self.total / self.calls if self.calls else 0.0
+
+
+class Results:
+    """Recorded time series of one run.
+
+    Parameters
+    ----------
+    time : numpy.ndarray
+        Communication points (s).
+    data : numpy.ndarray
+        Shape ``(len(time), len(columns))``, float64.
+    columns : list of str
+        ``component.variable`` names (without ``time``).
+    types : list of str, optional
+        FMI type per column (``Real``, ``Integer``, ``Boolean``).
+
+    Attributes
+    ----------
+    timing : dict of str to ComponentTiming
+        Per-component doStep statistics (when measured).
+    complete : bool
+        False when the run stopped early (error or interrupt).
+    error : str or None
+        Why the run stopped early.
+    """
+
+    def __init__(self, time, data, columns, types=None, *, timing=None, complete=True, error=None, meta=None):
+        self.time = np.asarray(time, dtype=np.float64)
+        self._data = np.asarray(data, dtype=np.float64).reshape(len(self.time), len(columns))
+        self.columns = list(columns)
+        self.types = list(types) if types is not None else ["Real"] * len(self.columns)
+        self._index = {c: i for i, c in enumerate(self.columns)}
+        self.timing: dict = timing or {}
+        self.complete = complete
+        self.error = error
+        self.meta: dict = meta or {}
+
+    def __len__(self):
+        return len(self.time)
+
+    def __contains__(self, name):
+        return name in self._index or name == "time"
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name == "time":
+            return self.time
+        try:
+            i = self._index[name]
+        except KeyError:
+            import difflib
+
+            near = difflib.get_close_matches(name, self.columns, n=3, cutoff=0.5)
+            hint = f" (closest: {', '.join(near)})" if near else ""
+            raise KeyError(f"no recorded column {name!r}{hint}") from None
+        col = self._data[:, i]
+        return col if self.types[i] == "Real" else col.astype(_NP[self.types[i]])
+
+    def __repr__(self):
+        status = "complete" if self.complete else f"partial: {self.error}"
+        return f"<Results {len(self)} rows x {len(self.columns)} columns, {status}>"
+
+    @property
+    def data(self) -> np.ndarray:
+        """The raw float64 array (rows x columns, without time)."""
+        return self._data
+
+    # ---------------------------------------------------------------- files
+    def to_csv(self, path) -> Path:
+        """Write the CSV format of the module docstring (atomic)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".part")
+        conv = [repr if t == "Real" else (lambda v: str(int(v))) for t in self.types]
+        with open(tmp, "w", newline="") as f:
+            f.write(",".join(["time"] + self.columns) + "\n")
+            rows = self._data.tolist()
+            times = self.time.tolist()
+            lines = []
+            for t, row in zip(times, rows):
+                lines.append(",".join([repr(t)] + [c(v) for c, v in zip(conv, row)]))
+                if len(lines) >= 4096:
+                    f.write("\n".join(lines) + "\n")
+                    lines = []
+            if lines:
+                f.write("\n".join(lines) + "\n")
+        tmp.replace(path)
+        return path
+
+    def to_parquet(self, path) -> Path:
+        """Write a Parquet file (typed columns; metadata: FMI types)."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = [pa.array(self.time)]
+        for i, t in enumerate(self.types):
+            col = self._data[:, i]
+            arrays.append(pa.array(col if t == "Real" else col.astype(np.int32 if t == "Integer" else np.bool_)))
+        table = pa.Table.from_arrays(arrays, names=["time"] + self.columns)
+        table = table.replace_schema_metadata({"armcosim.types": ",".join(self.types)})
+        tmp = path.with_name(path.name + ".part")
+        pq.write_table(table, tmp)
+        tmp.replace(path)
+        return path
+
+    def save(self, path) -> Path:
+        """Write by extension: ``.parquet``/``.pq`` as Parquet, otherwise CSV."""
+        p = Path(path)
+        return self.to_parquet(p) if p.suffix in (".parquet", ".pq") else self.to_csv(p)
+
+
+def read_results(path) -> Results:
+    """Read a results file written by :meth:`Results.to_csv` or :meth:`Results.to_parquet`.
+
+    Raises
+    ------
+    cosim.errors.MissingFileError, cosim.errors.BadFileError
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+    except FileNotFoundError:
+        raise MissingFileError(f"{path}: results file not found") from None
+    if magic == b"PAR1":
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(path)
+        names = table.column_names
+        if not names or names[0] != "time":
+            raise BadFileError(f"{path}: first column is {names[:1]}, expected 'time'")
+        meta = table.schema.metadata or {}
+        cols = names[1:]
+        types = meta.get(b"armcosim.types", b"").decode().split(",") if cols else []
+        if len(types) != len(cols):
+            types = ["Real"] * len(cols)
+        data = np.column_stack([table.column(c).to_numpy().astype(np.float64) for c in cols]) if cols \
+            else np.zeros((table.num_rows, 0))
+        return Results(table.column("time").to_numpy(), data, cols, types)
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise BadFileError(f"{path}: empty results file") from None
+        if not header or header[0] != "time":
+            raise BadFileError(f"{path}: first column is {header[:1]}, expected 'time'")
+        rows = list(reader)
+    try:
+        arr = np.array(rows, dtype=np.float64).reshape(len(rows), len(header))
+    except ValueError as exc:
+        raise BadFileError(f"{path}: not a numeric results table ({exc})") from None
+    cols = header[1:]
+    types = []
+    for i in range(len(cols)):
+        col = [r[i + 1] for r in rows[:50]]
+        types.append("Integer" if col and all(c.lstrip("-").isdigit() for c in col) else "Real")
+    return Results(arr[:, 0], arr[:, 1:], cols, types)
+
+
+class Progress:
+    """A tqdm progress bar over communication points (no-op when disabled)."""
+
+    def __init__(self, total: int, enabled: bool | None, desc: str = "cosim"):
+        if enabled is None:
+            enabled = total >= 200_000 and sys.stderr.isatty()
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=desc, unit="step", unit_scale=True, leave=False)
+
+    def update(self, n: int):
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def timing_table(timing: dict) -> str:
+    """Per-component doStep statistics as aligned text."""
+    lines = [f"{'component':<14}{'calls':>10}{'total s':>11}{'mean us':>10}{'max us':>10}"]
+    for name, t in timing.items():
+        lines.append(f"{name:<14}{t.calls:>10}{t.total:>11.4f}{t.mean * 1e6:>10.3f}{t.max * 1e6:>10.3f}")
+    return "\n".join(lines)
+
+
+@dataclass
+class Recorder:
+    """Preallocated row storage filled by the execution in chunks."""
+
+    n_rows: int
+    n_cols: int
+    data: np.ndarray = field(init=False)
+    rows: int = 0
+
+    def __post_init__(self):
+        self.data = np.empty((self.n_rows, self.n_cols), dtype=np.float64)

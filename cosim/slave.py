@@ -1,0 +1,242 @@
+"""An FMI 2.0 co-simulation slave over raw ctypes.
+
+Call order (enforced; a call in the wrong state raises ``RuntimeError`` naming
+the expected and the actual state, like the Reference-FMUs do inside the FMU)::
+
+    Slave(...)                          -> "instantiated"    (fmi2Instantiate)
+    setup_experiment(t0)                   "instantiated"
+    set_*(parameters, start values)        "instantiated"
+    enter_initialization_mode()         -> "initialization"
+    set_* / get_*  (initial exchange)      "initialization"
+    exit_initialization_mode()          -> "step_complete"
+    { set_*(inputs); get_*(outputs); do_step(t, h) }*   "step_complete"
+    terminate()                         -> "terminated"
+    free()                              -> "freed"
+
+Any FMU status of Discard, Error or Fatal raises :class:`cosim.errors.ModelError`
+naming the component and the fmi2 function, with the FMU's last log messages;
+the slave then moves to "error" (only ``free`` is allowed).
+
+Value references are resolved by the caller once; every get/set takes
+preallocated ctypes arrays (:class:`VrArray`) so nothing is built per step.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from ctypes import (CFUNCTYPE, POINTER, Structure, c_char_p, c_double, c_int, c_size_t,
+                    c_uint, c_void_p)
+from pathlib import Path
+
+from .errors import ModelError
+
+fmi2Component = c_void_p
+fmi2Status = c_int
+STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+
+LoggerT = CFUNCTYPE(None, c_void_p, c_char_p, c_int, c_char_p, c_char_p)
+AllocT = CFUNCTYPE(c_void_p, c_size_t, c_size_t)
+FreeT = CFUNCTYPE(None, c_void_p)
+StepFinishedT = CFUNCTYPE(None, c_void_p, c_int)
+
+
+class CallbackFunctions(Structure):
+    """``fmi2CallbackFunctions``; function pointers kept as raw addresses."""
+
+    _fields_ = [("logger", c_void_p), ("allocateMemory", c_void_p), ("freeMemory", c_void_p),
+                ("stepFinished", c_void_p), ("componentEnvironment", c_void_p)]
+
+
+_libc = ctypes.CDLL(None)
+_CALLOC = ctypes.cast(_libc.calloc, c_void_p).value
+_FREE = ctypes.cast(_libc.free, c_void_p).value
+
+#: Python fallback logger (used when the native core is not available).
+_py_messages: list[str] = []
+
+
+@LoggerT
+def _py_logger(env, instance, status, category, message):  # pragma: no cover - FMU driven
+    _py_messages.append(
+        f"[{(instance or b'?').decode(errors='replace')}] {STATUS[status] if 0 <= status < 6 else status} "
+        f"{(category or b'').decode(errors='replace')}: {(message or b'').decode(errors='replace')}")
+    del _py_messages[:-200]
+
+
+def _logger_address():
+    """Address of the logger: the native core's (formats varargs) or Python's."""
+    try:
+        from .native.build import load_core
+
+        core = load_core()
+        return ctypes.cast(core.cosim_logger, c_void_p).value, core
+    except Exception:  # noqa: BLE001 - no compiler: fall back, messages unformatted
+        return ctypes.cast(_py_logger, c_void_p).value, None
+
+
+def recent_messages(instance: str | None = None, n: int = 5) -> list[str]:
+    """Last log messages of FMUs (optionally of one instance)."""
+    _, core = _logger_address()
+    msgs = []
+    if core is not None:
+        buf = ctypes.create_string_buffer(65536)
+        core.cosim_log_fetch(buf, len(buf))
+        msgs = [m for m in buf.value.decode(errors="replace").split("\n") if m]
+    msgs += _py_messages
+    if instance is not None:
+        msgs = [m for m in msgs if m.startswith(f"[{instance}]")]
+    return msgs[-n:]
+
+
+_FUNCS = {
+    "fmi2Instantiate": (c_void_p, [c_char_p, c_int, c_char_p, c_char_p, POINTER(CallbackFunctions), c_int, c_int]),
+    "fmi2FreeInstance": (None, [c_void_p]),
+    "fmi2SetupExperiment": (c_int, [c_void_p, c_int, c_double, c_double, c_int, c_double]),
+    "fmi2EnterInitializationMode": (c_int, [c_void_p]),
+    "fmi2ExitInitializationMode": (c_int, [c_void_p]),
+    "fmi2Terminate": (c_int, [c_void_p]),
+    "fmi2DoStep": (c_int, [c_void_p, c_double, c_double, c_int]),
+    "fmi2GetReal": (c_int, [c_void_p, POINTER(c_uint), c_size_t, POINTER(c_double)]),
+    "fmi2SetReal": (c_int, [c_void_p, POINTER(c_uint), c_size_t, POINTER(c_double)]),
+    "fmi2GetInteger": (c_int, [c_void_p, POINTER(c_uint), c_size_t, POINTER(c_int)]),
+    "fmi2SetInteger": (c_int, [c_void_p, POINTER(c_uint), c_size_t, POINTER(c_int)]),
+    "fmi2GetBoolean": (c_int, [c_void_p, POINTER(c_uint), c_size_t, POINTER(c_int)]),
+    "fmi2SetBoolean": (c_int, [c_void_p, POINTER(c_uint), c_size_t, POINTER(c_int)]),
+}
+
+
+class FmiLibrary:
+    """The fmi2 functions of one FMU binary, resolved once."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        try:
+            self.dll = ctypes.CDLL(str(self.path))
+        except OSError as exc:
+            raise ModelError(f"{self.path}: cannot load FMU binary ({exc})") from None
+        for name, (res, args) in _FUNCS.items():
+            try:
+                f = getattr(self.dll, name)
+            except AttributeError:
+                raise ModelError(f"{self.path}: FMU binary does not export {name}") from None
+            f.restype, f.argtypes = res, args
+            setattr(self, name[4:], f)
+
+    def address(self, name: str) -> int:
+        """Raw address of ``fmi2<name>`` (for the native core)."""
+        return ctypes.cast(getattr(self.dll, name), c_void_p).value
+
+
+class VrArray:
+    """Preallocated value references and a value buffer of one FMI type."""
+
+    def __init__(self, vrs, type_: str):
+        self.n = len(vrs)
+        self.type = type_
+        self.vrs = (c_uint * max(self.n, 1))(*vrs)
+        ct = c_double if type_ == "Real" else c_int
+        self.values = (ct * max(self.n, 1))()
+
+
+class Slave:
+    """One FMU instance (see the module docstring for the call order).
+
+    Parameters
+    ----------
+    library : FmiLibrary
+    name : str
+        Instance (component) name, used in every message.
+    guid : str
+    resource_uri : str
+        ``file://`` URI of the unpacked ``resources`` directory.
+    logging : bool
+        Ask the FMU to log (fmi2Instantiate's loggingOn).
+    """
+
+    def __init__(self, library: FmiLibrary, name: str, guid: str, resource_uri: str, logging: bool = False):
+        self.lib = library
+        self.name = name
+        self.state = "instantiated"
+        logger, self._core = _logger_address()
+        self._callbacks = CallbackFunctions(logger, _CALLOC, _FREE, None, None)
+        inst = library.Instantiate(name.encode(), 1, guid.encode(), resource_uri.encode(),
+                                   ctypes.byref(self._callbacks), 0, int(logging))
+        if not inst:
+            self.state = "error"
+            msgs = "; ".join(recent_messages(name)) or "no message logged"
+            raise ModelError(f"component {name!r}: fmi2Instantiate failed ({msgs})", component=name)
+        self.instance = inst
+
+    # -- state machine ----------------------------------------------------
+    def _expect(self, *states):
+        if self.state not in states:
+            raise RuntimeError(
+                f"component {self.name!r}: call needs state {' or '.join(states)} but was {self.state}")
+
+    def _check(self, status: int, function: str, time: float | None = None):
+        if status <= 1:
+            return
+        self.state = "error"
+        msgs = "; ".join(recent_messages(self.name)) or "no message logged"
+        at = f" at t={time:.9g}" if time is not None else ""
+        raise ModelError(
+            f"component {self.name!r}: {function} returned {STATUS[status] if status < 6 else status}{at} ({msgs})",
+            component=self.name, time=time)
+
+    def setup_experiment(self, start_time: float, stop_time: float | None = None):
+        self._expect("instantiated")
+        self._check(self.lib.SetupExperiment(self.instance, 0, 0.0, start_time,
+                                             int(stop_time is not None), stop_time or 0.0),
+                    "fmi2SetupExperiment")
+
+    def enter_initialization_mode(self):
+        self._expect("instantiated")
+        self._check(self.lib.EnterInitializationMode(self.instance), "fmi2EnterInitializationMode")
+        self.state = "initialization"
+
+    def exit_initialization_mode(self):
+        self._expect("initialization")
+        self._check(self.lib.ExitInitializationMode(self.instance), "fmi2ExitInitializationMode")
+        self.state = "step_complete"
+
+    def do_step(self, t: float, h: float):
+        self._expect("step_complete")
+        self._check(self.lib.DoStep(self.instance, t, h, 1), "fmi2DoStep", t)
+
+    def set(self, arr: VrArray, time: float | None = None):
+        """Set ``arr.values`` for ``arr.vrs``."""
+        if arr.n == 0:
+            return
+        self._expect("instantiated", "initialization", "step_complete")
+        f = {"Real": self.lib.SetReal, "Integer": self.lib.SetInteger, "Boolean": self.lib.SetBoolean}[arr.type]
+        self._check(f(self.instance, arr.vrs, arr.n, arr.values), f"fmi2Set{arr.type}", time)
+
+    def get(self, arr: VrArray, time: float | None = None):
+        """Fill ``arr.values`` for ``arr.vrs``."""
+        if arr.n == 0:
+            return
+        self._expect("initialization", "step_complete")
+        f = {"Real": self.lib.GetReal, "Integer": self.lib.GetInteger, "Boolean": self.lib.GetBoolean}[arr.type]
+        self._check(f(self.instance, arr.vrs, arr.n, arr.values), f"fmi2Get{arr.type}", time)
+
+    def terminate(self):
+        if self.state in ("step_complete", "initialization"):
+            self.lib.Terminate(self.instance)
+            self.state = "terminated"
+
+    def free(self):
+        if getattr(self, "instance", None):
+            if self.state in ("step_complete", "initialization"):
+                try:
+                    self.terminate()
+                except Exception:  # noqa: BLE001
+                    pass
+            self.lib.FreeInstance(self.instance)
+            self.instance = None
+            self.state = "freed"
+
+    def __del__(self):  # pragma: no cover - best effort
+        try:
+            self.free()
+        except Exception:  # noqa: BLE001
+            pass
