@@ -1,0 +1,158 @@
+"""Tests of workflows.fit_fdi with a stand-in system (no FMUs), and one real run (slow)."""
+from __future__ import annotations
+
+import argparse
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from cosim.observers import Results
+from cosim.ssv import read_ssv
+from models import pca
+from workflows import fit_fdi as ff
+
+
+class FakeSystem:
+    """Records what is set; simulates a 3-factor signal plus seed-dependent noise at 1 ms."""
+
+    calls: list = []
+
+    def __init__(self, scenario):
+        self.scenario = scenario
+        self.values = {}
+        FakeSystem.calls.append(self)
+
+    def set(self, name, value):
+        self.values[name] = value
+        return self
+
+    def simulate(self, stop_time):
+        t = np.arange(int(round(stop_time / 0.001)) + 1) * 0.001
+        k = np.floor(t / 0.01 + 1e-9) * 0.01                        # held at the sample instants
+        f = np.column_stack([np.sin(k), np.cos(2 * k), np.sin(3 * k + 1)])
+        z = f @ pca.PLACEHOLDER_LOADINGS.T
+        noise = np.random.default_rng(self.values["sensors.seed"]).normal(size=(len(np.unique(k)), 6))
+        z = z + 0.05 * noise[np.round(k / 0.01).astype(int)]
+        cols = [f"sensors.z[{i}]" for i in range(1, 7)] + ["controller.tau[1]"]
+        return Results(t, np.column_stack([z, np.zeros_like(t)]), cols)
+
+
+@pytest.fixture
+def build_root(tmp_path, monkeypatch):
+    monkeypatch.setenv("ARMCOSIM_BUILD", str(tmp_path / "build"))
+    monkeypatch.setitem(sys.modules, "models.fdi_model", types.ModuleType("models.fdi_model"))
+    FakeSystem.calls = []
+    return tmp_path / "build"
+
+
+def test_fit_writes_the_fitted_model_and_reports(build_root, capsys):
+    result = ff.fit_fdi(runs=3, load=FakeSystem, stop_time=2.0)
+    assert result.path == build_root / "params" / "fdi_pca.ssv"
+    assert read_ssv(result.path) == result.model.to_parameters()
+    assert result.samples.shape == (3 * 201, 6)                     # sample instants only
+    assert result.model.n_samples == 603
+    out = capsys.readouterr().out
+    for text in ("eigenvalues of the correlation matrix", "share of variance kept by 3 components",
+                 "parity matrix V (6 x 3)", "T limit (chi-square(3), alpha = 0.1): 6.2514",
+                 "Q limit (Jackson-Mudholkar, alpha = 0.1)", "at alpha = 0.01: T 11.3449"):
+        assert text in out
+
+
+def test_runs_are_fault_free_with_distinct_seeds(build_root):
+    ff.fit_fdi(runs=4, load=FakeSystem, stop_time=0.5, verbose=False)
+    seeds = [s.values["sensors.seed"] for s in FakeSystem.calls]
+    assert seeds == [ff.SEED_BASE + i for i in (1, 2, 3, 4)]
+    for s in FakeSystem.calls:
+        assert s.scenario == "fdi_paper"
+        assert all(s.values[f"sensors.fault[{i}].sensor"] == 0 for i in range(1, 5))
+
+
+def test_fit_matches_a_direct_fit_of_the_samples(build_root):
+    result = ff.fit_fdi(runs=2, alpha=0.01, dp=2, load=FakeSystem, stop_time=1.0, verbose=False)
+    direct = pca.fit(result.samples, dp=2, alpha=0.01)
+    np.testing.assert_array_equal(direct.V, result.model.V)
+    assert result.model.T_limit == pytest.approx(pca.chi2_limit(4, 0.01))
+
+
+def test_out_elsewhere_leaves_no_placeholder_behind(build_root, tmp_path):
+    target = tmp_path / "elsewhere" / "mine.ssv"
+    result = ff.fit_fdi(out=target, runs=1, load=FakeSystem, stop_time=0.5, verbose=False)
+    assert result.path == target and target.exists()
+    assert not (build_root / "params" / "fdi_pca.ssv").exists()
+
+
+def test_the_scenario_finds_a_parameter_set_while_fitting(build_root):
+    seen = []
+
+    class Checking(FakeSystem):
+        def __init__(self, scenario):
+            seen.append((build_root / "params" / "fdi_pca.ssv").exists())
+            super().__init__(scenario)
+
+    ff.fit_fdi(runs=1, load=Checking, stop_time=0.5, verbose=False)
+    assert seen == [True]                                           # no recursion through ensure()
+
+
+def test_failed_fit_removes_the_placeholder(build_root):
+    class Broken(FakeSystem):
+        def simulate(self, stop_time):
+            return Results([0.0, 0.01], np.zeros((2, 1)), ["plant.q[1]"])
+
+    with pytest.raises(ff.FitError, match=r"no column sensors\.z\[1\]; record the outputs of component 'sensors'"):
+        ff.fit_fdi(runs=1, load=Broken, verbose=False)
+    assert not (build_root / "params" / "fdi_pca.ssv").exists()
+
+
+def test_fdi_model_hook_is_called_when_present(build_root, monkeypatch):
+    got = {}
+
+    def calibrate_fdi_model(records):
+        got["records"] = records
+        return {"scale[1]": 2.5, "scale[2]": 1.0}
+
+    monkeypatch.setattr(sys.modules["models.fdi_model"], "calibrate_fdi_model", calibrate_fdi_model,
+                        raising=False)
+    result = ff.fit_fdi(runs=2, load=FakeSystem, stop_time=0.5, verbose=False)
+    assert result.model_path == build_root / "params" / "fdi_model.ssv"
+    assert read_ssv(result.model_path) == {"scale[1]": 2.5, "scale[2]": 1.0}
+    assert len(got["records"]) == 2 and "controller.tau[1]" in got["records"][0].columns
+
+
+def test_fdi_model_hook_absent(build_root, capsys):
+    result = ff.fit_fdi(runs=1, load=FakeSystem, stop_time=0.5, verbose=False)
+    assert result.model_path is None
+    assert "no calibrate_fdi_model(records): fdi_model not calibrated" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"runs": 0}, r"fit-fdi: --runs 0 must be a positive integer"),
+    ({"alpha": 0.0}, r"fit-fdi: --alpha 0\.0 must lie strictly between 0 and 1"),
+    ({"dp": 6}, r"fit-fdi: --dp 6 must be an integer 1\.\.5"),
+])
+def test_bad_options(build_root, kwargs, message):
+    with pytest.raises(ff.FitError, match=message):
+        ff.fit_fdi(load=FakeSystem, **kwargs)
+
+
+def test_cli_options(build_root):
+    parser = argparse.ArgumentParser()
+    ff.register(parser.add_subparsers())
+    args = parser.parse_args(["fit-fdi", "--out", "x.ssv", "--runs", "2", "--alpha", "0.01", "--dp", "2"])
+    assert (args.out, args.runs, args.alpha, args.dp, args.func) == ("x.ssv", 2, 0.01, 2, ff._main)
+    args = parser.parse_args(["fit-fdi"])
+    assert (args.out, args.runs, args.alpha, args.dp) == (None, 5, 0.1, 3)
+
+
+@pytest.mark.slow
+def test_fit_on_the_real_closed_loop(tmp_path, monkeypatch):
+    cosim = pytest.importorskip("cosim")
+    if "fdi_paper" not in cosim.scenarios():
+        pytest.skip("fdi_paper scenario not shipped yet")
+    monkeypatch.setenv("ARMCOSIM_BUILD", str(tmp_path / "build"))
+    result = ff.fit_fdi(runs=1, verbose=False, model_out=tmp_path / "fdi_model.ssv")
+    lam = result.model.eigenvalues
+    assert result.samples.shape == (629, 6) or result.samples.shape == (628, 6)
+    assert result.model.explained > 0.95                            # FIELD-NOTES: about 99 %
+    assert lam[0] == pytest.approx(2.97, rel=0.15)
