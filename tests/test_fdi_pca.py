@@ -192,3 +192,32 @@ def test_too_few_samples_and_dependent_channels():
     Z[:, 5] = Z[:, 0] + Z[:, 1]
     with pytest.raises(ValueError, match=r"channels are linearly dependent"):
         pca.fit(Z)
+
+
+# ---------------------------------------------------------------- the FMU
+def test_fmu_with_fitted_parameters_equals_the_block(fitted, build_block):
+    from fmi_harness import harness
+    path = build_block("fdi_pca")                        # placeholder defaults inside
+    block = fdi_pca_block(fitted)
+    p = np.array(block.default_vector("p"))
+    Z = gaussian(200, seed=12) * [1, 2, 3, 4, 5, 6] + [1, -1, 0, 2, 0, 5]
+    Z[50:120, 1] += 10.0
+    ref = block_outputs(block, p, Z)
+    names = [v.name for v in block.outputs]
+    with harness(path) as h:
+        h.setup(**{k.replace(".", "__"): v for k, v in fitted.to_parameters().items()})
+        uvr = [h.vr[f"z[{i}]"] for i in range(1, 7)]
+        real = [n for n in names if n not in ("alarm", "sensor")]
+        rvr = [h.vr[n] for n in real]
+        got = np.empty((len(Z), len(names)))
+        for k, z in enumerate(Z):
+            h.fmu.setReal(uvr, list(z))
+            values = dict(zip(real, h.fmu.getReal(rvr)))
+            values["alarm"] = h.fmu.getBoolean([h.vr["alarm"]])[0]
+            values["sensor"] = h.fmu.getInteger([h.vr["sensor"]])[0]
+            got[k] = [values[n] for n in names]
+            h.fmu.doStep(k * 0.01, 0.01)
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+    assert set(got[50:120, 1]) >= {2}
+    quiet = got[:, 0] == 0
+    assert np.array_equal(got[quiet, 12:], Z[quiet])
