@@ -255,7 +255,7 @@ class NativeLoop:
         else:
             from .slave import recent_messages
 
-            msgs = "; ".join(recent_messages(comp.name)) or "no message logged"
+            msgs = "; ".join(recent_messages(comp.name, 1)) or "no message logged"
             func = (c.err_func or b"?").decode()
             err = ModelError(f"component {comp.name!r}: {func} returned {_STATUS[c.err_status]} at t={t:.9g} ({msgs})",
                              component=comp.name, time=t)

@@ -163,7 +163,7 @@ class Slave:
                                    ctypes.byref(self._callbacks), 0, int(logging))
         if not inst:
             self.state = "error"
-            msgs = "; ".join(recent_messages(name)) or "no message logged"
+            msgs = "; ".join(recent_messages(name, 1)) or "no message logged"
             raise ModelError(f"component {name!r}: fmi2Instantiate failed ({msgs})", component=name)
         self.instance = inst
 
@@ -177,7 +177,7 @@ class Slave:
         if status <= 1:
             return
         self.state = "error"
-        msgs = "; ".join(recent_messages(self.name)) or "no message logged"
+        msgs = "; ".join(recent_messages(self.name, 1)) or "no message logged"
         at = f" at t={time:.9g}" if time is not None else ""
         raise ModelError(
             f"component {self.name!r}: {function} returned {STATUS[status] if status < 6 else status}{at} ({msgs})",

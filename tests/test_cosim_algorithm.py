@@ -1,0 +1,177 @@
+"""Algorithm semantics of the master on tiny FMUs; native vs Python; run-time errors."""
+
+import numpy as np
+import pytest
+
+import cosim
+from cosim.errors import AlgebraicLoopError, ModelError, SystemStructureError
+from test_cosim_blocks import system_file, tiny_fmus  # noqa: F401  (fixture)
+
+BOTH = pytest.mark.parametrize("native", [True, False], ids=["native", "python"])
+
+
+@pytest.fixture
+def chain(tmp_path, tiny_fmus):  # noqa: F811
+    p = system_file(tmp_path / "chain.ssd", tiny_fmus, {"r": "ramp", "g": "gain", "i": "integrator"},
+                    ["r.y -> g.u", "g.y -> i.u"], stop=0.1, step=0.01)
+    return cosim.load(p)
+
+
+@BOTH
+def test_gauss_seidel_has_no_delay(chain, native):
+    r = chain.simulate(native=native)
+    assert np.array_equal(r["r.y"], r.time)
+    assert np.array_equal(r["g.y"], 2 * r.time)          # same-point feedthrough
+    # zero-order hold over each step: x(t_{n+1}) = x(t_n) + 2 t_n h
+    expect = np.concatenate([[0.0], np.cumsum(2 * r.time[:-1] * 0.01)])
+    np.testing.assert_allclose(r["i.y"], expect, rtol=1e-12, atol=1e-15)
+
+
+@BOTH
+def test_jacobi_delays_every_connection_by_one_step(chain, native):
+    r = chain.simulate(algorithm="jacobi", native=native)
+    gs = chain.simulate()
+    assert np.array_equal(r["g.y"][1:], gs["g.y"][:-1])   # one step late
+    assert r["g.y"][0] == 0.0
+
+
+@BOTH
+def test_initial_exchange_in_initialization_mode(tmp_path, tiny_fmus, native):  # noqa: F811
+    p = system_file(tmp_path / "init.ssd", tiny_fmus, {"i": "integrator", "g": "gain"}, ["i.y -> g.u"],
+                    stop=0.05, step=0.01, bindings={"i": {"x0": 3.0}})
+    s = cosim.load(p)
+    for alg in ("gauss-seidel", "jacobi"):
+        r = s.simulate(algorithm=alg, native=native)
+        assert r["g.y"][0] == 6.0, alg     # fmpy.ssp would start the connector at 0
+
+
+@BOTH
+def test_multi_rate_hold_and_sample_feedthrough(tmp_path, tiny_fmus, native):  # noqa: F811
+    p = system_file(tmp_path / "mr.ssd", tiny_fmus, {"r": "ramp", "s": "sampler", "g": "gain"},
+                    ["r.y -> s.u", "s.y -> g.u"], stop=0.2, step=0.01, steps={"s": 0.05},
+                    bindings={"s": {"Ts": 0.05}})
+    r = cosim.load(p).simulate(native=native)
+    held = np.floor(np.round(r.time / 0.05, 9)) * 0.05
+    np.testing.assert_allclose(r["s.y"], held, atol=1e-12)   # the row at a sample instant holds that sample
+    np.testing.assert_allclose(r["g.y"], 2 * held, atol=1e-12)
+
+
+@BOTH
+def test_slow_source_is_held_for_fast_reader(tmp_path, tiny_fmus, native):  # noqa: F811
+    p = system_file(tmp_path / "slow.ssd", tiny_fmus, {"r": "ramp", "g": "gain"}, ["r.y -> g.u"],
+                    stop=0.1, step=0.01, steps={"r": 0.05})
+    r = cosim.load(p).simulate(native=native)
+    held = np.floor(np.round(r.time / 0.05, 9)) * 0.05
+    np.testing.assert_allclose(r["r.y"], held, atol=1e-12)
+    np.testing.assert_allclose(r["g.y"], 2 * held, atol=1e-12)
+
+
+def test_algebraic_loop_is_named(tmp_path, tiny_fmus):  # noqa: F811
+    p = system_file(tmp_path / "loop.ssd", tiny_fmus, {"a": "gain", "b": "gain"}, ["a.y -> b.u", "b.y -> a.u"])
+    s = cosim.load(p)
+    with pytest.raises(AlgebraicLoopError, match=r"algebraic loop \(direct feedthrough cycle\): "
+                                                 r"(a\.y -> b\.u -> b\.y -> a\.u -> a\.y|b\.y -> a\.u -> a\.y -> b\.u -> b\.y)"):
+        s.simulate()
+    s.simulate(algorithm="jacobi")  # Jacobi has no loop (every connection is delayed)
+
+
+@BOTH
+def test_break_loop_uses_left_limit(tmp_path, tiny_fmus, native):  # noqa: F811
+    # i.y -> g.u -> g.y -> i.u: no loop (integrator); with gains a,b: break one connection
+    p = system_file(tmp_path / "brk.ssd", tiny_fmus, {"r": "ramp", "a": "gain", "b": "gain"},
+                    ["b.y -> a.u", "a.y -> b.u"], stop=0.05, step=0.01, breaks=["b.y -> a.u"],
+                    bindings={"a": {"k": 0.5}, "b": {"k": 0.5}})
+    r = cosim.load(p).simulate(native=native)
+    assert np.all(r["a.y"] == 0.0)
+
+
+@BOTH
+def test_overrides(chain, native):
+    s = chain.copy()
+    s.override(t=0.05, target="g.k", value=3.0)
+    s.override(t=0.08, target="i.u", value=1.0)   # connected input: held at 1 from t=0.08
+    r = s.simulate(native=native)
+    t = r.time
+    np.testing.assert_array_equal(r["g.y"][t < 0.045], 2 * t[t < 0.045])
+    np.testing.assert_array_equal(r["g.y"][t > 0.045], 3 * t[t > 0.045])
+    i = r["i.y"]
+    np.testing.assert_allclose(np.diff(i)[8:], 0.01, rtol=1e-12)
+    assert np.diff(i)[7] != 0.01
+
+
+def test_override_of_fixed_parameter_refused(chain):
+    with pytest.raises(SystemStructureError, match=r"i\.x0 is a fixed parameter and cannot change during the run; "
+                                                   r"set it before the run with set\(\)"):
+        chain.override(t=0.5, target="i.x0", value=1.0)
+
+
+def test_override_outside_run(chain):
+    chain = chain.copy()
+    chain.override(t=5.0, target="g.k", value=1.0)
+    with pytest.raises(SystemStructureError, match=r"override of g\.k at t=5: time is outside the run \[0, 0\.1\]"):
+        chain.simulate()
+
+
+def test_set_unknown_and_output(chain):
+    with pytest.raises(SystemStructureError, match=r"component 'g' has no variable 'kk' \(closest: k\)"):
+        chain.set("g.kk", 1.0)
+    with pytest.raises(SystemStructureError, match=r"g\.y is output \(continuous\); only parameters and inputs can be set"):
+        chain.set("g.y", 1.0)
+    with pytest.raises(SystemStructureError, match=r"no component 'gg' \(closest: g\)"):
+        chain.set("gg.k", 1.0)
+    with pytest.raises(SystemStructureError, match=r"'x' is not a valid Real for 'k'"):
+        chain.set("g.k", "x")
+
+
+@pytest.mark.parametrize("kw, msg", [
+    ({"stop_time": 0.0}, r"stop time 0 is not after start time 0"),
+    ({"step": 0.03}, r"run length 0\.1 - 0 s is not a whole number of base steps 0\.03 s"),
+    ({"algorithm": "rk4"}, r"unknown algorithm 'rk4'; choose one of gauss-seidel, jacobi"),
+    ({"record": ["g.q"]}, r"component 'g' has no variable 'q'"),
+])
+def test_run_argument_errors(chain, kw, msg):
+    with pytest.raises(SystemStructureError, match=msg):
+        chain.simulate(**kw)
+
+
+def test_component_step_not_multiple(tmp_path, tiny_fmus):  # noqa: F811
+    p = system_file(tmp_path / "m.ssd", tiny_fmus, {"r": "ramp"}, [], steps={"r": 0.015}, step=0.01, stop=0.03)
+    with pytest.raises(SystemStructureError, match=r"component 'r': step 0\.015 s is not a multiple of the base step 0\.01 s"):
+        cosim.load(p).simulate()
+
+
+def test_record_selection_and_locals(chain):
+    r = chain.simulate(record=["i.y", "g.k"])
+    assert r.columns == ["i.y", "g.k"]
+    assert np.all(r["g.k"] == 2.0)
+
+
+@BOTH
+def test_fmu_error_stops_with_component_and_time(tmp_path, tiny_fmus, native):  # noqa: F811
+    p = system_file(tmp_path / "e.ssd", tiny_fmus, {"s": "sqrtblk"}, [], stop=1.0, step=0.01,
+                    bindings={"s": {"T": 0.5}})
+    out = tmp_path / "partial.csv"
+    with pytest.raises(ModelError, match=r"component 's': fmi2DoStep returned Error at t=0\.5 "
+                                         r"\(\[s\] Error .*state 1 became -?nan at t = 0\.51\)$") as ei:
+        cosim.load(p).simulate(out=out, native=native)
+    part = ei.value.partial
+    assert ei.value.component == "s" and ei.value.time == 0.5
+    assert not part.complete and part.time[-1] == 0.5 and len(part) == 51
+    back = cosim.read_results(out)
+    assert np.array_equal(back.data, part.data)
+
+
+@BOTH
+def test_nan_output_names_variable(tmp_path, tiny_fmus, native):  # noqa: F811
+    p = system_file(tmp_path / "n.ssd", tiny_fmus, {"s": "sqrtblk"}, [], stop=1.0, step=0.01,
+                    bindings={"s": {"T2": 0.3}})
+    with pytest.raises(ModelError, match=r"component 's': output 'y2' is nan at t=0\.31") as ei:
+        cosim.load(p).simulate(native=native)
+    assert ei.value.variable == "y2"
+    assert len(ei.value.partial) == 31
+
+
+def test_timing_recorded(chain):
+    r = chain.simulate()
+    assert set(r.timing) == {"r", "g", "i"}
+    assert r.timing["g"].calls == 10
