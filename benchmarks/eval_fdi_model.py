@@ -68,14 +68,17 @@ def desired_functions(a=1.5, b=1.0, omega=1.0, l1=1.0, l2=1.0):
     return ca.Function("desired", [t], [qd, dqd, ddqd])
 
 
-def simulate_lap(n_samples=N_LAP, d=(1.0, 1.0), start_fraction=0.95, Kp=200.0, Kv=10.0):
+def simulate_lap(n_samples=N_LAP, d=(1.0, 1.0), start_fraction=0.95, Kp=200.0, Kv=10.0,
+                 torque_lag=False):
     """One lap of the closed loop; returns the sampled truth at 10 ms.
 
     Returns
     -------
     dict
         ``time`` (n), ``q``, ``dq``, ``ddq``, ``tau`` (n x 2) at the sample instants;
-        ``ddq`` is the plant's acceleration under the torque applied at the instant.
+        ``ddq`` is the plant's acceleration under the torque applied at the instant
+        (with ``torque_lag``, under the torque of the step before, as a Jacobi
+        master at 1 ms delivers it, while ``tau`` is still the new command).
     """
     plant = plant_block()
     p_plant = ca.DM(plant.default_vector("p"))
@@ -106,10 +109,13 @@ def simulate_lap(n_samples=N_LAP, d=(1.0, 1.0), start_fraction=0.95, Kp=200.0, K
     dist = np.asarray(d, float)
     out = {k: [] for k in ("time", "q", "dq", "ddq", "tau", "qd")}
     per = round(TS / H)
+    tau_prev = None
     for n in range(n_steps):
         tau = np.array(ctl(x, qd_all[:, n], dqd_all[:, n], ddqd_all[:, n])).ravel()
         x_next, xdot = step(x, np.concatenate([tau, dist]))
         if n % per == 0:
+            if torque_lag and tau_prev is not None:
+                xdot = f(x, np.concatenate([tau_prev, dist]))
             out["time"].append(tgrid[n])
             out["q"].append(x[0:2].copy())
             out["dq"].append(x[2:4].copy())
@@ -117,6 +123,7 @@ def simulate_lap(n_samples=N_LAP, d=(1.0, 1.0), start_fraction=0.95, Kp=200.0, K
             out["tau"].append(tau)
             out["qd"].append(qd_all[:, n])
         x = np.array(x_next).ravel()
+        tau_prev = tau
     return {k: np.array(v) for k, v in out.items()}
 
 

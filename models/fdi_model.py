@@ -75,17 +75,17 @@ def _parameters():
                         UNITS[i], SIGMA_DEFAULT[i], tunable=True) for i in range(NZ)]
             + [Variable("sigma_tau", "std of the torque-balance pseudo-measurement "
                         "(sampled command vs. torque the plant saw)", "N.m", 0.05, tunable=True),
-               Variable("sigma_jerk", "process noise: std of the joint jerk", "rad/s3", 20.0,
+               Variable("sigma_jerk", "process noise: std of the joint jerk", "rad/s3", 100.0,
                         tunable=True),
                Variable("sigma_d", "process noise: disturbance random walk per sample", "N.m",
                         1e-3, tunable=True),
                Variable("d_std0", "prior std of the unknown disturbance torque", "N.m", 5.0),
                Variable("gate", "innovation gate: a channel further than this many std from "
-                        "an observer's prediction is skipped by it", "1", 6.0, tunable=True),
+                        "an observer's prediction is skipped by it", "1", 4.0, tunable=True),
                Variable("alpha", "false-alarm probability per sample of the detection test",
-                        "1", 1e-3, tunable=True),
+                        "1", 5e-4, tunable=True),
                Variable("lambda", "EWMA weight of the newest normalised residual (1: none)",
-                        "1", 0.5, tunable=True),
+                        "1", 1.0, tunable=True),
                Variable("n_warmup", "samples at the start with alarms suppressed", "1", 10,
                         "Integer")]
             + [Variable(f"scale[{i + 1}]", f"calibrated std of the normalised residual of "
@@ -229,6 +229,34 @@ def fdi_model_block() -> Block:
                              "(torque balance with estimated disturbance, constant-jerk kinematics)",
                  parameters=parameters, inputs=inputs, outputs=outputs,
                  discrete_states=discrete, sample_period="Ts", **functions)
+
+
+def analytic_residuals() -> ca.Function:
+    """Instantaneous analytic-redundancy residuals between two consecutive samples.
+
+    ``r(z_prev, z, tau, d, Ts, model) -> [r_tau(2), r_dq(2), r_q(2)]`` with
+    ``model = [m1, m2, l1, l2, g]``:
+
+    - torque balance ``r_tau = tau + d - M(q) q'' - C(q, q') q' - G(q)`` at sample k;
+    - velocity consistency ``r_dq = q'(k) - q'(k-1) - Ts (q''(k) + q''(k-1)) / 2``;
+    - position consistency ``r_q = q(k) - q(k-1) - Ts (q'(k) + q'(k-1)) / 2
+      + Ts^2 (q''(k) - q''(k-1)) / 12`` (the corrected trapezoid rule).
+
+    All are zero to rounding on noise-free data whose acceleration varies
+    linearly over the interval; the observers of :func:`fdi_model_block`
+    use the same relations (torque balance as a pseudo-measurement, the
+    kinematics as their constant-jerk process model), with memory.
+    """
+    z0, z1 = ca.SX.sym("z_prev", NZ), ca.SX.sym("z", NZ)
+    tau, d, Ts, model = ca.SX.sym("tau", 2), ca.SX.sym("d", 2), ca.SX.sym("Ts"), ca.SX.sym("model", 5)
+    q0, dq0, a0 = z0[0:2], z0[2:4], z0[4:6]
+    q1, dq1, a1 = z1[0:2], z1[2:4], z1[4:6]
+    r_tau = tau + d - arm.inverse_dynamics(q1, dq1, a1, *ca.vertsplit(model))
+    r_dq = dq1 - dq0 - Ts * (a1 + a0) / 2
+    r_q = q1 - q0 - Ts * (dq1 + dq0) / 2 + Ts**2 * (a1 - a0) / 12
+    return ca.Function("analytic_residuals", [z0, z1, tau, d, Ts, model],
+                       [ca.vertcat(r_tau, r_dq, r_q)],
+                       ["z_prev", "z", "tau", "d", "Ts", "model"], ["r"])
 
 
 def parameter_vector(block, params=None):
