@@ -231,6 +231,8 @@ def _bind(desc, comp: Component, lc: LoadedComponent, problems):
             where = f"{path} (bound to component {comp.name!r})"
         elif b.path is not None:
             where = f"{b.path} (bound to component {comp.name!r})"
+        if lc is None:
+            continue
         for name, value in values.items():
             var = lc.md.by_name.get(name)
             if var is None:
@@ -268,6 +270,7 @@ def load_system(desc: SystemDescription) -> LoadedSystem:
         lc = _open_component(desc, comp, problems)
         comps.append(lc)
         if lc is None:
+            _bind(desc, comp, None, problems)  # still report missing or bad parameter sets
             continue
         for cn in comp.connectors:
             var = lc.md.by_name.get(cn.name)
