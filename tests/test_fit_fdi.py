@@ -48,11 +48,11 @@ def build_root(tmp_path, monkeypatch):
 
 
 def test_fit_writes_the_fitted_model_and_reports(build_root, capsys):
-    result = ff.fit_fdi(runs=3, load=FakeSystem, stop_time=2.0)
+    result = ff.fit_fdi(runs=3, load=FakeSystem, stop_time=2.0, skip=0.0)
     assert result.path == build_root / "params" / "fdi_pca.ssv"
     assert read_ssv(result.path) == result.model.to_parameters()
-    assert result.samples.shape == (3 * 201, 6)                     # sample instants only
-    assert result.model.n_samples == 603
+    assert result.samples.shape == (3 * 200, 6)                     # sample instants in [0, 2)
+    assert result.model.n_samples == 600
     out = capsys.readouterr().out
     for text in ("eigenvalues of the correlation matrix", "share of variance kept by 3 components",
                  "parity matrix V (6 x 3)", "T limit (chi-square(3), alpha = 0.1): 6.2514",
@@ -60,8 +60,16 @@ def test_fit_writes_the_fitted_model_and_reports(build_root, capsys):
         assert text in out
 
 
+def test_start_up_transient_is_left_out_by_default(build_root):
+    result = ff.fit_fdi(runs=1, load=FakeSystem, stop_time=2.0, verbose=False)
+    assert ff.SKIP == 0.5
+    assert result.samples.shape == (150, 6)                         # t = 0.5 .. 1.99
+    first = FakeSystem.calls[0].simulate(2.0)
+    np.testing.assert_array_equal(result.samples[0], [first[f"sensors.z[{i}]"][500] for i in range(1, 7)])
+
+
 def test_runs_are_fault_free_with_distinct_seeds(build_root):
-    ff.fit_fdi(runs=4, load=FakeSystem, stop_time=0.5, verbose=False)
+    ff.fit_fdi(runs=4, load=FakeSystem, stop_time=1.0, verbose=False)
     seeds = [s.values["sensors.seed"] for s in FakeSystem.calls]
     assert seeds == [ff.SEED_BASE + i for i in (1, 2, 3, 4)]
     for s in FakeSystem.calls:
@@ -78,7 +86,7 @@ def test_fit_matches_a_direct_fit_of_the_samples(build_root):
 
 def test_out_elsewhere_leaves_no_placeholder_behind(build_root, tmp_path):
     target = tmp_path / "elsewhere" / "mine.ssv"
-    result = ff.fit_fdi(out=target, runs=1, load=FakeSystem, stop_time=0.5, verbose=False)
+    result = ff.fit_fdi(out=target, runs=1, load=FakeSystem, stop_time=1.0, verbose=False)
     assert result.path == target and target.exists()
     assert not (build_root / "params" / "fdi_pca.ssv").exists()
 
@@ -91,7 +99,7 @@ def test_the_scenario_finds_a_parameter_set_while_fitting(build_root):
             seen.append((build_root / "params" / "fdi_pca.ssv").exists())
             super().__init__(scenario)
 
-    ff.fit_fdi(runs=1, load=Checking, stop_time=0.5, verbose=False)
+    ff.fit_fdi(runs=1, load=Checking, stop_time=1.0, verbose=False)
     assert seen == [True]                                           # no recursion through ensure()
 
 
@@ -114,16 +122,22 @@ def test_fdi_model_hook_is_called_when_present(build_root, monkeypatch):
 
     monkeypatch.setattr(sys.modules["models.fdi_model"], "calibrate_fdi_model", calibrate_fdi_model,
                         raising=False)
-    result = ff.fit_fdi(runs=2, load=FakeSystem, stop_time=0.5, verbose=False)
+    result = ff.fit_fdi(runs=2, load=FakeSystem, stop_time=1.0, verbose=False)
     assert result.model_path == build_root / "params" / "fdi_model.ssv"
     assert read_ssv(result.model_path) == {"scale[1]": 2.5, "scale[2]": 1.0}
     assert len(got["records"]) == 2 and "controller.tau[1]" in got["records"][0].columns
 
 
 def test_fdi_model_hook_absent(build_root, capsys):
-    result = ff.fit_fdi(runs=1, load=FakeSystem, stop_time=0.5, verbose=False)
+    result = ff.fit_fdi(runs=1, load=FakeSystem, stop_time=1.0, verbose=False)
     assert result.model_path is None
     assert "no calibrate_fdi_model(records): fdi_model not calibrated" in capsys.readouterr().err
+
+
+def test_window_without_samples_is_explained(build_root):
+    with pytest.raises(ff.FitError, match=r"fit-fdi: 0 samples between skip=3 s and stop_time=2 s; "
+                                          r"lower --skip or record longer runs"):
+        ff.fit_fdi(runs=1, load=FakeSystem, stop_time=2.0, skip=3.0, verbose=False)
 
 
 @pytest.mark.parametrize("kwargs, message", [
@@ -150,9 +164,10 @@ def test_fit_on_the_real_closed_loop(tmp_path, monkeypatch):
     cosim = pytest.importorskip("cosim")
     if "fdi_paper" not in cosim.scenarios():
         pytest.skip("fdi_paper scenario not shipped yet")
+    pytest.importorskip("workflows.train", reason="the nn controller's training is not there yet")
     monkeypatch.setenv("ARMCOSIM_BUILD", str(tmp_path / "build"))
     result = ff.fit_fdi(runs=1, verbose=False, model_out=tmp_path / "fdi_model.ssv")
     lam = result.model.eigenvalues
-    assert result.samples.shape == (629, 6) or result.samples.shape == (628, 6)
+    assert result.samples.shape == (628 - 50, 6)
     assert result.model.explained > 0.95                            # FIELD-NOTES: about 99 %
     assert lam[0] == pytest.approx(2.97, rel=0.15)

@@ -8,6 +8,7 @@ campaigns evaluate with), takes the six measured channels at the sensors'
 sample instants, fits the PCA parity-space model (:func:`models.pca.fit`),
 prints the eigenvalues, the share of variance kept, V and both limits, and
 writes the ``fdi_pca`` parameter set (default ``build/params/fdi_pca.ssv``).
+Samples before :data:`SKIP` (the start-up transient) are left out.
 
 Hook for the model-based detector: if :mod:`models.fdi_model` provides
 ``calibrate_fdi_model(records) -> dict``, it is called with the same recorded
@@ -34,6 +35,12 @@ SEED_BASE = 1000
 SAMPLE_PERIOD = 0.01
 #: One lap of the paper's path (s): 628 samples at 10 ms.
 LAP = 6.28
+#: Default start of the fitted window (s). The nn scenario starts at 95 % of the
+#: desired state: the first samples (q1'' about -20 rad/s^2 against -0.6 desired)
+#: would dominate the 4th eigenvalue (0.5 instead of 0.05); the tracking error is
+#: below 0.05 deg after 0.5 s. Fitting from there reproduces the paper's
+#: eigenvalues (FIELD-NOTES) and the near-zero row of q1 in V.
+SKIP = 0.5
 #: Fault slots of the sensors block.
 N_SLOTS = 4
 CHANNELS = 6
@@ -68,8 +75,8 @@ class FitResult:
 
 
 def measured_samples(result, component: str = "sensors", ts: float = SAMPLE_PERIOD,
-                     skip: float = 0.0) -> np.ndarray:
-    """The six measured channels of one result at its sample instants (n x 6).
+                     skip: float = 0.0, stop: float = np.inf) -> np.ndarray:
+    """The six measured channels of one result at its sample instants ``skip <= t < stop`` (n x 6).
 
     Raises
     ------
@@ -82,7 +89,8 @@ def measured_samples(result, component: str = "sensors", ts: float = SAMPLE_PERI
         raise FitError(f"the recorded results have no column {missing[0]}; record the outputs of "
                        f"component {component!r} (the sensors block)")
     rows = sample_rows(result.time, ts)
-    rows = rows[np.asarray(result.time)[rows] >= skip - 1e-9]
+    t = np.asarray(result.time)[rows]
+    rows = rows[(t >= skip - 1e-9) & (t < stop - 1e-9)]
     return np.column_stack([np.asarray(result[n], dtype=float)[rows] for n in names])
 
 
@@ -173,7 +181,7 @@ def report(model: pca.PCAModel, file=None) -> None:
 
 
 def fit_fdi(out=None, runs: int = 5, alpha: float = pca.ALPHA_DEFAULT, dp: int = pca.DP_DEFAULT, *,
-            scenario: str = "fdi_paper", stop_time: float = LAP, skip: float = 0.0, seeds=None,
+            scenario: str = "fdi_paper", stop_time: float = LAP, skip: float = None, seeds=None,
             model_out=None, load=None, verbose: bool = True) -> FitResult:
     """Record fault-free runs, fit fdi_pca, write its parameter set; calibrate fdi_model.
 
@@ -186,8 +194,10 @@ def fit_fdi(out=None, runs: int = 5, alpha: float = pca.ALPHA_DEFAULT, dp: int =
         Number of laps, significance level, kept components.
     scenario, stop_time, seeds, load :
         See :func:`record_runs`.
-    skip : float
-        Leave out samples before this time (s), e.g. an initial transient.
+    skip : float, optional
+        Leave out samples before this time (s); default :data:`SKIP` (the
+        start-up transient). Samples at ``t >= stop_time`` are left out too,
+        so a lap gives exactly 628 samples per run with ``skip = 0``.
     model_out : path, optional
         Destination of the ``fdi_model`` set (default ``build/params/fdi_model.ssv``).
     verbose : bool
@@ -200,13 +210,17 @@ def fit_fdi(out=None, runs: int = 5, alpha: float = pca.ALPHA_DEFAULT, dp: int =
     """
     from cosim.ssv import write_ssv
     _check_options(runs, alpha, dp)
+    skip = SKIP if skip is None else float(skip)
     out = Path(out) if out is not None else params_dir() / "fdi_pca.ssv"
     model_out = Path(model_out) if model_out is not None else params_dir() / "fdi_model.ssv"
     bootstrap = _bootstrap_placeholder()
     written = False
     try:
         records = record_runs(scenario, runs, stop_time=stop_time, seeds=seeds, load=load)
-        samples = np.vstack([measured_samples(r, skip=skip) for r in records])
+        samples = np.vstack([measured_samples(r, skip=skip, stop=stop_time) for r in records])
+        if samples.shape[0] <= CHANNELS:
+            raise FitError(f"fit-fdi: {samples.shape[0]} samples between skip={skip:g} s and "
+                           f"stop_time={stop_time:g} s; lower --skip or record longer runs")
         try:
             model = pca.fit(samples, dp=dp, alpha=alpha)
         except ValueError as err:
@@ -250,7 +264,8 @@ def register(subparsers) -> None:
     p.add_argument("--alpha", type=float, default=pca.ALPHA_DEFAULT, help="significance level (default 0.1)")
     p.add_argument("--dp", type=int, default=pca.DP_DEFAULT, help="kept principal components (default 3)")
     p.add_argument("--scenario", default="fdi_paper", help="scenario with a sensors component (default fdi_paper)")
-    p.add_argument("--skip", type=float, default=0.0, help="leave out samples before this time, s (default 0)")
+    p.add_argument("--skip", type=float, default=SKIP,
+                   help=f"leave out the start-up transient before this time, s (default {SKIP})")
     p.add_argument("--model-out", default=None, help="fdi_model parameter set (default build/params/fdi_model.ssv)")
     p.set_defaults(func=_main)
 
