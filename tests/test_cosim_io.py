@@ -1,0 +1,123 @@
+"""Results files, SSP write -> read identity, export, determinism, native == Python on a scenario."""
+
+import os
+import zipfile
+
+import numpy as np
+import pytest
+
+import cosim
+from cosim.observers import Results
+from cosim.ssp import read_ssd, read_ssp, ssd_bytes, write_ssd
+from test_cosim_blocks import system_file, tiny_fmus  # noqa: F401
+
+SCENARIOS = ["pd", "ct_exact", "ct_mismatch", "adaptive", "nn", "fdi_paper", "fdi_model", "fdi_closed_loop"]
+
+
+def _results():
+    t = np.arange(5) * 0.1
+    data = np.column_stack([np.sin(t) / 3, [1, -2, 3, 4, 5], [0, 1, 1, 0, 1]])
+    return Results(t, data, ["a.x", "a.n", "a.b"], ["Real", "Integer", "Boolean"])
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_results_round_trip(tmp_path, suffix):
+    r = _results()
+    p = r.save(tmp_path / f"r{suffix}")
+    back = cosim.read_results(p)
+    assert back.columns == r.columns
+    assert np.array_equal(back.time, r.time) and np.array_equal(back.data, r.data)
+    assert back["a.n"].dtype.kind == "i"
+    if suffix == ".parquet":
+        assert back["a.b"].dtype == bool
+
+
+def test_csv_format(tmp_path):
+    text = _results().to_csv(tmp_path / "r.csv").read_text().splitlines()
+    assert text[0] == "time,a.x,a.n,a.b"
+    assert text[2] == f"0.1,{float(np.sin(0.1) / 3)!r},-2,1"
+
+
+def test_read_results_errors(tmp_path):
+    p = tmp_path / "bad.csv"
+    p.write_text("t,a\n1,2\n")
+    with pytest.raises(ValueError, match=r"bad\.csv: first column is \['t'\], expected 'time'"):
+        cosim.read_results(p)
+    p.write_text("time,a\n1,x\n")
+    with pytest.raises(ValueError, match=r"bad\.csv: not a numeric results table"):
+        cosim.read_results(p)
+    with pytest.raises(FileNotFoundError, match=r"none\.csv: results file not found"):
+        cosim.read_results(tmp_path / "none.csv")
+    with pytest.raises(KeyError, match=r"no recorded column .a\.y. \(closest: a\.x"):
+        _results()["a.y"]
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_ssd_write_read_identity(tmp_path, name):
+    from cosim.api import SCENARIO_DIR
+
+    d = read_ssd(SCENARIO_DIR / f"{name}.ssd", base=tmp_path)
+    data = ssd_bytes(d)
+    p = write_ssd(d, tmp_path / "x.ssd")
+    d2 = read_ssd(p, base=tmp_path)
+    assert ssd_bytes(d2) == data
+    assert data == (SCENARIO_DIR / f"{name}.ssd").read_bytes()  # shipped files are what the writer writes
+    assert d2.description and d2.sets
+
+
+def test_ssp_export_is_self_contained_and_reproducible(tmp_path, tiny_fmus):  # noqa: F811
+    p = system_file(tmp_path / "s.ssd", tiny_fmus, {"r": "ramp", "g": "gain"}, ["r.y -> g.u"],
+                    stop=0.1, bindings={"g": {"k": 4.0}})
+    s = cosim.load(p)
+    s.set("r.rate", 0.5)
+    a = s.export(tmp_path / "a.ssp")
+    b = s.export(tmp_path / "b.ssp")
+    assert a.read_bytes() == b.read_bytes()
+    names = zipfile.ZipFile(a).namelist()
+    assert names[0] == "SystemStructure.ssd" and "resources/ramp.fmu" in names and "resources/g.ssv" in names
+    d = read_ssp(a)
+    assert [c.source for c in d.components] == ["resources/ramp.fmu", "resources/gain.fmu"]
+    r1, r2 = s.simulate(), cosim.load(a).simulate()
+    assert np.array_equal(r1.data, r2.data)
+    assert r2["g.y"][-1] == pytest.approx(4 * 0.5 * 0.1)
+
+
+def _need_scenario_fmus():
+    try:
+        return cosim.load("pd")
+    except Exception as exc:  # noqa: BLE001
+        pytest.skip(f"scenario FMUs unavailable: {exc}")
+
+
+def test_native_equals_python_on_pd():
+    s = _need_scenario_fmus()
+    for alg in ("gauss-seidel", "jacobi"):
+        a = s.simulate(stop_time=1.0, algorithm=alg)
+        b = s.simulate(stop_time=1.0, algorithm=alg, native=False)
+        assert np.array_equal(a.data, b.data), alg
+
+
+def test_determinism_identical_files(tmp_path):
+    s = _need_scenario_fmus()
+    s.simulate(stop_time=1.0, out=tmp_path / "a.csv")
+    s.simulate(stop_time=1.0, out=tmp_path / "b.csv")
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_scenarios_native_equals_python(name):
+    try:
+        s = cosim.load(name)
+    except Exception as exc:  # noqa: BLE001
+        pytest.skip(f"{name}: {exc}")
+    a = s.simulate(stop_time=0.5)
+    b = s.simulate(stop_time=0.5, native=False)
+    assert np.array_equal(a.data, b.data)
+
+
+def test_pd_matches_paper():
+    s = _need_scenario_fmus()
+    r = s.simulate()
+    e = np.degrees([r["controller.e[1]"][-1], r["controller.e[2]"][-1]])
+    assert abs(e[0] - 7.5256) < 0.05 and abs(e[1] - 2.7662) < 0.05
