@@ -138,3 +138,11 @@ def test_cli_prints_the_table(tmp_path, capsys):
     assert args.func(args) == 0
     out = capsys.readouterr().out
     assert "detector fdi: 628 samples" in out and "isolation accuracy" in out
+
+
+def test_cli_error_is_one_line(tmp_path, capsys):
+    from cosim.cli import main
+    assert main(["evaluate", str(tmp_path / "missing.csv")]) == 1
+    errors = [l for l in capsys.readouterr().err.splitlines() if "warning" not in l]
+    assert len(errors) == 1                                  # one line, no traceback
+    assert errors[0].startswith("armcosim: error: ") and errors[0].endswith("missing.csv: results file not found")

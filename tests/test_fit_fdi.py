@@ -171,3 +171,10 @@ def test_fit_on_the_real_closed_loop(tmp_path, monkeypatch):
     assert result.samples.shape == (628 - 50, 6)
     assert result.model.explained > 0.95                            # FIELD-NOTES: about 99 %
     assert lam[0] == pytest.approx(2.97, rel=0.15)
+
+
+def test_cli_error_is_one_line(build_root, capsys):
+    from cosim.cli import main
+    assert main(["fit-fdi", "--runs", "0"]) == 1
+    errors = [l for l in capsys.readouterr().err.splitlines() if "warning" not in l]
+    assert errors == ["armcosim: error: fit-fdi: --runs 0 must be a positive integer"]

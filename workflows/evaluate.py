@@ -267,5 +267,10 @@ def register(subparsers) -> None:
 
 
 def _main(args) -> int:
-    print(evaluate(args.results, args.detector, truth=args.truth).table(), file=sys.stdout)
+    try:
+        metrics = evaluate(args.results, args.detector, truth=args.truth)
+    except EvaluateError as err:                # one line, no traceback (CONVENTIONS.md)
+        print(f"armcosim: error: {err}", file=sys.stderr)
+        return 1
+    print(metrics.table())
     return 0

@@ -271,6 +271,10 @@ def register(subparsers) -> None:
 
 
 def _main(args) -> int:
-    fit_fdi(out=args.out, runs=args.runs, alpha=args.alpha, dp=args.dp, scenario=args.scenario,
-            skip=args.skip, model_out=args.model_out)
+    try:
+        fit_fdi(out=args.out, runs=args.runs, alpha=args.alpha, dp=args.dp, scenario=args.scenario,
+                skip=args.skip, model_out=args.model_out)
+    except FitError as err:                     # one line, no traceback (CONVENTIONS.md)
+        print(f"armcosim: error: {err}", file=sys.stderr)
+        return 1
     return 0
