@@ -62,14 +62,18 @@ def jvp_function(block) -> ca.Function:
 
 
 def checks_function(block) -> ca.Function:
-    """All checks stacked: five values per check (violated, then up to four message values)."""
-    p = ca.SX.sym("p", len(block.parameters))
+    """All checks stacked: five values per check (violated, then up to four message values).
+
+    Built in MX so that a check written with ``Function.map(..., "serial")``
+    stays a loop in C instead of being unrolled.
+    """
+    p = ca.MX.sym("p", len(block.parameters))
     rows = []
     for check in block.checks:
-        out = ca.vec(_as_sx(check.function)(p))
+        out = ca.vec(check.function(p))
         if out.numel() > 5:
             raise ValueError(f"block {block.name}: a check may return at most 5 values")
-        rows.append(ca.vertcat(out, ca.SX.zeros(5 - out.numel(), 1)))
+        rows.append(ca.vertcat(out, ca.MX.zeros(5 - out.numel(), 1)))
     return ca.Function(FUNCTION_PREFIX + "checks", [p], [ca.densify(ca.vertcat(*rows))], ["p"], ["out"])
 
 

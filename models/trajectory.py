@@ -166,23 +166,33 @@ def desired_joint_motion(t, xc, yc, a, b, omega, elbow, l1, l2):
 
 
 def _workspace_check(p, P):
-    """First sample of the lap outside the reachable annulus."""
-    xc, yc, a, b, omega = (P[n] for n in ("xc", "yc", "a", "b", "omega"))
-    l1, l2 = P["l1"], P["l2"]
-    rmin, rmax = ca.fabs(l1 - l2), l1 + l2
-    lap = ca.if_else(omega != 0, 2 * math.pi / ca.fabs(omega), 0)
-    violated, t_first, r_first = 0, 0, 0
-    for k in reversed(range(CHECK_SAMPLES)):      # the earliest violation wins
-        tk = lap * k / CHECK_SAMPLES
-        xy = ellipse(omega * tk, xc, yc, a, b)
-        r = ca.sqrt(_dot(xy, xy))
-        bad = ca.logic_or(r > rmax, r < rmin)
-        violated = ca.if_else(bad, 1, violated)
-        t_first = ca.if_else(bad, tk, t_first)
-        r_first = ca.if_else(bad, r, r_first)
-    f = ca.Function("workspace", [p], [ca.vertcat(violated, t_first, r_first, rmin, rmax)])
+    """First sample of the lap outside the reachable annulus.
+
+    One scalar function of (sample index, parameters) is mapped serially over
+    the lap, so the generated C is a loop rather than CHECK_SAMPLES unrolled
+    copies (which took minutes to compile).
+    """
+    k, ps = ca.SX.sym("k"), ca.SX.sym("p", p.numel())
+    S = Named(_parameters(), ps)
+    lap = ca.if_else(S["omega"] != 0, 2 * math.pi / ca.fabs(S["omega"]), 0)
+    tk = lap * k / CHECK_SAMPLES
+    xy = ellipse(S["omega"] * tk, S["xc"], S["yc"], S["a"], S["b"])
+    r = ca.sqrt(_dot(xy, xy))
+    rmin, rmax = ca.fabs(S["l1"] - S["l2"]), S["l1"] + S["l2"]
+    bad = ca.logic_or(r > rmax, r < rmin)
+    # the index of a bad sample, CHECK_SAMPLES for a good one: the smallest is the first exit
+    index_if_bad = ca.Function("index_if_bad", [k, ps], [ca.if_else(bad, k, CHECK_SAMPLES)])
+    at_sample = ca.Function("at_sample", [k, ps], [ca.vertcat(tk, r, rmin, rmax)])
+    pm = ca.MX.sym("p", p.numel())
+    samples = ca.DM(list(range(CHECK_SAMPLES))).T
+    first = ca.mmin(index_if_bad.map(CHECK_SAMPLES, "serial")(samples, ca.repmat(pm, 1, CHECK_SAMPLES)))
+    f = ca.Function("workspace", [pm], [ca.vertcat(first < CHECK_SAMPLES, at_sample(first, pm))])
     return Check(f, "trajectory: path leaves the workspace at t=%g s: radius %g m outside "
                     "[%g, %g] m; shrink a/b or move xc/yc")
+
+
+def _parameter_names():
+    return [v.name for v in _parameters()]
 
 
 def trajectory_block() -> Block:

@@ -1,0 +1,30 @@
+"""Shared fixtures: FMUs built once per test session (through the build cache)."""
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory):
+    """A session-wide directory for built FMUs."""
+    return tmp_path_factory.mktemp("fmus")
+
+
+@pytest.fixture(scope="session")
+def build_block(fmu_dir):
+    """``build_block(name)`` -> path of the FMU of registered block ``name``."""
+    from fmu.build import build_fmu
+    from models.registry import make_block
+    made = {}
+
+    def _build(name):
+        if name not in made:
+            made[name] = build_fmu(make_block(name), fmu_dir)
+        return made[name]
+    return _build
+
+
+@pytest.fixture(scope="session")
+def plant_fmu(build_block):
+    """Path of arm2dof.fmu."""
+    return build_block("arm2dof")
