@@ -220,8 +220,14 @@ class System:
     def export(self, path) -> Path:
         """Write the system (with this System's ``set`` values) as a self-contained ``.ssp``."""
         desc = copy.deepcopy(self.loaded.description)
+        from .ssp import Connector
+
         for comp, lc in zip(desc.components, self.loaded.components):
             comp.path = lc.fmu
+            # declare every port: libcosim needs a connector for each connected variable
+            comp.connectors = [Connector(v.name, v.causality, v.type, v.unit)
+                               for v in lc.md.variables if v.causality in ("input", "output")
+                               and v.type in ("Real", "Integer", "Boolean")]
             extra = self._starts.get(self.loaded.index(lc.name))
             if extra:
                 from .ssp import Binding

@@ -1,0 +1,55 @@
+"""Cross-check with libcosim: our exported .ssp runs unchanged in libcosimpy and
+our Jacobi mode reproduces its results. Tolerance: exact (0.0) — both use
+integer-nanosecond time, the same call order and the same doStep arguments.
+libcosim runs in a child process (it segfaults on some inputs)."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import cosim
+from cosim.ssp import extract_ssp
+from test_cosim_blocks import system_file, tiny_fmus  # noqa: F401
+
+pytest.importorskip("libcosimpy")
+TOLERANCE = 0.0
+
+
+def libcosim(ssp, step, n, tmp_path):
+    out = tmp_path / "lc.npz"
+    subprocess.run([sys.executable, "-m", "cosim.libcosim_run", str(extract_ssp(ssp)), str(round(step * 1e9)),
+                    str(n), str(out)], check=True, capture_output=True, timeout=300)
+    return np.load(out)
+
+
+def compare(ssp, step, n, tmp_path):
+    lc = libcosim(ssp, step, n, tmp_path)
+    ours = cosim.load(ssp).simulate(stop_time=n * step, step=step, algorithm="jacobi")
+    cols = [c for c in ours.columns if c in lc.files]
+    assert cols
+    for c in cols:
+        np.testing.assert_allclose(ours[c][1:], lc[c], rtol=0, atol=TOLERANCE, err_msg=c)
+    return ours, lc
+
+
+def test_tiny_multirate_system_matches(tmp_path, tiny_fmus):  # noqa: F811
+    p = system_file(tmp_path / "s.ssd", tiny_fmus, {"r": "ramp", "s": "sampler", "g": "gain", "i": "integrator"},
+                    ["r.y -> s.u", "s.y -> g.u", "g.y -> i.u"], stop=0.2, step=0.01, steps={"s": 0.05},
+                    bindings={"s": {"Ts": 0.05}, "g": {"k": 3.0}})
+    s = cosim.load(p)
+    ssp = s.export(tmp_path / "s.ssp")
+    compare(ssp, 0.01, 20, tmp_path)
+
+
+def test_pd_scenario_matches(tmp_path):
+    try:
+        s = cosim.load("pd")
+    except Exception as exc:  # noqa: BLE001
+        pytest.skip(f"scenario FMUs unavailable: {exc}")
+    ssp = s.export(tmp_path / "pd.ssp")
+    ours, lc = compare(ssp, 0.001, 500, tmp_path)
+    # and Gauss-Seidel differs from it (no one-step delay)
+    gs = s.simulate(stop_time=0.5)
+    assert not np.array_equal(gs["plant.q[1]"][1:], lc["plant.q[1]"])
