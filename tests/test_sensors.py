@@ -312,3 +312,26 @@ def test_fmu_refuses_a_bad_fault_kind(build_block):
         h.set(**{"fault[2]__sensor": 3, "fault[2]__kind": 9})
         msg = h.expect_error(h.fmu.exitInitializationMode)
     assert "fault[2].kind=9 must be 1 (bias), 2 (drift), 3 (stuck) or 4 (gain)" in msg
+
+
+def test_libcosim_gives_the_same_noise_bits(block, build_block):
+    pytest.importorskip("libcosimpy")
+    from fmi_harness import harness
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+    path = build_block("sensors")
+    with harness(path) as h:
+        vr, zvr = h.vr, [h.vr[f"z[{i}]"] for i in range(1, 7)]
+    ref, _, _ = run(block, params(block, seed=42, fault_1_sensor=3, fault_1_size=0.1), 51)
+    for n in (7, 50):       # libcosim's time wobbles at the last bit: the samples must not
+        execution = CosimExecution.from_step_size(step_size=int(TS * 1e9))
+        index = execution.add_local_slave(CosimLocalSlave(fmu_path=str(path), instance_name="sensors"))
+        execution.integer_initial_value(index, vr["seed"], 42)
+        execution.integer_initial_value(index, vr["fault[1].sensor"], 3)
+        execution.real_initial_value(index, vr["fault[1].size"], 0.1)
+        observer = CosimObserver.create_last_value()
+        execution.add_observer(observer)
+        execution.step(n)
+        got = np.array(observer.last_real_values(index, zvr))
+        assert got.tobytes() == ref[n].tobytes(), f"after {n} steps"
