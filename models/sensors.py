@@ -45,7 +45,7 @@ Seeds are streams: ``seed`` (Integer, ``0 <= seed < 2**31``) starts the
 generator ``seed * 2**``:data:`STREAM_SHIFT` draws after the fixed state
 :data:`START_STATE` (a jump-ahead by the seed's binary digits, done in
 ``initial`` with a split multiplication so that it stays exact), so two
-seeds give non-overlapping runs of ``2**28`` uniforms (12 hours at 10 ms)
+seeds give non-overlapping runs of ``2**28`` uniforms (5 days of samples at 10 ms)
 instead of the correlated sequences neighbouring LCG seeds would give.
 
 Unused fault slots have ``sensor = 0``; their other defaults (bias, size 0,
