@@ -335,3 +335,25 @@ def test_libcosim_gives_the_same_noise_bits(block, build_block):
         execution.step(n)
         got = np.array(observer.last_real_values(index, zvr))
         assert got.tobytes() == ref[n].tobytes(), f"after {n} steps"
+
+
+def test_fmu_fault_parameters_are_tunable_during_a_run(block, build_block):
+    from fmi_harness import harness
+    u = true_signals(60, seed=6)
+    ref, ref_active, _ = run(block, params(block, seed=9, fault_1_sensor=2, fault_1_size=0.3,
+                                           fault_1_t_on=0.2), 60, u)
+    with harness(build_block("sensors")) as h:
+        h.setup(seed=9)
+        zvr = [h.vr[f"z[{i}]"] for i in range(1, 7)]
+        uvr = [h.vr[name] for name in sensors.CHANNELS]
+        z, active = np.empty((60, 6)), np.empty((60, 6), bool)
+        for k in range(60):
+            if k == 20:                                  # switched on by the master at t = 0.2 s
+                h.set(**{"fault[1]__sensor": 2, "fault[1]__size": 0.3})
+            h.fmu.setReal(uvr, list(u[k]))
+            z[k] = h.fmu.getReal(zvr)
+            active[k] = h.fmu.getBoolean([h.vr[f"fault_active[{i}]"] for i in range(1, 7)])
+            h.fmu.doStep(k * TS, TS)
+    assert z.tobytes() == ref.tobytes()
+    np.testing.assert_array_equal(active, ref_active.astype(bool))
+    assert all(v.tunable for v in block.parameters if v.name.startswith("fault["))
