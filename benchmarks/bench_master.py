@@ -1,0 +1,241 @@
+"""Benchmark of the co-simulation master (one command, ratios from one run).
+
+    python benchmarks/bench_master.py [--seconds 10] [--soak 1000000]
+
+System: the 5-FMU closed loop of the ``fdi_paper`` scenario (trajectory,
+controller, plant at 1 ms; sensors, fdi at 10 ms), 10 s. If the fitted
+parameter sets are not built yet, stand-ins are used (true theta, the fdi
+block's default parameters): the cost per step does not depend on them.
+
+Compared, per base step (setup cancelled by subtracting a 0.1 s run):
+- ours, native C core (Gauss-Seidel, recording every output),
+- ours, pure-Python loop (same schedule),
+- libcosim (libcosimpy, Jacobi, no recording; unpinned and pinned to one core),
+- fmpy.ssp.simulate_ssp on the exported .ssp,
+- a plain hand-written C loop over the same FMUs' fmi2 functions
+  (benchmarks/c_loop.c), recording every output.
+Then a soak run: ``--soak`` base steps at constant memory (no recording).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from ctypes import POINTER, c_char_p, c_double, c_int, c_long, c_uint, c_void_p
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import cosim  # noqa: E402
+from cosim.ssp import extract_ssp  # noqa: E402
+
+
+def load_system():
+    """The fdi_paper system, with stand-in parameter sets if the real ones are missing."""
+    try:
+        return cosim.load("fdi_paper"), "fdi_paper (fitted parameter sets)"
+    except cosim.CosimError:
+        pass
+    from cosim.ssv import write_ssv
+    from cosim.system import build_root
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-build-"))
+    (tmp / "params").mkdir()
+    for name in ("trajectory", "adaptive", "arm2dof", "sensors", "fdi_pca"):
+        src = build_root() / "fmus" / f"{name}.fmu"
+        if not src.is_file():
+            from workflows.artifacts import ensure
+
+            src = ensure(f"fmu:{name}")
+        (tmp / "fmus").mkdir(exist_ok=True)
+        shutil.copy(src, tmp / "fmus" / f"{name}.fmu")
+    write_ssv(tmp / "params" / "nn_theta.ssv", {f"theta0[{i}]": v for i, v in enumerate([1.0, 1, 1, 3, 3], 1)})
+    write_ssv(tmp / "params" / "fdi_pca.ssv", {})
+    os.environ["ARMCOSIM_BUILD"] = str(tmp)
+    return cosim.load("fdi_paper"), "fdi_paper (stand-in parameter sets)"
+
+
+def per_step(run, n_long, n_short, repeat=3):
+    """Best-of-``repeat`` seconds per base step, setup cancelled."""
+    best = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        run(n_short)
+        a = time.perf_counter() - t
+        t = time.perf_counter()
+        run(n_long)
+        b = time.perf_counter() - t
+        best.append((b - a) / (n_long - n_short))
+    return min(best)
+
+
+def bench_ours(system, n, h, native):
+    return per_step(lambda k: system.simulate(stop_time=k * h, native=native, timing=False, progress=False),
+                    n, n // 100 if native else n // 20, repeat=3 if native else 1)
+
+
+def bench_libcosim(ssp_dir, n, h, pin):
+    out = tempfile.mktemp(suffix=".npz")
+    cmd = [sys.executable, "-m", "cosim.libcosim_run", str(ssp_dir), str(round(h * 1e9)), str(n), out, "--no-record"]
+    if pin:
+        cmd = ["taskset", "-c", "0"] + cmd
+    best = None
+    for _ in range(3):
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            return None, f"libcosim failed: {proc.stderr.strip().splitlines()[-1:] or proc.returncode}"
+        wall = float(np.load(out)["wall"])
+        best = wall if best is None else min(best, wall)
+    return best / n, None
+
+
+def bench_fmpy(ssp, n, h):
+    try:
+        from fmpy.ssp.simulation import simulate_ssp
+    except ImportError as exc:
+        return None, f"fmpy.ssp unavailable: {exc}"
+    try:
+        t = time.perf_counter()
+        simulate_ssp(str(ssp), stop_time=(n // 10) * h / 10 * 10, step_size=h)
+        a = time.perf_counter() - t
+        t = time.perf_counter()
+        simulate_ssp(str(ssp), stop_time=n * h, step_size=h)
+        b = time.perf_counter() - t
+        return (b - a) / (n - n // 10), None
+    except Exception as exc:  # noqa: BLE001 - report, do not stop the benchmark
+        return None, f"fmpy.ssp failed: {type(exc).__name__}: {str(exc)[:120]}"
+
+
+def compile_c_loop():
+    src = ROOT / "benchmarks" / "c_loop.c"
+    out = Path(tempfile.mkdtemp()) / "c_loop.so"
+    subprocess.run(["gcc", "-O2", "-fPIC", "-shared", "-o", str(out), str(src), "-ldl"], check=True)
+    lib = ctypes.CDLL(str(out))
+    lib.c_loop.restype = c_long
+    return lib
+
+
+def bench_c_loop(system, n, h):
+    """Instantiate and initialize with cosim's slaves, then step in the plain C loop."""
+    from cosim.algorithm import build_schedule, make_grid
+    from cosim.execution import PythonLoop, instantiate
+    from cosim.fmu_file import binary_path
+
+    lib = compile_c_loop()
+    loaded = system.loaded
+    order = ["trajectory", "controller", "plant", "sensors", "fdi"]
+    comps = [loaded.components[loaded.index(c)] for c in order]
+
+    def vrs(c, names):
+        a = (c_uint * len(names))(*[c.md.by_name[x].vr for x in names])
+        return a
+
+    real_out = [[v.name for v in c.md.outputs if v.type == "Real"] for c in comps]
+    tr, ct, pl, se, fd = comps
+    ctrl_in = vrs(ct, [f"{s}[{i}]" for s in ("qd", "dqd", "ddqd", "q", "dq") for i in (1, 2)])
+    plant_tau = vrs(pl, ["tau[1]", "tau[2]"])
+    sens_in = vrs(se, [f"{s}[{i}]" for s in ("q", "dq", "ddq") for i in (1, 2)])
+    fdi_in = vrs(fd, [f"z[{i}]" for i in range(1, 7)])
+    ib = [(3, [v.name for v in se.md.outputs if v.type == "Boolean"], 1),
+          (4, [v.name for v in fd.md.outputs if v.type == "Boolean"], 1),
+          (4, [v.name for v in fd.md.outputs if v.type == "Integer"], 0)]
+    out_arrs = [vrs(c, names) for c, names in zip(comps, real_out)]
+    row_len = sum(len(x) for x in real_out) + sum(len(x[1]) for x in ib)
+    rows = np.zeros((1024, row_len))
+
+    def run(k):
+        grid = make_grid(loaded, None, k * h, h)
+        sched = build_schedule(loaded, "gauss-seidel")
+        slaves = instantiate(loaded, grid, {})
+        try:
+            py = PythonLoop(loaded, sched, grid, slaves, False)
+            for s in slaves:
+                s.enter_initialization_mode()
+            py.exchange(0, init=True)
+            for s in slaves:
+                s.exit_initialization_mode()
+            idx = [loaded.index(c) for c in order]
+            inst = (c_void_p * 5)(*[slaves[i].instance for i in idx])
+            libs = (c_char_p * 5)(*[str(binary_path(c.unpacked, c.md)).encode() for c in comps])
+            outp = (POINTER(c_uint) * 5)(*[ctypes.cast(a, POINTER(c_uint)) for a in out_arrs])
+            nout = (c_int * 5)(*[len(x) for x in real_out])
+            ibv = (POINTER(c_uint) * 3)(*[ctypes.cast(vrs(comps[c], names), POINTER(c_uint)) for c, names, _ in ib])
+            got = lib.c_loop(inst, libs, outp, nout, ctrl_in, plant_tau, sens_in, fdi_in, ibv,
+                             (c_int * 3)(*[len(x[1]) for x in ib]), (c_int * 3)(*[x[0] for x in ib]),
+                             (c_int * 3)(*[x[2] for x in ib]), c_long(k), c_double(h),
+                             rows.ctypes.data_as(POINTER(c_double)), c_int(row_len))
+            if got < 0:
+                raise RuntimeError(f"c loop failed ({got})")
+        finally:
+            for s in slaves:
+                s.free()
+
+    return per_step(run, n, n // 100)
+
+
+def rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def soak(system, n, h):
+    system.simulate(stop_time=1000 * h, record=[], timing=False)
+    before = rss_mb()
+    t = time.perf_counter()
+    res = system.simulate(stop_time=n * h, record=[], timing=False, progress=False)
+    wall = time.perf_counter() - t
+    after = rss_mb()
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return wall, before, after, peak, len(res)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--soak", type=int, default=1_000_000)
+    args = ap.parse_args(argv)
+    system, label = load_system()
+    h = 0.001
+    n = round(args.seconds / h)
+    print(f"system: {label}; {len(system.components)} FMUs; {args.seconds:g} s at 1 ms = {n} base steps")
+    ssp = system.export(Path(tempfile.mkdtemp()) / "bench.ssp")
+    ssp_dir = extract_ssp(ssp)
+    rows = {}
+    rows["ours (native core)"] = (bench_ours(system, n, h, True), None)
+    rows["plain C loop over fmi2"] = (bench_c_loop(system, n, h), None)
+    rows["libcosim (unpinned)"] = bench_libcosim(ssp_dir, n, h, pin=False)
+    if shutil.which("taskset"):
+        rows["libcosim (pinned, 1 core)"] = bench_libcosim(ssp_dir, n, h, pin=True)
+    rows["ours (pure Python loop)"] = (bench_ours(system, n, h, False), None)
+    rows["fmpy.ssp"] = bench_fmpy(ssp, n, h)
+    ours = rows["ours (native core)"][0]
+    print(f"\n{'master':<28}{'us/step':>10}{'vs ours':>10}")
+    for name, (sec, err) in rows.items():
+        if sec is None:
+            print(f"{name:<28}{'-':>10}{'':>10}  {err}")
+        else:
+            print(f"{name:<28}{sec * 1e6:>10.3f}{sec / ours:>9.2f}x")
+    c = rows["plain C loop over fmi2"][0]
+    lc = [v[0] for k, v in rows.items() if k.startswith("libcosim") and v[0]]
+    print(f"\nours / C loop = {ours / c:.2f} (goal <= 2)")
+    if lc:
+        print(f"libcosim / ours = {min(lc) / ours:.1f} (best libcosim; goal >= 10)")
+    if args.soak:
+        wall, before, after, peak, nrows = soak(system, args.soak, h)
+        print(f"\nsoak: {args.soak} steps in {wall:.2f} s ({wall / args.soak * 1e6:.3f} us/step), "
+              f"RSS {before:.1f} -> {after:.1f} MB (growth {after - before:+.1f} MB, "
+              f"{(after - before) * 2**20 / args.soak:.1f} B/step incl. the time vector), peak {peak:.1f} MB")
+
+
+if __name__ == "__main__":
+    main()
