@@ -59,7 +59,7 @@ def test_ctrl_c_flushes_and_exits_130(tmp_path, tiny_fmus):  # noqa: F811
     import signal
     import time
 
-    p = system_file(tmp_path / "s.ssd", tiny_fmus, {"r": "ramp", "g": "gain"}, ["r.y -> g.u"], stop=100.0,
+    p = system_file(tmp_path / "s.ssd", tiny_fmus, {"r": "ramp", "g": "gain"}, ["r.y -> g.u"], stop=2000.0,
                     step=0.001)
     out = tmp_path / "part.csv"
     proc = subprocess.Popen([sys.executable, "-m", "cosim", "run", str(p), "--python", "--out", str(out)],
@@ -70,4 +70,4 @@ def test_ctrl_c_flushes_and_exits_130(tmp_path, tiny_fmus):  # noqa: F811
     assert proc.returncode == 130, err
     assert "interrupted at t=" in err
     r = cosim.read_results(out)
-    assert 0 < len(r) < 100001 and r.time[-1] > 0
+    assert 0 < len(r) < 2000001 and r.time[-1] > 0
