@@ -173,6 +173,8 @@ def config_header(block, table: VariableTable, token: str) -> str:
     u = table.input_starts() or [0.0]
     lines.append("static const double P_START[ALLOC_SIZE(NP)] = {%s};" % ", ".join(map(_c_double, p)))
     lines.append("static const double U_START[ALLOC_SIZE(NU)] = {%s};" % ", ".join(map(_c_double, u)))
+    names = [table.state_variable(i).name for i in range(len(block.states))] or ["none"]
+    lines.append("static const char *STATE_NAMES[ALLOC_SIZE(NX)] = {%s};" % ", ".join(map(_c_string, names)))
     if block.checks:
         lines.append("static const char *CHECK_MESSAGES[NCHECKS] = {%s};"
                      % ", ".join(_c_string(c.message) for c in block.checks))

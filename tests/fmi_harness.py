@@ -102,7 +102,8 @@ class Harness:
         with contextlib.suppress(Exception):
             self.fmu.terminate()
         self.fmu.freeInstance()
-        self.fmu.freeLibrary() if hasattr(self.fmu, "freeLibrary") else None
+        # No freeLibrary: fmpy's dlclose can unload a library another open
+        # instance of the same FMU still runs in.
 
 
 @contextlib.contextmanager

@@ -286,9 +286,6 @@ def test_fmu_equals_casadi_bit_for_bit(block, build_block, step):
     assert a[:, 1].any() and a[:, 3].any() and a[:, 4].any()
 
 
-@pytest.mark.xfail(reason="fmu/c/fmi2Functions.c compute() evaluates the shown sample at the "
-                          "master's time (t_{k-1} + h), commit_sample at t_k = k Ts: the drift "
-                          "term differs in the last bit (reported to the toolchain owner)")
 def test_fmu_drift_uses_the_sample_instant(block, build_block):
     z, z_ref, _ = _compare_with_casadi(block, build_block("sensors"), DRIFT_FAULT, TS)
     np.testing.assert_allclose(z, z_ref, rtol=0, atol=1e-15)   # always within rounding

@@ -26,6 +26,15 @@ def register_validate(subparsers) -> None:
 
 
 def run_build(args) -> int:
+    """Build the named blocks; a user mistake is one line on stderr and exit 1."""
+    try:
+        return _build(args)
+    except UsageError as err:
+        print(f"armcosim: error: {err}", file=sys.stderr)
+        return 1
+
+
+def _build(args) -> int:
     from fmu.build import build
     from fmu.compiler import CompileError, CompilerNotFoundError
     from models.registry import block_names, make_block

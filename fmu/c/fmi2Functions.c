@@ -179,7 +179,7 @@ static void compute(Instance *c) {
     if (c->valid) return;
     if (c->s.state == InitializationMode) initialize_states(c);
     if (sample_due(c)) {
-        call5(c, mdl_update, c->s.time, c->s.x, c->s.z, c->z_eval, NULL);
+        call5(c, mdl_update, next_sample_time(c), c->s.x, c->s.z, c->z_eval, NULL);
         z = c->z_eval;
     }
     call5(c, mdl_outputs, c->s.time, c->s.x, z, c->y, NULL);
@@ -416,7 +416,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
     for (i = 0; i < NX; i++)
         if (!isfinite(c->s.x[i])) {
             c->s.state = ErrorState;
-            return FAIL(c, "fmi2ExitInitializationMode: initial state %d is not finite", i + 1);
+            return FAIL(c, "fmi2ExitInitializationMode: initial value of state %s is not finite", STATE_NAMES[i]);
         }
     c->s.n_samples = 0;
     c->s.state = c->type == fmi2CoSimulation ? StepComplete : EventMode;
@@ -800,7 +800,8 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
     for (i = 0; i < NX; i++)
         if (!isfinite(c->s.x[i])) {
             c->s.state = StepFailed;
-            return FAIL(c, "fmi2DoStep: state %d became %g at t = %g", i + 1, c->s.x[i], end);
+            return FAIL(c, "fmi2DoStep: state %s became %s at t = %.17g", STATE_NAMES[i],
+                        isnan(c->s.x[i]) ? "NaN" : "Inf", end);
         }
     return fmi2OK;
 }

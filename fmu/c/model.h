@@ -10,7 +10,7 @@
  *   SAMPLE_PERIOD_INDEX, SOLVER_STEP_INDEX (index into p, or -1)
  *   SZ_ARG, SZ_RES, SZ_IW, SZ_W (largest CasADi work sizes)
  *   VARIABLES[NVR] (VariableInfo), P_START[NP], U_START[NU],
- *   CHECK_MESSAGES[NCHECKS]
+ *   CHECK_MESSAGES[NCHECKS], STATE_NAMES[NX] (names of the continuous states)
  * and include the CasADi header declaring
  *   mdl_derivatives, mdl_outputs, mdl_update, mdl_initial  (t, x, z, u, p)
  *   mdl_jvp (t, x, z, u, p, dx, du) -> (dxdot, dy)        if HAS_JVP
