@@ -49,10 +49,11 @@ base on the path (radius 0), refused by the workspace check unless
 Checks at initialization
 ------------------------
 * the path stays in the reachable annulus ``|l1 - l2| <= r <= l1 + l2``: the
-  lap ``0 <= t < 2 pi / |omega|`` is sampled at :data:`CHECK_SAMPLES` points
-  and the first sample outside is reported with its time and radius (on the
-  annulus' boundary itself the inverse kinematics is singular: ``dqd`` is
-  unbounded there, as for any arm);
+  lap ``0 <= t < 2 pi / |omega|`` is sampled, the exit time refined by
+  bisection, and the error gives that time, the extreme radius and the
+  reachable range (see :func:`_workspace_check`; on the annulus' boundary
+  itself the inverse kinematics is singular, ``dqd`` unbounded, as for any
+  arm);
 * the semi-axes are positive (the direction of travel is the sign of ``omega``);
 * ``elbow`` is +1 or -1.
 """
@@ -66,7 +67,7 @@ from models import arm
 from models.block import Block, Check, Named, Variable, make_functions, symbols, vector_variables
 
 #: Number of samples over one lap used by the workspace check.
-CHECK_SAMPLES = 2000
+CHECK_SAMPLES = 128
 
 
 def _parameters():
@@ -165,34 +166,66 @@ def desired_joint_motion(t, xc, yc, a, b, omega, elbow, l1, l2):
     return qd, dqd, ddqd, xy
 
 
+def _radius_squared_series(xc, yc, a, b):
+    """Coefficients of ``r^2(s) = A0 + A1 cos s + B1 sin s + A2 cos 2s`` on the ellipse."""
+    return xc**2 + yc**2 + (a**2 + b**2) / 2, 2 * xc * a, 2 * yc * b, (a**2 - b**2) / 2
+
+
 def _workspace_check(p, P):
-    """First sample of the lap outside the reachable annulus.
+    """First time the path leaves the reachable annulus, and how far it goes.
 
-    One scalar function of (sample index, parameters) is mapped serially over
-    the lap, so the generated C is a loop rather than CHECK_SAMPLES unrolled
-    copies (which took minutes to compile).
+    The lap is sampled at :data:`CHECK_SAMPLES` points (sines and cosines of
+    the sample angles are constants, so a sample costs a few multiplications),
+    the first sample outside is located, and bisection between it and the
+    sample before pins the exit time to ~1e-12 of a lap. An excursion between
+    two samples is missed only if it is shallower than ``ds^2/8 max|r^2''|``
+    (``ds = 2 pi / CHECK_SAMPLES``: about 3e-4 (|A1| + |B1| + 4 |A2|) m^2 in
+    ``r^2``, i.e. below a millimetre in radius for paths of a few metres),
+    a path grazing the annulus' boundary, where the arm is singular anyway.
+    The reported radius is the extreme sample of the first kind of violation
+    (the largest radius for a path that goes too far out, the smallest for
+    one that comes too close to the base).
+
+    The sample count is a compile-time trade: the check is unrolled into
+    straight-line C, and gcc -O2 spends about 30 ms per sample on it.
     """
-    k, ps = ca.SX.sym("k"), ca.SX.sym("p", p.numel())
-    S = Named(_parameters(), ps)
-    lap = ca.if_else(S["omega"] != 0, 2 * math.pi / ca.fabs(S["omega"]), 0)
-    tk = lap * k / CHECK_SAMPLES
-    xy = ellipse(S["omega"] * tk, S["xc"], S["yc"], S["a"], S["b"])
-    r = ca.sqrt(_dot(xy, xy))
-    rmin, rmax = ca.fabs(S["l1"] - S["l2"]), S["l1"] + S["l2"]
-    bad = ca.logic_or(r > rmax, r < rmin)
-    # the index of a bad sample, CHECK_SAMPLES for a good one: the smallest is the first exit
-    index_if_bad = ca.Function("index_if_bad", [k, ps], [ca.if_else(bad, k, CHECK_SAMPLES)])
-    at_sample = ca.Function("at_sample", [k, ps], [ca.vertcat(tk, r, rmin, rmax)])
-    pm = ca.MX.sym("p", p.numel())
-    samples = ca.DM(list(range(CHECK_SAMPLES))).T
-    first = ca.mmin(index_if_bad.map(CHECK_SAMPLES, "serial")(samples, ca.repmat(pm, 1, CHECK_SAMPLES)))
-    f = ca.Function("workspace", [pm], [ca.vertcat(first < CHECK_SAMPLES, at_sample(first, pm))])
-    return Check(f, "trajectory: path leaves the workspace at t=%g s: radius %g m outside "
-                    "[%g, %g] m; shrink a/b or move xc/yc")
+    xc, yc, a, b, omega = (P[n] for n in ("xc", "yc", "a", "b", "omega"))
+    l1, l2 = P["l1"], P["l2"]
+    rmin, rmax = ca.fabs(l1 - l2), l1 + l2
+    A0, A1, B1, A2 = _radius_squared_series(xc, yc, a, b)
+    lap = ca.if_else(omega != 0, 2 * math.pi / ca.fabs(omega), 0)
+    # sample k sits at s_k = sign(omega) 2 pi k / N; omega = 0 holds the start point
+    moving = omega != 0
+    C0 = A0 + (1 - moving) * (A1 + A2)
+    C1, S1, C2 = moving * A1, moving * ca.sign(omega) * B1, moving * A2
 
+    def outside(r2):
+        return ca.logic_or(r2 > rmax**2, r2 < rmin**2)
 
-def _parameter_names():
-    return [v.name for v in _parameters()]
+    def r2_at(t):
+        s = omega * t
+        return A0 + A1 * ca.cos(s) + B1 * ca.sin(s) + A2 * ca.cos(2 * s)
+
+    big = 1e300
+    t_first, r2_max, r2_min = big, -big, big
+    for k in range(CHECK_SAMPLES):
+        sk = 2 * math.pi * k / CHECK_SAMPLES
+        r2 = C0 + C1 * math.cos(sk) + S1 * math.sin(sk) + C2 * math.cos(2 * sk)
+        # a sample inside the annulus contributes `big`, one outside its time
+        t_first = ca.fmin(t_first, lap * k / CHECK_SAMPLES + (1 - outside(r2)) * big)
+        r2_max, r2_min = ca.fmax(r2_max, r2), ca.fmin(r2_min, r2)
+    violated = t_first < big / 2
+    hi = ca.if_else(violated, t_first, 0)
+    lo = ca.fmax(hi - lap / CHECK_SAMPLES, 0)       # inside (or hi = 0: outside from the start)
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        bad = ca.if_else(hi > 0, outside(r2_at(mid)), 1)
+        hi, lo = ca.if_else(bad, mid, hi), ca.if_else(bad, lo, mid)
+    going_out = r2_at(hi) > rmax**2
+    r_report = ca.sqrt(ca.if_else(going_out, r2_max, r2_min))
+    f = ca.Function("workspace", [p], [ca.vertcat(violated, hi, r_report, rmin, rmax)])
+    return Check(f, "trajectory: path leaves the workspace at t=%g s, reaching radius %g m outside "
+                    "the reachable [%g, %g] m; shrink a/b or move xc/yc")
 
 
 def trajectory_block() -> Block:

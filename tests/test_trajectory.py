@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from models.trajectory import CHECK_SAMPLES, trajectory_block
+from models.trajectory import trajectory_block
 
 BLOCK = trajectory_block()
 NAMES = [v.name for v in BLOCK.outputs]
@@ -120,36 +120,69 @@ def test_default_path_is_reachable():
         assert np.array(c.function(params())).ravel()[0] == 0, c.function.name()
 
 
-def test_outer_workspace_violation_reports_first_time_and_radius():
-    # r(s)^2 = 1.5^2 cos^2 s + 2.2^2 sin^2 s leaves r <= 2 at sin^2 s = 1.75 / 2.59
-    p = params(b=2.2)
-    violated, msg = check_result(p, "workspace")
-    assert violated
-    s_exit = math.asin(math.sqrt(1.75 / 2.59))
-    m = re.search(r"at t=(\S+) s: radius (\S+) m outside \[0, 2\] m", msg)
-    assert m, msg
-    t, r = float(m.group(1)), float(m.group(2))
-    assert s_exit <= t <= s_exit + LAP / CHECK_SAMPLES
-    assert 2.0 < r < 2.0 + 1e-2
-    assert "shrink a/b or move xc/yc" in msg
+def first_exit(xc=0.0, yc=0.0, a=1.5, b=1.0, omega=1.0, l1=1.0, l2=1.0, **_):
+    """Independent reference: first time the path leaves the annulus, and the radii it visits."""
+    rmin, rmax = abs(l1 - l2), l1 + l2
+
+    def excess(t):
+        r = math.hypot(xc + a * math.cos(omega * t), yc + b * math.sin(omega * t))
+        return max(r - rmax, rmin - r)
+
+    ts = np.linspace(0, LAP / abs(omega), 100_001)
+    bad = np.array([excess(t) > 0 for t in ts])
+    k = int(np.argmax(bad))
+    if k == 0:
+        return 0.0
+    lo, hi = ts[k - 1], ts[k]
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if excess(mid) > 0 else (mid, hi)
+    return hi
 
 
-def test_inner_workspace_violation_is_refused_too():
-    # reachable annulus [0.7, 1.3]; r(pi/2) = 0.6
-    p = params(l2=0.3, a=1.2, b=0.6, omega=2.0)
-    violated, msg = check_result(p, "workspace")
-    assert violated
-    s_exit = math.asin(math.sqrt((1.44 - 0.49) / 1.08))
-    m = re.search(r"at t=(\S+) s: radius (\S+) m outside \[0\.7, 1\.3\] m", msg)
+def parse(msg):
+    m = re.fullmatch(r"trajectory: path leaves the workspace at t=(\S+) s, reaching radius (\S+) m "
+                     r"outside the reachable \[(\S+), (\S+)\] m; shrink a/b or move xc/yc", msg)
     assert m, msg
-    assert s_exit / 2 <= float(m.group(1)) <= (s_exit + LAP / CHECK_SAMPLES) / 2
-    assert 0.6 <= float(m.group(2)) < 0.7
+    return [float(g) for g in m.groups()]
+
+
+@pytest.mark.parametrize("kw, r_extreme", [
+    (dict(b=2.2), 2.2),                                   # too far out at the top
+    (dict(yc=0.3, b=2.0, omega=-0.7), 2.3),               # clockwise: exits at the bottom first
+    (dict(yc=0.3, b=2.0, omega=1.3), 2.3),
+    (dict(l2=0.3, a=1.2, b=0.6, omega=2.0), 0.6),         # comes too close to the base
+    (dict(xc=0.6, yc=0.1, a=0.85, b=0.5, l2=0.5, omega=1.0), None),    # off-centre, inner
+])
+def test_workspace_violation_reports_first_exit_time_and_radius(kw, r_extreme):
+    violated, msg = check_result(params(**kw), "workspace")
+    assert violated
+    t, r, rmin, rmax = parse(msg)
+    assert t == pytest.approx(first_exit(**kw), abs=1e-5)      # %g prints 6 digits
+    P = dict(zip([v.name for v in BLOCK.parameters], params(**kw)))
+    assert (rmin, rmax) == (pytest.approx(abs(P["l1"] - P["l2"])), pytest.approx(P["l1"] + P["l2"]))
+    assert not rmin <= r <= rmax
+    if r_extreme is not None:
+        assert r == pytest.approx(r_extreme, abs=1e-5)
+
+
+def test_exit_time_is_exact_not_just_a_sample():
+    fn = [c for c in BLOCK.checks if c.function.name() == "workspace"][0].function
+    t = float(np.array(fn(params(b=2.2))).ravel()[1])
+    assert t == pytest.approx(math.asin(math.sqrt(1.75 / 2.59)), abs=1e-9)
 
 
 def test_path_outside_from_the_start_is_reported_at_t_zero():
     violated, msg = check_result(params(a=2.5), "workspace")
     assert violated
-    assert re.search(r"at t=0 s: radius 2\.5 m outside \[0, 2\] m", msg), msg
+    assert parse(msg) == [0.0, 2.5, 0.0, 2.0]
+
+
+def test_resting_path_checks_only_its_start_point():
+    # omega = 0 holds the tip at (xc + a, yc): reachable although the ellipse is not
+    assert not check_result(params(l2=0.3, a=1.2, b=0.6, omega=0.0), "workspace")[0]
+    violated, msg = check_result(params(l2=0.3, a=1.4, b=0.6, omega=0.0), "workspace")
+    assert violated and parse(msg)[:2] == [0.0, 1.4]
 
 
 @pytest.mark.parametrize("kw", [dict(a=0.0), dict(b=-1.0)])
@@ -165,3 +198,43 @@ def test_elbow_must_be_plus_or_minus_one():
     violated, msg = check_result(params(elbow=0.5), "elbow")
     assert violated
     assert msg == "trajectory: elbow=0.5 must be +1 or -1"
+
+
+# --- the FMU ---------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def trajectory_fmu(build_block):
+    return build_block("trajectory")
+
+
+def test_fmu_outputs_match_the_casadi_functions(trajectory_fmu):
+    from fmpy import simulate_fmu
+    rng = np.random.default_rng(42)
+    for case in ("off_centre", "not_circling", "elbow_down"):
+        kw = {k: v * rng.uniform(0.97, 1.0) for k, v in CASES[case].items() if k != "elbow"}
+        kw.update({k: v for k, v in CASES[case].items() if k == "elbow"})
+        p = params(**kw)
+        start = {v.name: p[i] for i, v in enumerate(BLOCK.parameters)}
+        res = simulate_fmu(str(trajectory_fmu), stop_time=3.0, output_interval=0.05,
+                           start_values=start, output=NAMES)
+        ref = evaluate(p, res["time"])
+        for name in NAMES:
+            np.testing.assert_allclose(res[name], ref[name], rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+def test_fmu_refuses_unreachable_path_at_initialization(trajectory_fmu):
+    from fmi_harness import harness
+    with harness(trajectory_fmu) as h:
+        h.fmu.setupExperiment(startTime=0.0)
+        h.fmu.enterInitializationMode()
+        h.set_values({"b": 2.2})
+        reason = h.expect_error(h.fmu.exitInitializationMode)
+    assert re.search(r"fmi2ExitInitializationMode: trajectory: path leaves the workspace at "
+                     r"t=0\.964905 s, reaching radius 2\.2 m outside the reachable \[0, 2\] m; "
+                     r"shrink a/b or move xc/yc", reason), reason
+
+
+def test_fmu_refuses_unreachable_path_in_fmpy_simulate(trajectory_fmu):
+    from fmpy import simulate_fmu
+    from fmpy.fmi1 import FMICallException
+    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
+        simulate_fmu(str(trajectory_fmu), stop_time=1.0, start_values={"l2": 0.3, "a": 1.2, "b": 0.6})
