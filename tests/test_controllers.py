@@ -220,3 +220,56 @@ def test_adaptive_with_true_theta_and_zero_error_is_inverse_dynamics():
     true = (2.0, 1.0, 1.0, 1.0)
     expect = M_ref(q, *true) @ ddq + C_ref(q, dq, *true) @ dq + G_ref(q, *true, 9.81)
     np.testing.assert_allclose(out_vec(y, "tau"), expect, rtol=1e-13, atol=1e-12)
+
+
+# --- the FMUs ---------------------------------------------------------------------
+from fmi_harness import harness  # noqa: E402
+
+
+def _fmu_outputs(h, block):
+    return dict(zip([v.name for v in block.outputs], h.get(*[v.name for v in block.outputs])))
+
+
+@pytest.mark.parametrize("name, block", [("pd", PD), ("computed_torque", CT), ("adaptive", AD)])
+def test_fmu_outputs_match_the_casadi_functions(build_block, name, block):
+    rng = np.random.default_rng(300)
+    with harness(build_block(name)) as h:
+        for trial in range(5):
+            sig, p = random_signals(rng), random_params(block, rng)
+            u = inputs(block, **sig)
+            if trial == 0:
+                h.fmu.setupExperiment(startTime=0.0)
+                h.fmu.enterInitializationMode()
+                h.set_values({v.name: p[i] for i, v in enumerate(block.parameters)})
+                h.set_values({v.name: u[i] for i, v in enumerate(block.inputs)})
+                h.fmu.exitInitializationMode()
+            else:   # parameters are fixed after initialization: vary the inputs only
+                p = p0
+                h.set_values({v.name: u[i] for i, v in enumerate(block.inputs)})
+            p0 = p
+            x = None
+            if block.states:
+                x = np.array(block.initial(0.0, np.zeros(5), ca.DM(0, 1), u, p)[0]).ravel()
+            ref = outputs(block, u, p, x=x)
+            got = _fmu_outputs(h, block)
+            for k in ref:
+                assert got[k] == pytest.approx(ref[k], rel=1e-12, abs=1e-12), k
+
+
+def test_adaptive_fmu_integrates_the_update_law(build_block):
+    """Co-simulation: at constant inputs Y and s are constant, so theta_hat is linear in t."""
+    rng = np.random.default_rng(400)
+    sig, p = random_signals(rng), np.array(AD.default_vector("p"))
+    u = inputs(AD, **sig)
+    th0 = vec(named(AD, p), "theta0", 5)
+    th = th0 + 0.5 * np.array(AD.derivatives(0.0, th0, ca.DM(0, 1), u, p)).ravel()
+    with harness(build_block("adaptive")) as h:
+        h.fmu.setupExperiment(startTime=0.0)
+        h.fmu.enterInitializationMode()
+        h.set_values({v.name: u[i] for i, v in enumerate(AD.inputs)})
+        h.fmu.exitInitializationMode()
+        for k in range(50):
+            h.fmu.doStep(currentCommunicationPoint=k * 0.01, communicationStepSize=0.01)
+        got = np.array(h.get(*[f"theta_hat[{i}]" for i in range(1, 6)]))
+    assert np.abs(got - vec(named(AD, p), "theta0", 5)).max() > 1e-2     # it moved
+    np.testing.assert_allclose(got, th, rtol=1e-7, atol=1e-9)
