@@ -110,8 +110,18 @@ class PythonLoop:
             for i, sl in enumerate(slots):
                 buf[sl] = float(vals[i])
 
-    def _set(self, op, arr, idx, n):
+    def _set(self, op, arr, idx, n, init=False):
         buf = self.buf
+        if init and op.type == "Real" and not all(math.isfinite(buf[sl]) for sl in idx):
+            # initialization mode: a provisional non-finite output is not passed on (the input keeps
+            # its start value); the FMU reports its own problem when leaving initialization mode
+            keep = [i for i, sl in enumerate(idx) if math.isfinite(buf[sl])]
+            sub = VrArray([op.vrs[i] for i in keep], op.type)
+            for j, i in enumerate(keep):
+                v = float(buf[idx[i]])
+                sub.values[j] = v if op.factor is None else v * op.factor[i] + op.offset[i]
+            self.slaves[op.slave].set(sub, self.grid.time(n))
+            return
         vals = arr.values
         for i, sl in enumerate(idx):
             v = float(buf[sl])
@@ -130,9 +140,9 @@ class PythonLoop:
             due = init or n % self.grid.k[op.slave] == 0
             if op.kind == OP_SET:
                 if due:
-                    self._set(op, arr, idx, n)
-            elif due:
-                self._get(op, arr, op.idx, n)
+                    self._set(op, arr, idx, n, init)
+            elif due:  # values in initialization mode are provisional: checked after exit
+                self._get(op, arr, op.idx, n, check=not init)
             elif op.kind == OP_PREFETCH:
                 for i, h in zip(op.idx, op.held):
                     self.buf[i] = self.buf[h]
@@ -311,12 +321,16 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
 
     try:
         py = PythonLoop(system, schedule, grid, slaves, timing)
-        for s in slaves:
-            s.enter_initialization_mode()
-        for _ in range(schedule.init_passes):
-            py.exchange(0, init=True)
-        for s in slaves:
-            s.exit_initialization_mode()
+        try:
+            for s in slaves:
+                s.enter_initialization_mode()
+            for _ in range(schedule.init_passes):
+                py.exchange(0, init=True)
+            for s in slaves:
+                s.exit_initialization_mode()
+        except ModelError as exc:
+            exc.partial = partial(f"initialization failed: {exc}")
+            raise
         if native:
             loop = NativeLoop(system, schedule, grid, slaves, timing)
             loop.sync_buffer_from(py.buf)

@@ -152,7 +152,7 @@ def test_fmu_error_stops_with_component_and_time(tmp_path, tiny_fmus, native):  
                     bindings={"s": {"T": 0.5}})
     out = tmp_path / "partial.csv"
     with pytest.raises(ModelError, match=r"component 's': fmi2DoStep returned Error at t=0\.5 "
-                                         r"\(\[s\] Error .*state 1 became -?nan at t = 0\.51\)$") as ei:
+                                         r"\(\[s\] Error .*fmi2DoStep: state .* became -?(nan|NaN) at t = 0\.51") as ei:
         cosim.load(p).simulate(out=out, native=native)
     part = ei.value.partial
     assert ei.value.component == "s" and ei.value.time == 0.5

@@ -121,3 +121,11 @@ def test_pd_matches_paper():
     r = s.simulate()
     e = np.degrees([r["controller.e[1]"][-1], r["controller.e[2]"][-1]])
     assert abs(e[0] - 7.5256) < 0.05 and abs(e[1] - 2.7662) < 0.05
+
+
+def test_initialization_failure_names_component():
+    s = _need_scenario_fmus().copy()
+    s.set("trajectory.a", 3.0)   # the path leaves the workspace: refused at initialization
+    with pytest.raises(cosim.ModelError, match=r"component 'trajectory': fmi2ExitInitializationMode returned Error") as ei:
+        s.simulate(stop_time=0.1)
+    assert len(ei.value.partial) == 0 and not ei.value.partial.complete

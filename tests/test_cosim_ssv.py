@@ -51,3 +51,17 @@ def test_unsupported_type(tmp_path):
 def test_non_finite(tmp_path):
     with pytest.raises(ValueError, match=r"parameter 'k': value nan is not finite"):
         write_ssv(tmp_path / "t.ssv", {"k": float("nan")})
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_names = st.from_regex(r"[A-Za-z_][A-Za-z0-9_]{0,6}(\[[1-9]\])?(\.[a-z]{1,4})?", fullmatch=True)
+_values = st.one_of(st.floats(allow_nan=False, allow_infinity=False), st.integers(-2**31, 2**31 - 1), st.booleans())
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.dictionaries(_names, _values, max_size=8))
+def test_round_trip_property(tmp_path_factory, values):
+    p = write_ssv(tmp_path_factory.mktemp("h") / "p.ssv", values)
+    back = read_ssv(p)
+    assert back == values and [type(v) for v in back.values()] == [type(v) for v in values.values()]

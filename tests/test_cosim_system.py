@@ -164,3 +164,60 @@ def test_no_stop_time(tmp_path, tiny_fmus):  # noqa: F811
     p = write_ssd(d, tmp_path / "n.ssd")
     with pytest.raises(SystemStructureError, match=r"no stop time .*give stop_time / --stop-time"):
         cosim.load(p).simulate()
+
+
+FOREIGN = """<?xml version="1.0" encoding="UTF-8"?>
+<s:SystemStructureDescription xmlns:s="http://ssp-standard.org/SSP1/SystemStructureDescription"
+    xmlns:c="http://ssp-standard.org/SSP1/SystemStructureCommon"
+    xmlns:v="http://ssp-standard.org/SSP1/SystemStructureParameterValues" version="1.0" name="foreign">
+  <s:System name="root">
+    <s:Elements>
+      <s:Component name="src" source="{ramp}">
+        <s:Connectors><s:Connector name="y" kind="output"><c:Real/></s:Connector></s:Connectors>
+        <s:ParameterBindings><s:ParameterBinding><s:ParameterValues>
+          <v:ParameterSet version="1.0" name="p"><v:Parameters>
+            <v:Parameter name="rate"><v:Real value="2"/></v:Parameter>
+          </v:Parameters></v:ParameterSet>
+        </s:ParameterValues></s:ParameterBinding></s:ParameterBindings>
+      </s:Component>
+      <s:Component name="dst" source="{gain}">
+        <s:Connectors><s:Connector name="u" kind="input"><c:Real/></s:Connector></s:Connectors>
+      </s:Component>
+    </s:Elements>
+    <s:Connections>
+      <s:Connection startElement="src" startConnector="y" endElement="dst" endConnector="u">
+        <c:LinearTransformation factor="10" offset="1"/>
+      </s:Connection>
+    </s:Connections>
+  </s:System>
+  <s:DefaultExperiment stopTime="0.1"/>
+</s:SystemStructureDescription>
+"""
+
+
+def test_runs_ssd_it_did_not_write(tmp_path, tiny_fmus):  # noqa: F811
+    p = tmp_path / "foreign.ssd"
+    p.write_text(FOREIGN.format(ramp=tiny_fmus["ramp"], gain=tiny_fmus["gain"]))
+    r = cosim.load(p).simulate(step=0.01)
+    # dst.y = k * (10 * (rate * t) + 1), k = 2 (the FMU's default)
+    import numpy as np
+
+    np.testing.assert_allclose(r["dst.y"], 2 * (10 * 2 * r.time + 1), rtol=1e-15)
+
+
+def test_unit_mismatch(tmp_path):
+    import casadi as ca
+    from fmu.build import build_fmu
+    from models.block import Block, Variable, make_functions, symbols
+
+    t, x, z, u, p = symbols({})
+    src = Block("srcm", "meters", [], [], [Variable("y", "position", "m")],
+                **make_functions(t, x, z, u, p, y=ca.vertcat(t)))
+    t, x, z, u, p = symbols({"u": 1})
+    dst = Block("dsts", "seconds in", [], [Variable("u", "time", "s")], [Variable("w", "out", "s")],
+                **make_functions(t, x, z, u, p, y=u[0]))
+    d = SystemDescription("t", [Component("a", str(build_fmu(src, tmp_path))),
+                                Component("b", str(build_fmu(dst, tmp_path)))],
+                          [Connection("a", "y", "b", "u")], stop_time=1.0, step_size=0.1)
+    with pytest.raises(SystemStructureError, match=r"connection a\.y -> b\.u: unit mismatch \(m -> s\)"):
+        cosim.load(write_ssd(d, tmp_path / "u.ssd"))
