@@ -220,7 +220,7 @@ class System:
     def export(self, path) -> Path:
         """Write the system (with this System's ``set`` values) as a self-contained ``.ssp``."""
         desc = copy.deepcopy(self.loaded.description)
-        from .ssp import Connector
+        from .ssp import Binding, Connector
 
         for comp, lc in zip(desc.components, self.loaded.components):
             comp.path = lc.fmu
@@ -228,11 +228,10 @@ class System:
             comp.connectors = [Connector(v.name, v.causality, v.type, v.unit)
                                for v in lc.md.variables if v.causality in ("input", "output")
                                and v.type in ("Real", "Integer", "Boolean")]
-            extra = self._starts.get(self.loaded.index(lc.name))
-            if extra:
-                from .ssp import Binding
-
-                comp.bindings.append(Binding(values=dict(extra), name="set"))
+            # the bindings as loaded (values converted to each variable's FMI type, so other
+            # tools set them with the right fmi2Set*), then this System's set() values
+            values = {**lc.starts, **self._starts.get(self.loaded.index(lc.name), {})}
+            comp.bindings = [Binding(values=values, name=lc.name)] if values else []
         return write_ssp(desc, path)
 
 

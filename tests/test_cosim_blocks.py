@@ -91,3 +91,28 @@ def system_file(path, fmus, components, connections, *, stop=1.0, step=0.01, ste
 
 def test_tiny_fmus_build(tiny_fmus):
     assert all(Path(p).is_file() for p in tiny_fmus.values())
+
+
+def standin_build(root, names=("trajectory", "adaptive", "arm2dof", "sensors", "fdi_pca", "fdi_model")):
+    """A build root with the shipped FMUs and stand-in parameter sets (true theta,
+    the detectors' default parameters), so the fdi scenarios run before training."""
+    import shutil
+
+    from cosim.ssv import write_ssv
+
+    try:
+        from workflows.artifacts import ensure
+    except ImportError as exc:
+        pytest.skip(f"no artefact provider: {exc}")
+    root = Path(root)
+    (root / "fmus").mkdir(parents=True, exist_ok=True)
+    (root / "params").mkdir(exist_ok=True)
+    for name in names:
+        try:
+            shutil.copy(ensure(f"fmu:{name}"), root / "fmus" / f"{name}.fmu")
+        except Exception as exc:  # noqa: BLE001
+            pytest.skip(f"FMU {name} unavailable: {exc}")
+    write_ssv(root / "params" / "nn_theta.ssv", {f"theta0[{i}]": v for i, v in enumerate([1.0, 1, 1, 3, 3], 1)})
+    write_ssv(root / "params" / "fdi_pca.ssv", {})
+    write_ssv(root / "params" / "fdi_model.ssv", {})
+    return root

@@ -129,3 +129,19 @@ def test_initialization_failure_names_component():
     with pytest.raises(cosim.ModelError, match=r"component 'trajectory': fmi2ExitInitializationMode returned Error") as ei:
         s.simulate(stop_time=0.1)
     assert len(ei.value.partial) == 0 and not ei.value.partial.complete
+
+
+@pytest.mark.parametrize("name", ["nn", "fdi_paper", "fdi_model", "fdi_closed_loop"])
+def test_fdi_scenarios_with_standin_parameters(tmp_path, monkeypatch, name):
+    from test_cosim_blocks import standin_build
+
+    monkeypatch.setenv("ARMCOSIM_BUILD", str(standin_build(tmp_path / "build")))
+    monkeypatch.setenv("ARMCOSIM_NO_ENSURE", "1")
+    s = cosim.load(name)
+    a = s.simulate(stop_time=0.2)
+    b = s.simulate(stop_time=0.2, native=False)
+    assert np.array_equal(a.data, b.data)
+    assert s.start_value("plant.d[1]") == 1.0          # the input's start value from the binding
+    if name != "nn":
+        assert s.start_value("sensors.fault[1].t_off") == pytest.approx(1.05)
+        assert a["sensors.fault_active[2]"][0] and not a["sensors.fault_active[4]"][0]

@@ -53,3 +53,13 @@ def test_pd_scenario_matches(tmp_path):
     # and Gauss-Seidel differs from it (no one-step delay)
     gs = s.simulate(stop_time=0.5)
     assert not np.array_equal(gs["plant.q[1]"][1:], lc["plant.q[1]"])
+
+
+def test_five_fmu_multirate_fdi_system_matches(tmp_path, monkeypatch):
+    from test_cosim_blocks import standin_build
+
+    monkeypatch.setenv("ARMCOSIM_BUILD", str(standin_build(tmp_path / "build")))
+    monkeypatch.setenv("ARMCOSIM_NO_ENSURE", "1")
+    s = cosim.load("fdi_paper")
+    ssp = s.export(tmp_path / "fdi.ssp")
+    compare(ssp, 0.001, 400, tmp_path)
