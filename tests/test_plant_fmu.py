@@ -164,3 +164,22 @@ def test_two_instances_in_one_process_are_independent(plant_fmu):
             b.fmu.doStep(k * 1e-3, 1e-3)
         assert a.get("q[1]") != b.get("q[1]")
         np.testing.assert_array_equal(run(plant_fmu, 10, 1e-3, **{"q0[1]": 0.1})[-1][:1], a.get("q[1]"))
+
+
+def test_model_structure_states_the_true_dependencies(plant_fmu):
+    from fmpy import read_model_description
+    md = read_model_description(str(plant_fmu))
+    name = {v: v.name for v in md.modelVariables}
+
+    def deps(unknowns):
+        return {name[u.variable]: sorted(name[d] for d in u.dependencies) for u in unknowns}
+    outputs = deps(md.outputs)
+    assert outputs["q[1]"] == ["q[1]"]                       # a state: no feedthrough
+    assert outputs["dq[2]"] == ["dq[2]"]
+    assert outputs["x"] == ["q[1]", "q[2]"]
+    assert outputs["ddq[2]"] == ["d[1]", "d[2]", "dq[1]", "dq[2]", "q[1]", "q[2]", "tau[1]", "tau[2]"]
+    derivatives = deps(md.derivatives)
+    assert derivatives["dq[1]"] == ["dq[1]"]                 # der(q[1]) = dq[1]
+    assert set(derivatives) == {"dq[1]", "dq[2]", "ddq[1]", "ddq[2]"}
+    state_of = {v.name: v.derivative.name for v in md.modelVariables if v.derivative}
+    assert state_of == {"dq[1]": "q[1]", "dq[2]": "q[2]", "ddq[1]": "dq[1]", "ddq[2]": "dq[2]"}
