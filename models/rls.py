@@ -34,7 +34,7 @@ from models import arm
 #: Default initial covariance scale: large enough that the prior's pull
 #: (~ 1/p0) is below 1e-8 after a handful of samples, small enough to keep
 #: the covariance update well conditioned in double precision.
-P0_DEFAULT = 1e10
+P0_DEFAULT = 1e12
 
 _Y_FUNCTION = None
 
@@ -208,14 +208,20 @@ def run_rls(Y, tau, theta0, p0: float = P0_DEFAULT, forgetting: float = 1.0, the
 
 
 # --- excitation --------------------------------------------------------------------
-#: Excitation multisine per joint: (amplitude N.m, frequency Hz) pairs. The
-#: frequencies are mutually incommensurate (ratios of primes and sqrt(2)), so the
-#: torque never repeats and excites both joints across the arm's pendulum range
-#: (small-swing natural frequencies about 0.4 and 1 Hz at the nominal masses).
+#: Rest posture the excitation swings around: hanging straight down (rad).
+REST = (-math.pi / 2, 0.0)
+
+#: Joint reference multisine, per joint: (amplitude rad, frequency Hz) pairs.
+#: The frequencies are mutually incommensurate (irrational ratios), so the
+#: motion never repeats; they span the arm's pendulum modes (about 0.4 and 1 Hz).
 EXCITATION = {
-    1: ((6.0, 0.23), (4.0, 0.61 * math.sqrt(2)), (3.0, 1.79)),
-    2: ((2.5, 0.37), (2.0, 0.97 * math.sqrt(2)), (1.5, 2.53)),
+    1: ((0.5, 0.21), (0.3, 0.47 * math.sqrt(2)), (0.2, 1.13)),
+    2: ((0.6, 0.33), (0.4, 0.59 * math.sqrt(3)), (0.3, 1.57)),
 }
+
+#: PD gains of the excitation (N.m/rad, N.m.s/rad): stiff enough to follow the
+#: reference, and the damping keeps the arm from running away however long it runs.
+EXCITATION_GAINS = ((60.0, 25.0), (8.0, 3.0))
 
 
 def excitation_phases(seed: int | None = 0) -> dict[int, np.ndarray]:
@@ -224,35 +230,52 @@ def excitation_phases(seed: int | None = 0) -> dict[int, np.ndarray]:
     return {j: rng.uniform(0, 2 * math.pi, len(EXCITATION[j])) for j in (1, 2)}
 
 
-def excitation_torque(t, phases=None):
-    """Open-loop exciting torque for RLS training: a multisine per joint.
+def excitation_reference(t, phases=None):
+    """Joint reference of the excitation and its rate at ``t``: ``(r, r')``, each shape (2,).
 
-    ``tau_j(t) = sum_k A_jk sin(2 pi f_jk t + phi_jk)`` with the amplitudes and
-    incommensurate frequencies of :data:`EXCITATION` (joint 1: 6, 4, 3 N.m at
-    0.23, 0.86, 1.79 Hz; joint 2: 2.5, 2, 1.5 N.m at 0.37, 1.37, 2.53 Hz).
+    ``r_j(t) = REST_j + sum_k A_jk sin(2 pi f_jk t + phi_jk)`` (:data:`EXCITATION`).
+    """
+    phases = excitation_phases(0) if phases is None else phases
+    r, dr = np.array(REST, float), np.zeros(2)
+    for j in (1, 2):
+        for (A, f), ph in zip(EXCITATION[j], phases[j]):
+            w = 2 * math.pi * f
+            r[j - 1] += A * math.sin(w * t + ph)
+            dr[j - 1] += A * w * math.cos(w * t + ph)
+    return r, dr
 
-    Chosen for the arm started hanging at rest (``q = [-pi/2, 0]``): the
-    torques are well below the gravity torque of the stretched arm
-    ((m1 + m2) g l1 + m2 g l2 = 39 N.m at joint 1), so the arm swings
-    around its stable equilibrium over a wide angle range instead of whirling
-    over the top, while both joints and all five regressor columns (inertia,
-    Coriolis, gravity) are excited. Open loop keeps the data free of any
-    controller (the regression sees the plant alone).
+
+def excitation_torque(t, q, dq, phases=None):
+    """Exciting torque for RLS training: PD tracking of a random joint multisine.
+
+    ``tau = Kp (r(t) - q) + Kv (r'(t) - q')`` with ``r`` the multisine of
+    :func:`excitation_reference` around the hanging posture and the gains of
+    :data:`EXCITATION_GAINS` (joint 1: 60, 8; joint 2: 25, 3). No gravity
+    compensation: the arm sags below the reference, which is fine, the
+    regression needs motion, not tracking.
+
+    Why closed loop: an open-loop multisine keeps pumping energy into the
+    undamped arm, which sooner or later whirls over the top (seed-dependent);
+    the PD damping bounds the motion for any duration and seed while
+    inertia, Coriolis and gravity columns of the regressor are all excited
+    (joint 1 swings about +-1 rad, joint 2 about +-1.3 rad, velocities a few
+    rad/s). The regression uses the torque actually applied, so the feedback
+    does not bias the estimate on noise-free data.
 
     Parameters
     ----------
-    t : float or array_like
+    t : float
         Time (s).
+    q, dq : array_like, shape (2,)
+        Joint angles and velocities (true values, as the test rig sees them).
     phases : dict, optional
         Per-joint phase arrays (see :func:`excitation_phases`); default seed 0.
 
     Returns
     -------
-    ndarray, shape (2,) or (len(t), 2)
+    ndarray, shape (2,)
         Torque at joints 1 and 2 (N.m).
     """
-    phases = excitation_phases(0) if phases is None else phases
-    t_arr = np.asarray(t, float)
-    out = np.stack([sum(A * np.sin(2 * math.pi * f * t_arr + ph)
-                        for (A, f), ph in zip(EXCITATION[j], phases[j])) for j in (1, 2)], axis=-1)
-    return out
+    r, dr = excitation_reference(t, phases)
+    kp, kv = (np.array(g) for g in EXCITATION_GAINS)
+    return kp * (r - np.asarray(q, float)) + kv * (dr - np.asarray(dq, float))
