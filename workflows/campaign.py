@@ -1,0 +1,292 @@
+"""``armcosim campaign``: Monte Carlo FDI evaluation on Dask.
+
+For every point of ``seeds x sensors x kinds x sizes x detectors``
+(:class:`workflows.campaign_grid.Grid`) one run of the detector's scenario
+(``fdi_pca``: ``fdi_paper``; ``fdi_model``: ``fdi_model``) with a single
+fault in slot 1 of the sensors block, evaluated by
+:func:`workflows.evaluate.evaluate` on the samples from ``skip`` on.
+
+How it goes
+-----------
+1. Each detector's system (every fault slot off, plus ``Grid.sets``) is
+   exported as a self-contained ``.ssp``: its bytes travel to the workers,
+   which need no shared filesystem (:mod:`workflows.campaign_worker`).
+2. One fault-free lap per detector gives each channel's noise std, RMS and
+   signal std, which turn sizes in noise-std units into fault parameters and
+   into signal-std units (:mod:`workflows.campaign_grid`).
+3. Runs whose record is already in ``OUT/runs/`` are skipped (resume); the
+   others run serially or on Dask (:mod:`workflows.campaign_exec`), each
+   record stored as soon as it arrives; a failed run is a record with its
+   error, never fatal.
+4. ``campaign.parquet`` (one row per run) and ``samples.parquet`` (per-sample
+   ``T``, isolated channel and truth) are written
+   (:mod:`workflows.campaign_store`), then the summary table and figures
+   (:mod:`workflows.campaign_report`).
+"""
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from workflows import campaign_exec, campaign_store
+from workflows.campaign_grid import (DETECTORS, KINDS, LAP, N_SLOTS, SKIP, CampaignError, Grid,
+                                     fault_size, parse_list, run_key, run_sets)
+from workflows.campaign_worker import reference_lap, system_hash
+
+#: Default output directory.
+OUT_DEFAULT = "results/campaign"
+
+__all__ = ["Grid", "CampaignError", "CampaignResult", "run_campaign", "register"]
+
+
+@dataclass
+class CampaignResult:
+    """What :func:`run_campaign` did.
+
+    Attributes
+    ----------
+    out_dir : pathlib.Path
+    runs : list of dict
+        One row per run of the grid (the rows of ``campaign.parquet``).
+    computed : int
+        Runs executed by this call (the others came from stored records).
+    reused : int
+        Runs taken from stored records.
+    failed : int
+        Runs whose status is ``"failed"``.
+    workers : int
+        Workers the runs were spread over (1 when serial).
+    seconds : float
+        Wall time of the execution phase (cluster start included).
+    paths : dict
+        Written files: ``runs``, ``samples``, ``summary``, figures.
+    """
+
+    out_dir: Path
+    runs: list
+    computed: int
+    reused: int
+    failed: int
+    workers: int
+    seconds: float
+    paths: dict = field(default_factory=dict)
+
+    @property
+    def throughput(self) -> float:
+        """Computed runs per second of execution wall time."""
+        return self.computed / self.seconds if self.seconds > 0 else float("nan")
+
+
+def export_systems(detectors, sets=()) -> dict:
+    """Each detector's base system as ``.ssp`` bytes: ``detector -> (bytes, hash)``.
+
+    Every fault slot is switched off and ``sets`` applied before the export.
+
+    Raises
+    ------
+    cosim.errors.CosimError
+        The scenario cannot be loaded (e.g. a missing parameter set), or a
+        set names an unknown variable or a bad value.
+    """
+    import cosim
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="armcosim-campaign-") as tmp:
+        for det in detectors:
+            system = cosim.load(DETECTORS[det])
+            for i in range(1, N_SLOTS + 1):
+                system.set(f"sensors.fault[{i}].sensor", 0)
+            for target, value in sets:
+                system.set(target, value)
+            data = system.export(Path(tmp) / f"{det}.ssp").read_bytes()
+            out[det] = (data, system_hash(data))
+    return out
+
+
+def make_specs(grid: Grid, systems: dict, references: dict) -> list[dict]:
+    """One spec per run of ``grid`` (see :mod:`workflows.campaign_worker`)."""
+    specs = []
+    for point in grid.points():
+        ref = references[point.detector]
+        k = point.sensor - 1
+        size_abs, size_signal = fault_size(point, ref["sigma"][k], ref["rms"][k], ref["std"][k])
+        sets = run_sets(grid, point, size_abs)
+        key = run_key(systems[point.detector][1], point, sets, grid)
+        coords = {"detector": point.detector, "scenario": DETECTORS[point.detector],
+                  "sensor": point.sensor, "kind": point.kind, "size_noise": point.size,
+                  "size_signal": size_signal, "size_abs": size_abs, "seed": point.seed,
+                  "t_on": grid.t_on, "t_off": grid.t_off, "stop_time": grid.stop_time, "skip": grid.skip}
+        specs.append({"key": key, "sets": sets, "stop_time": grid.stop_time, "skip": grid.skip,
+                      "sensor": point.sensor, "t_on": grid.t_on, "coords": coords})
+    return specs
+
+
+def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, workers: int | None = None,
+                 *, serial: bool = False, chunk: int | None = None, progress: bool | None = None,
+                 figures: bool = True, far: float = 0.01, verbose: bool = True) -> CampaignResult:
+    """Run (or resume) a campaign and write its Parquet files, summary and figures.
+
+    Parameters
+    ----------
+    grid : Grid
+        The runs (see :class:`workflows.campaign_grid.Grid`).
+    out_dir : path
+        Output directory (default ``results/campaign``); records of finished
+        runs in ``OUT/runs/`` are reused.
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``tcp://HOST:PORT``).
+    workers : int, optional
+        Worker processes of the local cluster (default: the number of cores).
+    serial : bool
+        Run in this process without Dask (debugging; same results).
+    chunk : int, optional
+        Runs per Dask task (default: automatic).
+    progress : bool, optional
+        Progress bar on stderr (default: when stderr is a terminal).
+    figures : bool
+        Draw the figures (ROC, detection/isolation against size, delays).
+    far : float
+        False-alarm rate at which "detection at a fixed false-alarm rate" is
+        reported (threshold set on the pooled fault-free samples).
+    verbose : bool
+        Print the summary table and the written paths.
+
+    Returns
+    -------
+    CampaignResult
+
+    Raises
+    ------
+    CampaignError
+        Bad options; cosim.errors.CosimError when a scenario cannot be loaded.
+    """
+    if not 0 < far < 1:
+        raise CampaignError(f"campaign: --far {far:g} must lie strictly between 0 and 1")
+    out_dir = Path(out_dir)
+    systems = export_systems(grid.detectors, grid.sets)
+    references = {det: reference_lap(data, max(LAP, grid.stop_time), grid.skip)
+                  for det, (data, _) in systems.items()}
+    specs = make_specs(grid, systems, references)
+    keys = [s["key"] for s in specs]
+    if len(set(keys)) != len(keys):
+        raise CampaignError("campaign: the grid has duplicate points (repeated seeds, sensors, kinds, "
+                            "sizes or detectors); list each value once")
+    done = campaign_store.finished(out_dir, keys)
+    todo = [s for s in specs if s["key"] not in done]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "reference.json").write_text(json.dumps(references, indent=1))
+    fresh = {}
+
+    def on_record(record):
+        campaign_store.write_record(out_dir, record)
+        fresh[record["key"]] = record
+
+    work = [(systems[det][0], [s for s in todo if s["coords"]["detector"] == det]) for det in grid.detectors]
+    work = [(data, chunk_specs) for data, chunk_specs in work if chunk_specs]
+    if verbose:
+        print(f"campaign: {len(specs)} runs, {len(done)} already stored in {out_dir / 'runs'}, "
+              f"{len(todo)} to run", file=sys.stderr)
+    start = time.perf_counter()
+    n_workers = 0
+    if todo:
+        if serial:
+            n_workers = campaign_exec.run_serial(work, on_record, progress=progress)
+        else:
+            n_workers = campaign_exec.run_dask(work, on_record, scheduler=scheduler, workers=workers,
+                                               chunk=chunk, progress=progress)
+    seconds = time.perf_counter() - start
+    records = [done.get(k) or fresh[k] for k in keys]
+    runs_path, samples_path = campaign_store.merge(out_dir, records)
+    runs = campaign_store.runs_table(records).to_pylist()
+    result = CampaignResult(out_dir=out_dir, runs=runs, computed=len(todo), reused=len(done),
+                            failed=sum(r["status"] != "ok" for r in runs), workers=n_workers,
+                            seconds=seconds, paths={"runs": runs_path, "samples": samples_path})
+    from workflows import campaign_report
+    result.paths.update(campaign_report.write_report(out_dir, runs, samples_path, far=far,
+                                                     figures=figures))
+    if verbose:
+        _print_outcome(result)
+    return result
+
+
+def _print_outcome(result: CampaignResult) -> None:
+    from workflows import campaign_report
+    print(campaign_report.read_summary_text(result.out_dir))
+    rate = f", {result.throughput:.1f} runs/s on {result.workers} workers" if result.computed else ""
+    print(f"campaign: {result.computed} runs computed in {result.seconds:.1f} s{rate}, "
+          f"{result.reused} reused, {result.failed} failed", file=sys.stderr)
+    for r in [r for r in result.runs if r["status"] != "ok"][:5]:
+        print(f"  failed: {r['detector']} sensor {r['sensor']} {r['kind']} size {r['size_noise']:g} "
+              f"seed {r['seed']}: {r['error']}", file=sys.stderr)
+    for name, path in result.paths.items():
+        print(f"  {name}: {path}", file=sys.stderr)
+
+
+# ---------------------------------------------------------------- CLI
+def register(subparsers) -> None:
+    """Add ``campaign`` (see the module docstring and ``armcosim campaign --help``)."""
+    p = subparsers.add_parser("campaign", help="Monte Carlo FDI evaluation over seeds x faulty sensor x "
+                                               "fault kind x size x detector, on Dask")
+    p.add_argument("--seeds", type=int, default=5, help="noise seeds 1..N per grid point (default 5)")
+    p.add_argument("--sensors", default="1,2,3,4,5,6", help="faulty channels (default 1,2,3,4,5,6)")
+    p.add_argument("--kinds", default=",".join(KINDS), help=f"fault kinds (default {','.join(KINDS)})")
+    p.add_argument("--sizes", default="2,5,10,20",
+                   help="fault sizes in units of the channel's noise std (default 2,5,10,20)")
+    p.add_argument("--detectors", default=",".join(DETECTORS),
+                   help=f"detectors (default {','.join(DETECTORS)})")
+    p.add_argument("--stop-time", type=float, default=LAP, help=f"run length, s (default {LAP})")
+    p.add_argument("--t-on", type=float, default=None,
+                   help="fault onset, s (default the middle of the evaluated window)")
+    p.add_argument("--t-off", type=float, default=None, help="fault end, s (default: never)")
+    p.add_argument("--skip", type=float, default=SKIP,
+                   help=f"leave samples before this time out of the metrics, s (default {SKIP})")
+    p.add_argument("--set", action="append", default=[], metavar="COMPONENT.VARIABLE=VALUE",
+                   help="set a value in every run (repeatable)")
+    p.add_argument("--out", default=OUT_DEFAULT, help=f"output directory (default {OUT_DEFAULT})")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="address of an existing Dask scheduler (default: start a local cluster)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes of the local cluster (default: the number of cores)")
+    p.add_argument("--serial", action="store_true", help="run in this process without Dask (debugging)")
+    p.add_argument("--chunk", type=int, default=None, help="runs per Dask task (default: automatic)")
+    p.add_argument("--far", type=float, default=0.01,
+                   help="false-alarm rate of the fixed-FAR detection figures (default 0.01)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.set_defaults(func=_main)
+
+
+def grid_from_args(args) -> Grid:
+    """The :class:`Grid` of parsed CLI options."""
+    if args.seeds < 1:
+        raise CampaignError(f"campaign: --seeds {args.seeds} must be a positive integer")
+    sets = []
+    for text in args.set:
+        target, sep, value = text.partition("=")
+        if not sep or not target.strip():
+            raise CampaignError(f"campaign: --set {text!r}: expected COMPONENT.VARIABLE=VALUE")
+        sets.append((target.strip(), value.strip()))
+    return Grid(seeds=range(1, args.seeds + 1), sensors=parse_list(args.sensors, int, "--sensors"),
+                kinds=parse_list(args.kinds, str, "--kinds"), sizes=parse_list(args.sizes, float, "--sizes"),
+                detectors=parse_list(args.detectors, str, "--detectors"), stop_time=args.stop_time,
+                t_on=args.t_on, t_off=args.t_off, skip=args.skip, sets=sets)
+
+
+def _main(args) -> int:
+    from cosim.errors import CosimError
+    try:
+        grid = grid_from_args(args)
+        if args.workers is not None and args.workers < 1:
+            raise CampaignError(f"campaign: --workers {args.workers} must be a positive integer")
+        run_campaign(grid, args.out, scheduler=args.scheduler, workers=args.workers, serial=args.serial,
+                     chunk=args.chunk, figures=not args.no_figures, far=args.far)
+    except (CampaignError, CosimError) as err:   # one line, no traceback (CONVENTIONS.md)
+        print(f"armcosim: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"armcosim: campaign interrupted; finished runs are stored in {Path(args.out) / 'runs'}: "
+              "run the same command again to continue", file=sys.stderr)
+        return 130
+    return 0

@@ -1,0 +1,128 @@
+"""Running a campaign's tasks: serially in this process, or on a Dask cluster.
+
+A *task* is ``(data, specs)``: the ``.ssp`` bytes of one detector's system and
+a chunk of run specs for it (:func:`workflows.campaign_worker.run_chunk`).
+Every finished record is handed to ``on_record`` at once (the caller stores
+it), so an interrupted campaign keeps everything finished so far.
+
+Dask
+----
+Without ``scheduler`` a :class:`distributed.LocalCluster` is started on this
+machine: ``workers`` processes (default: the number of cores) with one thread
+each (the FMUs are C code called through ctypes; processes keep runs
+independent and use every core). With ``scheduler`` (``tcp://HOST:PORT``) an
+existing cluster is used; its workers need armcosim installed (the Python
+packages, not the build directory: each system's bytes are scattered to
+every worker once and passed to its tasks by reference).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+import sys
+
+from workflows.campaign_grid import CampaignError
+from workflows.campaign_worker import run_chunk, run_spec
+
+#: Largest number of runs in one Dask task.
+MAX_CHUNK = 25
+#: Tasks per worker the runs are split into (at least), for load balance.
+TASKS_PER_WORKER = 4
+
+
+def chunk_size(n_runs: int, n_workers: int, chunk: int | None = None) -> int:
+    """Runs per task: ``chunk`` if given, else enough tasks for load balance, capped at :data:`MAX_CHUNK`."""
+    if chunk is not None:
+        if int(chunk) != chunk or chunk < 1:
+            raise CampaignError(f"campaign: --chunk {chunk} must be a positive integer")
+        return int(chunk)
+    return max(1, min(MAX_CHUNK, math.ceil(n_runs / max(1, n_workers * TASKS_PER_WORKER))))
+
+
+def split(work: list, size: int) -> list:
+    """``[(data, specs), ...]`` -> tasks of at most ``size`` specs, never mixing systems."""
+    tasks = []
+    for data, specs in work:
+        for i in range(0, len(specs), size):
+            tasks.append((data, specs[i:i + size]))
+    return tasks
+
+
+def _bar(total: int, progress, desc: str):
+    from tqdm import tqdm
+    return tqdm(total=total, disable=(not progress) if progress is not None else None, unit="run",
+                desc=desc, file=sys.stderr, dynamic_ncols=True)
+
+
+def run_serial(work: list, on_record, *, progress=None) -> int:
+    """Run every spec in this process; returns 1 (the worker count)."""
+    total = sum(len(specs) for _, specs in work)
+    with _bar(total, progress, "campaign (serial)") as bar:
+        for data, specs in work:
+            for spec in specs:
+                on_record(run_spec(spec, data))
+                bar.update(1)
+    return 1
+
+
+def _failed(spec: dict, err: BaseException) -> dict:
+    return dict(spec["coords"], key=spec["key"], status="failed", seconds=float("nan"), host="", pid=-1,
+                error=f"{type(err).__name__} (task lost): {str(err).strip()[:500]}")
+
+
+def _cluster(scheduler, workers):
+    from distributed import Client, LocalCluster
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="20s"), None
+        except (OSError, TimeoutError) as err:
+            raise CampaignError(f"campaign: cannot reach the Dask scheduler {scheduler}: {err}; "
+                                "check the address (tcp://HOST:PORT) and that it is running") from None
+    n = workers or os.cpu_count() or 1
+    if int(n) != n or n < 1:
+        raise CampaignError(f"campaign: --workers {workers} must be a positive integer")
+    cluster = LocalCluster(n_workers=int(n), threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def run_dask(work: list, on_record, *, scheduler=None, workers=None, chunk=None, progress=None) -> int:
+    """Run every spec on a Dask cluster; returns the number of workers used.
+
+    A task that fails as a whole (a worker lost) gives a failed record for
+    each of its runs; the rest go on.
+    """
+    from distributed import as_completed
+    total = sum(len(specs) for _, specs in work)
+    client, cluster = _cluster(scheduler, workers)
+    futures = []
+    try:
+        n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (workers or 1))
+        blobs = {}
+        for data, _ in work:
+            if id(data) not in blobs:
+                blobs[id(data)] = client.scatter(data, broadcast=True, hash=True)
+        tasks = split(work, chunk_size(total, n_workers, chunk))
+        chunk_of = {}
+        for data, specs in tasks:
+            fut = client.submit(run_chunk, blobs[id(data)], specs, pure=False)
+            chunk_of[fut.key] = specs
+            futures.append(fut)
+        with _bar(total, progress, f"campaign ({n_workers} workers)") as bar:
+            for fut in as_completed(futures):
+                try:
+                    records = fut.result()
+                except Exception as err:     # the task itself was lost: its runs fail, the rest go on
+                    records = [_failed(spec, err) for spec in chunk_of[fut.key]]
+                for record in records:
+                    on_record(record)
+                bar.update(len(records))
+        return n_workers
+    finally:
+        pending = [f for f in futures if not f.done()]
+        if pending:
+            client.cancel(pending)
+        client.close()
+        if cluster is not None:
+            cluster.close()
