@@ -165,7 +165,7 @@ class System:
 
     # ---------------------------------------------------------------- run
     def simulate(self, stop_time=None, step=None, algorithm="gauss-seidel", record=None, out=None,
-                 progress=None, *, start_time=None, native=True, timing=True) -> Results:
+                 progress=None, *, start_time=None, native=True, timing=True, record_every=1) -> Results:
         """Run the system.
 
         Parameters
@@ -186,6 +186,9 @@ class System:
             both give identical results.
         timing : bool
             Measure per-component doStep time (``Results.timing``).
+        record_every : int
+            Record every k-th communication point (and the last one), e.g. 10
+            for 10 ms rows on a 1 ms base step; the run itself is unchanged.
 
         Raises
         ------
@@ -209,7 +212,7 @@ class System:
 
         try:
             res = execute(self.loaded, schedule, grid, starts=self._starts, native=native,
-                          progress=progress, timing=timing, on_partial=flush)
+                          progress=progress, timing=timing, on_partial=flush, record_every=record_every)
         except (ModelError, Interrupted):
             raise
         res.meta["algorithm"] = algorithm

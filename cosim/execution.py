@@ -19,7 +19,7 @@ from ctypes import POINTER, c_double, c_int, c_longlong, c_uint
 import numpy as np
 
 from .algorithm import EV_PATCH, OP_GET, OP_PREFETCH, OP_SET, T_CODE, Grid, Schedule
-from .errors import ModelError
+from .errors import ModelError, SystemStructureError
 from .observers import ComponentTiming, Progress, Recorder, Results
 from .slave import FmiLibrary, Slave, VrArray
 from .system import LoadedSystem
@@ -77,8 +77,10 @@ def instantiate(system: LoadedSystem, grid: Grid, starts_override: dict, logging
 class PythonLoop:
     """The step loop in Python over raw ctypes (reference implementation)."""
 
-    def __init__(self, system, schedule: Schedule, grid: Grid, slaves, timing=True):
+    def __init__(self, system, schedule: Schedule, grid: Grid, slaves, timing=True, every=1):
         self.system, self.s, self.grid, self.slaves = system, schedule, grid, slaves
+        self.every = every
+        self.rows = 0
         self.buf = np.zeros(schedule.n_slots)
         self.ops = []
         for op in schedule.ops:
@@ -165,8 +167,9 @@ class PythonLoop:
                 self._event(events[self.next_event], n)
                 self.next_event += 1
             self.exchange(n)
-            out[n - n_begin] = self.buf[self.rec]
-            self.rows += 1
+            if n % self.every == 0 or n == g.n_total:
+                out[self.rows] = self.buf[self.rec]
+                self.rows += 1
             if n >= g.n_total:
                 continue
             for ci, s in enumerate(self.slaves):
@@ -183,13 +186,13 @@ class PythonLoop:
                         self.t_max[ci] = max(self.t_max[ci], d)
                     else:
                         s.do_step(t, h)
-        return n_end - n_begin
+        return self.rows
 
 
 class NativeLoop:
     """The step loop in the C core; same semantics as :class:`PythonLoop`."""
 
-    def __init__(self, system, schedule: Schedule, grid: Grid, slaves, timing=True):
+    def __init__(self, system, schedule: Schedule, grid: Grid, slaves, timing=True, every=1):
         from .native.build import CCtx, CEvent, COp, CSlave, load_core
 
         self.core = load_core()
@@ -230,6 +233,7 @@ class NativeLoop:
         ctx.n_events, ctx.events, ctx.next_event = len(schedule.events), evs, 0
         ctx.t0_ns, ctx.h_ns, ctx.n_total = grid.t0_ns, grid.h_ns, grid.n_total
         ctx.timing = int(timing)
+        ctx.rec_every = int(every)
         ctx.t_sum, ctx.t_max, ctx.t_count = self.t_sum, self.t_max, self.t_count
         ctx.scratch = (c_double * width)()
         ctx.iscratch = (c_int * width)()
@@ -246,7 +250,7 @@ class NativeLoop:
 
     def run(self, n_begin, n_end, out: np.ndarray) -> int:
         if out.shape[1] == 0:
-            out = np.empty((n_end - n_begin, 1))
+            out = np.empty((n_end - n_begin + 1, 1))
         done = self.core.cosim_run(ctypes.byref(self.ctx), n_begin, n_end, out.ctypes.data_as(POINTER(c_double)))
         if done < 0:
             rows = -1 - done
@@ -279,8 +283,14 @@ def timing_dict(system, loop) -> dict:
             for i, c in enumerate(system.components)}
 
 
+def recorded_points(grid: Grid, every: int) -> np.ndarray:
+    """Indices of the recorded communication points: multiples of ``every`` and the last."""
+    pts = np.arange(0, grid.n_total + 1, every, dtype=np.int64)
+    return pts if pts[-1] == grid.n_total else np.append(pts, grid.n_total)
+
+
 def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None, native=True,
-            progress=None, timing=True, on_partial=None) -> Results:
+            progress=None, timing=True, on_partial=None, record_every=1) -> Results:
     """Run ``schedule`` on ``system`` over ``grid``.
 
     Parameters
@@ -304,13 +314,18 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
     Interrupted
         On Ctrl-C, with ``partial``.
     """
+    if int(record_every) != record_every or record_every < 1:
+        raise SystemStructureError(f"{system.origin}: record_every must be a positive integer, not {record_every!r}")
+    record_every = int(record_every)
     slaves = instantiate(system, grid, starts or {})
-    n_rows = grid.n_total + 1
-    rec = Recorder(n_rows, len(schedule.columns))
-    times = (grid.t0_ns + np.arange(n_rows, dtype=np.int64) * grid.h_ns) / 1e9
+    n_points = grid.n_total + 1
+    points = recorded_points(grid, record_every)
+    rec = Recorder(len(points), len(schedule.columns))
+    times = (grid.t0_ns + points * grid.h_ns) / 1e9
     meta = {"algorithm": None, "native": native, "step": grid.h_ns / 1e9, "k": list(grid.k)}
-    bar = Progress(n_rows, progress)
-    loop = None
+    bar = Progress(n_points, progress)
+    loop = py = None
+    in_chunk = False
 
     def partial(error):
         r = Results(times[: rec.rows], rec.data[: rec.rows], schedule.columns, schedule.column_types,
@@ -320,7 +335,7 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
         return r
 
     try:
-        py = PythonLoop(system, schedule, grid, slaves, timing)
+        py = PythonLoop(system, schedule, grid, slaves, timing, record_every)
         try:
             for s in slaves:
                 s.enter_initialization_mode()
@@ -332,23 +347,27 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
             exc.partial = partial(f"initialization failed: {exc}")
             raise
         if native:
-            loop = NativeLoop(system, schedule, grid, slaves, timing)
+            loop = NativeLoop(system, schedule, grid, slaves, timing, record_every)
             loop.sync_buffer_from(py.buf)
         else:
             loop = py
         n = 0
-        while n < n_rows:
-            m = min(n + CHUNK, n_rows)
+        in_chunk = False
+        while n < n_points:
+            m = min(n + CHUNK * record_every, n_points)
             try:
-                loop.run(n, m, rec.data[n:m])
+                in_chunk = True
+                got = loop.run(n, m, rec.data[rec.rows:])
+                rec.rows, in_chunk = rec.rows + got, False
             except ModelError as exc:
-                rec.rows = n + (exc.rows if native else loop.rows)
+                rec.rows += exc.rows if native else loop.rows
                 exc.partial = partial(str(exc))
                 raise
-            rec.rows = m
             bar.update(m - n)
             n = m
     except KeyboardInterrupt:
+        if in_chunk and loop is py:  # rows the Python loop wrote before the interrupt
+            rec.rows += py.rows
         raise Interrupted(partial("interrupted")) from None
     finally:
         bar.close()

@@ -175,3 +175,22 @@ def test_timing_recorded(chain):
     r = chain.simulate()
     assert set(r.timing) == {"r", "g", "i"}
     assert r.timing["g"].calls == 10
+
+
+@BOTH
+@pytest.mark.parametrize("every", [1, 3, 10])
+def test_record_every(chain, native, every):
+    full = chain.simulate(native=native)
+    r = chain.simulate(native=native, record_every=every)
+    idx = sorted(set(range(0, len(full), every)) | {len(full) - 1})
+    assert np.array_equal(r.time, full.time[idx]) and np.array_equal(r.data, full.data[idx])
+
+
+def test_record_every_refuses_bad_values(chain):
+    with pytest.raises(SystemStructureError, match=r"record_every must be a positive integer, not 0"):
+        chain.simulate(record_every=0)
+
+
+def test_progress_bar(chain, capsys):
+    chain.simulate(progress=True)
+    assert "step" in capsys.readouterr().err

@@ -111,8 +111,14 @@ def test_scenarios_native_equals_python(name):
         s = cosim.load(name)
     except Exception as exc:  # noqa: BLE001
         pytest.skip(f"{name}: {exc}")
-    a = s.simulate(stop_time=0.5)
-    b = s.simulate(stop_time=0.5, native=False)
+    out = []
+    for native in (True, False):
+        try:
+            out.append((s.simulate(native=native), None))
+        except cosim.ModelError as exc:   # a diverging loop must fail the same way on both paths
+            out.append((exc.partial, str(exc)))
+    (a, ea), (b, eb) = out
+    assert ea == eb
     assert np.array_equal(a.data, b.data)
 
 

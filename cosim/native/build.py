@@ -53,7 +53,8 @@ class CCtx(Structure):
                 ("timing", c_int), ("t_sum", POINTER(c_longlong)), ("t_max", POINTER(c_longlong)),
                 ("t_count", POINTER(c_longlong)), ("scratch", POINTER(c_double)), ("iscratch", POINTER(c_int)),
                 ("err_kind", c_int), ("err_slave", c_int), ("err_status", c_int), ("err_op", c_int),
-                ("err_pos", c_int), ("err_step", c_longlong), ("err_func", c_char_p)]
+                ("err_pos", c_int), ("err_step", c_longlong), ("err_func", c_char_p),
+                ("rec_every", c_longlong)]
 
 
 def _cache_dir() -> Path:

@@ -9,7 +9,7 @@
  *   1. apply events scheduled at n (parameter sets, input overrides);
  *   2. run the ops in order; an op of a slave not due at n (n % k != 0) is
  *      skipped, except a PREFETCH op, which then copies the held value;
- *   3. record the row (values at t_n);
+ *   3. record the row (values at t_n) if n % rec_every == 0 or n is the last;
  *   4. if n < n_total: doStep every due slave over min(k, n_total-n) base steps.
  * The slaves' fmi2 functions are resolved once with dlopen/dlsym.
  */
@@ -68,6 +68,7 @@ typedef struct {
     double *scratch; int *iscratch; /* sized >= largest op */
     /* error report */
     int err_kind, err_slave, err_status, err_op, err_pos; long long err_step; const char *err_func;
+    long long rec_every; /* record points n % rec_every == 0, and the last one */
 } Ctx;
 
 static double tm(const Ctx *c, long long n) { return (double)(c->t0_ns + n * c->h_ns) / 1e9; }
@@ -158,16 +159,16 @@ static int apply_event(Ctx *c, const Event *e, long long n)
     return 0;
 }
 
-/* Run communication points n_begin .. n_end-1; writes one row per point into
- * out (n_rec doubles each).  Returns the number of rows written, or -1 - rows
- * on error (details in the ctx err_* fields). */
+/* Run communication points n_begin .. n_end-1; writes one row per recorded
+ * point into out (n_rec doubles each).  Returns the number of rows written, or
+ * -1 - rows on error (details in the ctx err_* fields). */
 long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out)
 {
-    long long n;
+    long long n, rows = 0;
     for (n = n_begin; n < n_end; n++) {
         int i;
         while (c->next_event < c->n_events && c->events[c->next_event].step <= n) {
-            if (apply_event(c, &c->events[c->next_event], n)) return -1 - (n - n_begin);
+            if (apply_event(c, &c->events[c->next_event], n)) return -1 - rows;
             c->next_event++;
         }
         for (i = 0; i < c->n_ops; i++) {
@@ -175,21 +176,22 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out)
             const Slave *s = &c->slaves[o->slave];
             int due = (n % s->k) == 0;
             if (o->kind == OP_SET) {
-                if (due && set_values(c, s, o, n, i)) return -1 - (n - n_begin);
+                if (due && set_values(c, s, o, n, i)) return -1 - rows;
             } else if (o->kind == OP_GET) {
-                if (due && get_values(c, s, o, o->idx, n, i)) return -1 - (n - n_begin);
+                if (due && get_values(c, s, o, o->idx, n, i)) return -1 - rows;
             } else {
                 if (due) {
-                    if (get_values(c, s, o, o->idx, n, i)) return -1 - (n - n_begin);
+                    if (get_values(c, s, o, o->idx, n, i)) return -1 - rows;
                 } else {
                     int j;
                     for (j = 0; j < o->n; j++) c->buf[o->idx[j]] = c->buf[o->held[j]];
                 }
             }
         }
-        {
-            double *row = out + (n - n_begin) * c->n_rec;
+        if (n % c->rec_every == 0 || n == c->n_total) {
+            double *row = out + rows * c->n_rec;
             for (i = 0; i < c->n_rec; i++) row[i] = c->buf[c->rec[i]];
+            rows++;
         }
         if (n >= c->n_total) continue;
         for (i = 0; i < c->n_slaves; i++) {
@@ -210,11 +212,11 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out)
                 } else {
                     st = s->doStep(s->instance, t, h, 1);
                 }
-                if (st > 1) { fail(c, ERR_STATUS, i, st, n, -1, 0, "fmi2DoStep"); return -1 - (n - n_begin + 1); }
+                if (st > 1) { fail(c, ERR_STATUS, i, st, n, -1, 0, "fmi2DoStep"); return -1 - rows; }
             }
         }
     }
-    return n_end - n_begin;
+    return rows;
 }
 
 /* ---- FMU logger (fmi2CallbackLogger): formats varargs into a ring buffer ---- */
