@@ -163,13 +163,11 @@ def noise_levels(noise) -> tuple[float, float, float]:
     TrainError
         For a negative std or a count other than 1 or 3.
     """
-    levels = [float(v) for v in np.atleast_1d(np.asarray(noise, float))]
-    if len(levels) == 1:
-        levels *= 3
-    if len(levels) != 3 or not all(v >= 0 for v in levels):
-        raise TrainError(f"train: --noise {' '.join(f'{v:g}' for v in levels)}: give one std >= 0 for "
+    given = [float(v) for v in np.atleast_1d(np.asarray(noise, float))]
+    if len(given) not in (1, 3) or not all(v >= 0 for v in given):
+        raise TrainError(f"train: --noise {' '.join(f'{v:g}' for v in given)}: give one std >= 0 for "
                          "q, dq and ddq, or three (rad, rad/s, rad/s2)")
-    return tuple(levels)
+    return tuple(given * 3 if len(given) == 1 else given)
 
 
 def _check_options(forgetting, samples, interval):
