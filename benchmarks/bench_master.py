@@ -79,9 +79,12 @@ def per_step(run, n_long, n_short, repeat=3):
     return min(best)
 
 
+REPEAT = 5
+
+
 def bench_ours(system, n, h, native):
     return per_step(lambda k: system.simulate(stop_time=k * h, native=native, timing=False, progress=False),
-                    n, n // 100 if native else n // 20, repeat=3 if native else 1)
+                    n, n // 100 if native else n // 20, repeat=REPEAT if native else 1)
 
 
 def bench_libcosim(ssp_dir, n, h, pin):
@@ -90,7 +93,7 @@ def bench_libcosim(ssp_dir, n, h, pin):
     if pin:
         cmd = ["taskset", "-c", "0"] + cmd
     best = None
-    for _ in range(3):
+    for _ in range(REPEAT):
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             return None, f"libcosim failed: {proc.stderr.strip().splitlines()[-1:] or proc.returncode}"
@@ -180,7 +183,7 @@ def bench_c_loop(system, n, h):
             for s in slaves:
                 s.free()
 
-    return per_step(run, n, n // 100)
+    return per_step(run, n, n // 100, repeat=REPEAT)
 
 
 def rss_mb():
@@ -203,7 +206,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--soak", type=int, default=1_000_000)
+    ap.add_argument("--repeat", type=int, default=5, help="best of N for the fast masters")
     args = ap.parse_args(argv)
+    global REPEAT
+    REPEAT = args.repeat
+    print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     system, label = load_system()
     h = 0.001
     n = round(args.seconds / h)

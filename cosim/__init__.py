@@ -12,7 +12,7 @@ Layers (one role per module, libcosim style): :mod:`cosim.ssv`, :mod:`cosim.ssp`
 from .errors import (AlgebraicLoopError, BadFileError, CosimError, MissingFileError, ModelError,
                      SystemStructureError)
 
-__all__ = ["load", "scenarios", "read_results", "System", "Results", "write_ssv", "read_ssv",
+__all__ = ["load", "scenarios", "read_results", "System", "Results", "write_ssv", "read_ssv", "Interrupted",
            "CosimError", "BadFileError", "MissingFileError", "SystemStructureError",
            "AlgebraicLoopError", "ModelError"]
 
@@ -26,6 +26,10 @@ def __getattr__(name):  # lazy: importing cosim.ssv stays cheap
         from . import observers
 
         return getattr(observers, name)
+    if name == "Interrupted":
+        from .execution import Interrupted
+
+        return Interrupted
     if name in ("write_ssv", "read_ssv"):
         from . import ssv
 
