@@ -364,7 +364,10 @@ def extract_ssp(path) -> Path:
         if member.startswith("/") or ".." in Path(member).parts:
             raise BadFileError(f"{path}: unsafe member name {member!r} in archive")
     zf.extractall(tmp)
-    tmp.replace(out) if not out.exists() else shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        tmp.rename(out)
+    except OSError:  # another process extracted the same archive first
+        shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 

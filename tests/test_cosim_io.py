@@ -151,3 +151,19 @@ def test_fdi_scenarios_with_standin_parameters(tmp_path, monkeypatch, name):
     if name != "nn":
         assert s.start_value("sensors.fault[1].t_off") == pytest.approx(1.05)
         assert a["sensors.fault_active[2]"][0] and not a["sensors.fault_active[4]"][0]
+
+
+def test_concurrent_first_use_of_caches(tmp_path, tiny_fmus):  # noqa: F811
+    """Several processes unpacking the same .ssp/FMUs and compiling the core at once (Dask workers)."""
+    import subprocess
+    import sys
+
+    p = system_file(tmp_path / "s.ssd", tiny_fmus, {"r": "ramp", "g": "gain"}, ["r.y -> g.u"], stop=0.1)
+    ssp = cosim.load(p).export(tmp_path / "s.ssp")
+    env = dict(os.environ, ARMCOSIM_CACHE=str(tmp_path / "cache"))
+    code = f"import cosim; print(len(cosim.load({str(ssp)!r}).simulate()))"
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for _ in range(4)]
+    for proc in procs:
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0 and out.strip() == "11", err
