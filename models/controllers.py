@@ -23,6 +23,9 @@ from models.block import Block, Named, State, Variable, make_functions, symbols,
 #: [0.4, 0.4, 0.4, 1.2, 1.2], the default of ``theta0[1..5]``.
 ADAPTIVE_START_MASSES = {"m1": 0.8, "m2": 0.4, "l1": 1.0, "l2": 1.0}
 
+#: Units of the regressor parameters (see :data:`models.arm.THETA_NAMES`).
+THETA_UNITS = ("kg.m2", "kg.m2", "kg.m", "kg.m2", "kg.m")
+
 
 def _inputs():
     return (vector_variables("qd", 2, "desired angle of joint {i}", "rad")
@@ -128,22 +131,25 @@ def adaptive_block() -> Block:
         m1 = 0.8, m2 = 0.4, l1 = l2 = 1, i.e. [0.4, 0.4, 0.4, 1.2, 1.2] (the
         adaptive scenario's start).
     """
-    theta0 = [float(v) for v in ca.DM(arm.theta(*ADAPTIVE_START_MASSES.values())).full().ravel()]
+    # rounded to 12 digits so 0.8 + 0.4 shows as 1.2, not 1.2000000000000002
+    theta0 = [round(float(v), 12) for v in ca.DM(arm.theta(*ADAPTIVE_START_MASSES.values())).full().ravel()]
     parameters = (vector_variables("Lambda", 2, "sliding-surface slope of joint {i}", "1/s", 10.0)
                   + vector_variables("K", 2, "gain on the sliding variable s of joint {i}",
                                      "N.m.s/rad", 50.0)
                   + vector_variables("Gamma", 5, "adaptation gain of theta_hat[{i}]", "1", 5.0)
-                  + vector_variables("theta0", 5, "initial estimate of regressor parameter {i} ("
-                                     + "; ".join(f"{i + 1}: {n}" for i, n in enumerate(arm.THETA_NAMES))
-                                     + ")", "1", theta0)
+                  + [Variable(f"theta0[{i}]", f"initial estimate of regressor parameter {i}, "
+                                              f"{arm.THETA_NAMES[i - 1]}", THETA_UNITS[i - 1], theta0[i - 1])
+                     for i in range(1, 6)]
                   + [Variable("g", "gravitational acceleration used in the regressor", "m/s2",
                               arm.NOMINAL["g"])])
     inputs = _inputs()
     outputs = (_common_outputs()
                + vector_variables("s", 2, "sliding variable dq - dqr of joint {i}", "rad/s")
-               + vector_variables("theta_hat", 5, "current estimate of regressor parameter {i}"))
-    states = [State(f"theta_hat[{i}]", f"current estimate of regressor parameter {i}")
-              for i in range(1, 6)]
+               + [Variable(f"theta_hat[{i}]", f"current estimate of regressor parameter {i}, "
+                                                 f"{arm.THETA_NAMES[i - 1]}", THETA_UNITS[i - 1])
+                  for i in range(1, 6)])
+    states = [State(f"theta_hat[{i}]", f"current estimate of regressor parameter {i}, "
+                                       f"{arm.THETA_NAMES[i - 1]}", THETA_UNITS[i - 1]) for i in range(1, 6)]
     t, x, z, u, p = symbols({"x": 5, "u": len(inputs), "p": len(parameters)})
     P, S = Named(parameters, p), _signals(inputs, u)
     lam = P.vector("Lambda", 2)
