@@ -106,3 +106,12 @@ def test_cli_reports_bad_option_on_one_line(tmp_path, monkeypatch, capsys):
     assert main(["train", "--forgetting", "1.5", "--out", str(tmp_path / "x.ssv")]) == 1
     err = [line for line in capsys.readouterr().err.splitlines() if "warning" not in line]
     assert err == ["armcosim: error: train: --forgetting 1.5 must lie in (0, 1]; use 1 for none"]
+
+
+def test_artifact_hook_trains_when_the_parameter_set_is_missing(tmp_path, monkeypatch, plant_fmu):
+    from workflows.artifacts import ensure
+    monkeypatch.setenv("ARMCOSIM_BUILD", str(tmp_path / "b"))
+    path = ensure("params:nn_theta")
+    assert path == tmp_path / "b" / "params" / "nn_theta.ssv"
+    saved = read_ssv(path)
+    np.testing.assert_allclose([saved[f"theta0[{i}]"] for i in range(1, 6)], THETA_TRUE, atol=1e-10)

@@ -236,5 +236,13 @@ def test_fmu_refuses_unreachable_path_at_initialization(trajectory_fmu):
 def test_fmu_refuses_unreachable_path_in_fmpy_simulate(trajectory_fmu):
     from fmpy import simulate_fmu
     from fmpy.fmi1 import FMICallException
-    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
-        simulate_fmu(str(trajectory_fmu), stop_time=1.0, start_values={"l2": 0.3, "a": 1.2, "b": 0.6})
+    logged = []
+
+    def logger(env, instance, status, category, message):
+        logged.append(message.decode())
+
+    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode failed"):
+        simulate_fmu(str(trajectory_fmu), stop_time=1.0, logger=logger,
+                     start_values={"l2": 0.3, "a": 1.2, "b": 0.6})
+    assert any(re.search(r"path leaves the workspace at t=1\.21\d* s, reaching radius 0\.6 m outside the "
+                         r"reachable \[0\.7, 1\.3\] m", m) for m in logged), logged
