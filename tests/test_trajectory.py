@@ -246,3 +246,30 @@ def test_fmu_refuses_unreachable_path_in_fmpy_simulate(trajectory_fmu):
                      start_values={"l2": 0.3, "a": 1.2, "b": 0.6})
     assert any(re.search(r"path leaves the workspace at t=1\.21\d* s, reaching radius 0\.6 m outside the "
                          r"reachable \[0\.7, 1\.3\] m", m) for m in logged), logged
+
+
+def test_random_reachable_paths_are_continuous_and_exact():
+    """Random centres, sizes, directions and links: FK exact, no jumps, right winding."""
+    rng = np.random.default_rng(2024)
+    checked = 0
+    while checked < 25:
+        kw = dict(xc=rng.uniform(-1.5, 1.5), yc=rng.uniform(-1.5, 1.5), a=rng.uniform(0.05, 1.5),
+                  b=rng.uniform(0.05, 1.5), omega=rng.choice([-1, 1]) * rng.uniform(0.3, 3),
+                  elbow=rng.choice([-1.0, 1.0]), l1=rng.uniform(0.5, 1.5), l2=rng.uniform(0.5, 1.5))
+        p = params(**kw)
+        if any(np.array(c.function(p)).ravel()[0] > 0 for c in BLOCK.checks):
+            continue
+        checked += 1
+        lap = LAP / abs(kw["omega"])
+        dt = lap / 4000
+        ts = np.arange(0, lap + dt / 2, dt)
+        y = evaluate(p, ts)
+        x, yy = fk(y["qd[1]"], y["qd[2]"], kw["l1"], kw["l2"])
+        np.testing.assert_allclose(x, y["xd"], atol=1e-9)
+        np.testing.assert_allclose(yy, y["yd"], atol=1e-9)
+        for i in (1, 2):
+            jump = np.abs(np.diff(y[f"qd[{i}]"]))
+            assert jump.max() <= np.abs(y[f"dqd[{i}]"]).max() * dt * 1.05 + 1e-9, (kw, i)
+        inside = (kw["xc"] / kw["a"]) ** 2 + (kw["yc"] / kw["b"]) ** 2 < 1
+        winding = (y["qd[1]"][-1] - y["qd[1]"][0]) / (2 * math.pi)
+        assert winding == pytest.approx(np.sign(kw["omega"]) if inside else 0.0, abs=1e-6), kw
