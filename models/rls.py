@@ -106,10 +106,12 @@ class RLSHistory:
 
     @property
     def final_theta(self) -> np.ndarray:
+        """Estimate after the last step."""
         return self.theta[-1]
 
     @property
     def final_residual(self) -> float:
+        """RMS residual over all samples at the final estimate."""
         return float(self.residual[-1])
 
     def steps_to(self, tol: float) -> int | None:
@@ -258,9 +260,10 @@ def excitation_torque(t, q, dq, phases=None):
     undamped arm, which sooner or later whirls over the top (seed-dependent);
     the PD damping bounds the motion for any duration and seed while
     inertia, Coriolis and gravity columns of the regressor are all excited
-    (joint 1 swings about +-1 rad, joint 2 about +-1.3 rad, velocities a few
-    rad/s). The regression uses the torque actually applied, so the feedback
-    does not bias the estimate on noise-free data.
+    (measured over 30 s, seeds 0-5, at the nominal masses: joint 1 within
+    about +-0.95 rad of hanging, joint 2 within +-1.7 rad, |q1'| < 5 rad/s,
+    |q2'| < 12 rad/s, |tau| < 80 N.m). The regression uses the torque actually
+    applied, so the feedback does not bias the estimate on noise-free data.
 
     Parameters
     ----------

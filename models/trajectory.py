@@ -109,7 +109,20 @@ def _solve2(A, rhs):
 
 
 def ellipse(s, xc, yc, a, b):
-    """Tip position on the ellipse at parameter ``s = omega t``."""
+    """Tip position on the ellipse at parameter ``s = omega t``.
+
+    Parameters
+    ----------
+    s : casadi.SX or float
+        Ellipse parameter (rad); ``s = 0`` is the point ``(xc + a, yc)``.
+    xc, yc, a, b : casadi.SX or float
+        Centre and semi-axes (m).
+
+    Returns
+    -------
+    casadi.SX
+        ``[xc + a cos s, yc + b sin s]`` (2x1).
+    """
     return ca.vertcat(xc + a * ca.cos(s), yc + b * ca.sin(s))
 
 
@@ -146,6 +159,13 @@ def polar_angle(s, xc, yc, a, b):
 
 def desired_joint_motion(t, xc, yc, a, b, omega, elbow, l1, l2):
     """Desired joint angles, velocities, accelerations and tip position at ``t``.
+
+    Parameters
+    ----------
+    t : casadi.SX
+        Time (s).
+    xc, yc, a, b, omega, elbow, l1, l2 : casadi.SX
+        The block's parameters (see :func:`trajectory_block`).
 
     Returns
     -------
