@@ -261,7 +261,7 @@ def excitation_torque(t, q, dq, phases=None):
     the PD damping bounds the motion for any duration and seed while
     inertia, Coriolis and gravity columns of the regressor are all excited
     (measured over 30 s, seeds 0-5, at the nominal masses: joint 1 within
-    about +-0.95 rad of hanging, joint 2 within +-1.7 rad, |q1'| < 5 rad/s,
+    about +-1.05 rad of hanging, joint 2 within +-1.75 rad, |q1'| < 5 rad/s,
     |q2'| < 12 rad/s, |tau| < 80 N.m). The regression uses the torque actually
     applied, so the feedback does not bias the estimate on noise-free data.
 
