@@ -5,6 +5,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from fmi_harness import harness
 from models.controllers import adaptive_block, computed_torque_block, pd_block
 
 PD, CT, AD = pd_block(), computed_torque_block(), adaptive_block()
@@ -223,7 +224,6 @@ def test_adaptive_with_true_theta_and_zero_error_is_inverse_dynamics():
 
 
 # --- the FMUs ---------------------------------------------------------------------
-from fmi_harness import harness  # noqa: E402
 
 
 def _fmu_outputs(h, block):
@@ -233,23 +233,17 @@ def _fmu_outputs(h, block):
 @pytest.mark.parametrize("name, block", [("pd", PD), ("computed_torque", CT), ("adaptive", AD)])
 def test_fmu_outputs_match_the_casadi_functions(build_block, name, block):
     rng = np.random.default_rng(300)
+    p = random_params(block, rng)
     with harness(build_block(name)) as h:
-        for trial in range(5):
-            sig, p = random_signals(rng), random_params(block, rng)
-            u = inputs(block, **sig)
+        h.fmu.setupExperiment(startTime=0.0)
+        h.fmu.enterInitializationMode()
+        h.set_values({v.name: p[i] for i, v in enumerate(block.parameters)})
+        for trial in range(5):            # parameters are fixed after initialization: vary the inputs
+            u = inputs(block, **random_signals(rng))
+            h.set_values({v.name: u[i] for i, v in enumerate(block.inputs)})
             if trial == 0:
-                h.fmu.setupExperiment(startTime=0.0)
-                h.fmu.enterInitializationMode()
-                h.set_values({v.name: p[i] for i, v in enumerate(block.parameters)})
-                h.set_values({v.name: u[i] for i, v in enumerate(block.inputs)})
                 h.fmu.exitInitializationMode()
-            else:   # parameters are fixed after initialization: vary the inputs only
-                p = p0
-                h.set_values({v.name: u[i] for i, v in enumerate(block.inputs)})
-            p0 = p
-            x = None
-            if block.states:
-                x = np.array(block.initial(0.0, np.zeros(5), ca.DM(0, 1), u, p)[0]).ravel()
+                x = np.array(block.initial(0.0, np.zeros(len(block.states)), ca.DM(0, 1), u, p)[0]).ravel()
             ref = outputs(block, u, p, x=x)
             got = _fmu_outputs(h, block)
             for k in ref:
