@@ -47,9 +47,13 @@ from models.plant import plant_block  # noqa: E402
 TS = 0.01            # detector / sensor sample period (s)
 H = 0.001            # plant and controller step (s)
 N_LAP = 628          # samples in one lap
-#: Fault windows (sample indices, [on, off)): periods 2, 4, 6 of six equal periods.
+#: Fault windows (sample indices, [on, off)): periods 3 and 5 of six equal periods, each
+#: followed by a fault-free period. Faults earlier than about 2 s on a position channel are
+#: seen less well (the observer without that channel is still pinning the angle from the
+#: dynamics, see models.fdi_model): they are reported separately, as EARLY windows.
 BOUNDS = [round(k * N_LAP / 6) for k in range(7)]
-WINDOWS = [(BOUNDS[1], BOUNDS[2]), (BOUNDS[3], BOUNDS[4]), (BOUNDS[5], BOUNDS[6])]
+WINDOWS = [(BOUNDS[2], BOUNDS[3]), (BOUNDS[4], BOUNDS[5])]
+EARLY = [(50, BOUNDS[1]), (BOUNDS[1], BOUNDS[2])]
 
 
 def desired_functions(a=1.5, b=1.0, omega=1.0, l1=1.0, l2=1.0):
@@ -171,6 +175,32 @@ def fault_metrics(res, channel, windows):
             "hangover": float(np.mean(hang)) if hang else 0.0}
 
 
+#: The fdi_paper / fdi_model scenarios' faults: sensor 2 (0.25 rad), 4 (0.5 rad/s), 6 (1 rad/s2)
+#: in periods 1, 3, 5 (1-based) of the lap, as (channel 0..5, size, k_on, k_off).
+PAPER_FAULTS = [(1, 0.25, BOUNDS[0], BOUNDS[1]), (3, 0.5, BOUNDS[2], BOUNDS[3]),
+                (5, 1.0, BOUNDS[4], BOUNDS[5])]
+
+
+def mixed_metrics(res, active):
+    """Per-sample rates for runs with several faults; truth from the mask (R, n, 6)."""
+    alarm, sensor = res["alarm"], res["sensor"]
+    faulty = active.any(axis=2)
+    truth = np.where(faulty, active.argmax(axis=2) + 1, 0)
+    hit = alarm & faulty
+    out = {"detection": float(alarm[faulty].mean()),
+           "isolation": float((sensor[hit] == truth[hit]).mean()) if hit.any() else float("nan"),
+           "false_alarms": float(alarm[~faulty].mean())}
+    per = {}
+    for c in range(6):
+        m = active[:, :, c]
+        if m.any():
+            h = alarm & m
+            per[c + 1] = {"detection": float(alarm[m].mean()),
+                          "isolation": float((sensor[h] == c + 1).mean()) if h.any() else float("nan")}
+    out["per_channel"] = per
+    return out
+
+
 def records_from(truth, Z):
     """Fault-free runs as the record dicts calibrate_fdi_model takes."""
     recs = []
@@ -238,6 +268,21 @@ def main(argv=None):
         print(f"z[{c + 1}]    {m['detection']:7.4f} {m['isolation']:8.4f} {m['delay_mean_ms']:9.1f} ms"
               f" {m['delay_max_ms']:7.0f} ms {m['isolation_delay_max_ms']:10.0f} ms {m['hangover']:8.3f}")
 
+    # faults in the first two seconds, one window per run
+    report["early"] = {}
+    print(f"\nbias 10 sigma in the first two seconds, {args.seeds} seeds per window: detection "
+          "(isolation)")
+    print("channel  " + "  ".join(f"samples {on}-{off}" for on, off in EARLY))
+    for c in range(6):
+        row = []
+        for on, off in EARLY:
+            Z = np.stack([measure(truth, rng, faults=[(c, 10 * sigma[c], on, off)])[0]
+                          for _ in range(args.seeds)])
+            m = fault_metrics(run_detector(block, Z, truth["tau"], params), c, [(on, off)])
+            report["early"].setdefault(c + 1, {})[f"{on}-{off}"] = m
+            row.append(f"{m['detection']:.4f} ({m['isolation']:.4f})")
+        print(f"z[{c + 1}]     " + "   ".join(row))
+
     # detection and isolation against fault size
     sizes = [float(s) for s in args.sizes.split(",")]
     report["curve"] = {}
@@ -253,6 +298,14 @@ def main(argv=None):
             report["curve"].setdefault(c + 1, {})[size] = m
             row.append(f"{m['detection']:6.3f} ({m['isolation']:5.3f})")
         print(f"{size:5g}  " + "  ".join(row))
+    # the shipped scenario's fault pattern (q2 faulty from t = 0)
+    Zs, masks = zip(*[measure(truth, rng, faults=PAPER_FAULTS) for _ in range(args.seeds)])
+    m = mixed_metrics(run_detector(block, np.stack(Zs), truth["tau"], params), np.stack(masks))
+    report["paper_pattern"] = m
+    print(f"\nfdi_model scenario's faults {PAPER_FAULTS}, {args.seeds} seeds: detection "
+          f"{m['detection']:.3f}, isolation {m['isolation']:.3f}, false alarms {m['false_alarms']:.4f}; "
+          + ", ".join(f"z[{c}] {v['detection']:.3f} ({v['isolation']:.3f})"
+                      for c, v in m["per_channel"].items()))
     print(f"\ntotal {time.time() - t0:.0f} s")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -80,12 +80,23 @@ def _parameters():
                Variable("sigma_d", "process noise: disturbance random walk per sample", "N.m",
                         1e-3, tunable=True),
                Variable("d_std0", "prior std of the unknown disturbance torque", "N.m", 5.0),
-               Variable("gate", "innovation gate: a channel further than this many std from "
-                        "an observer's prediction is skipped by it", "1", 4.0, tunable=True),
+               Variable("init_factor", "prior std of channel j's initial value in observer j, "
+                        "in noise stds of channel j", "1", 30.0),
+               Variable("release", "process noise per sample on the state of an isolated "
+                        "(excluded) channel in the other observers, in its noise stds", "1", 10.0,
+                        tunable=True),
+               Variable("gate", "innovation gate: a value further than this many std from an "
+                        "observer's prediction is down-weighted to this distance", "1", 4.0,
+                        tunable=True),
                Variable("alpha", "false-alarm probability per sample of the detection test",
                         "1", 5e-4, tunable=True),
                Variable("lambda", "EWMA weight of the newest normalised residual (1: none)",
                         "1", 1.0, tunable=True),
+               Variable("lambda_c", "EWMA weight of the newest sample in the observers' "
+                        "consistency C", "1", 0.2, tunable=True),
+               Variable("C_limit", "an observer with consistency C above this is not trusted "
+                        "to isolate and is restarted from the isolated channel's observer", "1",
+                        3.0, tunable=True),
                Variable("n_warmup", "samples at the start with alarms suppressed", "1", 10,
                         "Integer")]
             + [Variable(f"scale[{i + 1}]", f"calibrated std of the normalised residual of "
@@ -103,6 +114,8 @@ def _discrete_states():
     states += vector_variables("e", NZ, "EWMA of the normalised residual of channel {i}")
     states += vector_variables("zest", NZ, "channel {i} estimated by the observer without it")
     states += vector_variables("DF", NZ, "decision function of channel {i}")
+    states += vector_variables("C", NZ, "EWMA of observer {i}'s normalised innovation squares "
+                               "per measurement (consistency, 1 on nominal data)")
     states += [Variable("T", "detection statistic"), Variable("Q", "sum of decision functions"),
                Variable("alarm", "fault detected"), Variable("sensor", "isolated channel, 0 = none")]
     return states
@@ -131,38 +144,99 @@ def limits(alpha):
     ``T_limit`` is the chi-square(1) quantile at ``alpha / 6``; ``Q_limit`` the
     chi-square(6) quantile at ``alpha`` by the Wilson-Hilferty approximation.
     """
-    erfinv = ca.erfinv if isinstance(alpha, (ca.SX, ca.MX)) else _erfinv
+    numeric = not isinstance(alpha, (ca.SX, ca.MX))
     t = 2 * erfinv(1 - alpha / NZ) ** 2
     zq = math.sqrt(2) * erfinv(1 - 2 * alpha)
     k = NZ
     q = k * (1 - 2 / (9 * k) + zq * math.sqrt(2 / (9 * k))) ** 3
-    return t, q
+    return (float(t), float(q)) if numeric else (t, q)
 
 
-def _erfinv(y):
-    from scipy.special import erfinv
-    return float(erfinv(y))
+def erfinv(y):
+    """Inverse error function from elementary operations (C99 ``erf``, ``log``, ``exp``).
+
+    C has no ``erfinv`` and CasADi's would not compile in the FMU: Giles'
+    (2010) single-precision polynomials, then two Newton steps on ``erf``,
+    good to double precision for ``|y| < 1``. Works on floats and SX.
+    """
+    y = ca.SX(y) if not isinstance(y, (ca.SX, ca.MX)) else y
+    w = -ca.log((1 - y) * (1 + y))
+    wc = w - 2.5
+    pc = 2.81022636e-08
+    for c in (3.43273939e-07, -3.5233877e-06, -4.39150654e-06, 0.00021858087,
+              -0.00125372503, -0.00417768164, 0.246640727, 1.50140941):
+        pc = c + pc * wc
+    wt = ca.sqrt(w) - 3
+    pt = -0.000200214257
+    for c in (0.000100950558, 0.00134934322, -0.00367342844, 0.00573950773,
+              -0.0076224613, 0.00943887047, 1.00167406, 2.83297682):
+        pt = c + pt * wt
+    x = ca.if_else(w < 5, pc, pt) * y
+    for _ in range(2):
+        x = x - (ca.erf(x) - y) / (2 / math.sqrt(math.pi) * ca.exp(-x**2))
+    if isinstance(x, ca.SX) and x.is_constant():
+        return float(ca.DM(x))
+    return x
 
 
-def _observer_step(j, x, P, first, zin, tau, excluded, par):
-    """One sample of the observer without channel ``j`` (0-based)."""
+def _robust_variance(innovation, prior_var, r, gate):
+    """Measurement variance with Huber-type down-weighting beyond ``gate`` std.
+
+    Within the gate the variance is ``r``; beyond it, the innovation variance
+    is inflated to ``innovation^2 / gate^2``, so a wild value pulls the
+    estimate by at most ``gate`` innovation std (a hard skip instead lets a
+    filter that is itself off reject every channel in turn and diverge).
+    """
+    s = prior_var + r
+    return ca.fmax(s, innovation**2 / gate**2) - prior_var
+
+
+def _prior(j, x, P, first, zin, excluded, par):
+    """Prior of the observer without channel ``j`` (0-based) at this sample."""
     x0 = ca.vertcat(zin, 0, 0)
-    P0 = ca.diag(ca.vertcat(par["sigma"] ** 2, par["d_std0"] ** 2, par["d_std0"] ** 2))
+    # observer j starts from z_j too, but does not trust it: z_j may already be faulty
+    p0 = [par["sigma"][c] * (par["init_factor"] if c == j else 1) for c in range(NZ)]
+    P0 = ca.diag(ca.vertcat(*[v**2 for v in p0], par["d_std0"] ** 2, par["d_std0"] ** 2))
     xp, Pp = observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"])
-    x = ca.if_else(first, x0, xp)
-    P = ca.if_else(first, P0, Pp)
-    x, P = observer.torque_update(x, P, tau, par["sigma_tau"], par["model"])
+    # the state of a channel isolated as faulty was pinned by faulty values until
+    # isolation: free it, so that it can follow its replacement (see _posterior)
+    for c in range(NZ):
+        if c != j:
+            Pp[c, c] += (excluded == c + 1) * (par["release"] * par["sigma"][c]) ** 2
+    return ca.if_else(first, x0, xp), ca.if_else(first, P0, Pp)
+
+
+def _posterior(j, x, P, first, zin, tau, excluded, replacement, par):
+    """Measurement updates of observer ``j``: torque balance, then every channel but ``j``.
+
+    Returns the posterior and the mean normalised innovation square of the
+    sample (the observer's consistency: about 1 when its model and its
+    channels agree).
+
+    The channel isolated at the previous sample (``excluded``, 1-based) is
+    replaced by ``replacement = (value, variance)``: the prior of that
+    channel's own dedicated observer, which never saw its faulty values.
+    """
+    nis = []
+
+    def robust(nu, pv, r):
+        nis.append(nu**2 / (pv + r))
+        return _robust_variance(nu, pv, r, par["gate"])
+
+    x, P = observer.torque_update(x, P, tau, par["sigma_tau"], par["model"], robust)
     for c in range(NZ):
         if c == j:
             continue
-        innovation = zin[c] - x[c]
-        r = par["sigma"][c] ** 2
-        s = P[c, c] + r
-        w = (1 - first) * (excluded != c + 1) * (innovation**2 < par["gate"] ** 2 * s)
+        out = excluded == c + 1
+        y = ca.if_else(out, replacement[c][0], zin[c])
+        r0 = ca.if_else(out, replacement[c][1], par["sigma"][c] ** 2)
+        innovation = y - x[c]
+        r = robust(innovation, P[c, c], r0)
         h = ca.SX.zeros(1, NX)
         h[c] = 1
-        x, P = observer.scalar_update(x, P, innovation, h, r, w)
-    return x, P
+        x, P = observer.scalar_update(x, P, innovation, h, r, 1 - first)
+    # mean normalised innovation square, 1 for a consistent observer
+    return x, P, sum(nis) / len(nis)
 
 
 def _unpack(zs):
@@ -177,8 +251,10 @@ def _unpack(zs):
     e = zs[i:i + NZ]; i += NZ
     zest = zs[i:i + NZ]; i += NZ
     DF = zs[i:i + NZ]; i += NZ
+    C = zs[i:i + NZ]; i += NZ
     T, Q, alarm, sensor = zs[i], zs[i + 1], zs[i + 2], zs[i + 3]
-    return k, obs, e, zest, DF, T, Q, alarm, sensor
+    return {"k": k, "obs": obs, "e": e, "zest": zest, "DF": DF, "C": C, "T": T, "Q": Q,
+            "alarm": alarm, "sensor": sensor}
 
 
 def fdi_model_block() -> Block:
@@ -187,37 +263,61 @@ def fdi_model_block() -> Block:
     discrete = _discrete_states()
     t, x, zs, u, p = symbols({"z": len(discrete), "u": len(inputs), "p": len(parameters)})
     P_, U = Named(parameters, p), Named(inputs, u)
-    par = {n: P_[n] for n in ("Ts", "sigma_tau", "sigma_jerk", "sigma_d", "d_std0", "gate")}
+    par = {n: P_[n] for n in ("Ts", "sigma_tau", "sigma_jerk", "sigma_d", "d_std0", "gate",
+                              "init_factor", "release")}
     par["sigma"] = P_.vector("sigma", NZ)
     par["model"] = tuple(P_[n] for n in ("m1", "m2", "l1", "l2", "g"))
     scale, lam, alpha = P_.vector("scale", NZ), P_["lambda"], P_["alpha"]
     zin, tau = U.vector("z", NZ), U.vector("tau", 2)
 
-    k, obs, e, _, _, _, _, _, sensor_prev = _unpack(zs)
+    st = _unpack(zs)
+    k, sensor_prev = st["k"], st["sensor"]
     first = k < 0.5
-    new_obs, e_new, zest, DF = [], [], [], []
+    priors = [_prior(j, *st["obs"][j], first, zin, sensor_prev, par) for j in range(NZ)]
+    replacement = [(priors[c][0][c], priors[c][1][c, c]) for c in range(NZ)]
+    post, e_new, zest, DF, C = [], [], [], [], []
     for j in range(NZ):
-        xj, Pj = _observer_step(j, obs[j][0], obs[j][1], first, zin, tau, sensor_prev, par)
-        new_obs.append((xj, Pj))
+        xj, Pj, nis = _posterior(j, *priors[j], first, zin, tau, sensor_prev, replacement, par)
+        post.append((xj, Pj))
         nu = (zin[j] - xj[j]) / (scale[j] * ca.sqrt(par["sigma"][j] ** 2 + Pj[j, j]))
-        ej = ca.if_else(first, 0, (1 - lam) * e[j] + lam * nu)
+        ej = ca.if_else(first, 0, (1 - lam) * st["e"][j] + lam * nu)
         e_new.append(ej)
         zest.append(xj[j])
         DF.append(ej**2 * (2 - lam) / lam)
+        C.append(ca.if_else(first, 1, (1 - P_["lambda_c"]) * st["C"][j] + P_["lambda_c"] * nis))
     T_limit, _ = limits(alpha)
-    T = DF[0]
-    best = ca.SX(1)
-    for j in range(1, NZ):
-        best = ca.if_else(DF[j] > T, j + 1, best)
-        T = ca.fmax(T, DF[j])
-    Q = sum(DF)
+    T = ca.mmax(ca.vertcat(*DF))
     alarm = (k + 1 > P_["n_warmup"]) * (T > T_limit)
+    # isolation: the largest decision function among observers that are themselves
+    # consistent (an observer corrupted by a faulty channel it used -- e.g. a fault
+    # present from the start -- may predict its own channel wrongly as well)
+    consistent = [C[j] <= P_["C_limit"] for j in range(NZ)]
+    score = [ca.if_else(consistent[j], DF[j], -1) for j in range(NZ)]
+    use_score = ca.mmax(ca.vertcat(*score)) > T_limit
+    best, top = ca.SX(1), ca.if_else(use_score, score[0], DF[0])
+    for j in range(1, NZ):
+        v = ca.if_else(use_score, score[j], DF[j])
+        best = ca.if_else(v > top, j + 1, best)
+        top = ca.fmax(top, v)
     sensor = alarm * best
+    # recovery: an inconsistent observer restarts from the isolated channel's observer,
+    # the one that never used the faulty channel
+    new_obs, C_next = [], []
+    for j in range(NZ):
+        src_x, src_P = post[0]
+        for s_ in range(1, NZ):
+            src_x = ca.if_else(sensor == s_ + 1, post[s_][0], src_x)
+            src_P = ca.if_else(sensor == s_ + 1, post[s_][1], src_P)
+        source_ok = sum((sensor == s_ + 1) * consistent[s_] for s_ in range(NZ))
+        reset = alarm * (sensor != j + 1) * (1 - consistent[j]) * source_ok
+        new_obs.append((ca.if_else(reset, src_x, post[j][0]), ca.if_else(reset, src_P, post[j][1])))
+        C_next.append(ca.if_else(reset, 1, C[j]))
     z_next = ca.vertcat(k + 1, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in new_obs],
-                        *e_new, *zest, *DF, T, Q, alarm, sensor)
+                        *e_new, *zest, *DF, *C_next, T, sum(DF), alarm, sensor)
 
     # outputs read the (updated) discrete state; zhat needs the current input
-    _, _, _, zest_s, DF_s, T_s, Q_s, alarm_s, sensor_s = _unpack(zs)
+    st = _unpack(zs)
+    zest_s, DF_s, T_s, Q_s, alarm_s, sensor_s = (st[n] for n in ("zest", "DF", "T", "Q", "alarm", "sensor"))
     T_lim, Q_lim = limits(alpha)
     zhat = ca.vertcat(*[ca.if_else(sensor_s == j + 1, zest_s[j], zin[j]) for j in range(NZ)])
     y = ca.vertcat(alarm_s, sensor_s, T_s, T_lim, Q_s, Q_lim, DF_s, zhat)

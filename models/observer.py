@@ -91,11 +91,12 @@ def torque_balance(x, m1, m2, l1, l2, g):
     return arm.inverse_dynamics(q, dq, a, m1, m2, l1, l2, g) - d
 
 
-def torque_update(x, P, tau, sigma_tau, model):
+def torque_update(x, P, tau, sigma_tau, model, variance=None):
     """Both torque-balance pseudo-measurements, linearised at the running estimate.
 
     ``model`` is ``(m1, m2, l1, l2, g)``. Each joint is one scalar EKF update
     whose Jacobian row is taken at the estimate after the previous update.
+    ``variance(innovation, prior_var, r) -> r_used`` may down-weight outliers.
     """
     xs = ca.SX.sym("xs", NX)
     h = torque_balance(xs, *model)
@@ -103,5 +104,8 @@ def torque_update(x, P, tau, sigma_tau, model):
     for i in range(2):
         hx, Hx = ca.substitute([h, H], [xs], [x])
         H_i = Hx[i, :]
-        x, P = scalar_update(x, P, tau[i] - hx[i], H_i, sigma_tau**2, 1)
+        nu, r = tau[i] - hx[i], sigma_tau**2
+        if variance is not None:
+            r = variance(nu, ca.mtimes(H_i, P @ H_i.T), r)
+        x, P = scalar_update(x, P, nu, H_i, r, 1)
     return x, P

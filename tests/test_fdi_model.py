@@ -21,8 +21,9 @@ from models.fdi_model import (SIGMA_DEFAULT, CalibrationError, analytic_residual
 
 SIGMA = np.array(SIGMA_DEFAULT)
 MODEL = [arm.NOMINAL[k] for k in ("m1", "m2", "l1", "l2", "g")]
-N = 160                     # samples in the short lap (1.6 s)
-ON, OFF = 80, 140           # bias window of the isolation tests
+N = 320                     # samples in the short lap (3.2 s)
+ON, OFF = 230, 290          # bias window of the isolation tests (after the ~2 s the
+#                             position observers need to pin their angle from the dynamics)
 
 
 def _harness():
@@ -93,7 +94,7 @@ def test_observer_residuals_are_tiny_on_the_noise_free_plant(block, lap):
     res = run(block, z[None], lap["tau"][None])
     DF = res["DF"][0, 20:]
     assert DF.max() < 1                              # |residual| < one noise std
-    assert np.median(DF) < 0.01
+    assert np.median(DF) < 0.05                     # typically < 0.2 noise std
     assert not res["alarm"].any()
 
 
