@@ -20,7 +20,7 @@ def test_noise_free_plant_data_recovers_theta_within_a_handful_of_samples(tmp_pa
     assert steps is not None and steps <= 5, steps
     assert res.history.final_residual < 1e-8
     np.testing.assert_allclose(res.theta, THETA_TRUE, atol=1e-10)
-    saved = read_ssv(res.ssv)
+    saved = read_ssv(res)                                           # the result is path-like
     assert saved == {f"theta0[{i}]": float(res.theta[i - 1]) for i in range(1, 6)}
 
 

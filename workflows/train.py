@@ -78,6 +78,10 @@ class TrainResult:
         """Steps after which the residual stays below ``tol``."""
         return self.history.steps_to(tol)
 
+    def __fspath__(self) -> str:
+        """A result is path-like: the written ``.ssv`` (what the artefact hook expects)."""
+        return str(self.ssv)
+
 
 def default_out() -> Path:
     """``$ARMCOSIM_BUILD/params/nn_theta.ssv`` (default ``build/params/nn_theta.ssv``)."""
