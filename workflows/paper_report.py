@@ -117,6 +117,11 @@ def write_report(rep, path, *, quick: bool = False, stop_given: bool = False) ->
               "the row keeps the paper's ranking (checked on the RMS after the transient, below). "
               "docs/REPRODUCTION.md explains every row more than 2x off.", "",
               paper_table.markdown(rep.rows, rep.checks), ""]
+    if rep.pd_at_stop is not None and rep.pd_at_stop.ok:
+        r = rep.pd_at_stop
+        lines += [f"The other reading of the last sample, the row at the stop time t = {r.t_last:.2f} s "
+                  f"(the first sample of the next lap), gives PD {r.final[0]:.4f}, {r.final[1]:.4f} deg "
+                  f"against the paper's {r.paper[0]}, {r.paper[1]}: {r.verdict}.", ""]
     lines += ["### Sensitivity: every controller with the nn scenario's disturbance d = [1, 1] N.m", "",
               "The paper applied the disturbance only in the nn run as far as its text says; these "
               "runs show what the other rows would be if it had applied it to all of them "

@@ -213,6 +213,7 @@ class Reproduction:
     sensitivity: list
     sensitivity_checks: list
     diagnostics: list
+    pd_at_stop: object
     runs: dict
     metrics: dict
     training: dict
@@ -295,6 +296,12 @@ def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool =
     sens_checks = paper_table.ranking_checks(sens)
     paper_table.apply_verdicts(sens, sens_checks)
 
+    # the other reading of "the last sample": the row at the stop time (the next lap's first sample)
+    pd_at_stop = None
+    if runs["pd"].results is not None and not runs["pd"].error:
+        pd_at_stop = paper_table.tracking_row("pd at the stop time", runs["pd"].results,
+                                              stop + paper_table.SAMPLE_PERIOD, paper_key="pd")
+        pd_at_stop.verdict = paper_table.verdict(pd_at_stop)
     row_list = list(rows.values())
     paper_table.write_csv(row_list, out / "table.csv")
     (out / "table.md").write_text(paper_table.markdown(row_list, checks))
@@ -310,7 +317,7 @@ def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool =
     figs = _figures(out, runs, trained)
     rep = Reproduction(out_dir=out, stop_time=stop, rows=row_list, checks=checks,
                        sensitivity=list(sens.values()), sensitivity_checks=sens_checks,
-                       diagnostics=diagnostics, runs=runs,
+                       diagnostics=diagnostics, pd_at_stop=pd_at_stop, runs=runs,
                        metrics=metrics, training=training, fit=fit_result, figures=figs)
     rep.seconds = time.perf_counter() - t_start
     paper_report.write_report(rep, out / "report.md", quick=quick, stop_given=stop_time is not None)

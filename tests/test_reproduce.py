@@ -1,0 +1,127 @@
+"""``armcosim reproduce``: artefacts of a shortened run, the PD row and the paper's ranking on a full lap."""
+from __future__ import annotations
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from workflows import paper_table
+from workflows.figures import FIGURES
+
+
+@pytest.fixture(scope="module")
+def build_root(tmp_path_factory):
+    """A private build root (FMUs from the shared build cache, fitted sets made here)."""
+    root = tmp_path_factory.mktemp("build")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("ARMCOSIM_BUILD", str(root))
+        yield root
+
+
+@pytest.fixture(scope="module")
+def quick(build_root, tmp_path_factory):
+    """One shortened reproduce run (2 s), shared by the artefact tests."""
+    from workflows.reproduce import reproduce
+    out = tmp_path_factory.mktemp("paper")
+    return reproduce(out, quick=True)
+
+
+def _lap(name):
+    import cosim
+    res = cosim.load(name).simulate(stop_time=6.28, progress=False, timing=False)
+    return paper_table.tracking_row(name, res, 6.28)
+
+
+# ------------------------------------------------------------ definitions
+def test_last_sample_of_the_lap_is_sample_627():
+    assert paper_table.last_sample_time(6.28) == pytest.approx(6.27, abs=1e-12)
+    assert paper_table.last_sample_time(2.0) == pytest.approx(1.99, abs=1e-12)
+    assert paper_table.last_sample_time(2.005) == pytest.approx(2.0, abs=1e-12)
+    assert paper_table.transient_cut(6.28) == 1.0
+    assert paper_table.transient_cut(1.0) == 0.5
+
+
+@pytest.mark.parametrize("final, expected", [
+    ((7.50, 2.77), "match"),
+    ((-0.30, -0.60), "within 2x"),
+    ((0.001, -0.40), "differs >2x; sign differs"),
+    ((-0.02, -0.03), "differs >2x"),
+])
+def test_verdict(final, expected):
+    paper = (7.5256, 2.7662) if final[0] > 1 else (-0.1913, -0.3656)
+    row = paper_table.Row("x", final=final, rms=(1.0, 1.0), paper=paper)
+    assert paper_table.verdict(row) == expected
+
+
+def test_ranking_checks_flag_a_pd_row_that_is_not_worst():
+    rows = {n: paper_table.Row(n, final=(v, v), rms=(v, v))
+            for n, v in (("pd", 1.0), ("ct_exact", 0.01), ("ct_mismatch", 0.5), ("adaptive", 0.05),
+                         ("nn", 0.05))}
+    checks = {c.name: c for c in paper_table.ranking_checks(rows)}
+    assert not checks["PD worst by >= 10x"].passed
+    assert checks["ct_mismatch worse than ct_exact"].passed
+    assert not checks["adaptive better than ct_exact"].required
+
+
+# ------------------------------------------------------------ a shortened run
+def test_quick_run_writes_every_artefact(quick):
+    out = quick.out_dir
+    for name in ["table.md", "table.csv", "sensitivity.csv", "report.md", *FIGURES]:
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    report = (out / "report.md").read_text()
+    for name in FIGURES:
+        assert f"]({name})" in report
+    assert "shortened run" in report and "armcosim reproduce" in report
+    with open(out / "table.csv", newline="") as fh:
+        rows = {r["scenario"]: r for r in csv.DictReader(fh)}
+    assert set(paper_table.PAPER) <= set(rows)
+    assert {"fdi_paper", "fdi_model", "fdi_closed_loop", "fdi_closed_loop/raw_z"} <= set(rows)
+    assert float(rows["pd"]["t_last_s"]) == pytest.approx(1.99)
+    assert float(rows["pd"]["paper_e1_deg"]) == paper_table.PAPER["pd"][0]   # reference column
+    assert rows["pd"]["final_e1_deg"] != rows["pd"]["paper_e1_deg"]          # ours is measured
+
+
+def test_quick_run_reports_fdi_metrics_and_training(quick):
+    assert quick.metrics["fdi_paper (fdi_pca, alpha 0.1)"] is not None
+    assert "fdi_paper (fdi_pca, alpha 0.01)" in quick.metrics
+    assert np.allclose(quick.training["trained theta"], [1, 1, 1, 3, 3], atol=1e-6)
+
+
+def test_without_accommodation_feeds_the_controller_raw_z(build_root, quick):
+    from workflows.reproduce import without_accommodation
+    system, changed = without_accommodation("fdi_closed_loop")
+    feeds = {c.end_connector: c.start for c in system.description.connections if c.end_element == "controller"}
+    assert feeds["q[1]"] == "sensors.z[1]" and feeds["dq[2]"] == "sensors.z[4]"
+    assert len(changed) == 4
+
+
+def test_cli_errors_are_one_line(build_root, tmp_path, capsys):
+    from cosim.cli import main
+    bad = tmp_path / "file.txt"
+    bad.write_text("x")
+    assert main(["reproduce", "--out", str(bad), "--no-train", "--no-fit"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("armcosim: error: reproduce: --out") and "is a file" in err[-1]
+    assert main(["reproduce", "--out", str(tmp_path / "o"), "--stop-time", "0"]) == 1
+    assert "must exceed one sample" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------ the full lap
+def test_pd_row_matches_the_paper_on_the_full_lap(build_root, quick):
+    row = _lap("pd")
+    assert row.t_last == pytest.approx(6.27)
+    for ours, paper in zip(row.final, paper_table.PAPER["pd"]):
+        assert abs(ours - paper) <= paper_table.MATCH_TOL, (row.final, paper_table.PAPER["pd"])
+
+
+def test_ranking_holds_on_the_full_lap(build_root, quick):
+    rows = {n: _lap(n) for n in paper_table.RANKED}          # nn uses the set trained by `quick`
+    checks = paper_table.ranking_checks(rows)
+    assert len([c for c in checks if c.required]) == 4
+    failed = [f"{c.name}: {c.detail}" for c in checks if c.required and not c.passed]
+    assert not failed
+    assert all(math.isfinite(r.rms_norm) for r in rows.values())
+    # the same ranking on the final errors, the paper's own measure
+    assert all(c.passed for c in paper_table.ranking_checks(rows, "final_norm") if c.required)
