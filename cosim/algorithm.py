@@ -42,7 +42,6 @@ Initial exchange
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from .errors import AlgebraicLoopError, SystemStructureError
@@ -365,4 +364,4 @@ def schedule_events(system: LoadedSystem, schedule: Schedule, grid: Grid, overri
 
 
 __all__ = ["ALGORITHMS", "Grid", "Schedule", "Op", "Event", "build_schedule", "make_grid",
-           "schedule_events", "to_ns", "math"]
+           "schedule_events", "to_ns"]

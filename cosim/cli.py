@@ -44,6 +44,8 @@ def _cmd_run(args) -> int:
     for text in args.set or []:
         target, value = _parse_set(system, text)
         system.set(target, value)
+    print(f"{args.system}: running ({args.algorithm}"
+          f"{', python loop' if args.python else ''})", file=sys.stderr, flush=True)
     try:
         res = system.simulate(stop_time=args.stop_time, step=args.step, algorithm=args.algorithm,
                               out=args.out, progress=args.progress, native=not args.python)
@@ -114,9 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Entry point of the ``armcosim`` console script."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
         code = args.func(args)
     except CosimError as exc:
         msg = str(exc)

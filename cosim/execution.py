@@ -18,7 +18,7 @@ from ctypes import POINTER, c_double, c_int, c_longlong, c_uint
 
 import numpy as np
 
-from .algorithm import EV_PATCH, OP_GET, OP_PREFETCH, OP_SET, T_CODE, Grid, Schedule
+from .algorithm import EV_PATCH, OP_PREFETCH, OP_SET, T_CODE, Grid, Schedule
 from .errors import ModelError, SystemStructureError
 from .observers import ComponentTiming, Progress, Recorder, Results
 from .slave import FmiLibrary, Slave, VrArray

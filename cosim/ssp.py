@@ -502,8 +502,6 @@ def write_ssp(desc: SystemDescription, path) -> Path:
     path : str or os.PathLike
         Destination ``.ssp`` file.
     """
-    from .ssv import write_ssv  # noqa: F401  (same format as standalone sets)
-
     path = Path(path)
     members: dict[str, bytes] = {}
     comps = []

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
-from .errors import BadFileError, CosimError, MissingFileError, SystemStructureError
+from .errors import BadFileError, CosimError, SystemStructureError
 from .fmu_file import ModelDescription, ScalarVariable, read_fmu
 from .ssp import Component, SystemDescription
 from .ssv import parse_ssv_bytes
@@ -343,4 +343,4 @@ def load_system(desc: SystemDescription) -> LoadedSystem:
 
 
 __all__ = ["LoadedSystem", "LoadedComponent", "LoadedConnection", "load_system", "build_root",
-           "MissingFileError"]
+           "ensure_artifact", "closest", "coerce", "parse_value"]

@@ -64,9 +64,15 @@ def test_ctrl_c_flushes_and_exits_130(tmp_path, tiny_fmus):  # noqa: F811
     out = tmp_path / "part.csv"
     proc = subprocess.Popen([sys.executable, "-m", "cosim", "run", str(p), "--python", "--out", str(out)],
                             stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)
+    seen = []
+    for line in proc.stderr:             # wait until the run has started
+        seen.append(line)
+        if ": running (" in line:
+            break
+    time.sleep(1.0)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
+    err = "".join(seen) + err
     assert proc.returncode == 130, err
     assert "interrupted at t=" in err
     r = cosim.read_results(out)
