@@ -1,0 +1,238 @@
+"""Tests of ``armcosim campaign``: Dask == serial, resume, failed runs, offline sweep, CLI errors.
+
+The closed loop runs for real (short stop times, tiny grids) in a private
+build root: FMUs from the build cache, the nn controller's theta0 written
+directly as the true parameters (training is tested elsewhere), the
+detectors fitted on one fault-free lap.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from workflows import campaign_store
+from workflows.campaign import CampaignError, Grid, run_campaign
+from workflows.campaign_grid import RunPoint, fault_size, run_key, run_sets
+from workflows.campaign_report import rates_at, sweep_thresholds, threshold_at_far
+
+METRICS = ("status", "n_samples", "n_faulty", "n_fault_free", "detection_rate", "false_alarm_rate",
+           "isolation_accuracy", "detected", "delay", "isolation_delay", "T_limit", "size_abs",
+           "size_signal")
+TINY = dict(seeds=(1, 2), sensors=(2, 5), kinds=("bias", "stuck"), sizes=(10,),
+            detectors=("fdi_pca", "fdi_model"), stop_time=1.5, t_on=1.0, skip=0.5)
+
+
+@pytest.fixture(scope="module")
+def build_root(tmp_path_factory):
+    """A build root with the FMUs, theta0 = true parameters, and both fitted detector sets."""
+    root = tmp_path_factory.mktemp("build")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("ARMCOSIM_BUILD", str(root))
+        from cosim.ssv import write_ssv
+        from workflows.artifacts import ensure_fmus
+        from workflows.fit_fdi import fit_fdi
+        ensure_fmus(["arm2dof", "trajectory", "adaptive", "sensors", "fdi_pca", "fdi_model"], quiet=True)
+        write_ssv(root / "params" / "nn_theta.ssv",
+                  {f"theta0[{i}]": v for i, v in enumerate([1.0, 1.0, 1.0, 3.0, 3.0], start=1)},
+                  name="nn_theta")
+        fit_fdi(runs=1, verbose=False)
+        yield root
+
+
+@pytest.fixture
+def env(build_root, monkeypatch):
+    monkeypatch.setenv("ARMCOSIM_BUILD", str(build_root))
+    return build_root
+
+
+def _same(a, b):
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+def _by_key(result):
+    return {r["key"]: r for r in result.runs}
+
+
+def test_dask_local_cluster_gives_the_serial_metrics(env, tmp_path):
+    grid = Grid(**TINY)
+    serial = run_campaign(grid, tmp_path / "serial", serial=True, figures=False, verbose=False)
+    dask = run_campaign(grid, tmp_path / "dask", workers=2, figures=False, verbose=False)
+    assert dask.workers == 2 and serial.workers == 1
+    assert serial.computed == dask.computed == len(grid.points()) == 16   # stuck: one size only
+    a, b = _by_key(serial), _by_key(dask)
+    assert a.keys() == b.keys()
+    for key in a:
+        assert a[key]["status"] == "ok", a[key]["error"]
+        for name in METRICS:
+            assert _same(a[key][name], b[key][name]), (key, name)
+    # the per-sample records are identical too
+    import pyarrow.parquet as pq
+    sa = pq.read_table(tmp_path / "serial" / "samples.parquet").sort_by([("key", "ascending"), ("t", "ascending")])
+    sb = pq.read_table(tmp_path / "dask" / "samples.parquet").sort_by([("key", "ascending"), ("t", "ascending")])
+    assert sa.equals(sb)
+
+
+def test_existing_scheduler(env, tmp_path):
+    from distributed import LocalCluster
+    grid = Grid(**dict(TINY, seeds=(1,), kinds=("bias",), detectors=("fdi_pca",)))
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        result = run_campaign(grid, tmp_path / "remote", scheduler=cluster.scheduler_address,
+                              figures=False, verbose=False)
+    assert result.computed == 2 and result.failed == 0 and result.workers == 1
+
+
+def test_resume_after_a_forced_stop_recomputes_nothing_finished(env, tmp_path, monkeypatch):
+    grid = Grid(**TINY)
+    n = len(grid.points())
+    out = tmp_path / "c"
+    real_write = campaign_store.write_record
+    written = []
+
+    def write_then_stop(out_dir, record):          # Ctrl-C after the 5th stored run
+        real_write(out_dir, record)
+        written.append(record["key"])
+        if len(written) == 5:
+            raise KeyboardInterrupt
+    monkeypatch.setattr(campaign_store, "write_record", write_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign(grid, out, serial=True, figures=False, verbose=False)
+    monkeypatch.setattr(campaign_store, "write_record", real_write)
+    assert len(list((out / "runs").glob("*.json"))) == 5
+
+    resumed = run_campaign(grid, out, serial=True, figures=True, verbose=False)
+    assert (resumed.computed, resumed.reused) == (n - 5, 5)
+    for name in ("runs", "samples", "summary", "summary_md", "roc", "vs_size", "by_sensor", "delays"):
+        assert resumed.paths[name].is_file(), name
+
+    again = run_campaign(grid, out, serial=True, figures=False, verbose=False)
+    assert (again.computed, again.reused) == (0, n)
+
+    gone = sorted((out / "runs").glob("*.json"))[:3]
+    for p in gone:
+        p.unlink()
+    (out / "runs" / "broken.json").write_text("{")     # junk is ignored
+    gone[0].with_suffix(".json").write_text("{not json")  # an unreadable record is recomputed
+    partial = run_campaign(grid, out, serial=True, figures=False, verbose=False)
+    assert (partial.computed, partial.reused) == (3, n - 3)
+    ref = _by_key(resumed)
+    for key, row in _by_key(partial).items():
+        for name in METRICS:
+            assert _same(row[name], ref[key][name]), (key, name)
+    stored = campaign_store.read_runs(out)
+    assert [r["key"] for r in stored] == [r["key"] for r in partial.runs]
+    assert all(_same(a[k], b[k]) for a, b in zip(stored, partial.runs) for k in a)
+
+
+def test_a_failed_run_is_reported_not_fatal(env, tmp_path):
+    # seed -5 makes the sensors FMU refuse initialization
+    grid = Grid(**dict(TINY, seeds=(1, -5), kinds=("bias",), detectors=("fdi_pca",)))
+    result = run_campaign(grid, tmp_path / "f", workers=2, figures=True, verbose=False)
+    failed = [r for r in result.runs if r["status"] == "failed"]
+    assert result.failed == len(failed) == 2
+    assert {r["seed"] for r in failed} == {-5}
+    for r in failed:
+        assert "seed=-5 must be an integer in 0..2147483647" in r["error"]
+        assert r["error"].startswith("ModelError: ")
+        assert math.isnan(r["detection_rate"])
+    assert all(r["status"] == "ok" and r["n_samples"] == 101 for r in result.runs if r["seed"] == 1)
+    stored = campaign_store.read_runs(tmp_path / "f")
+    assert [r["status"] for r in stored].count("failed") == 2
+    # failed runs are retried by the next campaign, finished ones are not
+    again = run_campaign(grid, tmp_path / "f", serial=True, figures=False, verbose=False)
+    assert (again.computed, again.reused, again.failed) == (2, 2, 2)
+
+
+def test_offline_sweep_at_T_limit_gives_the_recorded_rates(env, tmp_path):
+    """fdi_pca is memoryless: thresholding the stored T at T_limit reproduces the run's own metrics."""
+    import pyarrow.parquet as pq
+    grid = Grid(**dict(TINY, detectors=("fdi_pca",), kinds=("bias",)))
+    result = run_campaign(grid, tmp_path / "s", serial=True, figures=False, verbose=False)
+    samples = pq.read_table(result.paths["samples"]).to_pylist()
+    for run in result.runs:
+        mine = [s for s in samples if s["key"] == run["key"]]
+        T = np.array([s["T"] for s in mine])
+        truth = np.array([s["truth"] for s in mine])
+        assert len(mine) == run["n_samples"] and run["sweep_mismatch"] == 0
+        far, det = rates_at(T[truth == 0], T[truth > 0], [run["T_limit"]])
+        assert far[0] == pytest.approx(run["false_alarm_rate"])
+        assert det[0] == pytest.approx(run["detection_rate"])
+        assert set(truth) == {0, run["sensor"]}
+        assert min(s["t"] for s in mine if s["truth"]) == pytest.approx(grid.t_on)
+
+
+def test_sizes_in_noise_and_signal_units():
+    sigma, rms, std = 0.01, 2.0, 0.5
+    assert fault_size(RunPoint("fdi_pca", 2, "bias", 10, 1), sigma, rms, std) == pytest.approx((0.1, 0.2))
+    assert fault_size(RunPoint("fdi_pca", 2, "drift", 10, 1), sigma, rms, std) == pytest.approx((0.1, 0.2))
+    assert fault_size(RunPoint("fdi_pca", 2, "gain", 10, 1), sigma, rms, std) == pytest.approx((0.05, 0.2))
+    size, signal = fault_size(RunPoint("fdi_pca", 2, "stuck", 0, 1), sigma, rms, std)
+    assert size == 0 and math.isnan(signal)
+
+
+def test_grid_points_and_keys():
+    grid = Grid(seeds=(1, 2), sensors=(1, 3), kinds=("bias", "stuck"), sizes=(2, 5), detectors=("fdi_pca",),
+                stop_time=2.0)
+    assert grid.t_on == 1.25                                          # middle of [skip, stop]
+    assert len(grid.points()) == 2 * 2 * 2 + 2 * 2                    # stuck once per seed and sensor
+    p = grid.points()[0]
+    sets = run_sets(grid, p, 0.1)
+    assert ("sensors.fault[1].sensor", p.sensor) in sets and ("sensors.seed", p.seed) in sets
+    assert ("sensors.fault[4].sensor", 0) in sets
+    key = run_key("abc", p, sets, grid)
+    assert key == run_key("abc", p, sets, grid)
+    assert key != run_key("abd", p, sets, grid)                      # another system
+    assert key != run_key("abc", p, run_sets(grid, p, 0.2), grid)     # another size
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(kinds=("bogus",)), "unknown fault kind 'bogus'; choose among bias, drift, stuck, gain"),
+    (dict(sensors=(7,)), "sensor 7 is not a channel; choose among 1..6"),
+    (dict(detectors=("pca",)), "unknown detector 'pca'; choose among fdi_pca, fdi_model"),
+    (dict(sizes=(-1,)), "fault size -1 must be a positive number of noise stds"),
+    (dict(stop_time=2.0, t_on=3.0), r"--t-on 3 must lie inside the evaluated window \(0.5, 2\) s"),
+    (dict(seeds=()), "the grid has no seeds"),
+])
+def test_bad_grids(kwargs, message):
+    with pytest.raises(CampaignError, match=message):
+        Grid(**kwargs)
+
+
+def test_sweep_helpers():
+    free, faulty = np.array([0.0, 1.0, 2.0, 3.0]), np.array([2.5, 3.5])
+    far, det = rates_at(free, faulty, [-1.0, 1.5, 3.0, np.inf])
+    assert far.tolist() == [1.0, 0.5, 0.0, 0.0] and det.tolist() == [1.0, 1.0, 0.5, 0.0]
+    thr = sweep_thresholds(np.r_[free, faulty])
+    assert thr[0] < free.min() and thr[-1] == np.inf
+    T = np.random.default_rng(0).chisquare(3, 100_000)
+    assert np.mean(T > threshold_at_far(T, 0.01)) == pytest.approx(0.01, abs=1e-3)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--kinds", "bias,bogus"], "campaign: unknown fault kind 'bogus'; choose among bias, drift, stuck, gain"),
+    (["--sizes", "2,x"], "campaign: --sizes '2,x': expected a comma-separated list of numbers"),
+    (["--seeds", "0"], "campaign: --seeds 0 must be a positive integer"),
+    (["--stop-time", "2", "--t-on", "5"], "campaign: --t-on 5 must lie inside the evaluated window"),
+    (["--set", "sensors.nothing=1", "--serial"], "component 'sensors' has no variable 'nothing'"),
+])
+def test_cli_errors_are_one_line(env, tmp_path, capsys, argv, message):
+    from cosim.cli import main
+    assert main(["campaign", "--out", str(tmp_path / "c"), *argv]) == 1
+    errors = [line for line in capsys.readouterr().err.splitlines() if "warning" not in line.lower()]
+    assert len(errors) == 1 and errors[0].startswith("armcosim: error: ") and message in errors[0]
+
+
+def test_cli_runs_a_tiny_campaign(env, tmp_path, capsys):
+    from cosim.cli import main
+    out = tmp_path / "cli"
+    assert main(["campaign", "--seeds", "1", "--sensors", "4", "--kinds", "bias", "--sizes", "20",
+                 "--detectors", "fdi_model", "--stop-time", "1.5", "--t-on", "1", "--serial",
+                 "--out", str(out), "--no-figures"]) == 0
+    text = capsys.readouterr()
+    assert "| fdi_model | bias | 20 | 1 | 0 |" in text.out
+    assert "1 runs computed" in text.err
+    (row,) = campaign_store.read_runs(out)
+    assert row["status"] == "ok" and row["n_samples"] == 101 and row["sensor"] == 4
