@@ -67,7 +67,7 @@ from models import arm
 from models.block import Block, Check, Named, Variable, make_functions, symbols, vector_variables
 
 #: Number of samples over one lap used by the workspace check.
-CHECK_SAMPLES = 128
+CHECK_SAMPLES = 2000
 
 
 def _parameters():
@@ -194,48 +194,42 @@ def _radius_squared_series(xc, yc, a, b):
 def _workspace_check(p, P):
     """First time the path leaves the reachable annulus, and how far it goes.
 
-    The lap is sampled at :data:`CHECK_SAMPLES` points (sines and cosines of
-    the sample angles are constants, so a sample costs a few multiplications),
-    the first sample outside is located, and bisection between it and the
-    sample before pins the exit time to ~1e-12 of a lap. An excursion between
-    two samples is missed only if it is shallower than ``ds^2/8 max|r^2''|``
-    (``ds = 2 pi / CHECK_SAMPLES``: about 3e-4 (|A1| + |B1| + 4 |A2|) m^2 in
-    ``r^2``, i.e. below a millimetre in radius for paths of a few metres),
-    a path grazing the annulus' boundary, where the arm is singular anyway.
-    The reported radius is the extreme sample of the first kind of violation
-    (the largest radius for a path that goes too far out, the smallest for
-    one that comes too close to the base).
-
-    The sample count is a compile-time trade: the check is unrolled into
-    straight-line C, and gcc -O2 spends about 30 ms per sample on it.
+    The lap is sampled at :data:`CHECK_SAMPLES` points by one scalar function
+    mapped serially (a loop in the generated C, not unrolled copies, which
+    took gcc minutes), the first sample outside is located, and bisection
+    between it and the sample before pins the exit time to ~1e-12 of a lap.
+    An excursion between two samples is missed only if it is shallower than
+    ``ds^2/8 max|r^2''|`` (``ds = 2 pi / CHECK_SAMPLES``: about
+    1.2e-6 (|A1| + |B1| + 4 |A2|) m^2 in ``r^2``, i.e. a few micrometres in
+    radius for paths of a few metres), a path grazing the annulus' boundary,
+    where the arm is singular anyway. The reported radius is the extreme
+    sample of the first kind of violation (the largest radius for a path
+    that goes too far out, the smallest for one that comes too close to the
+    base).
     """
     xc, yc, a, b, omega = (P[n] for n in ("xc", "yc", "a", "b", "omega"))
     l1, l2 = P["l1"], P["l2"]
     rmin, rmax = ca.fabs(l1 - l2), l1 + l2
     A0, A1, B1, A2 = _radius_squared_series(xc, yc, a, b)
     lap = ca.if_else(omega != 0, 2 * math.pi / ca.fabs(omega), 0)
-    # sample k sits at s_k = sign(omega) 2 pi k / N; omega = 0 holds the start point
-    moving = omega != 0
-    C0 = A0 + (1 - moving) * (A1 + A2)
-    C1, S1, C2 = moving * A1, moving * ca.sign(omega) * B1, moving * A2
-
-    def outside(r2):
-        return ca.logic_or(r2 > rmax**2, r2 < rmin**2)
 
     def r2_at(t):
         s = omega * t
         return A0 + A1 * ca.cos(s) + B1 * ca.sin(s) + A2 * ca.cos(2 * s)
 
-    big = 1e300
-    t_first, r2_max, r2_min = big, -big, big
-    for k in range(CHECK_SAMPLES):
-        sk = 2 * math.pi * k / CHECK_SAMPLES
-        r2 = C0 + C1 * math.cos(sk) + S1 * math.sin(sk) + C2 * math.cos(2 * sk)
-        # a sample inside the annulus contributes `big`, one outside its time
-        t_first = ca.fmin(t_first, lap * k / CHECK_SAMPLES + (1 - outside(r2)) * big)
-        r2_max, r2_min = ca.fmax(r2_max, r2), ca.fmin(r2_min, r2)
-    violated = t_first < big / 2
-    hi = ca.if_else(violated, t_first, 0)
+    def outside(r2):
+        return ca.logic_or(r2 > rmax**2, r2 < rmin**2)
+
+    # one sample: its index if outside (CHECK_SAMPLES if inside) and r^2;
+    # omega = 0 holds the start point, so every sample is t = 0
+    k = ca.SX.sym("k")
+    r2k = r2_at(lap * k / CHECK_SAMPLES)
+    sample = ca.Function("workspace_sample", [k, p], [ca.if_else(outside(r2k), k, CHECK_SAMPLES), r2k])
+
+    # after the scan: bisection of the exit time, radius to report
+    first, r2_max, r2_min = ca.SX.sym("first"), ca.SX.sym("r2_max"), ca.SX.sym("r2_min")
+    violated = first < CHECK_SAMPLES
+    hi = ca.if_else(violated, lap * first / CHECK_SAMPLES, 0)
     lo = ca.fmax(hi - lap / CHECK_SAMPLES, 0)       # inside (or hi = 0: outside from the start)
     for _ in range(40):
         mid = (lo + hi) / 2
@@ -243,7 +237,13 @@ def _workspace_check(p, P):
         hi, lo = ca.if_else(bad, mid, hi), ca.if_else(bad, lo, mid)
     going_out = r2_at(hi) > rmax**2
     r_report = ca.sqrt(ca.if_else(going_out, r2_max, r2_min))
-    f = ca.Function("workspace", [p], [ca.vertcat(violated, hi, r_report, rmin, rmax)])
+    finish = ca.Function("workspace_exit", [first, r2_max, r2_min, p],
+                         [ca.vertcat(violated, hi, r_report, rmin, rmax)])
+
+    pm = ca.MX.sym("p", p.numel())
+    index, r2 = sample.map(CHECK_SAMPLES, "serial")(ca.DM(list(range(CHECK_SAMPLES))).T,
+                                                      ca.repmat(pm, 1, CHECK_SAMPLES))
+    f = ca.Function("workspace", [pm], [finish(ca.mmin(index), ca.mmax(r2), ca.mmin(r2), pm)])
     return Check(f, "trajectory: path leaves the workspace at t=%g s, reaching radius %g m outside "
                     "the reachable [%g, %g] m; shrink a/b or move xc/yc")
 
