@@ -42,8 +42,11 @@ RAW = "fdi_closed_loop/raw_z"
 #: The nn scenario's disturbance, applied to the other controllers in the sensitivity runs.
 DISTURBANCE = {"plant.d[1]": 1.0, "plant.d[2]": 1.0}
 #: Diagnostic runs that test the explanations in docs/REPRODUCTION.md:
-#: label -> (scenario, values set, what it shows).
+#: label -> (scenario, values set (the key ``algorithm`` picks the master algorithm), what it shows).
 DIAGNOSTICS = {
+    "ct_exact, Jacobi": ("ct_exact", {"algorithm": "jacobi"},
+                         "the exact model with one more communication step of delay (Jacobi): the "
+                         "residual error of ct_exact comes from the 1 ms hold of the torque"),
     "nn, Gamma = 0": ("nn", {f"controller.Gamma[{i}]": 0.0 for i in range(1, 6)},
                       "the offline-trained network alone (no online adaptation) under d = [1, 1] N.m: "
                       "steady error about d / (K Lambda)"),
@@ -85,7 +88,8 @@ def _say(msg: str) -> None:
 
 
 def simulate(name: str, stop_time: float, *, system=None, sets: dict | None = None,
-             extra: list | None = None, label: str | None = None) -> Run:
+             extra: list | None = None, label: str | None = None,
+             algorithm: str = "gauss-seidel") -> Run:
     """Run a shipped scenario (or a prepared ``system``) and never raise on a model failure.
 
     Parameters
@@ -100,6 +104,8 @@ def simulate(name: str, stop_time: float, *, system=None, sets: dict | None = No
         What else was changed (for the report).
     label : str, optional
         Run name (default ``name``).
+    algorithm : str
+        Master algorithm (``gauss-seidel``, the scenarios' default, or ``jacobi``).
     """
     import cosim
     from cosim.errors import CosimError
@@ -107,13 +113,15 @@ def simulate(name: str, stop_time: float, *, system=None, sets: dict | None = No
     label = label or name
     t0 = time.perf_counter()
     described = list(cosim.describe(name).sets) if system is None else list(system.description.sets)
-    run = Run(label, sets=described + [f"{k} = {v:g}" for k, v in (sets or {}).items()] + list(extra or []))
+    run = Run(label, sets=described + [f"{k} = {v:g}" for k, v in (sets or {}).items()] + list(extra or [])
+              + ([f"master algorithm: {algorithm}"] if algorithm != "gauss-seidel" else []))
     _say(f"running {label} to t = {stop_time:g} s")
     try:
         system = system if system is not None else cosim.load(name)
         for k, v in (sets or {}).items():
             system.set(k, v)
-        run.results = system.simulate(stop_time=stop_time, progress=False, timing=False)
+        run.results = system.simulate(stop_time=stop_time, algorithm=algorithm, progress=False,
+                                      timing=False)
     except CosimError as err:
         run.results = getattr(err, "partial", None)
         run.error = str(err).splitlines()[0]
@@ -276,17 +284,19 @@ def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool =
     runs["fdi_paper/fault_free"] = simulate(
         "fdi_paper", stop, sets={f"sensors.fault[{i}].sensor": 0 for i in range(1, 5)},
         label="fdi_paper/fault_free")
-    metrics = {"fdi_paper (fdi_pca, alpha 0.1)": _metrics(runs["fdi_paper"]),
-               "fdi_model (fdi_model)": _metrics(runs["fdi_model"])}
+    metrics = {"fdi_paper (fdi_pca, alpha 0.1)": _metrics(runs["fdi_paper"])}
     if fit_result is not None:
         for alpha in ALPHAS[1:]:
             label = f"fdi_paper/alpha_{alpha:g}"
             runs[label] = simulate("fdi_paper", stop, sets=_alpha_sets(fit_result, alpha), label=label,
                                    extra=[f"fdi: thresholds of the fitted model at alpha = {alpha:g}"])
             metrics[f"fdi_paper (fdi_pca, alpha {alpha:g})"] = _metrics(runs[label])
+    metrics["fdi_model (fdi_model)"] = _metrics(runs["fdi_model"])
     sens_runs = {n: simulate(n, stop, sets=DISTURBANCE, label=f"{n}+d") for n in CONTROLLERS[:-1]}
     for label, (scenario, values, _) in DIAGNOSTICS.items():
-        runs[label] = simulate(scenario, stop, sets=values, label=label)
+        values = dict(values)
+        algorithm = values.pop("algorithm", "gauss-seidel")
+        runs[label] = simulate(scenario, stop, sets=values, label=label, algorithm=algorithm)
 
     rows = {n: _row(runs[n], stop, paper_key=n) for n in CONTROLLERS + FDI + (RAW,)}
     checks = paper_table.ranking_checks({n: rows[n] for n in CONTROLLERS})
