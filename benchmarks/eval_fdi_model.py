@@ -1,9 +1,12 @@
 """Evaluate the fdi_model detector on simulated closed-loop data (no FMUs needed).
 
 The closed loop is simulated in numpy around the CasADi arm model: the plant's
-dynamics (``models.plant.plant_block``) integrated with RK4 at 1 ms, an exact
-computed-torque controller on the true state (Kp 200, Kv 10) tracking the
-ellipse of SYSTEM.md (semi-axes 1.5 m, 1 m, centred on the base, omega 1 rad/s),
+dynamics (``models.plant.plant_block``) integrated with RK4 at 1 ms, a
+controller on the true state tracking the ellipse of SYSTEM.md (semi-axes
+1.5 m, 1 m, centred on the base, omega 1 rad/s): by default the nn scenario's
+adaptive controller (``models.controllers.adaptive_block`` from
+theta = [1 1 1 3 3], adaptation on, reproducing the co-simulation's samples),
+optionally an exact computed torque (Kp 200, Kv 10);
 the plant started at 95 % of the desired state and disturbed by
 ``d = [1, 1] N.m`` (the nn scenario's setup, unknown to the detector). The
 detector sees the true signals sampled at 10 ms with Gaussian noise and
@@ -72,14 +75,29 @@ def desired_functions(a=1.5, b=1.0, omega=1.0, l1=1.0, l2=1.0):
     return ca.Function("desired", [t], [qd, dqd, ddqd])
 
 
+def _adaptive_controller(theta0=(1.0, 1.0, 1.0, 3.0, 3.0)):
+    """The nn scenario's controller: models.controllers.adaptive_block with theta0 as trained."""
+    from models.controllers import adaptive_block
+    blk = adaptive_block()
+    p = np.array(blk.default_vector("p"))
+    for i, v in enumerate(theta0):
+        p[blk.index("p", f"theta0[{i + 1}]")] = v
+    th, u = ca.SX.sym("th", 5), ca.SX.sym("u", len(blk.inputs))
+    y = blk.outputs_function(0, th, ca.DM(0, 1), u, p)
+    return ca.Function("adaptive", [th, u], [y[0:2], blk.derivatives(0, th, ca.DM(0, 1), u, p)]), \
+        np.array(blk.initial(0, np.zeros(5), ca.DM(0, 1), np.zeros(len(blk.inputs)), p)[0]).ravel()
+
+
 def simulate_lap(n_samples=N_LAP, d=(1.0, 1.0), start_fraction=0.95, Kp=200.0, Kv=10.0,
-                 torque_lag=False):
+                 torque_lag=False, controller="adaptive"):
     """One lap of the closed loop; returns the sampled truth at 10 ms.
 
     Returns
     -------
     dict
         ``time`` (n), ``q``, ``dq``, ``ddq``, ``tau`` (n x 2) at the sample instants;
+        ``controller`` is ``"adaptive"`` (the nn scenario: Slotine-Li from theta = [1 1 1 3 3],
+        adaptation on) or ``"ct"`` (exact computed torque, Kp, Kv);
         ``ddq`` is the plant's acceleration under the torque applied at the instant
         (with ``torque_lag``, under the torque of the step before, as a Jacobi
         master at 1 ms delivers it, while ``tau`` is still the new command).
@@ -114,8 +132,15 @@ def simulate_lap(n_samples=N_LAP, d=(1.0, 1.0), start_fraction=0.95, Kp=200.0, K
     out = {k: [] for k in ("time", "q", "dq", "ddq", "tau", "qd")}
     per = round(TS / H)
     tau_prev = None
+    if controller == "adaptive":
+        adaptive, theta = _adaptive_controller()
     for n in range(n_steps):
-        tau = np.array(ctl(x, qd_all[:, n], dqd_all[:, n], ddqd_all[:, n])).ravel()
+        if controller == "adaptive":
+            uc = np.concatenate([qd_all[:, n], dqd_all[:, n], ddqd_all[:, n], x[0:2], x[2:4]])
+            tau, dtheta = (np.array(v).ravel() for v in adaptive(theta, uc))
+            theta = theta + H * dtheta
+        else:
+            tau = np.array(ctl(x, qd_all[:, n], dqd_all[:, n], ddqd_all[:, n])).ravel()
         x_next, xdot = step(x, np.concatenate([tau, dist]))
         if n % per == 0:
             if torque_lag and tau_prev is not None:

@@ -75,7 +75,7 @@ def _parameters():
                         UNITS[i], SIGMA_DEFAULT[i], tunable=True) for i in range(NZ)]
             + [Variable("sigma_tau", "std of the torque-balance pseudo-measurement "
                         "(sampled command vs. torque the plant saw)", "N.m", 0.05, tunable=True),
-               Variable("sigma_jerk", "process noise: std of the joint jerk", "rad/s3", 100.0,
+               Variable("sigma_jerk", "process noise: std of the joint jerk", "rad/s3", 1000.0,
                         tunable=True),
                Variable("sigma_d", "process noise: disturbance random walk per sample", "N.m",
                         1e-3, tunable=True),
