@@ -183,10 +183,11 @@ def _train():
 
 
 def _fit(quick: bool, stop_time: float):
+    """Fit the detectors: five full laps, or with ``quick`` one run of ``stop_time``."""
     _say("fitting the detectors on fault-free runs (fit_fdi)")
-    from workflows.fit_fdi import fit_fdi
+    from workflows.fit_fdi import SKIP, fit_fdi
     if quick:
-        return fit_fdi(runs=1, stop_time=stop_time, verbose=False)
+        return fit_fdi(runs=1, stop_time=stop_time, skip=min(SKIP, 0.25 * stop_time), verbose=False)
     return fit_fdi(verbose=False)
 
 
@@ -199,6 +200,7 @@ def _alpha_sets(fit, alpha: float) -> dict:
 
 
 def _metrics(run: Run):
+    """FDI metrics of a run's ``fdi`` component, or None if the run failed."""
     from workflows.evaluate import EvaluateError, evaluate
     if run.results is None or run.error:
         return None
@@ -241,7 +243,9 @@ def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool =
     stop_time : float, optional
         Run length (s); default one lap (6.28 s), or :data:`QUICK_STOP` with ``quick``.
     quick : bool
-        Shortened run for tests and CI: stop at 2 s and fit on one short run.
+        Shortened run for tests and CI: stop at 2 s and fit the detectors on
+        one run of the same length (a full run fits on five full laps,
+        whatever the stop time).
     train, fit, build : bool
         Skip the offline training / detector fitting / FMU building (then
         the existing parameter sets and FMUs are used).
@@ -336,6 +340,7 @@ def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool =
 
 
 def _row(run: Run, stop: float, paper_key: str):
+    """The table row of a run (blank numbers and the error as note if it failed)."""
     if run.results is None:
         row = paper_table.Row(run.name, paper=paper_table.PAPER.get(paper_key))
     else:
@@ -395,7 +400,8 @@ def register(subparsers) -> None:
                                                 "table beside the paper's numbers, figures, report")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help=f"output directory (default {DEFAULT_OUT})")
     p.add_argument("--quick", action="store_true",
-                   help=f"shortened run for tests and CI (stop at {QUICK_STOP:g} s, fit on one short run)")
+                   help=f"shortened run for tests and CI (stop at {QUICK_STOP:g} s, fit on one short run; "
+                        "overwrites build/params/fdi_*.ssv with that short fit)")
     p.add_argument("--stop-time", type=float, default=None, metavar="T",
                    help=f"run length in s (default one lap, {LAP} s)")
     p.add_argument("--no-train", action="store_true", help="use the existing build/params/nn_theta.ssv")
