@@ -221,31 +221,30 @@ def test_fmu_outputs_match_the_casadi_functions(trajectory_fmu):
             np.testing.assert_allclose(res[name], ref[name], rtol=1e-12, atol=1e-12, err_msg=name)
 
 
-def test_fmu_refuses_unreachable_path_at_initialization(trajectory_fmu):
+@pytest.mark.parametrize("values, reason", [
+    ({"b": 2.2}, r"t=0\.964905 s, reaching radius 2\.2 m outside the reachable \[0, 2\] m"),
+    ({"l2": 0.3, "a": 1.2, "b": 0.6}, r"t=1\.21\d* s, reaching radius 0\.6 m outside the reachable "
+                                      r"\[0\.7, 1\.3\] m"),
+])
+def test_fmu_refuses_unreachable_path_at_initialization(trajectory_fmu, values, reason):
     from fmi_harness import harness
     with harness(trajectory_fmu) as h:
         h.fmu.setupExperiment(startTime=0.0)
         h.fmu.enterInitializationMode()
-        h.set_values({"b": 2.2})
-        reason = h.expect_error(h.fmu.exitInitializationMode)
-    assert re.search(r"fmi2ExitInitializationMode: trajectory: path leaves the workspace at "
-                     r"t=0\.964905 s, reaching radius 2\.2 m outside the reachable \[0, 2\] m; "
-                     r"shrink a/b or move xc/yc", reason), reason
+        h.set_values(values)
+        logged = h.expect_error(h.fmu.exitInitializationMode)
+    assert re.fullmatch(r"fmi2ExitInitializationMode: trajectory: path leaves the workspace at "
+                        + reason + r"; shrink a/b or move xc/yc", logged), logged
 
 
 def test_fmu_refuses_unreachable_path_in_fmpy_simulate(trajectory_fmu):
+    # (the logged reason is pinned through the harness above: fmpy's simulate_fmu(logger=...)
+    # re-targets fmpy's process-wide logger proxy at a callback that dies with the call,
+    # which crashes the next FMU that logs through fmpy's default callbacks)
     from fmpy import simulate_fmu
     from fmpy.fmi1 import FMICallException
-    logged = []
-
-    def logger(env, instance, status, category, message):
-        logged.append(message.decode())
-
     with pytest.raises(FMICallException, match="fmi2ExitInitializationMode failed"):
-        simulate_fmu(str(trajectory_fmu), stop_time=1.0, logger=logger,
-                     start_values={"l2": 0.3, "a": 1.2, "b": 0.6})
-    assert any(re.search(r"path leaves the workspace at t=1\.21\d* s, reaching radius 0\.6 m outside the "
-                         r"reachable \[0\.7, 1\.3\] m", m) for m in logged), logged
+        simulate_fmu(str(trajectory_fmu), stop_time=1.0, start_values={"l2": 0.3, "a": 1.2, "b": 0.6})
 
 
 def test_random_reachable_paths_are_continuous_and_exact():
