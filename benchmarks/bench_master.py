@@ -14,7 +14,8 @@ Compared, per base step (setup cancelled by subtracting a 0.1 s run):
 - fmpy.ssp.simulate_ssp on the exported .ssp,
 - a plain hand-written C loop over the same FMUs' fmi2 functions
   (benchmarks/c_loop.c), recording every output.
-Then a soak run: ``--soak`` base steps at constant memory (no recording).
+Then a soak run: ``--soak`` base steps at constant memory (one variable
+recorded every 10 s, so the results stay small and any growth is a leak).
 """
 
 from __future__ import annotations
@@ -192,10 +193,11 @@ def rss_mb():
 
 
 def soak(system, n, h):
-    system.simulate(stop_time=1000 * h, record=[], timing=False)
+    kw = dict(record=["plant.q[1]"], record_every=10_000, timing=False, progress=False)
+    system.simulate(stop_time=20_000 * h, **kw)
     before = rss_mb()
     t = time.perf_counter()
-    res = system.simulate(stop_time=n * h, record=[], timing=False, progress=False)
+    res = system.simulate(stop_time=n * h, **kw)
     wall = time.perf_counter() - t
     after = rss_mb()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -237,11 +239,20 @@ def main(argv=None):
     print(f"\nours / C loop = {ours / c:.2f} (goal <= 2)")
     if lc:
         print(f"libcosim / ours = {min(lc) / ours:.1f} (best libcosim; goal >= 10)")
+    try:  # the 3-FMU PD loop, for comparison with FIELD-NOTES' 2-FMU numbers
+        pd = cosim.load("pd")
+        pd_ssp = extract_ssp(pd.export(Path(tempfile.mkdtemp()) / "pd.ssp"))
+        a = bench_ours(pd, n, h, True)
+        b, err = bench_libcosim(pd_ssp, n, h, pin=True)
+        print(f"\npd loop (3 FMUs): ours {a * 1e6:.3f} us/step, libcosim pinned "
+              + (f"{b * 1e6:.3f} us/step -> {b / a:.1f}x" if b else f"- ({err})"))
+    except cosim.CosimError as exc:
+        print(f"\npd loop skipped: {exc}")
     if args.soak:
         wall, before, after, peak, nrows = soak(system, args.soak, h)
         print(f"\nsoak: {args.soak} steps in {wall:.2f} s ({wall / args.soak * 1e6:.3f} us/step), "
-              f"RSS {before:.1f} -> {after:.1f} MB (growth {after - before:+.1f} MB, "
-              f"{(after - before) * 2**20 / args.soak:.1f} B/step incl. the time vector), peak {peak:.1f} MB")
+              f"{nrows} rows (every 10 s), RSS {before:.1f} -> {after:.1f} MB "
+              f"(growth {after - before:+.2f} MB), peak {peak:.1f} MB")
 
 
 if __name__ == "__main__":
