@@ -97,6 +97,9 @@ def _parameters():
                Variable("C_limit", "an observer with consistency C above this is not trusted "
                         "to isolate and is restarted from the isolated channel's observer", "1",
                         3.0, tunable=True),
+               Variable("end_ratio", "a fault on the isolated channel is taken as ended when "
+                        "its normalised residual falls below this fraction of the previous one",
+                        "1", 0.25, tunable=True),
                Variable("n_warmup", "samples at the start with alarms suppressed", "1", 10,
                         "Integer")]
             + [Variable(f"scale[{i + 1}]", f"calibrated std of the normalised residual of "
@@ -278,6 +281,19 @@ def fdi_model_block() -> Block:
     post, e_new, zest, DF, C = [], [], [], [], []
     for j in range(NZ):
         xj, Pj, nis = _posterior(j, *priors[j], first, zin, tau, sensor_prev, replacement, par)
+        sd = scale[j] * ca.sqrt(par["sigma"][j] ** 2 + Pj[j, j])
+        # end of a fault on j: its residual falls back at once (a bias switched off is a step
+        # back towards the model); observer j then restarts its channel from z_j, since its
+        # own estimate may still carry what the model could not tell apart (e.g. an angle
+        # offset traded against the unknown disturbance after a fault present from the start)
+        ended = (st["alarm"] * (sensor_prev == j + 1)
+                 * (ca.fabs(zin[j] - xj[j]) < P_["end_ratio"] * sd * ca.fabs(st["e"][j])))
+        xj = ca.if_else(ended, ca.vertcat(*[zin[j] if i == j else xj[i] for i in range(NX)]), xj)
+        keep = ca.DM.ones(NX, NX)
+        keep[j, :] = 0
+        keep[:, j] = 0
+        Pj = ca.if_else(ended, Pj * keep + ca.diag(ca.DM([1.0 if i == j else 0.0 for i in range(NX)]))
+                        * par["sigma"][j] ** 2, Pj)
         post.append((xj, Pj))
         nu = (zin[j] - xj[j]) / (scale[j] * ca.sqrt(par["sigma"][j] ** 2 + Pj[j, j]))
         ej = ca.if_else(first, 0, (1 - lam) * st["e"][j] + lam * nu)
