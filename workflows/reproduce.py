@@ -52,6 +52,9 @@ DIAGNOSTICS = {
                       "steady error about d / (K Lambda)"),
     "adaptive, Gamma = 0": ("adaptive", {f"controller.Gamma[{i}]": 0.0 for i in range(1, 6)},
                             "the wrong initial model (m1 = 0.8, m2 = 0.4) without adaptation"),
+    "fdi_closed_loop, no faults": ("fdi_closed_loop", {f"sensors.fault[{i}].sensor": 0 for i in range(1, 5)},
+                                   "the accommodated loop without any fault: does accommodation "
+                                   "alone (false alarms, start-up transient) keep it stable?"),
 }
 #: Significance levels the PCA detector is evaluated at (paper: 0.1).
 ALPHAS = (0.1, 0.01)
