@@ -7,7 +7,8 @@ controller, plant at 1 ms; sensors, fdi at 10 ms), 10 s. If the fitted
 parameter sets are not built yet, stand-ins are used (true theta, the fdi
 block's default parameters): the cost per step does not depend on them.
 
-Compared, per base step (setup cancelled by subtracting a 0.1 s run):
+Compared, per base step, best of ``--repeat`` runs of the step loop alone
+(instantiation and initialization excluded; fmpy.ssp: a short run subtracted):
 - ours, native C core (Gauss-Seidel, recording every output),
 - ours, pure-Python loop (same schedule),
 - libcosim (libcosimpy, Jacobi, no recording; unpinned and pinned to one core),
@@ -84,8 +85,12 @@ REPEAT = 5
 
 
 def bench_ours(system, n, h, native):
-    return per_step(lambda k: system.simulate(stop_time=k * h, native=native, timing=False, progress=False),
-                    n, n // 100 if native else n // 20, repeat=REPEAT if native else 1)
+    """Best-of-REPEAT step-loop time per base step (``Results.meta['loop_seconds']``)."""
+    best = []
+    for _ in range(REPEAT if native else 1):
+        res = system.simulate(stop_time=n * h, native=native, timing=False, progress=False)
+        best.append(res.meta["loop_seconds"] / n)
+    return min(best)
 
 
 def bench_libcosim(ssp_dir, n, h, pin):
@@ -157,6 +162,8 @@ def bench_c_loop(system, n, h):
     row_len = sum(len(x) for x in real_out) + sum(len(x[1]) for x in ib)
     rows = np.zeros((1024, row_len))
 
+    loop_times = []
+
     def run(k):
         grid = make_grid(loaded, None, k * h, h)
         sched = build_schedule(loaded, "gauss-seidel")
@@ -174,17 +181,21 @@ def bench_c_loop(system, n, h):
             outp = (POINTER(c_uint) * 5)(*[ctypes.cast(a, POINTER(c_uint)) for a in out_arrs])
             nout = (c_int * 5)(*[len(x) for x in real_out])
             ibv = (POINTER(c_uint) * 3)(*[ctypes.cast(vrs(comps[c], names), POINTER(c_uint)) for c, names, _ in ib])
+            t0 = time.perf_counter()
             got = lib.c_loop(inst, libs, outp, nout, ctrl_in, plant_tau, sens_in, fdi_in, ibv,
                              (c_int * 3)(*[len(x[1]) for x in ib]), (c_int * 3)(*[x[0] for x in ib]),
                              (c_int * 3)(*[x[2] for x in ib]), c_long(k), c_double(h),
                              rows.ctypes.data_as(POINTER(c_double)), c_int(row_len))
+            loop_times.append((time.perf_counter() - t0) / k)
             if got < 0:
                 raise RuntimeError(f"c loop failed ({got})")
         finally:
             for s in slaves:
                 s.free()
 
-    return per_step(run, n, n // 100, repeat=REPEAT)
+    for _ in range(REPEAT):
+        run(n)
+    return min(loop_times)
 
 
 def rss_mb():

@@ -353,6 +353,7 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
             loop = py
         n = 0
         in_chunk = False
+        t_loop = _time.perf_counter()
         while n < n_points:
             m = min(n + CHUNK * record_every, n_points)
             try:
@@ -365,6 +366,7 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
                 raise
             bar.update(m - n)
             n = m
+        meta["loop_seconds"] = _time.perf_counter() - t_loop
     except KeyboardInterrupt:
         if in_chunk and loop is py:  # rows the Python loop wrote before the interrupt
             rec.rows += py.rows
