@@ -26,9 +26,9 @@ from workflows.campaign_grid import CampaignError
 from workflows.campaign_worker import run_chunk, run_spec
 
 #: Largest number of runs in one Dask task.
-MAX_CHUNK = 25
+MAX_CHUNK = 10
 #: Tasks per worker the runs are split into (at least), for load balance.
-TASKS_PER_WORKER = 4
+TASKS_PER_WORKER = 8
 
 
 def chunk_size(n_runs: int, n_workers: int, chunk: int | None = None) -> int:

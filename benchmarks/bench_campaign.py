@@ -1,0 +1,149 @@
+"""Campaign throughput on Dask: 1 vs 2 workers, and the cost per run of a large campaign.
+
+Usage::
+
+    python benchmarks/bench_campaign.py                 # throughput with 1 and 2 workers, scaling
+    python benchmarks/bench_campaign.py --runs 1000     # also a campaign of >= 1000 runs
+    python benchmarks/bench_campaign.py --workers 1,2,4 --seeds 3 --stop-time 6.28
+
+Each measurement runs a fresh campaign (its own output directory, nothing to
+resume) on a local Dask cluster of N worker processes (one thread each) that
+is started and warmed up (every worker has imported armcosim and loaded both
+systems) *before* the clock starts: the figure is the steady-state throughput
+of the campaign itself (runs dispatched, simulated, evaluated, and stored by
+the client), not the cluster's start-up, which is printed separately. Runs are
+full laps (6.28 s) of both detectors' scenarios over every sensor, fault kind
+and size unless the options say otherwise.
+
+A shared 2-core machine is noisy (neighbours steal CPU for seconds at a
+time), so each worker count is measured ``--repeat`` times, interleaved
+(1, 2, 1, 2, ...); the scaling is given from the best round of each count
+(the least disturbed one, as ``timeit`` does) and from the medians. Beside them the benchmark
+measures the machine's own ceiling: a pure-Python loop in 1 vs 2 plain
+processes (no Dask, no FMUs). Dask's efficiency is the campaign's scaling
+over that ceiling.
+
+The build root (``$ARMCOSIM_BUILD``, default ``build``) must hold or be able
+to make the FMUs and parameter sets the ``fdi_paper`` and ``fdi_model``
+scenarios use.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from workflows.campaign import Grid, run_campaign  # noqa: E402
+
+SIZES = (2.0, 5.0, 10.0, 20.0)
+KINDS = ("bias", "drift", "stuck", "gain")
+
+
+def grid_for(seeds: int, stop_time: float) -> Grid:
+    """Both detectors x 6 sensors x 4 kinds x 4 sizes (stuck once) x ``seeds``: 156 runs per seed."""
+    return Grid(seeds=range(1, seeds + 1), sensors=range(1, 7), kinds=KINDS, sizes=SIZES,
+                detectors=("fdi_pca", "fdi_model"), stop_time=stop_time)
+
+
+def measure(grid: Grid, workers: int, out: Path, chunk=None) -> dict:
+    """Run ``grid`` on a fresh, warmed-up local cluster of ``workers`` processes."""
+    from distributed import LocalCluster
+    t0 = time.perf_counter()
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=logging.ERROR) as cluster:
+        start_up = time.perf_counter() - t0
+        warm = Grid(seeds=range(10_001, 10_001 + workers), sensors=(2,), kinds=("bias",), sizes=(10.0,),
+                    detectors=grid.detectors, stop_time=min(grid.stop_time, 1.0), t_on=0.75)
+        run_campaign(warm, out / "warm", scheduler=cluster.scheduler_address, chunk=1, figures=False,
+                     verbose=False, progress=False)
+        result = run_campaign(grid, out / "campaign", scheduler=cluster.scheduler_address, chunk=chunk,
+                              figures=False, verbose=False, progress=False)
+    ok = [r for r in result.runs if r["status"] == "ok"]
+    return {"workers": workers, "runs": result.computed, "failed": result.failed, "seconds": result.seconds,
+            "throughput": result.throughput, "start_up": start_up,
+            "run_seconds": statistics.fmean(r["seconds"] for r in ok) if ok else math.nan}
+
+
+def _spin(n: int) -> float:
+    t = time.perf_counter()
+    x = 0
+    for i in range(n):
+        x += i * i
+    return time.perf_counter() - t
+
+
+def ceiling(processes: int, n: int = 5_000_000) -> float:
+    """Rate of ``processes`` plain processes running a CPU loop, relative to one process."""
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(processes) as ex:
+        one = min(ex.map(_spin, [n]))
+        t = time.perf_counter()
+        list(ex.map(_spin, [n] * processes))
+        many = time.perf_counter() - t
+    return processes * one / many
+
+
+def _line(m: dict) -> str:
+    return (f"  {m['workers']} worker(s): {m['runs']} runs in {m['seconds']:.2f} s = "
+            f"{m['throughput']:.1f} runs/s ({1000 * m['seconds'] / m['runs']:.1f} ms wall per run, "
+            f"{1000 * m['run_seconds']:.1f} ms per run inside a worker; {m['failed']} failed; "
+            f"cluster start-up {m['start_up']:.1f} s, not timed)")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--workers", default="1,2", help="worker counts to compare (default 1,2)")
+    p.add_argument("--seeds", type=int, default=2, help="seeds of the throughput grid (156 runs each; default 2)")
+    p.add_argument("--stop-time", type=float, default=6.28, help="run length, s (default 6.28, one lap)")
+    p.add_argument("--runs", type=int, default=None,
+                   help="also run a campaign of at least this many runs and report its cost per run")
+    p.add_argument("--chunk", type=int, default=None, help="runs per Dask task (default: automatic)")
+    p.add_argument("--repeat", type=int, default=3, help="measurements per worker count, interleaved (default 3)")
+    args = p.parse_args(argv)
+    counts = [int(s) for s in args.workers.split(",") if s.strip()]
+    print(f"cores: {os.cpu_count()}; build root: {os.environ.get('ARMCOSIM_BUILD', 'build')}")
+    with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
+        grid = grid_for(args.seeds, args.stop_time)
+        print(f"throughput: {len(grid.points())} runs of {args.stop_time:g} s (both detectors, 6 sensors, "
+              f"{len(KINDS)} kinds, sizes {', '.join(f'{s:g}' for s in SIZES)} noise stds, {args.seeds} seeds)")
+        by_count = {n: [] for n in counts}
+        ceilings = []
+        for r in range(args.repeat):
+            ceilings.append(ceiling(max(counts)))
+            print(f" round {r + 1}: machine ceiling {max(counts)} plain processes = {ceilings[-1]:.2f}x one")
+            for n in counts:
+                by_count[n].append(measure(grid, n, Path(tmp) / f"w{n}-r{r}", args.chunk))
+                print(_line(by_count[n][-1]), flush=True)
+        median = {n: statistics.median(m["throughput"] for m in ms) for n, ms in by_count.items()}
+        print("median throughput: " + ", ".join(f"{n} worker(s) {median[n]:.1f} runs/s" for n in counts))
+        best = {n: max(m["throughput"] for m in ms) for n, ms in by_count.items()}
+        print("best round:        " + ", ".join(f"{n} worker(s) {best[n]:.1f} runs/s" for n in counts))
+        base = counts[0]
+        for n in counts[1:]:
+            goal = " (goal >= 1.8x on 2 cores)" if (base, n) == (1, 2) else ""
+            print(f"scaling {base} -> {n} workers: {best[n] / best[base]:.2f}x (best rounds){goal}, "
+                  f"{median[n] / median[base]:.2f}x (medians); machine ceiling of plain processes "
+                  f"{max(ceilings):.2f}x best, {statistics.median(ceilings):.2f}x median")
+        if args.runs:
+            seeds = math.ceil(args.runs / len(grid_for(1, args.stop_time).points()))
+            big = grid_for(seeds, args.stop_time)
+            n = max(counts)
+            print(f"large campaign: {len(big.points())} runs (the smallest whole grid with >= {args.runs}; "
+                  f"{seeds} seeds) on {n} workers")
+            m = measure(big, n, Path(tmp) / "big", args.chunk)
+            print(_line(m))
+            print(f"cost per run: {1000 * m['seconds'] / m['runs']:.1f} ms wall on {n} workers, "
+                  f"{1000 * m['seconds'] * n / m['runs']:.1f} worker-ms per run")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
