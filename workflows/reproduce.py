@@ -116,7 +116,7 @@ def simulate(name: str, stop_time: float, *, system=None, sets: dict | None = No
     label = label or name
     t0 = time.perf_counter()
     described = list(cosim.describe(name).sets) if system is None else list(system.description.sets)
-    run = Run(label, sets=described + [f"{k} = {v:g}" for k, v in (sets or {}).items()] + list(extra or [])
+    run = Run(label, sets=described + [f"{k} = {v:.10g}" for k, v in (sets or {}).items()] + list(extra or [])
               + ([f"master algorithm: {algorithm}"] if algorithm != "gauss-seidel" else []))
     _say(f"running {label} to t = {stop_time:g} s")
     try:
