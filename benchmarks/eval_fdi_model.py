@@ -239,6 +239,52 @@ def records_from(truth, Z):
     return recs
 
 
+def cosim_check(seeds=3, channels=range(6), size=10.0, window=(2.09, 3.14)):
+    """The same 10-sigma test through the FMUs: the shipped ``fdi_model`` scenario run by
+    the co-simulation master (sensors.fmu injects the bias, fdi_model.fmu detects), with
+    the scenario's own faults replaced by one bias in ``window`` (s).
+
+    Needs the FMU toolchain and the master (``cosim``); FMUs and parameter sets come
+    from ``build/`` (``ARMCOSIM_BUILD``), made on demand. Returns ``{channel: metrics}``
+    and the false-alarm rate of as many fault-free runs.
+    """
+    import cosim
+    out = {}
+
+    def sampled(res):
+        t = res["time"]
+        rows = np.abs(t / TS - np.round(t / TS)) < 1e-6
+        return ({"alarm": res["fdi.alarm"][rows][None].astype(bool),
+                 "sensor": res["fdi.sensor"][rows][None].astype(int)},
+                np.column_stack([res[f"sensors.fault_active[{i}]"][rows] for i in range(1, 7)]))
+
+    for c in channels:
+        runs = []
+        for seed in range(1, seeds + 1):
+            system = cosim.load("fdi_model")
+            for i in range(1, 5):
+                system.set(f"sensors.fault[{i}].sensor", 0)
+            system.set("sensors.seed", seed)
+            system.set("sensors.fault[1].sensor", c + 1)
+            system.set("sensors.fault[1].kind", 1)
+            system.set("sensors.fault[1].size", size * SIGMA_DEFAULT[c])
+            system.set("sensors.fault[1].t_on", window[0])
+            system.set("sensors.fault[1].t_off", window[1])
+            runs.append(sampled(system.simulate(stop_time=6.28)))
+        res = {k: np.vstack([r[0][k] for r in runs]) for k in ("alarm", "sensor")}
+        active = runs[0][1][:, c] > 0.5
+        on, off = np.flatnonzero(active)[0], np.flatnonzero(active)[-1] + 1
+        out[c + 1] = fault_metrics(res, c, [(on, off)])
+    free = []
+    for seed in range(1, seeds + 1):
+        system = cosim.load("fdi_model")
+        for i in range(1, 5):
+            system.set(f"sensors.fault[{i}].sensor", 0)
+        system.set("sensors.seed", 100 + seed)
+        free.append(sampled(system.simulate(stop_time=6.28))[0]["alarm"])
+    return out, float(np.mean(free))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20, help="noise seeds per 10-sigma channel run")
@@ -251,6 +297,9 @@ def main(argv=None):
                     help="override a detector parameter")
     ap.add_argument("--quick", action="store_true", help="few seeds (smoke run)")
     ap.add_argument("--out", type=Path, help="write the numbers as JSON here")
+    ap.add_argument("--cosim", type=int, default=0, metavar="SEEDS",
+                    help="also run the 10-sigma test through the FMUs and the master, "
+                         "with this many seeds per channel (needs fmu/ and cosim/)")
     args = ap.parse_args(argv)
     if args.quick:
         args.seeds, args.free, args.curve_seeds, args.calibrate = 4, 10, 2, 4
@@ -279,7 +328,8 @@ def main(argv=None):
     report["far"] = float(far)
     report["far_samples"] = int(res["alarm"].size)
     print(f"false alarms per sample (fault-free, {args.free} runs x {N_LAP}): {far:.2e} "
-          f"(nominal alpha {params.get('alpha', 1e-3):g}); T_limit {res['T_limit']:.2f}")
+          f"(nominal alpha {params.get('alpha', block.parameters[block.index('p', 'alpha')].start):g}); "
+          f"T_limit {res['T_limit']:.2f}")
 
     # 10 sigma on each channel
     report["ten_sigma"] = {}
@@ -331,6 +381,14 @@ def main(argv=None):
           f"{m['detection']:.3f}, isolation {m['isolation']:.3f}, false alarms {m['false_alarms']:.4f}; "
           + ", ".join(f"z[{c}] {v['detection']:.3f} ({v['isolation']:.3f})"
                       for c, v in m["per_channel"].items()))
+    if args.cosim:
+        per, far = cosim_check(args.cosim)
+        report["cosim"] = {"ten_sigma": per, "far": far}
+        print(f"\nthrough the FMUs (cosim, scenario fdi_model, bias 10 sigma in 2.09-3.14 s, "
+              f"{args.cosim} seeds): fault-free false alarms {far:.2e}")
+        for c, m in per.items():
+            print(f"z[{c}]  detect {m['detection']:.4f}  isolate {m['isolation']:.4f}  "
+                  f"delay max {m['delay_max_ms']:.0f} ms")
     print(f"\ntotal {time.time() - t0:.0f} s")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -14,32 +14,58 @@ disturbance ``d`` is one of its states, so an unknown constant disturbance is
 estimated, not alarmed) and by every sensor channel *except* ``j``. Its
 prediction of ``z_j`` therefore never absorbs a fault on ``j``: a position bias
 keeps showing for as long as it lasts, where the kinematic consistency
-``q(k) - q(k-1)`` vs. the velocities would see it only at onset.
+``q(k) - q(k-1)`` vs. the velocities (:func:`analytic_residuals`) would see it
+only at onset.
 
 Per sample ``k`` and channel ``j``: the normalised residual
-``nu_j = (z_j - zest_j) / (scale_j sqrt(sigma_j^2 + P_jj))``, its EWMA
-``e_j = (1 - lambda) e_j + lambda nu_j`` and the decision function
-``DF_j = e_j^2 (2 - lambda) / lambda`` (chi-square(1) for white unit residuals).
+``nu_j = (z_j - zest_j) / (scale_j sqrt(sigma_j^2 + P_jj))`` (``zest_j`` and
+``P_jj`` from observer ``j`` after this sample's other channels), its EWMA
+``e_j = (1 - lambda) e_j + lambda nu_j`` (default ``lambda = 1``: none) and the
+decision function ``DF_j = e_j^2 (2 - lambda) / lambda`` (chi-square(1) for
+white unit residuals; ``scale_j`` from :func:`calibrate_fdi_model`).
 
 - detection: ``T = max_j DF_j`` against ``T_limit``, the chi-square(1)
   quantile at ``alpha / 6`` (Bonferroni over the six channels), so the
-  false-alarm rate per sample is at most ``alpha`` (default 1e-3);
-- isolation: ``sensor = argmax_j DF_j`` when ``alarm``;
+  false-alarm rate per sample is at most ``alpha`` (default 5e-4) for
+  Gaussian residuals; measured: about 6e-4 on the nn closed loop;
+- isolation: ``sensor = argmax_j DF_j`` over the observers that are
+  themselves consistent (below);
 - ``Q = sum_j DF_j`` against the chi-square(6) quantile at ``alpha``
   (Wilson-Hilferty), reported, not used for the alarm;
 - accommodation: ``zhat`` is ``z`` with channel ``sensor`` replaced by its
   dedicated observer's estimate ``zest_sensor``.
 
-Two mechanisms keep a fault on channel ``j`` out of the *other* observers
-(so that only ``DF_j`` rises): a channel whose innovation exceeds ``gate``
-standard deviations is skipped for that sample, and the channel isolated at
-the previous sample is excluded from every observer.
+Keeping a fault out of the other observers
+------------------------------------------
+So that only ``DF_j`` rises under a fault on ``j``:
+
+- every update is robust (Huber): a value further than ``gate`` innovation
+  std from an observer's prediction pulls it by at most ``gate`` std;
+- the channel isolated at the previous sample is *replaced* in every other
+  observer by the prior of its own dedicated observer, and its state there is
+  freed (``release``) to follow the replacement;
+- each observer's consistency ``C_j`` (EWMA of its normalised innovation
+  squares, 1 on nominal data) is watched: an observer above ``C_limit`` does
+  not take part in isolation and, while an alarm names a consistent observer,
+  restarts from that observer's state. This is what handles a fault present
+  from the start (the shipped scenario's q2 bias on ``[0, 1.05) s``): every
+  observer that used the biased channel contradicts the model, the one without
+  it does not;
+- observer ``j`` starts with a prior std of ``init_factor`` noise stds on its
+  own channel (it may be faulty already) and finds it from the model; a
+  position takes about 2 s of motion to be pinned that way (with ``d``
+  unknown, an angle offset and a disturbance are told apart only as the
+  configuration changes), so position faults in the first 2 s are seen less
+  well;
+- the end of a fault is recognised by the residual of the isolated channel
+  falling at once below ``end_ratio`` of its previous value; observer ``j``
+  then restarts its own channel from ``z_j``.
 
 Discrete state (all of it held between samples): a sample counter, each
-observer's state and covariance, the EWMAs, the model estimates and the
-test outputs. Outputs at a sample instant read the *updated* state (see
-:mod:`models.block`); alarms are suppressed for the first ``n_warmup``
-samples while the disturbance estimate settles.
+observer's state and covariance, the EWMAs, consistencies, model estimates
+and the test outputs. Outputs at a sample instant read the *updated* state
+(see :mod:`models.block`); alarms are suppressed for the first ``n_warmup``
+samples.
 """
 from __future__ import annotations
 
@@ -260,6 +286,55 @@ def _unpack(zs):
             "alarm": alarm, "sensor": sensor}
 
 
+def _restart_channel(j, x, P, zj, r, when):
+    """Restart observer ``j``'s own channel from its measurement ``zj`` (variance ``r``).
+
+    Used when a fault on ``j`` has ended: the observer's estimate may still carry
+    what the model could not tell apart (e.g. an angle offset traded against the
+    unknown disturbance after a fault present from the start).
+    """
+    x_new = ca.vertcat(*[zj if i == j else x[i] for i in range(NX)])
+    keep = ca.DM.ones(NX, NX)
+    keep[j, :] = 0
+    keep[:, j] = 0
+    unit = ca.DM.zeros(NX, NX)
+    unit[j, j] = 1
+    return ca.if_else(when, x_new, x), ca.if_else(when, P * keep + unit * r, P)
+
+
+def _isolate(DF, consistent, T_limit):
+    """1-based channel with the largest decision function among consistent observers.
+
+    An observer corrupted by a faulty channel it used (e.g. a fault present from
+    the start) may predict its own channel wrongly as well; if no consistent
+    observer exceeds the limit, the largest DF overall is named.
+    """
+    score = [ca.if_else(consistent[j], DF[j], -1) for j in range(NZ)]
+    use_score = ca.mmax(ca.vertcat(*score)) > T_limit
+    best, top = ca.SX(1), ca.if_else(use_score, score[0], DF[0])
+    for j in range(1, NZ):
+        v = ca.if_else(use_score, score[j], DF[j])
+        best = ca.if_else(v > top, j + 1, best)
+        top = ca.fmax(top, v)
+    return best
+
+
+def _restart_inconsistent(post, C, consistent, alarm, sensor):
+    """Restart inconsistent observers from the isolated channel's (consistent) observer,
+    the one that never used the faulty channel. Returns the observers and consistencies."""
+    src_x, src_P = post[0]
+    for s in range(1, NZ):
+        src_x = ca.if_else(sensor == s + 1, post[s][0], src_x)
+        src_P = ca.if_else(sensor == s + 1, post[s][1], src_P)
+    source_ok = sum((sensor == s + 1) * consistent[s] for s in range(NZ))
+    new_obs, C_next = [], []
+    for j in range(NZ):
+        reset = alarm * (sensor != j + 1) * (1 - consistent[j]) * source_ok
+        new_obs.append((ca.if_else(reset, src_x, post[j][0]), ca.if_else(reset, src_P, post[j][1])))
+        C_next.append(ca.if_else(reset, 1, C[j]))
+    return new_obs, C_next
+
+
 def fdi_model_block() -> Block:
     """The model-based detector block (see module docstring)."""
     parameters, inputs, outputs = _parameters(), _inputs(), _outputs()
@@ -283,17 +358,10 @@ def fdi_model_block() -> Block:
         xj, Pj, nis = _posterior(j, *priors[j], first, zin, tau, sensor_prev, replacement, par)
         sd = scale[j] * ca.sqrt(par["sigma"][j] ** 2 + Pj[j, j])
         # end of a fault on j: its residual falls back at once (a bias switched off is a step
-        # back towards the model); observer j then restarts its channel from z_j, since its
-        # own estimate may still carry what the model could not tell apart (e.g. an angle
-        # offset traded against the unknown disturbance after a fault present from the start)
+        # back towards the model)
         ended = (st["alarm"] * (sensor_prev == j + 1)
                  * (ca.fabs(zin[j] - xj[j]) < P_["end_ratio"] * sd * ca.fabs(st["e"][j])))
-        xj = ca.if_else(ended, ca.vertcat(*[zin[j] if i == j else xj[i] for i in range(NX)]), xj)
-        keep = ca.DM.ones(NX, NX)
-        keep[j, :] = 0
-        keep[:, j] = 0
-        Pj = ca.if_else(ended, Pj * keep + ca.diag(ca.DM([1.0 if i == j else 0.0 for i in range(NX)]))
-                        * par["sigma"][j] ** 2, Pj)
+        xj, Pj = _restart_channel(j, xj, Pj, zin[j], par["sigma"][j] ** 2, ended)
         post.append((xj, Pj))
         nu = (zin[j] - xj[j]) / (scale[j] * ca.sqrt(par["sigma"][j] ** 2 + Pj[j, j]))
         ej = ca.if_else(first, 0, (1 - lam) * st["e"][j] + lam * nu)
@@ -304,30 +372,9 @@ def fdi_model_block() -> Block:
     T_limit, _ = limits(alpha)
     T = ca.mmax(ca.vertcat(*DF))
     alarm = (k + 1 > P_["n_warmup"]) * (T > T_limit)
-    # isolation: the largest decision function among observers that are themselves
-    # consistent (an observer corrupted by a faulty channel it used -- e.g. a fault
-    # present from the start -- may predict its own channel wrongly as well)
     consistent = [C[j] <= P_["C_limit"] for j in range(NZ)]
-    score = [ca.if_else(consistent[j], DF[j], -1) for j in range(NZ)]
-    use_score = ca.mmax(ca.vertcat(*score)) > T_limit
-    best, top = ca.SX(1), ca.if_else(use_score, score[0], DF[0])
-    for j in range(1, NZ):
-        v = ca.if_else(use_score, score[j], DF[j])
-        best = ca.if_else(v > top, j + 1, best)
-        top = ca.fmax(top, v)
-    sensor = alarm * best
-    # recovery: an inconsistent observer restarts from the isolated channel's observer,
-    # the one that never used the faulty channel
-    new_obs, C_next = [], []
-    for j in range(NZ):
-        src_x, src_P = post[0]
-        for s_ in range(1, NZ):
-            src_x = ca.if_else(sensor == s_ + 1, post[s_][0], src_x)
-            src_P = ca.if_else(sensor == s_ + 1, post[s_][1], src_P)
-        source_ok = sum((sensor == s_ + 1) * consistent[s_] for s_ in range(NZ))
-        reset = alarm * (sensor != j + 1) * (1 - consistent[j]) * source_ok
-        new_obs.append((ca.if_else(reset, src_x, post[j][0]), ca.if_else(reset, src_P, post[j][1])))
-        C_next.append(ca.if_else(reset, 1, C[j]))
+    sensor = alarm * _isolate(DF, consistent, T_limit)
+    new_obs, C_next = _restart_inconsistent(post, C, consistent, alarm, sensor)
     z_next = ca.vertcat(k + 1, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in new_obs],
                         *e_new, *zest, *DF, *C_next, T, sum(DF), alarm, sensor)
 
