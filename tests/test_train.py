@@ -115,3 +115,33 @@ def test_artifact_hook_trains_when_the_parameter_set_is_missing(tmp_path, monkey
     assert path == tmp_path / "b" / "params" / "nn_theta.ssv"
     saved = read_ssv(path)
     np.testing.assert_allclose([saved[f"theta0[{i}]"] for i in range(1, 6)], THETA_TRUE, atol=1e-10)
+
+
+def test_noise_sweep_reuses_the_recording_and_grows_with_noise(tmp_path, plant_fmu):
+    rows = tr.noise_sweep([0.0, (1e-3, 5e-3, 5e-2), 1e-2], seeds=[0, 1], forgetting=(1.0, 0.95),
+                          samples=40, fmu_path=plant_fmu)
+    assert [(r["noise"], r["forgetting"]) for r in rows] == [
+        ((0.0, 0.0, 0.0), 1.0), ((0.0, 0.0, 0.0), 0.95), ((1e-3, 5e-3, 5e-2), 1.0),
+        ((1e-3, 5e-3, 5e-2), 0.95), ((1e-2, 1e-2, 1e-2), 1.0), ((1e-2, 1e-2, 1e-2), 0.95)]
+    assert rows[0]["error"] < 1e-10 and rows[1]["error"] < 1e-10
+    assert rows[0]["error"] < rows[2]["error"] and rows[2]["error"] > 1e-4
+    # the sweep's estimate is the one a single training run with that seed gives
+    one = [tr.train(tmp_path / "s.ssv", noise=1e-2, seed=s, samples=40, fmu_path=plant_fmu, plot=None)
+           for s in (0, 1)]
+    mean = np.mean([r.theta for r in one], axis=0)
+    np.testing.assert_allclose(rows[4]["theta"], mean, rtol=1e-12)
+    table = tr.sweep_table(rows)
+    assert table.splitlines()[0].split()[:4] == ["noise", "std", "(q,", "dq,"]
+    assert len(table.splitlines()) == 7
+
+
+def test_cli_sweep_prints_a_table_and_writes_nothing(tmp_path, monkeypatch, capsys, plant_fmu):
+    from cosim.cli import main
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("ARMCOSIM_BUILD", str(tmp_path / "b"))
+    (tmp_path / "b" / "fmus").mkdir(parents=True)
+    (tmp_path / "b" / "fmus" / "arm2dof.fmu").write_bytes(plant_fmu.read_bytes())
+    assert main(["train", "--sweep", "0", "1e-3", "--forgetting", "0.9", "--samples", "20"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 5 and [ln.split()[3] for ln in lines[1:]] == ["1", "0.9", "1", "0.9"]
+    assert not (tmp_path / "b" / "params").exists()

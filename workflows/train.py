@@ -186,6 +186,21 @@ def _check_options(forgetting, samples, interval):
                          f"{RIG_STEP} s")
 
 
+def _estimate(clean, sigma, forgetting, seed, p0, plant_values):
+    """Noise, random start, regression and RLS on recorded data (shared by train and the sweep)."""
+    start_rng, noise_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    data = dict(clean)
+    for k, s in zip(("q", "dq", "ddq"), sigma):
+        if s > 0:
+            data[k] = data[k] + noise_rng.normal(0.0, s, data[k].shape)
+    plant = {**arm.NOMINAL, **(plant_values or {})}
+    theta_true = np.array(arm.theta(plant["m1"], plant["m2"], plant["l1"], plant["l2"]), float).ravel()
+    theta_start = start_rng.uniform(*THETA_START_RANGE, 5)
+    Y, tau = rls.regression_rows(data["q"], data["dq"], data["ddq"], data["tau"], plant["g"])
+    history = rls.run_rls(Y, tau, theta_start, p0=p0, forgetting=forgetting, theta_true=theta_true)
+    return data, theta_start, theta_true, history
+
+
 def train(out=None, *, noise: float = 0.0, forgetting: float = 1.0, seed: int = 0,
           samples: int = DEFAULT_SAMPLES, interval: float = DEFAULT_INTERVAL, plot="default",
           p0: float = rls.P0_DEFAULT, fmu_path=None, plant_values: dict | None = None,
@@ -234,17 +249,8 @@ def train(out=None, *, noise: float = 0.0, forgetting: float = 1.0, seed: int = 
     _check_options(forgetting, samples, interval)
     out = Path(out) if out is not None else default_out()
     fmu_path = Path(fmu_path) if fmu_path is not None else plant_fmu()
-    start_rng, noise_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    data = record_excitation(fmu_path, samples, interval, seed, plant_values)
-    for k, s in zip(("q", "dq", "ddq"), sigma):
-        if s > 0:
-            data[k] = data[k] + noise_rng.normal(0.0, s, data[k].shape)
-    plant = {**arm.NOMINAL, **(plant_values or {})}
-    g = plant["g"]
-    theta_true = np.array(arm.theta(plant["m1"], plant["m2"], plant["l1"], plant["l2"]), float).ravel()
-    theta_start = start_rng.uniform(*THETA_START_RANGE, 5)
-    Y, tau = rls.regression_rows(data["q"], data["dq"], data["ddq"], data["tau"], g)
-    history = rls.run_rls(Y, tau, theta_start, p0=p0, forgetting=forgetting, theta_true=theta_true)
+    clean = record_excitation(fmu_path, samples, interval, seed, plant_values)
+    data, theta_start, theta_true, history = _estimate(clean, sigma, forgetting, seed, p0, plant_values)
     theta = history.final_theta
     write_ssv(out, {n: float(v) for n, v in zip(THETA_NAMES, theta)}, name="nn_theta")
     plot_path = out.with_name("rls_convergence.png") if plot == "default" else plot
@@ -256,6 +262,63 @@ def train(out=None, *, noise: float = 0.0, forgetting: float = 1.0, seed: int = 
     if not quiet:
         print(report(result))
     return result
+
+
+def noise_sweep(levels, *, seeds=range(5), forgetting=(1.0,), samples: int = DEFAULT_SAMPLES,
+                interval: float = DEFAULT_INTERVAL, p0: float = rls.P0_DEFAULT, fmu_path=None) -> list[dict]:
+    """What sensor noise does to the trained theta: RLS over several seeds per noise level.
+
+    The excitation is recorded once per seed; each noise level (one std for
+    q, q', q'', or a triple) and forgetting factor then reuses it.
+
+    Parameters
+    ----------
+    levels : sequence
+        Noise levels, each as accepted by ``train(noise=...)``.
+    seeds : iterable of int
+        Seeds (excitation, random start and noise) averaged over.
+    forgetting : sequence of float
+        Forgetting factors to compare.
+    samples, interval, p0, fmu_path
+        As for :func:`train`.
+
+    Returns
+    -------
+    list of dict
+        One row per (level, forgetting): ``noise`` (the triple), ``forgetting``,
+        ``error`` (mean |theta - theta_true|), ``bias`` (largest |mean error| of a
+        component), ``spread`` (largest std of a component over the seeds),
+        ``residual`` (mean final RMS residual, N.m), ``theta`` (mean estimate).
+    """
+    sigmas = [noise_levels(v) for v in levels]
+    for lam in forgetting:
+        _check_options(lam, samples, interval)
+    fmu_path = Path(fmu_path) if fmu_path is not None else plant_fmu()
+    recorded = {s: record_excitation(fmu_path, samples, interval, s) for s in seeds}
+    rows = []
+    for sigma in sigmas:
+        for lam in forgetting:
+            err, res = [], []
+            for s, clean in recorded.items():
+                _, _, true, h = _estimate(clean, sigma, lam, s, p0, None)
+                err.append(h.final_theta - true)
+                res.append(h.final_residual)
+            err = np.array(err)
+            rows.append(dict(noise=sigma, forgetting=lam, error=float(np.linalg.norm(err, axis=1).mean()),
+                             bias=float(np.abs(err.mean(axis=0)).max()), spread=float(err.std(axis=0).max()),
+                             residual=float(np.mean(res)), theta=true + err.mean(axis=0)))
+    return rows
+
+
+def sweep_table(rows) -> str:
+    """The rows of :func:`noise_sweep` as a compact text table."""
+    lines = [f"{'noise std (q, dq, ddq)':>26} {'lambda':>7} {'|theta-true|':>13} {'bias':>9} "
+             f"{'spread':>9} {'residual':>9}  mean theta"]
+    for r in rows:
+        lines.append(f"{'%g, %g, %g' % r['noise']:>26} {r['forgetting']:7.3g} {r['error']:13.2e} "
+                     f"{r['bias']:9.1e} {r['spread']:9.1e} {r['residual']:9.2e}  "
+                     + " ".join(f"{v:.4f}" for v in r["theta"]))
+    return "\n".join(lines)
 
 
 def _title(sigma, forgetting, samples, interval):
@@ -355,11 +418,19 @@ def register(subparsers) -> None:
     p.add_argument("--plot", metavar="FILE.png", default="default",
                    help="convergence plot (default rls_convergence.png beside the .ssv)")
     p.add_argument("--no-plot", action="store_true", help="do not draw the convergence plot")
+    p.add_argument("--sweep", metavar="SIGMA", type=float, nargs="+", default=None,
+                   help="instead of training: print what these noise stds (on q, dq, ddq) do to the "
+                        "estimate, averaged over 5 seeds, with and without the --forgetting factor")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Run ``armcosim train`` from parsed arguments."""
+    if args.sweep is not None:
+        factors = sorted({1.0, args.forgetting}, reverse=True)
+        print(sweep_table(noise_sweep(args.sweep, forgetting=factors, samples=args.samples,
+                                      interval=args.interval)))
+        return 0
     train(args.out, noise=args.noise, forgetting=args.forgetting, seed=args.seed,
           samples=args.samples, interval=args.interval, plot=None if args.no_plot else args.plot,
           quiet=False)
