@@ -33,6 +33,15 @@ Jacobi (libcosim's fixed-step algorithm)
     inputs are set from the current values. Every connection thus carries a
     one-step delay, as in libcosim.
 
+Algebraic loops, solved (``loops="iterate"``)
+    The outputs left on feedthrough cycles are resolved by fixed-point
+    iteration at the communication point: set the inputs, get the outputs,
+    repeat until every output changes by at most ``LOOP_TOL * (1 + |y|)``
+    (at most ``LOOP_MAX_ITER`` passes, else a ModelError naming the loop),
+    starting from the previous point's values. No FMU state rollback is needed:
+    an FMU's outputs at a communication point are re-evaluated by fmi2Get*
+    after fmi2Set*, without stepping.
+
 Initial exchange
     In initialization mode the same ops run once (Gauss-Seidel: in dependency
     order, so every input starts from its source's initial value) or as many
@@ -48,8 +57,11 @@ from .errors import AlgebraicLoopError, SystemStructureError
 from .system import LoadedSystem
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
+LOOP_MODES = ("error", "iterate")
+#: fixed-point iteration of algebraic loops: |y_k - y_{k-1}| <= LOOP_TOL * (1 + |y_k|), at most LOOP_MAX_ITER
+LOOP_TOL, LOOP_MAX_ITER = 1e-12, 200
 T_CODE = {"Real": 0, "Integer": 1, "Boolean": 2}
-OP_SET, OP_GET, OP_PREFETCH = 0, 1, 2
+OP_SET, OP_GET, OP_PREFETCH, OP_ITER_BEGIN, OP_ITER_END = 0, 1, 2, 3, 4
 EV_SET, EV_PATCH = 0, 1
 
 
@@ -161,6 +173,8 @@ class Schedule:
     events: list[Event] = field(default_factory=list)
     #: (component index, input name) -> (op index, position) of its set
     input_sets: dict = field(default_factory=dict)
+    #: index of an OP_ITER_END op -> the loop's port names (for errors)
+    loops: dict = field(default_factory=dict)
 
 
 def _group(slave, kind, items, **extra):
@@ -212,7 +226,7 @@ def find_loop(system: LoadedSystem, unresolved: set) -> list[str]:
     return []
 
 
-def build_schedule(system: LoadedSystem, algorithm: str, record=None) -> Schedule:
+def build_schedule(system: LoadedSystem, algorithm: str, record=None, loops: str = "error") -> Schedule:
     """Lay out the value buffer and the ops for ``algorithm``.
 
     Parameters
@@ -222,7 +236,11 @@ def build_schedule(system: LoadedSystem, algorithm: str, record=None) -> Schedul
     record : list of str, optional
         ``"component.variable"`` names to record; default every output of
         every component, in component then model-variable order.
+    loops : {"error", "iterate"}
+        What to do with an algebraic loop (Gauss-Seidel only).
     """
+    if loops not in LOOP_MODES:
+        raise SystemStructureError(f"unknown loops mode {loops!r}; choose one of {', '.join(LOOP_MODES)}")
     if algorithm not in ALGORITHMS:
         raise SystemStructureError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
     comps = system.components
@@ -234,6 +252,7 @@ def build_schedule(system: LoadedSystem, algorithm: str, record=None) -> Schedul
     conn_in = {(c.dst, c.dst_var.name): c for c in system.connections}
     ops: list[Op] = []
     input_sets: dict = {}
+    loop_names: dict = {}
 
     def emit_set(ci, names, src_slots):
         items = []
@@ -300,9 +319,34 @@ def build_schedule(system: LoadedSystem, algorithm: str, record=None) -> Schedul
                 progress = True
             if not progress:
                 loop = find_loop(system, pending)
-                raise AlgebraicLoopError(
-                    f"{system.origin}: algebraic loop (direct feedthrough cycle): {' -> '.join(loop)}; "
-                    "break it with a BreakLoop annotation on one of its connections, or use algorithm='jacobi'")
+                if loops == "error":
+                    raise AlgebraicLoopError(
+                        f"{system.origin}: algebraic loop (direct feedthrough cycle): {' -> '.join(loop)}; "
+                        "break it with a BreakLoop annotation on one of its connections, solve it with "
+                        "loops='iterate', or use algorithm='jacobi'")
+                # iterate over every output still pending: set the group's inputs, get its outputs
+                group = sorted(pending)
+                gslots = [slot[k] for k in group]
+                snap = list(range(n_slots, n_slots + len(group)))
+                n_slots += len(group)
+                begin = len(ops)
+                ops.append(Op(-1, OP_ITER_BEGIN, "Real", [], gslots, [], held=snap))
+                for ci, c in enumerate(comps):
+                    outs = [v.name for v in c.md.outputs if (ci, v.name) in pending]
+                    if not outs:
+                        continue
+                    ins = [v.name for v in c.md.inputs if (ci, v.name) in conn_in and (ci, v.name) not in is_set
+                           and (ready_input(ci, v.name) or (conn_in[(ci, v.name)].src,
+                                                            conn_in[(ci, v.name)].src_var.name) in pending)]
+                    emit_set(ci, ins, [src_slot(ci, n) for n in ins])
+                    emit_get(ci, outs)
+                ops.append(Op(begin, OP_ITER_END, "Real", [LOOP_MAX_ITER], gslots, [], held=snap,
+                              factor=[LOOP_TOL]))
+                loop_names[len(ops) - 1] = " -> ".join(loop)
+                is_set.update(k for op in ops[begin:] if op.kind == OP_SET for k in
+                              ((op.slave, n) for n in op.names))
+                resolved.update(pending)
+                pending.clear()
         for ci, c in enumerate(comps):
             ins = [v.name for v in c.md.inputs if (ci, v.name) in conn_in and (ci, v.name) not in is_set]
             emit_set(ci, ins, [src_slot(ci, n) for n in ins])
@@ -326,7 +370,7 @@ def build_schedule(system: LoadedSystem, algorithm: str, record=None) -> Schedul
         rec.append(slot[key])
     for ci, var in extra:
         ops.extend(_group(ci, OP_GET, [(var.name, var, slot[(ci, var.name)])]))
-    return Schedule(n_slots, ops, columns, types, rec, init_passes, input_sets=input_sets)
+    return Schedule(n_slots, ops, columns, types, rec, init_passes, input_sets=input_sets, loops=loop_names)
 
 
 def schedule_events(system: LoadedSystem, schedule: Schedule, grid: Grid, overrides) -> None:

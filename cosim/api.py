@@ -165,7 +165,8 @@ class System:
 
     # ---------------------------------------------------------------- run
     def simulate(self, stop_time=None, step=None, algorithm="gauss-seidel", record=None, out=None,
-                 progress=None, *, start_time=None, native=True, timing=True, record_every=1) -> Results:
+                 progress=None, *, start_time=None, native=True, timing=True, record_every=1,
+                 loops="error") -> Results:
         """Run the system.
 
         Parameters
@@ -189,6 +190,9 @@ class System:
         record_every : int
             Record every k-th communication point (and the last one), e.g. 10
             for 10 ms rows on a 1 ms base step; the run itself is unchanged.
+        loops : {"error", "iterate"}
+            An algebraic loop (Gauss-Seidel) is an error naming it, or is
+            solved by fixed-point iteration at each communication point.
 
         Raises
         ------
@@ -203,7 +207,7 @@ class System:
         if algorithm not in ALGORITHMS:
             raise SystemStructureError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
         grid = make_grid(self.loaded, start_time, stop_time, step)
-        schedule = build_schedule(self.loaded, algorithm, record)
+        schedule = build_schedule(self.loaded, algorithm, record, loops)
         schedule_events(self.loaded, schedule, grid, self._overrides)
 
         def flush(partial):

@@ -18,7 +18,7 @@ from ctypes import POINTER, c_double, c_int, c_longlong, c_uint
 
 import numpy as np
 
-from .algorithm import EV_PATCH, OP_PREFETCH, OP_SET, T_CODE, Grid, Schedule
+from .algorithm import EV_PATCH, OP_ITER_BEGIN, OP_ITER_END, OP_PREFETCH, OP_SET, T_CODE, Grid, Schedule
 from .errors import ModelError, SystemStructureError
 from .observers import ComponentTiming, Progress, Recorder, Results
 from .slave import FmiLibrary, Slave, VrArray
@@ -138,7 +138,26 @@ class PythonLoop:
         self.slaves[op.slave].set(arr, self.grid.time(n))
 
     def exchange(self, n, init=False):
-        for op, arr, idx in self.ops:
+        ops, buf = self.ops, self.buf
+        i, iteration = 0, 0
+        while i < len(ops):
+            op, arr, idx = ops[i]
+            i += 1
+            if op.kind == OP_ITER_BEGIN:
+                buf[op.held] = buf[op.idx]
+                iteration = 0
+                continue
+            if op.kind == OP_ITER_END:
+                new, old = buf[op.idx], buf[op.held]
+                if np.all(np.abs(new - old) <= op.factor[0] * (1.0 + np.abs(new))):
+                    continue
+                iteration += 1
+                if iteration >= op.vrs[0]:
+                    raise ModelError(f"algebraic loop did not converge in {op.vrs[0]} iterations at "
+                                     f"t={self.grid.time(n):.9g}: {self.s.loops[i - 1]}", time=self.grid.time(n))
+                buf[op.held] = new
+                i = op.slave + 1
+                continue
             due = init or n % self.grid.k[op.slave] == 0
             if op.kind == OP_SET:
                 if due:
@@ -210,7 +229,8 @@ class NativeLoop:
         width = 1
         for i, op in enumerate(schedule.ops):
             o = ops[i]
-            o.slave, o.kind, o.type, o.n = op.slave, op.kind, T_CODE[op.type], len(op.vrs)
+            o.slave, o.kind, o.type = op.slave, op.kind, T_CODE[op.type]
+            o.n = len(op.idx) if op.kind in (OP_ITER_BEGIN, OP_ITER_END) else len(op.vrs)
             width = max(width, len(op.vrs))
             o.vrs = self._arr(c_uint, op.vrs)
             o.idx = self._arr(c_int, op.idx)
@@ -218,7 +238,7 @@ class NativeLoop:
                 o.held = self._arr(c_int, op.held)
             if op.factor is not None:
                 o.factor = self._arr(c_double, op.factor)
-                o.offset = self._arr(c_double, op.offset)
+                o.offset = self._arr(c_double, op.offset if op.offset is not None else [0.0] * len(op.factor))
         evs = (CEvent * max(1, len(schedule.events)))()
         for i, e in enumerate(schedule.events):
             evs[i] = CEvent(e.step, e.kind, e.slave, T_CODE[e.type], e.vr, e.value, e.op, e.pos, e.slot)
@@ -262,6 +282,11 @@ class NativeLoop:
         n = c.err_step
         comp = self.slaves[c.err_slave]
         t = self.grid.time(n)
+        if c.err_kind == 4:
+            err = ModelError(f"algebraic loop did not converge in {self.s.ops[c.err_op].vrs[0]} iterations at "
+                             f"t={t:.9g}: {self.s.loops[c.err_op]}", time=t)
+            err.rows = rows
+            return err
         if c.err_kind == 2:
             name = self.s.ops[c.err_op].names[c.err_pos]
             err = ModelError(f"component {comp.name!r}: output {name!r} is "

@@ -194,3 +194,30 @@ def test_record_every_refuses_bad_values(chain):
 def test_progress_bar(chain, capsys):
     chain.simulate(progress=True)
     assert "step" in capsys.readouterr().err
+
+
+@BOTH
+def test_algebraic_loop_solved_by_iteration(tmp_path, tiny_fmus, native):  # noqa: F811
+    # s.y = 1 * g.y + r.y, g.y = 0.5 * s.y  =>  s.y = 2 t, g.y = t
+    p = system_file(tmp_path / "it.ssd", tiny_fmus, {"r": "ramp", "s": "sum2", "g": "gain"},
+                    ["r.y -> s.u2", "s.y -> g.u", "g.y -> s.u1"], stop=0.1, step=0.01, bindings={"g": {"k": 0.5}})
+    s = cosim.load(p)
+    with pytest.raises(AlgebraicLoopError, match=r"s\.y -> g\.u -> g\.y -> s\.u1 -> s\.y|g\.y -> s\.u1 -> s\.y -> g\.u -> g\.y"):
+        s.simulate()
+    r = s.simulate(loops="iterate", native=native)
+    np.testing.assert_allclose(r["s.y"], 2 * r.time, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(r["g.y"], r.time, rtol=1e-10, atol=1e-12)
+
+
+def test_iteration_native_equals_python_and_divergence_is_named(tmp_path, tiny_fmus):  # noqa: F811
+    p = system_file(tmp_path / "it.ssd", tiny_fmus, {"r": "ramp", "s": "sum2", "g": "gain"},
+                    ["r.y -> s.u2", "s.y -> g.u", "g.y -> s.u1"], stop=0.1, step=0.01, bindings={"g": {"k": 0.5}})
+    s = cosim.load(p)
+    a, b = s.simulate(loops="iterate"), s.simulate(loops="iterate", native=False)
+    assert np.array_equal(a.data, b.data)
+    s.set("g.k", 2.0)   # y = 2 y + t has the fixed point -t but the iteration diverges
+    for native in (True, False):
+        with pytest.raises(ModelError, match=r"algebraic loop did not converge in 200 iterations at t=0\.01: "):
+            s.simulate(loops="iterate", native=native)
+    with pytest.raises(SystemStructureError, match=r"unknown loops mode 'solve'; choose one of error, iterate"):
+        s.simulate(loops="solve")

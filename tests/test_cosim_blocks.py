@@ -58,7 +58,16 @@ def sqrt_block():
                  states=[State("xs", "state")], **f)
 
 
-BLOCKS = {"ramp": ramp_block, "gain": gain_block, "integrator": integrator_block,
+def sum_block():
+    """y = k * u1 + u2 (direct feedthrough from both)."""
+    params = [Variable("k", "gain on u1", "1", 1.0, tunable=True)]
+    t, x, z, u, p = symbols({"u": 2, "p": 1})
+    f = make_functions(t, x, z, u, p, y=p[0] * u[0] + u[1])
+    return Block("sum2", "y = k u1 + u2", params, [Variable("u1", "input 1"), Variable("u2", "input 2")],
+                 [Variable("y", "output")], **f)
+
+
+BLOCKS = {"sum2": sum_block, "ramp": ramp_block, "gain": gain_block, "integrator": integrator_block,
           "sampler": sampler_block, "sqrtblk": sqrt_block}
 
 

@@ -28,9 +28,9 @@ typedef int (*setInt_t)(fmi2Component, const unsigned *, size_t, const int *);
 typedef int (*getInt_t)(fmi2Component, const unsigned *, size_t, int *);
 
 enum { T_REAL = 0, T_INT = 1, T_BOOL = 2 };
-enum { OP_SET = 0, OP_GET = 1, OP_PREFETCH = 2 };
+enum { OP_SET = 0, OP_GET = 1, OP_PREFETCH = 2, OP_ITER_BEGIN = 3, OP_ITER_END = 4 };
 enum { EV_SET = 0, EV_PATCH = 1 };
-enum { ERR_STATUS = 1, ERR_NONFINITE = 2, ERR_DLSYM = 3 };
+enum { ERR_STATUS = 1, ERR_NONFINITE = 2, ERR_DLSYM = 3, ERR_LOOP = 4 };
 
 typedef struct {
     void *instance;
@@ -41,6 +41,10 @@ typedef struct {
     setInt_t setBoolean; getInt_t getBoolean;
 } Slave;
 
+/* OP_ITER_BEGIN / OP_ITER_END bracket a fixed-point iteration over an
+ * algebraic loop: idx = the loop's output slots, held = snapshot slots; for
+ * ITER_END, slave = index of its ITER_BEGIN, vrs[0] = max iterations and
+ * factor[0] = tolerance (|y - y_prev| <= tol * (1 + |y|)). */
 typedef struct {
     int slave, kind, type, n;
     const unsigned *vrs;
@@ -165,6 +169,7 @@ static int apply_event(Ctx *c, const Event *e, long long n)
 long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out)
 {
     long long n, rows = 0;
+    unsigned iteration = 0;
     for (n = n_begin; n < n_end; n++) {
         int i;
         while (c->next_event < c->n_events && c->events[c->next_event].step <= n) {
@@ -173,8 +178,28 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out)
         }
         for (i = 0; i < c->n_ops; i++) {
             const Op *o = &c->ops[i];
-            const Slave *s = &c->slaves[o->slave];
-            int due = (n % s->k) == 0;
+            const Slave *s;
+            int due;
+            if (o->kind == OP_ITER_BEGIN) {
+                int j;
+                for (j = 0; j < o->n; j++) c->buf[o->held[j]] = c->buf[o->idx[j]];
+                iteration = 0;
+                continue;
+            }
+            if (o->kind == OP_ITER_END) {
+                int j, converged = 1;
+                for (j = 0; j < o->n; j++) {
+                    double y = c->buf[o->idx[j]];
+                    if (!(fabs(y - c->buf[o->held[j]]) <= o->factor[0] * (1.0 + fabs(y)))) { converged = 0; break; }
+                }
+                if (converged) continue;
+                if (++iteration >= o->vrs[0]) return fail(c, ERR_LOOP, 0, 0, n, i, 0, "loop"), -1 - rows;
+                for (j = 0; j < o->n; j++) c->buf[o->held[j]] = c->buf[o->idx[j]];
+                i = o->slave; /* the loop's ops follow its ITER_BEGIN */
+                continue;
+            }
+            s = &c->slaves[o->slave];
+            due = (n % s->k) == 0;
             if (o->kind == OP_SET) {
                 if (due && set_values(c, s, o, n, i)) return -1 - rows;
             } else if (o->kind == OP_GET) {
