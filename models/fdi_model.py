@@ -75,7 +75,7 @@ import casadi as ca
 import numpy as np
 
 from models import arm, observer
-from models.block import Block, Named, Variable, make_functions, symbols, vector_variables
+from models.block import Block, Check, Named, Variable, make_functions, symbols, vector_variables
 
 #: Measured channels, in ``z`` order.
 CHANNELS = ("q[1]", "q[2]", "dq[1]", "dq[2]", "ddq[1]", "ddq[2]")
@@ -286,6 +286,32 @@ def _unpack(zs):
             "alarm": alarm, "sensor": sensor}
 
 
+def _checks(p, P):
+    """Initialization checks: the parameters the filters divide by or take roots of."""
+    def check(name, violated, message, *values):
+        return Check(ca.Function(name, [p], [ca.vertcat(violated, *values)]), message)
+
+    checks = [
+        check("sample_period", P["Ts"] <= 0, "fdi_model: Ts=%g s must be positive", P["Ts"]),
+        check("alpha", ca.logic_or(P["alpha"] < 1e-15, P["alpha"] >= 0.5),
+              "fdi_model: alpha=%g must lie in [1e-15, 0.5) (false alarms per sample)",
+              P["alpha"]),
+        check("lambda", ca.logic_or(P["lambda"] <= 0, P["lambda"] > 1),
+              "fdi_model: lambda=%g must lie in (0, 1] (1: no EWMA)", P["lambda"]),
+        check("gate", P["gate"] <= 0, "fdi_model: gate=%g must be positive", P["gate"]),
+        check("sigma_tau", P["sigma_tau"] <= 0, "fdi_model: sigma_tau=%g N.m must be positive",
+              P["sigma_tau"]),
+    ]
+    for i in range(1, NZ + 1):
+        checks.append(check(f"sigma_{i}", P[f"sigma[{i}]"] <= 0,
+                            "fdi_model: sigma[%g]=%g must be positive (the noise std of channel "
+                            "%g, as the sensors block has it)", i, P[f"sigma[{i}]"], i))
+        checks.append(check(f"scale_{i}", P[f"scale[{i}]"] <= 0,
+                            "fdi_model: scale[%g]=%g must be positive (rerun armcosim fit-fdi)",
+                            i, P[f"scale[{i}]"]))
+    return checks
+
+
 def _restart_channel(j, x, P, zj, r, when):
     """Restart observer ``j``'s own channel from its measurement ``zj`` (variance ``r``).
 
@@ -391,7 +417,8 @@ def fdi_model_block() -> Block:
                  description="model-based sensor FDI: dedicated EKF bank on the CasADi arm model "
                              "(torque balance with estimated disturbance, constant-jerk kinematics)",
                  parameters=parameters, inputs=inputs, outputs=outputs,
-                 discrete_states=discrete, sample_period="Ts", **functions)
+                 discrete_states=discrete, sample_period="Ts", checks=_checks(p, P_),
+                 **functions)
 
 
 def analytic_residuals() -> ca.Function:

@@ -9,6 +9,7 @@ dynamics) on which the constant-jerk kinematics hold to rounding.
 from __future__ import annotations
 
 import importlib.util
+import re
 from pathlib import Path
 
 import casadi as ca
@@ -162,6 +163,33 @@ def test_same_outputs_as_fdi_pca(block):
     assert [v.type for v in block.outputs] == [v.type for v in fdi_pca_block().outputs]
     assert block.sample_period == "Ts"
     assert [v.name for v in block.inputs] == [f"z[{i}]" for i in range(1, 7)] + ["tau[1]", "tau[2]"]
+
+
+def _failed_checks(block, **params):
+    from models.fdi_model import parameter_vector
+    p = parameter_vector(block, params)
+    out = []
+    for check in block.checks:
+        v = np.array(check.function(p)).ravel()
+        if v[0] > 0:
+            out.append(check.message % tuple(v[1:]))
+    return out
+
+
+def test_defaults_pass_the_initialization_checks(block):
+    assert _failed_checks(block) == []
+
+
+@pytest.mark.parametrize("params, message", [
+    ({"alpha": 0.0}, r"alpha=0 must lie in \[1e-15, 0.5\)"),
+    ({"sigma[3]": 0.0}, r"sigma\[3\]=0 must be positive"),
+    ({"Ts": -0.01}, r"Ts=-0.01 s must be positive"),
+    ({"lambda": 1.5}, r"lambda=1.5 must lie in \(0, 1\]"),
+])
+def test_initialization_checks_name_the_parameter(block, params, message):
+    failed = _failed_checks(block, **params)
+    assert len(failed) == 1
+    assert re.search(message, failed[0]) and failed[0].startswith("fdi_model: ")
 
 
 # ---------------------------------------------------------------- calibration
