@@ -162,6 +162,16 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     ------
     CampaignError
         Bad options; cosim.errors.CosimError when a scenario cannot be loaded.
+    KeyboardInterrupt
+        Passed on after the cluster is shut down; every run finished so far
+        is stored, and calling again with the same grid continues.
+
+    Notes
+    -----
+    A script that starts the local cluster (no ``scheduler``, not
+    ``serial``) must call this under ``if __name__ == "__main__":``: Dask
+    starts its worker processes with ``spawn``, which re-imports the main
+    module.
     """
     if not 0 < far < 1:
         raise CampaignError(f"campaign: --far {far:g} must lie strictly between 0 and 1")
@@ -228,8 +238,15 @@ def _print_outcome(result: CampaignResult) -> None:
 # ---------------------------------------------------------------- CLI
 def register(subparsers) -> None:
     """Add ``campaign`` (see the module docstring and ``armcosim campaign --help``)."""
-    p = subparsers.add_parser("campaign", help="Monte Carlo FDI evaluation over seeds x faulty sensor x "
-                                               "fault kind x size x detector, on Dask")
+    p = subparsers.add_parser(
+        "campaign", help="Monte Carlo FDI evaluation over seeds x faulty sensor x fault kind x size x "
+                         "detector, on Dask",
+        description="One run per grid point: the detector's scenario (fdi_pca: fdi_paper, fdi_model: "
+                    "fdi_model) with one fault in slot 1 of the sensors block from --t-on on, sizes in "
+                    "units of the channel's noise std. Writes OUT/campaign.parquet (one row per run), "
+                    "OUT/samples.parquet (per-sample T for the ROC sweep), OUT/summary.{csv,md} and "
+                    "OUT/figures/*.png. Finished runs are kept in OUT/runs/: rerun the same command to "
+                    "resume an interrupted campaign.")
     p.add_argument("--seeds", type=int, default=5, help="noise seeds 1..N per grid point (default 5)")
     p.add_argument("--sensors", default="1,2,3,4,5,6", help="faulty channels (default 1,2,3,4,5,6)")
     p.add_argument("--kinds", default=",".join(KINDS), help=f"fault kinds (default {','.join(KINDS)})")
@@ -249,7 +266,8 @@ def register(subparsers) -> None:
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="address of an existing Dask scheduler (default: start a local cluster)")
     p.add_argument("--workers", type=int, default=None,
-                   help="worker processes of the local cluster (default: the number of cores)")
+                   help="worker processes of the local cluster (default: the number of cores; "
+                        "ignored with --scheduler)")
     p.add_argument("--serial", action="store_true", help="run in this process without Dask (debugging)")
     p.add_argument("--chunk", type=int, default=None, help="runs per Dask task (default: automatic)")
     p.add_argument("--far", type=float, default=0.01,
