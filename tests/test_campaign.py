@@ -105,7 +105,8 @@ def test_resume_after_a_forced_stop_recomputes_nothing_finished(env, tmp_path, m
 
     resumed = run_campaign(grid, out, serial=True, figures=True, verbose=False)
     assert (resumed.computed, resumed.reused) == (n - 5, 5)
-    for name in ("runs", "samples", "summary", "summary_md", "roc", "vs_size", "by_sensor", "delays"):
+    for name in ("runs", "samples", "summary", "summary_md", "roc", "vs_size", "by_sensor", "by_sensor_signal",
+                 "delays"):
         assert resumed.paths[name].is_file(), name
 
     again = run_campaign(grid, out, serial=True, figures=False, verbose=False)

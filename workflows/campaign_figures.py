@@ -113,8 +113,12 @@ def vs_size(path: Path, coarse: list, far: float) -> Path:
     return _save(fig, path)
 
 
-def by_sensor(path: Path, fine: list) -> Path:
-    """Detection rate against fault size per faulty channel."""
+def by_sensor(path: Path, fine: list, x: str = "size_noise") -> Path:
+    """Detection rate against fault size per faulty channel.
+
+    ``x`` is ``"size_noise"`` (noise-std units) or ``"size_signal"`` (the
+    added deviation in units of the channel's fault-free signal std).
+    """
     plt = _plt()
     dets = sorted({r["detector"] for r in fine})
     kinds = sorted({r["kind"] for r in fine if r["kind"] != "stuck"}) or ["stuck"]
@@ -126,13 +130,16 @@ def by_sensor(path: Path, fine: list) -> Path:
                 rows = sorted((r for r in fine if r["detector"] == det and r["kind"] == kind
                                and r["sensor"] == sensor), key=lambda r: r["size_noise"])
                 if rows:
-                    axis.plot([r["size_noise"] for r in rows], [r["detection_rate"] for r in rows], "o-",
+                    axis.plot([r[x] for r in rows], [r["detection_rate"] for r in rows], "o-",
                               ms=3, label=f"z[{sensor}]")
-            if kind != "stuck":
+            if kind != "stuck" and x == "size_noise":
                 _size_ticks(axis, [r["size_noise"] for r in fine])
+            elif kind != "stuck":
+                axis.set_xscale("log")
             axis.set_ylim(-0.02, 1.02)
             axis.set_title(f"{det}, {kind}", fontsize=9)
-            axis.set_xlabel("fault size (noise std units)")
+            axis.set_xlabel("fault size (noise std units)" if x == "size_noise" else
+                            "fault size (signal std units" + (", after 1 s)" if kind == "drift" else ")"))
             axis.set_ylabel("detection rate")
             axis.grid(True, alpha=0.3)
             axis.legend(fontsize=6)
@@ -172,4 +179,5 @@ def draw(fig_dir, runs: list, samples: Samples, coarse: list, fine: list, far: f
     return {"roc": roc(fig_dir / "roc.png", runs, samples),
             "vs_size": vs_size(fig_dir / "vs_size.png", coarse, far),
             "by_sensor": by_sensor(fig_dir / "by_sensor.png", fine),
+            "by_sensor_signal": by_sensor(fig_dir / "by_sensor_signal.png", fine, x="size_signal"),
             "delays": delays(fig_dir / "delays.png", runs)}

@@ -24,8 +24,14 @@ Files
 -----
 ``summary.csv`` / ``summary.md``: per detector, kind and size (noise stds),
 over sensors and seeds; ``summary_by_sensor.csv``: per sensor as well;
-``figures/roc.png``, ``figures/vs_size.png``, ``figures/by_sensor.png``,
-``figures/delays.png``.
+``figures/roc.png``, ``figures/vs_size.png``, ``figures/by_sensor.png`` (per
+channel, noise-std units), ``figures/by_sensor_signal.png`` (the same against
+signal-std units), ``figures/delays.png``.
+
+A run counts as *detected* when an alarm falls inside its fault episode
+(:func:`workflows.evaluate.evaluate`), so a detector with a high false-alarm
+rate "detects" small faults by chance, early: read ``detected`` and the
+delays beside the false-alarm rate.
 """
 from __future__ import annotations
 
