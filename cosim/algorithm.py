@@ -302,21 +302,37 @@ def build_schedule(system: LoadedSystem, algorithm: str, record=None, loops: str
             return pre[key] if c.break_loop else slot[key]
 
         pending = {(ci, v.name) for ci, c in enumerate(comps) for v in c.md.outputs}
+        needed = {(c.src, c.src_var.name) for c in system.connections if not c.break_loop}
+
+        def ready_outputs(ci, c):
+            return [v.name for v in c.md.outputs if (ci, v.name) in pending
+                    and all(ready_input(ci, i) for i in c.md.feedthrough.get(v.name, []))]
+
+        # Fewest fmi2 calls: a component's outputs are read in one call when they are all
+        # ready; only when nothing can proceed so are the ready outputs some other input
+        # waits for read early (then any ready ones; then it is a loop).
         while pending:
             progress = False
-            for ci, c in enumerate(comps):
-                outs = [v.name for v in c.md.outputs if (ci, v.name) in pending
-                        and all(ready_input(ci, i) for i in c.md.feedthrough.get(v.name, []))]
-                if not outs:
-                    continue
-                ins = [v.name for v in c.md.inputs if (ci, v.name) in conn_in
-                       and (ci, v.name) not in is_set and ready_input(ci, v.name)]
-                emit_set(ci, ins, [src_slot(ci, n) for n in ins])
-                is_set.update((ci, n) for n in ins)
-                emit_get(ci, outs)
-                resolved.update((ci, n) for n in outs)
-                pending.difference_update((ci, n) for n in outs)
-                progress = True
+            for stage in ("all", "needed", "any"):
+                for ci, c in enumerate(comps):
+                    outs = ready_outputs(ci, c)
+                    left = [v.name for v in c.md.outputs if (ci, v.name) in pending]
+                    if stage == "all" and len(outs) < len(left):
+                        continue
+                    if stage == "needed":
+                        outs = [o for o in outs if (ci, o) in needed]
+                    if not outs:
+                        continue
+                    ins = [v.name for v in c.md.inputs if (ci, v.name) in conn_in
+                           and (ci, v.name) not in is_set and ready_input(ci, v.name)]
+                    emit_set(ci, ins, [src_slot(ci, n) for n in ins])
+                    is_set.update((ci, n) for n in ins)
+                    emit_get(ci, outs)
+                    resolved.update((ci, n) for n in outs)
+                    pending.difference_update((ci, n) for n in outs)
+                    progress = True
+                if progress:
+                    break
             if not progress:
                 loop = find_loop(system, pending)
                 if loops == "error":

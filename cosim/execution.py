@@ -254,10 +254,12 @@ class NativeLoop:
         ctx.t0_ns, ctx.h_ns, ctx.n_total = grid.t0_ns, grid.h_ns, grid.n_total
         ctx.timing = int(timing)
         ctx.rec_every = int(every)
+        due = (c_int * n)()
+        ctx.due = due
         ctx.t_sum, ctx.t_max, ctx.t_count = self.t_sum, self.t_max, self.t_count
-        ctx.scratch = (c_double * width)()
-        ctx.iscratch = (c_int * width)()
-        self._keep += [cs, ops, evs, ctx.scratch, ctx.iscratch]
+        scratch, iscratch = (c_double * width)(), (c_int * width)()
+        ctx.scratch, ctx.iscratch = scratch, iscratch
+        self._keep += [cs, ops, evs, scratch, iscratch, due]
         self.ctx = ctx
 
     def _arr(self, ctype, values):

@@ -54,7 +54,7 @@ class CCtx(Structure):
                 ("t_count", POINTER(c_longlong)), ("scratch", POINTER(c_double)), ("iscratch", POINTER(c_int)),
                 ("err_kind", c_int), ("err_slave", c_int), ("err_status", c_int), ("err_op", c_int),
                 ("err_pos", c_int), ("err_step", c_longlong), ("err_func", c_char_p),
-                ("rec_every", c_longlong)]
+                ("rec_every", c_longlong), ("due", POINTER(c_int))]
 
 
 def _cache_dir() -> Path:

@@ -73,6 +73,7 @@ typedef struct {
     /* error report */
     int err_kind, err_slave, err_status, err_op, err_pos; long long err_step; const char *err_func;
     long long rec_every; /* record points n % rec_every == 0, and the last one */
+    int *due;            /* n_slaves flags: slave i steps at the current point */
 } Ctx;
 
 static double tm(const Ctx *c, long long n) { return (double)(c->t0_ns + n * c->h_ns) / 1e9; }
@@ -172,6 +173,7 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out)
     unsigned iteration = 0;
     for (n = n_begin; n < n_end; n++) {
         int i;
+        for (i = 0; i < c->n_slaves; i++) c->due[i] = (n % c->slaves[i].k) == 0;
         while (c->next_event < c->n_events && c->events[c->next_event].step <= n) {
             if (apply_event(c, &c->events[c->next_event], n)) return -1 - rows;
             c->next_event++;
@@ -199,7 +201,7 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out)
                 continue;
             }
             s = &c->slaves[o->slave];
-            due = (n % s->k) == 0;
+            due = c->due[o->slave];
             if (o->kind == OP_SET) {
                 if (due && set_values(c, s, o, n, i)) return -1 - rows;
             } else if (o->kind == OP_GET) {
@@ -221,7 +223,7 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out)
         if (n >= c->n_total) continue;
         for (i = 0; i < c->n_slaves; i++) {
             const Slave *s = &c->slaves[i];
-            if (n % s->k == 0) {
+            if (c->due[i]) {
                 long long m = n + s->k < c->n_total ? n + s->k : c->n_total;
                 double t = tm(c, n), h = tm(c, m) - t;
                 int st;
