@@ -8,6 +8,8 @@ Layout of the output directory::
                         key, t, T, T_limit, isolated, truth, alarm (the offline
                         threshold sweep of the ROC curves reads this)
 
+A record's per-sample arrays are stored in it as base64 of their bytes
+(``{"dtype": ..., "data": ...}``: exact, and cheap for the client to write).
 A record is written to a temporary name and renamed, so a campaign killed at
 any moment leaves only complete records; a record that cannot be read is
 treated as missing. Records with ``status == "ok"`` are reused by a later
@@ -16,6 +18,7 @@ have been a lost worker), and their new record replaces the old.
 """
 from __future__ import annotations
 
+import base64
 import json
 import os
 from pathlib import Path
@@ -42,13 +45,26 @@ def runs_dir(out_dir) -> Path:
     return Path(out_dir) / "runs"
 
 
+def _encode(samples: dict) -> dict:
+    return {k: {"dtype": str(np.asarray(v).dtype),
+                "data": base64.b64encode(np.ascontiguousarray(v).tobytes()).decode("ascii")}
+            for k, v in samples.items()}
+
+
+def _decode(samples: dict) -> dict:
+    return {k: np.frombuffer(base64.b64decode(v["data"]), dtype=np.dtype(v["dtype"])) for k, v in samples.items()}
+
+
 def write_record(out_dir, record: dict) -> Path:
     """Store one run's record atomically; returns its path."""
     folder = runs_dir(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{record['key']}.json"
     tmp = folder / f".{record['key']}.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps(record, allow_nan=True))
+    stored = dict(record)
+    if stored.get("samples") is not None:
+        stored["samples"] = _encode(stored["samples"])
+    tmp.write_text(json.dumps(stored, allow_nan=True))
     os.replace(tmp, path)
     return path
 
@@ -57,7 +73,9 @@ def read_record(out_dir, key: str) -> dict | None:
     """The stored record of ``key``, or None if missing or unreadable."""
     try:
         record = json.loads((runs_dir(out_dir) / f"{key}.json").read_text())
-    except (OSError, ValueError):
+        if record.get("samples") is not None:
+            record["samples"] = _decode(record["samples"])
+    except (OSError, ValueError, KeyError, TypeError):
         return None
     return record if record.get("key") == key else None
 
@@ -88,22 +106,15 @@ def runs_table(records: list) -> pa.Table:
 
 def samples_table(records: list) -> pa.Table:
     """The per-sample table of the successful ``records``."""
-    keys, parts = [], {n: [] for n in ("t", "T", "isolated", "truth", "alarm")}
-    limits = []
-    for r in records:
-        s = r.get("samples")
-        if r.get("status") != "ok" or not s:
-            continue
-        n = len(s["t"])
-        keys.extend([r["key"]] * n)
-        limits.extend([r["T_limit"]] * n)
-        for name in parts:
-            parts[name].extend(s[name])
-    return pa.table({"key": pa.array(keys, pa.string()), "t": pa.array(parts["t"], pa.float64()),
-                     "T": pa.array(parts["T"], pa.float64()), "T_limit": pa.array(limits, pa.float64()),
-                     "isolated": pa.array(parts["isolated"], pa.int8()),
-                     "truth": pa.array(parts["truth"], pa.int8()),
-                     "alarm": pa.array(np.asarray(parts["alarm"], bool), pa.bool_())})
+    ok = [r for r in records if r.get("status") == "ok" and r.get("samples") is not None]
+    n = [len(r["samples"]["t"]) for r in ok]
+    cat = lambda name, dtype: (np.concatenate([np.asarray(r["samples"][name], dtype) for r in ok])  # noqa: E731
+                               if ok else np.zeros(0, dtype))
+    return pa.table({"key": pa.array(np.repeat([r["key"] for r in ok], n).tolist(), pa.string()),
+                     "t": cat("t", np.float64), "T": cat("T", np.float64),
+                     "T_limit": np.repeat(np.array([r["T_limit"] for r in ok], float), n),
+                     "isolated": cat("isolated", np.int8), "truth": cat("truth", np.int8),
+                     "alarm": cat("alarm", bool)})
 
 
 def merge(out_dir, records: list) -> tuple[Path, Path]:

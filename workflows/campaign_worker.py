@@ -79,7 +79,7 @@ def samples_of(window) -> dict:
 
     Returns
     -------
-    dict of list
+    dict of numpy.ndarray
         ``t``; ``T`` (detector statistic); ``isolated`` (argmax of ``DF``,
         1-based: the channel the detector names whenever it alarms);
         ``truth`` (faulty channel, 0 = none); ``alarm`` (the FMU's own alarm).
@@ -88,10 +88,10 @@ def samples_of(window) -> dict:
     col = lambda n: np.asarray(window[n], dtype=float)[rows]  # noqa: E731
     df = np.column_stack([col(f"fdi.DF[{i}]") for i in range(1, CHANNELS + 1)])
     truth = np.column_stack([col(f"sensors.fault_active[{i}]") > 0.5 for i in range(1, CHANNELS + 1)])
-    return {"t": np.asarray(window.time, dtype=float)[rows].tolist(), "T": col("fdi.T").tolist(),
-            "isolated": (np.argmax(df, axis=1) + 1).tolist(),
-            "truth": np.where(truth.any(axis=1), truth.argmax(axis=1) + 1, 0).tolist(),
-            "alarm": (col("fdi.alarm") > 0.5).astype(int).tolist()}
+    return {"t": np.asarray(window.time, dtype=float)[rows], "T": col("fdi.T"),
+            "isolated": (np.argmax(df, axis=1) + 1).astype(np.int8),
+            "truth": np.where(truth.any(axis=1), truth.argmax(axis=1) + 1, 0).astype(np.int8),
+            "alarm": (col("fdi.alarm") > 0.5).astype(np.int8)}
 
 
 def _metrics(results, spec) -> dict:
@@ -101,7 +101,7 @@ def _metrics(results, spec) -> dict:
                     and e.t_on >= spec["t_on"] - 1e-9), None)
     samples = samples_of(window)
     t_limit = np.asarray(window["fdi.T_limit"], dtype=float)
-    T, alarm = np.asarray(samples["T"]), np.asarray(samples["alarm"], bool)
+    T, alarm = samples["T"], samples["alarm"].astype(bool)
     limit = float(t_limit[-1]) if t_limit.size else float("nan")
     return {"n_samples": m.n_samples, "n_faulty": m.n_faulty, "n_fault_free": m.n_fault_free,
             "detection_rate": m.detection_rate, "false_alarm_rate": m.false_alarm_rate,
