@@ -295,6 +295,12 @@ def main(argv=None):
                     help="fault-free runs (other seeds) for calibrate_fdi_model; 0 = defaults")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override a detector parameter")
+    ap.add_argument("--controller", choices=("adaptive", "ct"), default="adaptive",
+                    help="closed loop of the harness: the nn scenario's adaptive controller "
+                         "(default) or an exact computed torque")
+    ap.add_argument("--torque-lag", action="store_true",
+                    help="the plant's sampled acceleration under the torque of 1 ms before "
+                         "(as a Jacobi master delivers it)")
     ap.add_argument("--quick", action="store_true", help="few seeds (smoke run)")
     ap.add_argument("--out", type=Path, help="write the numbers as JSON here")
     ap.add_argument("--cosim", type=int, default=0, metavar="SEEDS",
@@ -305,7 +311,7 @@ def main(argv=None):
         args.seeds, args.free, args.curve_seeds, args.calibrate = 4, 10, 2, 4
     sigma = np.array(SIGMA_DEFAULT)
     t0 = time.time()
-    truth = simulate_lap()
+    truth = simulate_lap(controller=args.controller, torque_lag=args.torque_lag)
     block = fdi_model_block()
     print(f"lap simulated in {time.time() - t0:.1f} s; "
           f"final error qd - q = {np.degrees(truth['qd'][-1] - truth['q'][-1])} deg")

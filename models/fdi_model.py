@@ -26,8 +26,9 @@ white unit residuals; ``scale_j`` from :func:`calibrate_fdi_model`).
 
 - detection: ``T = max_j DF_j`` against ``T_limit``, the chi-square(1)
   quantile at ``alpha / 6`` (Bonferroni over the six channels), so the
-  false-alarm rate per sample is at most ``alpha`` (default 5e-4) for
-  Gaussian residuals; measured: about 6e-4 on the nn closed loop;
+  false-alarm rate per sample is at most ``alpha`` (default 2e-4) for
+  Gaussian residuals; measured: 2-3e-4 on the nn closed loop (the residuals'
+  tails are slightly heavier than Gaussian, so 5e-4 gives 6e-4 to 1.1e-3);
 - isolation: ``sensor = argmax_j DF_j`` over the observers that are
   themselves consistent (below);
 - ``Q = sum_j DF_j`` against the chi-square(6) quantile at ``alpha``
@@ -115,7 +116,7 @@ def _parameters():
                         "observer's prediction is down-weighted to this distance", "1", 4.0,
                         tunable=True),
                Variable("alpha", "false-alarm probability per sample of the detection test",
-                        "1", 5e-4, tunable=True),
+                        "1", 2e-4, tunable=True),
                Variable("lambda", "EWMA weight of the newest normalised residual (1: none)",
                         "1", 1.0, tunable=True),
                Variable("lambda_c", "EWMA weight of the newest sample in the observers' "

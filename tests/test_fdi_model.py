@@ -146,7 +146,7 @@ def test_no_alarm_under_unknown_constant_disturbance(block, harness):
     res = run(block, Z, lap["tau"])
     assert not res["alarm"][0].any()
     assert res["DF"][0, 20:].max() < 1
-    assert res["alarm"][1:].sum() <= 2          # nominal 5e-4 x 640 samples
+    assert res["alarm"][1:].sum() <= 2          # nominal 2e-4 x 1280 samples
 
 
 def test_limits_follow_alpha(block, lap):
