@@ -118,7 +118,8 @@ def make_specs(grid: Grid, systems: dict, references: dict) -> list[dict]:
         coords = {"detector": point.detector, "scenario": DETECTORS[point.detector],
                   "sensor": point.sensor, "kind": point.kind, "size_noise": point.size,
                   "size_signal": size_signal, "size_abs": size_abs, "seed": point.seed,
-                  "t_on": grid.t_on, "t_off": grid.t_off, "stop_time": grid.stop_time, "skip": grid.skip}
+                  "t_on": grid.t_on, "t_off": grid.t_off, "stop_time": grid.stop_time, "skip": grid.skip,
+                  "system": systems[point.detector][1]}
         specs.append({"key": key, "sets": sets, "stop_time": grid.stop_time, "skip": grid.skip,
                       "sensor": point.sensor, "t_on": grid.t_on, "coords": coords})
     return specs
