@@ -226,6 +226,29 @@ def test_cli_errors_are_one_line(env, tmp_path, capsys, argv, message):
     assert len(errors) == 1 and errors[0].startswith("armcosim: error: ") and message in errors[0]
 
 
+def test_cli_bad_scheduler_address(env, tmp_path, capsys):
+    from cosim.cli import main
+    assert main(["campaign", "--seeds", "1", "--sensors", "2", "--kinds", "bias", "--sizes", "10",
+                 "--detectors", "fdi_pca", "--stop-time", "1.5", "--out", str(tmp_path / "c"),
+                 "--scheduler", "foo://nowhere"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("armcosim: error: campaign: cannot reach the Dask scheduler foo://nowhere: ")
+    assert "check the address (tcp://HOST:PORT)" in err
+
+
+def test_cli_ctrl_c_says_how_to_continue(env, tmp_path, capsys, monkeypatch):
+    from cosim.cli import main
+    from workflows import campaign
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(campaign, "run_campaign", interrupted)
+    assert main(["campaign", "--out", str(tmp_path / "c")]) == 130
+    err = capsys.readouterr().err.strip()
+    assert err == (f"armcosim: campaign interrupted; finished runs are stored in {tmp_path / 'c' / 'runs'}: "
+                   "run the same command again to continue")
+
+
 def test_cli_runs_a_tiny_campaign(env, tmp_path, capsys):
     from cosim.cli import main
     out = tmp_path / "cli"

@@ -75,8 +75,8 @@ def _cluster(scheduler, workers):
     from distributed import Client, LocalCluster
     if scheduler:
         try:
-            return Client(scheduler, timeout="20s"), None
-        except (OSError, TimeoutError) as err:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError, ValueError) as err:
             raise CampaignError(f"campaign: cannot reach the Dask scheduler {scheduler}: {err}; "
                                 "check the address (tcp://HOST:PORT) and that it is running") from None
     n = workers or os.cpu_count() or 1
