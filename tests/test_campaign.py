@@ -202,6 +202,21 @@ def test_bad_grids(kwargs, message):
         Grid(**kwargs)
 
 
+def test_guided_chunks_cover_every_run_once_and_shrink():
+    from workflows.campaign_exec import MAX_CHUNK, split
+    a, b = b"system a", b"system b"
+    work = [(a, list(range(300))), (b, list(range(300, 312)))]
+    tasks = split(work, n_workers=2)
+    assert [x for _, specs in tasks for x in specs] == list(range(312))
+    assert all(data is (a if specs[0] < 300 else b) for data, specs in tasks)
+    assert all(x < 300 for data, specs in tasks if data is a for x in specs)
+    sizes = [len(specs) for _, specs in tasks]
+    assert sizes[0] == MAX_CHUNK and sizes[-1] == 1 and max(sizes) <= MAX_CHUNK
+    assert [len(specs) for _, specs in split(work, 2, chunk=7)][:3] == [7, 7, 7]
+    with pytest.raises(CampaignError, match="--chunk 0 must be a positive integer"):
+        split(work, 2, chunk=0)
+
+
 def test_sweep_helpers():
     free, faulty = np.array([0.0, 1.0, 2.0, 3.0]), np.array([2.5, 3.5])
     far, det = rates_at(free, faulty, [-1.0, 1.5, 3.0, np.inf])

@@ -26,26 +26,32 @@ from workflows.campaign_grid import CampaignError
 from workflows.campaign_worker import run_chunk, run_spec
 
 #: Largest number of runs in one Dask task.
-MAX_CHUNK = 10
-#: Tasks per worker the runs are split into (at least), for load balance.
-TASKS_PER_WORKER = 8
+MAX_CHUNK = 40
+#: Guided chunking: a task takes the remaining runs / (GUIDED * workers).
+GUIDED = 2
 
 
-def chunk_size(n_runs: int, n_workers: int, chunk: int | None = None) -> int:
-    """Runs per task: ``chunk`` if given, else enough tasks for load balance, capped at :data:`MAX_CHUNK`."""
-    if chunk is not None:
-        if int(chunk) != chunk or chunk < 1:
-            raise CampaignError(f"campaign: --chunk {chunk} must be a positive integer")
-        return int(chunk)
-    return max(1, min(MAX_CHUNK, math.ceil(n_runs / max(1, n_workers * TASKS_PER_WORKER))))
+def split(work: list, n_workers: int, chunk: int | None = None) -> list:
+    """``[(data, specs), ...]`` -> tasks ``[(data, chunk of specs), ...]``, never mixing systems.
 
-
-def split(work: list, size: int) -> list:
-    """``[(data, specs), ...]`` -> tasks of at most ``size`` specs, never mixing systems."""
+    With ``chunk`` every task has that many runs. Otherwise the chunks are
+    *guided*: each task takes ``remaining / (GUIDED * n_workers)`` runs
+    (at most :data:`MAX_CHUNK`), so the first tasks are large (little
+    per-task overhead) and the last ones single runs (no worker idles long
+    at the end while another finishes a big chunk).
+    """
+    if chunk is not None and (int(chunk) != chunk or chunk < 1):
+        raise CampaignError(f"campaign: --chunk {chunk} must be a positive integer")
+    remaining = sum(len(specs) for _, specs in work)
     tasks = []
     for data, specs in work:
-        for i in range(0, len(specs), size):
+        i = 0
+        while i < len(specs):
+            size = int(chunk) if chunk is not None else \
+                max(1, min(MAX_CHUNK, math.ceil(remaining / (GUIDED * max(1, n_workers)))))
             tasks.append((data, specs[i:i + size]))
+            i += size
+            remaining -= len(tasks[-1][1])
     return tasks
 
 
@@ -103,7 +109,7 @@ def run_dask(work: list, on_record, *, scheduler=None, workers=None, chunk=None,
         for data, _ in work:
             if id(data) not in blobs:
                 blobs[id(data)] = client.scatter(data, broadcast=True, hash=True)
-        tasks = split(work, chunk_size(total, n_workers, chunk))
+        tasks = split(work, n_workers, chunk)
         chunk_of = {}
         for data, specs in tasks:
             fut = client.submit(run_chunk, blobs[id(data)], specs, pure=False)
