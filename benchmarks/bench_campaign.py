@@ -64,11 +64,13 @@ def measure(grid: Grid, workers: int, out: Path, chunk=None) -> dict:
                     detectors=grid.detectors, stop_time=min(grid.stop_time, 1.0), t_on=0.75)
         run_campaign(warm, out / "warm", scheduler=cluster.scheduler_address, chunk=1, figures=False,
                      verbose=False, progress=False)
+        t1 = time.perf_counter()
         result = run_campaign(grid, out / "campaign", scheduler=cluster.scheduler_address, chunk=chunk,
                               figures=False, verbose=False, progress=False)
+        end_to_end = time.perf_counter() - t1
     ok = [r for r in result.runs if r["status"] == "ok"]
     return {"workers": workers, "runs": result.computed, "failed": result.failed, "seconds": result.seconds,
-            "throughput": result.throughput, "start_up": start_up,
+            "throughput": result.throughput, "start_up": start_up, "end_to_end": end_to_end,
             "run_seconds": statistics.fmean(r["seconds"] for r in ok) if ok else math.nan}
 
 
@@ -141,7 +143,9 @@ def main(argv=None) -> int:
             m = measure(big, n, Path(tmp) / "big", args.chunk)
             print(_line(m))
             print(f"cost per run: {1000 * m['seconds'] / m['runs']:.1f} ms wall on {n} workers, "
-                  f"{1000 * m['seconds'] * n / m['runs']:.1f} worker-ms per run")
+                  f"{1000 * m['seconds'] * n / m['runs']:.1f} worker-ms per run; end to end (export, "
+                  f"reference laps, runs, Parquet merge, summary; no figures, cluster running) "
+                  f"{m['end_to_end']:.1f} s = {1000 * m['end_to_end'] / m['runs']:.1f} ms per run")
     return 0
 
 
