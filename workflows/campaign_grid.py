@@ -21,7 +21,11 @@ stuck        the size has no effect: one run per (seed, sensor, detector), size 
 
 The same size is also reported in units of the channel's *signal* std
 (``std[k]`` of the channel on a fault-free lap; SYSTEM.md section 3): the
-added deviation over ``std[k]``.
+added deviation (for a drift: after 1 s) over ``std[k]``. ``rms[k]`` and
+``std[k]`` come from one fault-free lap (6.28 s, or the run length if
+longer) of the detector's system with noise seed 1, sampled from ``skip``
+on (:func:`workflows.campaign_worker.reference_lap`); the campaign writes
+them to ``OUT/reference.json``.
 
 Keys
 ----
