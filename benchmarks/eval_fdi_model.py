@@ -404,3 +404,79 @@ def main(argv=None):
 
 if __name__ == "__main__":
     main()
+
+
+def simulate_closed_loop(block, params=None, faults=(), seed=0, n_samples=N_LAP, d=(1.0, 1.0),
+                         start_fraction=0.95, sigma=SIGMA_DEFAULT):
+    """The fdi_closed_loop scenario in numpy: the adaptive controller fed the detector's zhat.
+
+    Mirrors the co-simulation's semantics: at a sample instant the sensors sample the
+    plant's outputs as delivered under the torque of the step before (the acceleration
+    before the controller's step response to the new zhat), the detector gets that same
+    torque (its torque input is where the master breaks the algebraic loop), and the
+    controller's new torque acts from the instant on. Returns the sampled truth, the
+    detector's outputs (``run`` layout, one run) and the joint errors ``qd - q`` (rad)
+    at every 1 ms step.
+    """
+    plant = plant_block()
+    p_plant = ca.DM(plant.default_vector("p"))
+    xs, us = ca.SX.sym("x", 4), ca.SX.sym("u", 4)
+    f = ca.Function("f", [xs, us], [plant.derivatives(0, xs, ca.DM(0, 1), us, p_plant)])
+    k1 = f(xs, us)
+    k2 = f(xs + H / 2 * k1, us)
+    k3 = f(xs + H / 2 * k2, us)
+    k4 = f(xs + H * k3, us)
+    step = ca.Function("step", [xs, us], [xs + H / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    adaptive, theta = _adaptive_controller()
+    per = round(TS / H)
+    n_steps = n_samples * per
+    tgrid = np.arange(n_steps) * H
+    des = desired_functions().map(n_steps)(tgrid.reshape(1, -1))
+    qd_all, dqd_all, ddqd_all = (np.array(des[i]) for i in range(3))
+    qd_all[0] = np.unwrap(qd_all[0])
+    x = np.concatenate([start_fraction * qd_all[:, 0], start_fraction * dqd_all[:, 0]])
+    dist = np.asarray(d, float)
+    p = np.array(block.default_vector("p"))
+    for name, value in (params or {}).items():
+        p[block.index("p", name)] = value
+    nz = len(block.discrete_states)
+    zs = np.array(block.initial(0, [], np.zeros(nz), np.zeros(len(block.inputs)), p)[1]).ravel()
+    rng = np.random.default_rng(seed)
+    names = [v.name for v in block.outputs]
+    col = {nm: i for i, nm in enumerate(names)}
+    ys, truth, errors, active, states = [], [], [], [], []
+    # the torque acting before the first sample: the controller on the true state
+    uc0 = np.concatenate([qd_all[:, 0], dqd_all[:, 0], ddqd_all[:, 0], x])
+    tau = np.array(adaptive(theta, uc0)[0]).ravel()
+    zhat = None
+    for n in range(n_steps):
+        if n % per == 0:
+            k = n // per
+            # sensors and detector see the plant under the torque applied so far
+            clean = np.concatenate([x, np.array(f(x, np.concatenate([tau, dist]))).ravel()[2:4]])
+            z = clean + rng.standard_normal(6) * np.asarray(sigma)
+            act = np.zeros(6, bool)
+            for c, size, k_on, k_off in faults:
+                if k_on <= k < k_off:
+                    z[c] += size
+                    act[c] = True
+            u = np.concatenate([z, tau])
+            zs = np.array(block.update(k * TS, [], zs, u, p)).ravel()
+            y = np.array(block.outputs_function(k * TS, [], zs, u, p)).ravel()
+            zhat = y[col["zhat[1]"]:col["zhat[1]"] + 6]
+            ys.append(y)
+            states.append(zs)
+            truth.append(clean)
+            active.append(act)
+        uc = np.concatenate([qd_all[:, n], dqd_all[:, n], ddqd_all[:, n], zhat[0:4]])
+        tau, dtheta = (np.array(v).ravel() for v in adaptive(theta, uc))
+        theta = theta + H * dtheta
+        errors.append(qd_all[:, n] - x[0:2])
+        x = np.array(step(x, np.concatenate([tau, dist]))).ravel()
+        if not np.all(np.isfinite(x)) or np.abs(x).max() > 1e3:
+            break
+    ys = np.array(ys)[None]
+    res = {"alarm": ys[:, :, col["alarm"]] > 0.5, "sensor": ys[:, :, col["sensor"]].round().astype(int),
+           "DF": ys[:, :, col["DF[1]"]:col["DF[1]"] + 6], "zhat": ys[:, :, col["zhat[1]"]:col["zhat[1]"] + 6],
+           "states": np.array(states)}
+    return np.array(truth), res, np.array(errors), np.array(active)[None]

@@ -62,9 +62,21 @@ So that only ``DF_j`` rises under a fault on ``j``:
   falling at once below ``end_ratio`` of its previous value; observer ``j``
   then restarts its own channel from ``z_j``.
 
+Closed loop on ``zhat``
+-----------------------
+A controller fed the sampled (accommodated) measurements steps its torque at
+every sample instant, so the plant's acceleration jumps there and the sampled
+accelerations no longer tell what happened in between. The detector sees
+this as roughness of its sampled torque input (the second difference
+``tau(k) - 2 tau(k-1) + tau(k-2)``: about 0.003 N.m in the open loop, 2 N.m
+with the controller on ``zhat``) and adds an acceleration step of std
+``min(jump_gain * rms(roughness), jump_max)`` at each instant to its
+observers' kinematics (``jump_max`` for the first two samples, before any
+roughness is known).
+
 Discrete state (all of it held between samples): a sample counter, each
-observer's state and covariance, the EWMAs, consistencies, model estimates
-and the test outputs. Outputs at a sample instant read the *updated* state
+observer's state and covariance, the EWMAs, consistencies, model estimates,
+the last two torques and their roughness, and the test outputs. Outputs at a sample instant read the *updated* state
 (see :mod:`models.block`); alarms are suppressed for the first ``n_warmup``
 samples.
 """
@@ -104,6 +116,16 @@ def _parameters():
                         "(sampled command vs. torque the plant saw)", "N.m", 0.05, tunable=True),
                Variable("sigma_jerk", "process noise: std of the joint jerk", "rad/s3", 1000.0,
                         tunable=True),
+               Variable("sigma_jump", "process noise: std of the acceleration step at each "
+                        "sample instant (a controller fed sampled measurements steps its torque "
+                        "there)", "rad/s2", 0.0, tunable=True),
+               Variable("jump_gain", "acceleration step std per N.m of the rms second "
+                        "difference of the sampled torque (adds to sigma_jump)", "1/(kg.m2)",
+                        5.0, tunable=True),
+               Variable("jump_max", "upper bound of the acceleration step std", "rad/s2", 10.0,
+                        tunable=True),
+               Variable("lambda_rough", "EWMA weight of the newest sample in the torque "
+                        "roughness", "1", 0.05, tunable=True),
                Variable("sigma_d", "process noise: disturbance random walk per sample", "N.m",
                         1e-3, tunable=True),
                Variable("d_std0", "prior std of the unknown disturbance torque", "N.m", 5.0),
@@ -146,6 +168,12 @@ def _discrete_states():
     states += vector_variables("DF", NZ, "decision function of channel {i}")
     states += vector_variables("C", NZ, "EWMA of observer {i}'s normalised innovation squares "
                                "per measurement (consistency, 1 on nominal data)")
+    states += vector_variables("tau_prev", 2, "commanded torque of joint {i} at the last sample",
+                               "N.m")
+    states += vector_variables("tau_prev2", 2, "commanded torque of joint {i} two samples back",
+                               "N.m")
+    states += vector_variables("roughness", 2, "EWMA of the squared second difference of the "
+                               "sampled torque of joint {i}", "N.m")
     states += [Variable("T", "detection statistic"), Variable("Q", "sum of decision functions"),
                Variable("alarm", "fault detected"), Variable("sensor", "isolated channel, 0 = none")]
     return states
@@ -221,13 +249,16 @@ def _robust_variance(innovation, prior_var, r, gate):
     return ca.fmax(s, innovation**2 / gate**2) - prior_var
 
 
-def _prior(j, x, P, first, zin, excluded, par):
-    """Prior of the observer without channel ``j`` (0-based) at this sample."""
+def _prior(j, x, P, first, zin, excluded, jump, par):
+    """Prior of the observer without channel ``j`` (0-based) at this sample.
+
+    ``jump`` (2): std of the acceleration step at the last sample instant.
+    """
     x0 = ca.vertcat(zin, 0, 0)
     # observer j starts from z_j too, but does not trust it: z_j may already be faulty
     p0 = [par["sigma"][c] * (par["init_factor"] if c == j else 1) for c in range(NZ)]
     P0 = ca.diag(ca.vertcat(*[v**2 for v in p0], par["d_std0"] ** 2, par["d_std0"] ** 2))
-    xp, Pp = observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"])
+    xp, Pp = observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"], jump)
     # the state of a channel isolated as faulty was pinned by faulty values until
     # isolation: free it, so that it can follow its replacement (see _posterior)
     for c in range(NZ):
@@ -282,9 +313,10 @@ def _unpack(zs):
     zest = zs[i:i + NZ]; i += NZ
     DF = zs[i:i + NZ]; i += NZ
     C = zs[i:i + NZ]; i += NZ
+    tau1, tau2, rough = zs[i:i + 2], zs[i + 2:i + 4], zs[i + 4:i + 6]; i += 6
     T, Q, alarm, sensor = zs[i], zs[i + 1], zs[i + 2], zs[i + 3]
-    return {"k": k, "obs": obs, "e": e, "zest": zest, "DF": DF, "C": C, "T": T, "Q": Q,
-            "alarm": alarm, "sensor": sensor}
+    return {"k": k, "obs": obs, "e": e, "zest": zest, "DF": DF, "C": C, "tau1": tau1,
+            "tau2": tau2, "rough": rough, "T": T, "Q": Q, "alarm": alarm, "sensor": sensor}
 
 
 def _checks(p, P):
@@ -369,7 +401,7 @@ def fdi_model_block() -> Block:
     t, x, zs, u, p = symbols({"z": len(discrete), "u": len(inputs), "p": len(parameters)})
     P_, U = Named(parameters, p), Named(inputs, u)
     par = {n: P_[n] for n in ("Ts", "sigma_tau", "sigma_jerk", "sigma_d", "d_std0", "gate",
-                              "init_factor", "release")}
+                              "init_factor", "release", "sigma_jump")}
     par["sigma"] = P_.vector("sigma", NZ)
     par["model"] = tuple(P_[n] for n in ("m1", "m2", "l1", "l2", "g"))
     scale, lam, alpha = P_.vector("scale", NZ), P_["lambda"], P_["alpha"]
@@ -378,7 +410,17 @@ def fdi_model_block() -> Block:
     st = _unpack(zs)
     k, sensor_prev = st["k"], st["sensor"]
     first = k < 0.5
-    priors = [_prior(j, *st["obs"][j], first, zin, sensor_prev, par) for j in range(NZ)]
+    # torque roughness at the sample rate: a controller fed sampled measurements steps its
+    # torque at every sample instant, so the acceleration over the interval is not the
+    # one sampled at its ends; the steps show as second differences of the sampled torque
+    d2 = tau - 2 * st["tau1"] + st["tau2"]
+    lam_r = P_["lambda_rough"]
+    rough = ca.if_else(k < 1.5, 0, (1 - lam_r) * st["rough"] + lam_r * d2**2)
+    # (no second difference yet at the first two samples: assume the worst)
+    jump = ca.if_else(k < 1.5, P_["jump_max"],
+                      ca.fmin(ca.sqrt(par["sigma_jump"] ** 2 + P_["jump_gain"] ** 2 * rough),
+                              P_["jump_max"]))
+    priors = [_prior(j, *st["obs"][j], first, zin, sensor_prev, jump, par) for j in range(NZ)]
     replacement = [(priors[c][0][c], priors[c][1][c, c]) for c in range(NZ)]
     post, e_new, zest, DF, C = [], [], [], [], []
     for j in range(NZ):
@@ -403,7 +445,8 @@ def fdi_model_block() -> Block:
     sensor = alarm * _isolate(DF, consistent, T_limit)
     new_obs, C_next = _restart_inconsistent(post, C, consistent, alarm, sensor)
     z_next = ca.vertcat(k + 1, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in new_obs],
-                        *e_new, *zest, *DF, *C_next, T, sum(DF), alarm, sensor)
+                        *e_new, *zest, *DF, *C_next, tau, st["tau1"], rough, T, sum(DF), alarm,
+                        sensor)
 
     # outputs read the (updated) discrete state; zhat needs the current input
     st = _unpack(zs)

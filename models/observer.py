@@ -47,8 +47,17 @@ def transition_matrix(Ts):
     return F, Gj
 
 
-def predict(x, P, Ts, sigma_jerk, sigma_d):
-    """Time update over one interval: ``(x, P) -> (F x, F P F^T + Q)``."""
+def predict(x, P, Ts, sigma_jerk, sigma_d, sigma_jump=0):
+    """Time update over one interval: ``(x, P) -> (F x, F P F^T + Q)``.
+
+    ``sigma_jump`` (rad/s2, scalar or one per joint): std of a jump of the
+    accelerations just after the sample instant, before the interval starts. A controller fed sampled
+    measurements changes its torque in steps at the sample instants, so the
+    acceleration the interval starts from is not the one measured at the
+    instant (which the plant delivered with the torque before the step).
+    """
+    jump = sigma_jump * ca.DM.ones(2) if not hasattr(sigma_jump, "shape") else sigma_jump
+    P = P + ca.diag(ca.vertcat(0, 0, 0, 0, jump[0] ** 2, jump[1] ** 2, 0, 0))
     F, Gj = transition_matrix(Ts)
     Q = sigma_jerk**2 * (Gj @ Gj.T)
     Q[6, 6] += sigma_d**2

@@ -149,6 +149,20 @@ def test_no_alarm_under_unknown_constant_disturbance(block, harness):
     assert res["alarm"][1:].sum() <= 2          # nominal 2e-4 x 1280 samples
 
 
+def test_closed_loop_on_zhat_keeps_tracking_through_a_fault(block, harness):
+    """fdi_closed_loop in numpy: the controller fed zhat steps its torque at every sample
+    (the detector's torque roughness estimate must absorb that); a 0.25 rad bias on q2
+    from the start is isolated and accommodated, no false alarm, tracking kept."""
+    truth, res, err, active = harness.simulate_closed_loop(
+        block, faults=[(1, 0.25, 0, 105)], seed=3, n_samples=N)
+    assert len(err) == N * 10                                 # ran to the end
+    faulty = active[0].any(axis=1)
+    alarm, sensor = res["alarm"][0], res["sensor"][0]
+    assert alarm[20:105].all() and (sensor[alarm & faulty] == 2).all()
+    assert not alarm[~faulty].any()
+    assert np.degrees(np.abs(err[500:])).max() < 1.0          # deg, after the start transient
+
+
 def test_limits_follow_alpha(block, lap):
     res = run(block, np.hstack([lap["q"], lap["dq"], lap["ddq"]])[None, :3], lap["tau"][None, :3],
               {"alpha": 1e-2})
