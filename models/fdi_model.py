@@ -120,7 +120,7 @@ def _parameters():
                         "sample instant (a controller fed sampled measurements steps its torque "
                         "there)", "rad/s2", 0.0, tunable=True),
                Variable("jump_gain", "acceleration step std per N.m of the rms second "
-                        "difference of the sampled torque (adds to sigma_jump)", "1/(kg.m2)",
+                        "difference of the sampled torque (adds to sigma_jump)", "1/kg.m2",
                         5.0, tunable=True),
                Variable("jump_max", "upper bound of the acceleration step std", "rad/s2", 10.0,
                         tunable=True),

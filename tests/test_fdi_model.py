@@ -206,6 +206,12 @@ def test_initialization_checks_name_the_parameter(block, params, message):
     assert re.search(message, failed[0]) and failed[0].startswith("fdi_model: ")
 
 
+def test_every_unit_is_si(block):
+    from fmu.units import base_exponents
+    for v in block.parameters + block.inputs + block.outputs + block.discrete_states:
+        base_exponents(v.unit)
+
+
 # ---------------------------------------------------------------- calibration
 def test_calibration_gives_unit_scales_near_one(lap, harness):
     Z = [_noisy(lap, harness, 200 + s)[0] for s in range(3)]
