@@ -129,6 +129,8 @@ def _parameters():
                Variable("sigma_d", "process noise: disturbance random walk per sample", "N.m",
                         1e-3, tunable=True),
                Variable("d_std0", "prior std of the unknown disturbance torque", "N.m", 5.0),
+               Variable("d_release", "std added to the disturbance estimates when a fault ends",
+                        "N.m", 0.5, tunable=True),
                Variable("init_factor", "prior std of channel j's initial value in observer j, "
                         "in noise stds of channel j", "1", 30.0),
                Variable("release", "process noise per sample on the state of an isolated "
@@ -422,7 +424,7 @@ def fdi_model_block() -> Block:
                               P_["jump_max"]))
     priors = [_prior(j, *st["obs"][j], first, zin, sensor_prev, jump, par) for j in range(NZ)]
     replacement = [(priors[c][0][c], priors[c][1][c, c]) for c in range(NZ)]
-    post, e_new, zest, DF, C = [], [], [], [], []
+    post, e_new, zest, DF, C, ended_any = [], [], [], [], [], []
     for j in range(NZ):
         xj, Pj, nis = _posterior(j, *priors[j], first, zin, tau, sensor_prev, replacement, par)
         sd = scale[j] * ca.sqrt(par["sigma"][j] ** 2 + Pj[j, j])
@@ -431,6 +433,7 @@ def fdi_model_block() -> Block:
         ended = (st["alarm"] * (sensor_prev == j + 1)
                  * (ca.fabs(zin[j] - xj[j]) < P_["end_ratio"] * sd * ca.fabs(st["e"][j])))
         xj, Pj = _restart_channel(j, xj, Pj, zin[j], par["sigma"][j] ** 2, ended)
+        ended_any.append(ended)
         post.append((xj, Pj))
         nu = (zin[j] - xj[j]) / (scale[j] * ca.sqrt(par["sigma"][j] ** 2 + Pj[j, j]))
         ej = ca.if_else(first, 0, (1 - lam) * st["e"][j] + lam * nu)
@@ -441,6 +444,10 @@ def fdi_model_block() -> Block:
     T_limit, _ = limits(alpha)
     T = ca.mmax(ca.vertcat(*DF))
     alarm = (k + 1 > P_["n_warmup"]) * (T > T_limit)
+    # after a fault every observer's disturbance estimate may have absorbed part of the
+    # accommodation error: let it settle again
+    free_d = sum(ended_any) * P_["d_release"] ** 2
+    post = [(xj, Pj + ca.diag(ca.vertcat(0, 0, 0, 0, 0, 0, free_d, free_d))) for xj, Pj in post]
     consistent = [C[j] <= P_["C_limit"] for j in range(NZ)]
     sensor = alarm * _isolate(DF, consistent, T_limit)
     new_obs, C_next = _restart_inconsistent(post, C, consistent, alarm, sensor)
