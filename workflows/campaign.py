@@ -32,10 +32,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from workflows import campaign_exec, campaign_store
+# Only the grid at import time: ``armcosim`` registers this command on every start, and
+# the worker, store and Dask modules (numpy, pyarrow, distributed) are imported when a
+# campaign runs.
 from workflows.campaign_grid import (DETECTORS, KINDS, LAP, N_SLOTS, SKIP, CampaignError, Grid,
                                      fault_size, parse_list, run_key, run_sets)
-from workflows.campaign_worker import reference_lap, system_hash
 
 #: Default output directory.
 OUT_DEFAULT = "results/campaign"
@@ -93,6 +94,7 @@ def export_systems(detectors, sets=()) -> dict:
         set names an unknown variable or a bad value.
     """
     import cosim
+    from workflows.campaign_worker import system_hash
     out = {}
     with tempfile.TemporaryDirectory(prefix="armcosim-campaign-") as tmp:
         for det in detectors:
@@ -174,6 +176,8 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     starts its worker processes with ``spawn``, which re-imports the main
     module.
     """
+    from workflows import campaign_exec, campaign_report, campaign_store
+    from workflows.campaign_worker import reference_lap
     if not 0 < far < 1:
         raise CampaignError(f"campaign: --far {far:g} must lie strictly between 0 and 1")
     out_dir = Path(out_dir)
@@ -215,7 +219,6 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     result = CampaignResult(out_dir=out_dir, runs=runs, computed=len(todo), reused=len(done),
                             failed=sum(r["status"] != "ok" for r in runs), workers=n_workers,
                             seconds=seconds, paths={"runs": runs_path, "samples": samples_path})
-    from workflows import campaign_report
     result.paths.update(campaign_report.write_report(out_dir, runs, samples_path, far=far,
                                                      figures=figures))
     if verbose:
