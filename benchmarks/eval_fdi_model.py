@@ -16,12 +16,16 @@ over runs with ``casadi.Function.map``.
 
 Since the controller is fed the true state (the ``fdi_model`` scenario), the
 true trajectory does not depend on noise or faults: one lap is simulated once
-and reused for every seed and fault.
+and reused for every seed and fault. The ``fdi_closed_loop`` scenario (the
+controller fed ``zhat``) is replicated step by step in
+:func:`simulate_closed_loop`; ``--cosim`` repeats the 10-sigma test through the
+FMUs and the co-simulation master.
 
 Reproduce the report's numbers::
 
-    python benchmarks/eval_fdi_model.py            # full run, a few minutes
-    python benchmarks/eval_fdi_model.py --quick    # fewer seeds
+    python benchmarks/eval_fdi_model.py                      # a few minutes
+    python benchmarks/eval_fdi_model.py --cosim 5            # also through the FMUs
+    python benchmarks/eval_fdi_model.py --quick              # smoke run
 
 Metrics (SYSTEM.md section 3), per faulty channel:
 detection rate (alarmed share of faulty samples), isolation accuracy (share of
@@ -301,6 +305,9 @@ def main(argv=None):
     ap.add_argument("--torque-lag", action="store_true",
                     help="the plant's sampled acceleration under the torque of 1 ms before "
                          "(as a Jacobi master delivers it)")
+    ap.add_argument("--closed-loop", type=int, default=5, metavar="SEEDS",
+                    help="runs of the fdi_closed_loop replica (controller fed zhat) with the "
+                         "scenario's faults; 0 = skip")
     ap.add_argument("--quick", action="store_true", help="few seeds (smoke run)")
     ap.add_argument("--out", type=Path, help="write the numbers as JSON here")
     ap.add_argument("--cosim", type=int, default=0, metavar="SEEDS",
@@ -308,7 +315,7 @@ def main(argv=None):
                          "with this many seeds per channel (needs fmu/ and cosim/)")
     args = ap.parse_args(argv)
     if args.quick:
-        args.seeds, args.free, args.curve_seeds, args.calibrate = 4, 10, 2, 4
+        args.seeds, args.free, args.curve_seeds, args.calibrate, args.closed_loop = 4, 10, 2, 4, 1
     sigma = np.array(SIGMA_DEFAULT)
     t0 = time.time()
     truth = simulate_lap(controller=args.controller, torque_lag=args.torque_lag)
@@ -387,6 +394,25 @@ def main(argv=None):
           f"{m['detection']:.3f}, isolation {m['isolation']:.3f}, false alarms {m['false_alarms']:.4f}; "
           + ", ".join(f"z[{c}] {v['detection']:.3f} ({v['isolation']:.3f})"
                       for c, v in m["per_channel"].items()))
+    if args.closed_loop:
+        rows = []
+        for seed in range(1, args.closed_loop + 1):
+            for faults in ((), PAPER_FAULTS):
+                _, res, err, act = simulate_closed_loop(block, params, faults=faults, seed=seed)
+                e = np.degrees(err[500:])
+                m = mixed_metrics(res, act) if faults else {"false_alarms": float(res["alarm"].mean())}
+                m.update(rms_deg=np.sqrt((e**2).mean(0)).tolist(), max_deg=np.abs(e).max(0).tolist(),
+                         completed=len(err) == N_LAP * round(TS / H), faults=bool(faults), seed=seed)
+                rows.append(m)
+        report["closed_loop"] = rows
+        print(f"\nclosed loop on zhat (fdi_closed_loop replica), {args.closed_loop} seeds; "
+              "errors qd - q after 0.5 s (deg)")
+        for m in rows:
+            what = (f"faults: detection {m['detection']:.3f} isolation {m['isolation']:.3f} "
+                    f"false alarms {m['false_alarms']:.4f}") if m["faults"] else \
+                f"no fault: false alarms {m['false_alarms']:.4f}"
+            print(f"seed {m['seed']} {what}; rms {np.round(m['rms_deg'], 3)} max "
+                  f"{np.round(m['max_deg'], 3)}{'' if m['completed'] else ' (DIVERGED)'}")
     if args.cosim:
         per, far = cosim_check(args.cosim)
         report["cosim"] = {"ten_sigma": per, "far": far}
