@@ -147,6 +147,27 @@ def test_a_failed_run_is_reported_not_fatal(env, tmp_path):
     assert (again.computed, again.reused, again.failed) == (2, 2, 2)
 
 
+def test_a_lost_task_fails_its_runs_only(env, tmp_path, monkeypatch):
+    """A task that dies as a whole (e.g. its worker is killed) gives failed records for its runs."""
+    from distributed import LocalCluster
+    from workflows import campaign_exec
+    real = campaign_exec.run_chunk
+
+    def flaky(data, specs):                          # in-process workers see the patched function
+        if any(s["coords"]["seed"] == 2 for s in specs):
+            raise RuntimeError("worker lost")
+        return real(data, specs)
+    monkeypatch.setattr(campaign_exec, "run_chunk", flaky)
+    grid = Grid(**dict(TINY, kinds=("bias",), detectors=("fdi_pca",)))
+    with LocalCluster(n_workers=1, processes=False, threads_per_worker=1, dashboard_address=None) as cluster:
+        result = run_campaign(grid, tmp_path / "lost", scheduler=cluster.scheduler_address, chunk=1,
+                              figures=False, verbose=False)
+    failed = [r for r in result.runs if r["status"] == "failed"]
+    assert len(result.runs) == 4 and {r["seed"] for r in failed} == {2} and len(failed) == 2
+    assert all(r["error"] == "RuntimeError (task lost): worker lost" for r in failed)
+    assert all(r["status"] == "ok" for r in result.runs if r["seed"] == 1)
+
+
 def test_offline_sweep_at_T_limit_gives_the_recorded_rates(env, tmp_path):
     """fdi_pca is memoryless: thresholding the stored T at T_limit reproduces the run's own metrics."""
     import pyarrow.parquet as pq
