@@ -428,9 +428,6 @@ def main(argv=None):
     return report
 
 
-if __name__ == "__main__":
-    main()
-
 
 def simulate_closed_loop(block, params=None, faults=(), seed=0, n_samples=N_LAP, d=(1.0, 1.0),
                          start_fraction=0.95, sigma=SIGMA_DEFAULT):
@@ -506,3 +503,7 @@ def simulate_closed_loop(block, params=None, faults=(), seed=0, n_samples=N_LAP,
            "DF": ys[:, :, col["DF[1]"]:col["DF[1]"] + 6], "zhat": ys[:, :, col["zhat[1]"]:col["zhat[1]"] + 6],
            "states": np.array(states)}
     return np.array(truth), res, np.array(errors), np.array(active)[None]
+
+
+if __name__ == "__main__":
+    main()
