@@ -34,6 +34,8 @@ GUIDED = 2
 def split(work: list, n_workers: int, chunk: int | None = None) -> list:
     """``[(data, specs), ...]`` -> tasks ``[(data, chunk of specs), ...]``, never mixing systems.
 
+    ``n_workers`` is the number of task slots (worker threads) of the cluster.
+
     With ``chunk`` every task has that many runs. Otherwise the chunks are
     *guided*: each task takes ``remaining / (GUIDED * n_workers)`` runs
     (at most :data:`MAX_CHUNK`), so the first tasks are large (little
@@ -104,12 +106,14 @@ def run_dask(work: list, on_record, *, scheduler=None, workers=None, chunk=None,
     client, cluster = _cluster(scheduler, workers)
     futures = []
     try:
-        n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (workers or 1))
+        nthreads = client.nthreads()                 # worker address -> threads (task slots)
+        n_workers = max(1, len(nthreads))
+        slots = max(n_workers, sum(nthreads.values()))
         blobs = {}
         for data, _ in work:
             if id(data) not in blobs:
                 blobs[id(data)] = client.scatter(data, broadcast=True, hash=True)
-        tasks = split(work, n_workers, chunk)
+        tasks = split(work, slots, chunk)
         chunk_of = {}
         for data, specs in tasks:
             fut = client.submit(run_chunk, blobs[id(data)], specs, pure=False)
