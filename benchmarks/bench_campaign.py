@@ -131,9 +131,12 @@ def main(argv=None) -> int:
         base = counts[0]
         for n in counts[1:]:
             goal = " (goal >= 1.8x on 2 cores)" if (base, n) == (1, 2) else ""
+            paired = [b["throughput"] / a["throughput"] for a, b in zip(by_count[base], by_count[n])]
             print(f"scaling {base} -> {n} workers: {best[n] / best[base]:.2f}x (best rounds){goal}, "
-                  f"{median[n] / median[base]:.2f}x (medians); machine ceiling of plain processes "
-                  f"{max(ceilings):.2f}x best, {statistics.median(ceilings):.2f}x median")
+                  f"{median[n] / median[base]:.2f}x (medians), per round "
+                  + ", ".join(f"{r:.2f}x" for r in paired)
+                  + f"; machine ceiling of plain processes {max(ceilings):.2f}x best, "
+                  f"{statistics.median(ceilings):.2f}x median")
         if args.runs:
             seeds = math.ceil(args.runs / len(grid_for(1, args.stop_time).points()))
             big = grid_for(seeds, args.stop_time)
