@@ -121,11 +121,11 @@ def _parameters():
                         "there)", "rad/s2", 0.0, tunable=True),
                Variable("jump_gain", "acceleration step std per N.m of the rms second "
                         "difference of the sampled torque (adds to sigma_jump)", "1/kg.m2",
-                        5.0, tunable=True),
+                        10.0, tunable=True),
                Variable("jump_max", "upper bound of the acceleration step std", "rad/s2", 10.0,
                         tunable=True),
                Variable("lambda_rough", "EWMA weight of the newest sample in the torque "
-                        "roughness", "1", 0.05, tunable=True),
+                        "roughness", "1", 0.2, tunable=True),
                Variable("sigma_d", "process noise: disturbance random walk per sample", "N.m",
                         1e-3, tunable=True),
                Variable("d_std0", "prior std of the unknown disturbance torque", "N.m", 5.0),
