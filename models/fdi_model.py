@@ -74,6 +74,14 @@ with the controller on ``zhat``) and adds an acceleration step of std
 observers' kinematics (``jump_max`` for the first two samples, before any
 roughness is known).
 
+Timing of the torque
+--------------------
+The acceleration a plant delivers at a sample instant may have been computed
+with the torque of a communication step before or after the sampled command
+(a Jacobi master, a loop broken at the detector's torque input): the torque
+balance allows for ``tau_timing`` times the torque's change over the last
+sample on top of ``sigma_tau``.
+
 Discrete state (all of it held between samples): a sample counter, each
 observer's state and covariance, the EWMAs, consistencies, model estimates,
 the last two torques and their roughness, and the test outputs. Outputs at a sample instant read the *updated* state
@@ -114,6 +122,10 @@ def _parameters():
                         UNITS[i], SIGMA_DEFAULT[i], tunable=True) for i in range(NZ)]
             + [Variable("sigma_tau", "std of the torque-balance pseudo-measurement "
                         "(sampled command vs. torque the plant saw)", "N.m", 0.05, tunable=True),
+               Variable("tau_timing", "share of the torque change over one sample by which "
+                        "the torque behind the sampled acceleration may differ from the sampled "
+                        "command (0.1: one 1 ms communication step of 10 ms)", "1", 0.1,
+                        tunable=True),
                Variable("sigma_jerk", "process noise: std of the joint jerk", "rad/s3", 1000.0,
                         tunable=True),
                Variable("sigma_jump", "process noise: std of the acceleration step at each "
@@ -286,7 +298,7 @@ def _posterior(j, x, P, first, zin, tau, excluded, replacement, par):
         nis.append(nu**2 / (pv + r))
         return _robust_variance(nu, pv, r, par["gate"])
 
-    x, P = observer.torque_update(x, P, tau, par["sigma_tau"], par["model"], robust)
+    x, P = observer.torque_update(x, P, tau, par["sigma_tau_eff"], par["model"], robust)
     for c in range(NZ):
         if c == j:
             continue
@@ -422,6 +434,10 @@ def fdi_model_block() -> Block:
     jump = ca.if_else(k < 1.5, P_["jump_max"],
                       ca.fmin(ca.sqrt(par["sigma_jump"] ** 2 + P_["jump_gain"] ** 2 * rough),
                               P_["jump_max"]))
+    # the torque the plant delivered its sampled acceleration with may be a communication
+    # step older or newer than the sampled command: allow for that share of its change
+    step = ca.if_else(first, 0, P_["tau_timing"] * (tau - st["tau1"]))
+    par["sigma_tau_eff"] = ca.sqrt(par["sigma_tau"] ** 2 + step**2)
     priors = [_prior(j, *st["obs"][j], first, zin, sensor_prev, jump, par) for j in range(NZ)]
     replacement = [(priors[c][0][c], priors[c][1][c, c]) for c in range(NZ)]
     post, e_new, zest, DF, C, ended_any = [], [], [], [], [], []

@@ -103,7 +103,8 @@ def torque_balance(x, m1, m2, l1, l2, g):
 def torque_update(x, P, tau, sigma_tau, model, variance=None):
     """Both torque-balance pseudo-measurements, linearised at the running estimate.
 
-    ``model`` is ``(m1, m2, l1, l2, g)``. Each joint is one scalar EKF update
+    ``model`` is ``(m1, m2, l1, l2, g)``; ``sigma_tau`` a scalar or one std per
+    joint. Each joint is one scalar EKF update
     whose Jacobian row is taken at the estimate after the previous update.
     ``variance(innovation, prior_var, r) -> r_used`` may down-weight outliers.
     """
@@ -113,7 +114,9 @@ def torque_update(x, P, tau, sigma_tau, model, variance=None):
     for i in range(2):
         hx, Hx = ca.substitute([h, H], [xs], [x])
         H_i = Hx[i, :]
-        nu, r = tau[i] - hx[i], sigma_tau**2
+        nu = tau[i] - hx[i]
+        r = (sigma_tau[i] if hasattr(sigma_tau, "shape") and sigma_tau.shape[0] == 2
+             else sigma_tau) ** 2
         if variance is not None:
             r = variance(nu, ca.mtimes(H_i, P @ H_i.T), r)
         x, P = scalar_update(x, P, nu, H_i, r, 1)
