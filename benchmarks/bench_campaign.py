@@ -8,20 +8,21 @@ Usage::
 
 Each measurement runs a fresh campaign (its own output directory, nothing to
 resume) on a local Dask cluster of N worker processes (one thread each) that
-is started and warmed up (every worker has imported armcosim and loaded both
+is started as ``armcosim campaign`` starts it (:func:`workflows.campaign_exec.local_cluster`) and warmed up (every worker has imported armcosim and loaded both
 systems) *before* the clock starts: the figure is the steady-state throughput
 of the campaign itself (runs dispatched, simulated, evaluated, and stored by
 the client), not the cluster's start-up, which is printed separately. Runs are
 full laps (6.28 s) of both detectors' scenarios over every sensor, fault kind
 and size unless the options say otherwise.
 
-A shared 2-core machine is noisy (neighbours steal CPU for seconds at a
+A shared 2-core machine is noisy (other jobs take a core for seconds at a
 time), so each worker count is measured ``--repeat`` times, interleaved
-(1, 2, 1, 2, ...); the scaling is given from the best round of each count
-(the least disturbed one, as ``timeit`` does) and from the medians. Beside them the benchmark
-measures the machine's own ceiling: a pure-Python loop in 1 vs 2 plain
-processes (no Dask, no FMUs). Dask's efficiency is the campaign's scaling
-over that ceiling.
+(1, 2, 1, 2, ...), and every measurement reports the *other load*: the CPU
+the machine spent outside this benchmark (``/proc/stat`` busy time minus the
+CPU of the client process and of the worker processes), in cores. The
+headline scaling pairs the rounds where that load stayed below
+:data:`QUIET` cores in both measurements; the medians and best rounds over
+all rounds are printed as well.
 
 The build root (``$ARMCOSIM_BUILD``, default ``build``) must hold or be able
 to make the FMUs and parameter sets the ``fdi_paper`` and ``fdi_model``
@@ -30,7 +31,6 @@ scenarios use.
 from __future__ import annotations
 
 import argparse
-import logging
 import math
 import os
 import statistics
@@ -42,8 +42,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from workflows.campaign import Grid, run_campaign  # noqa: E402
+from workflows.campaign_exec import local_cluster  # noqa: E402
 
 SIZES = (2.0, 5.0, 10.0, 20.0)
+#: A measurement is "quiet" when other jobs used less than this many cores meanwhile.
+QUIET = 0.15
 KINDS = ("bias", "drift", "stuck", "gain")
 
 
@@ -53,51 +56,61 @@ def grid_for(seeds: int, stop_time: float) -> Grid:
                 detectors=("fdi_pca", "fdi_model"), stop_time=stop_time)
 
 
+_TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def machine_busy() -> float:
+    """CPU seconds the whole machine has been busy (``/proc/stat``; NaN elsewhere)."""
+    try:
+        with open("/proc/stat") as fh:
+            v = [int(x) for x in fh.readline().split()[1:9]]
+    except OSError:
+        return math.nan
+    return (sum(v) - v[3] - v[4]) / _TICK                # all but idle and iowait
+
+
+def process_cpu(pids) -> float:
+    """CPU seconds (user + system) used so far by the processes ``pids``."""
+    total = 0.0
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / _TICK
+        except OSError:
+            return math.nan
+    return total
+
+
 def measure(grid: Grid, workers: int, out: Path, chunk=None) -> dict:
     """Run ``grid`` on a fresh, warmed-up local cluster of ``workers`` processes."""
-    from distributed import LocalCluster
+    from distributed import Client
     t0 = time.perf_counter()
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=logging.ERROR) as cluster:
+    with local_cluster(workers) as cluster, Client(cluster) as client:
         start_up = time.perf_counter() - t0
         warm = Grid(seeds=range(10_001, 10_001 + workers), sensors=(2,), kinds=("bias",), sizes=(10.0,),
                     detectors=grid.detectors, stop_time=min(grid.stop_time, 1.0), t_on=0.75)
         run_campaign(warm, out / "warm", scheduler=cluster.scheduler_address, chunk=1, figures=False,
                      verbose=False, progress=False)
-        t1 = time.perf_counter()
+        ours = [os.getpid()] + list(client.run(os.getpid).values())
+        ours += [p for p in client.run(os.getppid).values() if p != os.getpid()]   # the nannies
+        busy0, cpu0, t1 = machine_busy(), process_cpu(ours), time.perf_counter()
         result = run_campaign(grid, out / "campaign", scheduler=cluster.scheduler_address, chunk=chunk,
                               figures=False, verbose=False, progress=False)
         end_to_end = time.perf_counter() - t1
+        other = ((machine_busy() - busy0) - (process_cpu(ours) - cpu0)) / end_to_end
     ok = [r for r in result.runs if r["status"] == "ok"]
     return {"workers": workers, "runs": result.computed, "failed": result.failed, "seconds": result.seconds,
             "throughput": result.throughput, "start_up": start_up, "end_to_end": end_to_end,
+            "other_load": max(0.0, other),
             "run_seconds": statistics.fmean(r["seconds"] for r in ok) if ok else math.nan}
-
-
-def _spin(n: int) -> float:
-    t = time.perf_counter()
-    x = 0
-    for i in range(n):
-        x += i * i
-    return time.perf_counter() - t
-
-
-def ceiling(processes: int, n: int = 5_000_000) -> float:
-    """Rate of ``processes`` plain processes running a CPU loop, relative to one process."""
-    from concurrent.futures import ProcessPoolExecutor
-    with ProcessPoolExecutor(processes) as ex:
-        one = min(ex.map(_spin, [n]))
-        t = time.perf_counter()
-        list(ex.map(_spin, [n] * processes))
-        many = time.perf_counter() - t
-    return processes * one / many
 
 
 def _line(m: dict) -> str:
     return (f"  {m['workers']} worker(s): {m['runs']} runs in {m['seconds']:.2f} s = "
             f"{m['throughput']:.1f} runs/s ({1000 * m['seconds'] / m['runs']:.1f} ms wall per run, "
             f"{1000 * m['run_seconds']:.1f} ms per run inside a worker; {m['failed']} failed; "
-            f"cluster start-up {m['start_up']:.1f} s, not timed)")
+            f"other load {m['other_load']:.2f} cores; cluster start-up {m['start_up']:.1f} s, not timed)")
 
 
 def main(argv=None) -> int:
@@ -117,10 +130,8 @@ def main(argv=None) -> int:
         print(f"throughput: {len(grid.points())} runs of {args.stop_time:g} s (both detectors, 6 sensors, "
               f"{len(KINDS)} kinds, sizes {', '.join(f'{s:g}' for s in SIZES)} noise stds, {args.seeds} seeds)")
         by_count = {n: [] for n in counts}
-        ceilings = []
         for r in range(args.repeat):
-            ceilings.append(ceiling(max(counts)))
-            print(f" round {r + 1}: machine ceiling {max(counts)} plain processes = {ceilings[-1]:.2f}x one")
+            print(f" round {r + 1}")
             for n in counts:
                 by_count[n].append(measure(grid, n, Path(tmp) / f"w{n}-r{r}", args.chunk))
                 print(_line(by_count[n][-1]), flush=True)
@@ -131,12 +142,16 @@ def main(argv=None) -> int:
         base = counts[0]
         for n in counts[1:]:
             goal = " (goal >= 1.8x on 2 cores)" if (base, n) == (1, 2) else ""
-            paired = [b["throughput"] / a["throughput"] for a, b in zip(by_count[base], by_count[n])]
-            print(f"scaling {base} -> {n} workers: {best[n] / best[base]:.2f}x (best rounds){goal}, "
-                  f"{median[n] / median[base]:.2f}x (medians), per round "
-                  + ", ".join(f"{r:.2f}x" for r in paired)
-                  + f"; machine ceiling of plain processes {max(ceilings):.2f}x best, "
-                  f"{statistics.median(ceilings):.2f}x median")
+            paired = [(b["throughput"] / a["throughput"], max(a["other_load"], b["other_load"]) < QUIET)
+                      for a, b in zip(by_count[base], by_count[n])]
+            quiet = [r for r, q in paired if q]
+            print(f"scaling {base} -> {n} workers, per round: "
+                  + ", ".join(f"{r:.2f}x{'' if q else ' (other load)'}" for r, q in paired))
+            print(f"scaling {base} -> {n} workers: "
+                  + (f"{statistics.median(quiet):.2f}x (median of {len(quiet)} quiet rounds){goal}"
+                     if quiet else f"no quiet round (other jobs used >= {QUIET} cores){goal}")
+                  + f"; all rounds: {median[n] / median[base]:.2f}x (medians), "
+                  f"{best[n] / best[base]:.2f}x (best rounds)")
         if args.runs:
             seeds = math.ceil(args.runs / len(grid_for(1, args.stop_time).points()))
             big = grid_for(seeds, args.stop_time)
