@@ -10,11 +10,20 @@ A memoryless function of the measurement ``z[1..6]`` and the fitted model
     alarm  = T > T_threshold
     sensor = argmax_k DF_k if alarm else 0     (ties: lowest k)
     zhat   = z, with z_sensor - scale_sensor * (v^T w) / (v^T Sinv v) if alarm
+             and v^T Sinv v >= min_visibility
 
 ``DF_k`` is the reconstruction-based contribution of channel k to ``T``, so
 ``zhat`` is the reconstruction that lowers ``T`` by ``DF_sensor``. ``Q`` and
 its Jackson-Mudholkar limit are reported but do not raise the alarm (the
 paper's test is the chi-square one on ``T``).
+
+Accommodation is withheld for a channel the parity space barely sees: the
+reconstruction's standard deviation is ``1 / sqrt(v_k^T Sinv v_k)`` channel
+stds, so below ``min_visibility`` (default 1: the reconstruction would be less
+precise than the channel's own spread) ``zhat`` keeps ``z``. On the arm's lap
+that is q1 (``v^T Sinv v`` about 0.07 against 12-250 for the others), whose
+reconstruction otherwise moved q1 by hundreds of radians and made a controller
+fed by ``zhat`` diverge.
 
 The fitted model enters as parameters ``mean[i]``, ``scale[i]``, ``P[i,j]``
 (m x dp), ``V[i,j]`` (m x (m - dp)), ``Sinv[i,j]``, ``T_threshold`` and
@@ -58,6 +67,9 @@ def _parameters(model: pca.PCAModel):
                          values["T_threshold"]))
     pars.append(Variable("Q_threshold", "Jackson-Mudholkar limit of Q at level alpha "
                                         "(output Q_limit)", "1", values["Q_threshold"]))
+    pars.append(Variable("min_visibility", "accommodate the isolated channel only if v_k^T Sinv v_k "
+                                           "is at least this (else zhat keeps z)", "1", 1.0,
+                         tunable=True))
     return pars
 
 
@@ -93,7 +105,7 @@ def detector_expressions(z, P, dp: int):
         best = ca.if_else(better, k + 1, best)
         best_df = ca.if_else(better, DF[k], best_df)
     sensor = ca.if_else(alarm, best, 0)
-    shift = num / den * scale
+    shift = ca.if_else(den >= P["min_visibility"], num / den * scale, 0)
     zhat = ca.vertcat(*[z[k] - ca.if_else(sensor == k + 1, shift[k], 0) for k in range(_M)])
     return {"alarm": alarm, "sensor": sensor, "T": T, "T_limit": P["T_threshold"], "Q": Q,
             "Q_limit": P["Q_threshold"], "DF": DF, "zhat": zhat}

@@ -262,13 +262,16 @@ def placeholder_model(dp: int = DP_DEFAULT, alpha: float = ALPHA_DEFAULT) -> PCA
     return from_correlation(np.zeros(6), np.ones(6), placeholder_correlation(), dp, alpha)
 
 
-def monitor(model: PCAModel, Z) -> dict:
+def monitor(model: PCAModel, Z, min_visibility: float = 1.0) -> dict:
     """Run the online detector on samples (numpy twin of the ``fdi_pca`` block).
 
     Parameters
     ----------
     model : PCAModel
     Z : array_like, shape (n, m) or (m,)
+    min_visibility : float
+        Accommodate an isolated channel only if ``v_k^T Sinv v_k`` reaches it
+        (the block's parameter of the same name).
 
     Returns
     -------
@@ -292,6 +295,6 @@ def monitor(model: PCAModel, Z) -> dict:
     sensor = np.where(alarm, DF.argmax(axis=1) + 1, 0)
     f = num / den * model.scale
     zhat = Z.copy()
-    rows = np.flatnonzero(alarm)
+    rows = np.flatnonzero(alarm & (den[np.maximum(sensor, 1) - 1] >= min_visibility))
     zhat[rows, sensor[rows] - 1] -= f[rows, sensor[rows] - 1]
     return {"T": T, "Q": Q, "DF": DF, "alarm": alarm, "sensor": sensor, "zhat": zhat, "f": f}

@@ -149,6 +149,7 @@ def test_block_equals_numpy_twin(fitted):
 def test_block_parameters_carry_the_model(fitted):
     block = fdi_pca_block(fitted)
     values = dict(zip((v.name for v in block.parameters), block.default_vector("p")))
+    assert values.pop("min_visibility") == 1.0      # a detector setting, not fitted
     assert values == fitted.to_parameters()
     assert values["V[2,3]"] == fitted.V[1, 2] and values["Sinv[3,3]"] == fitted.Sinv[2, 2]
     for v in block.parameters + block.outputs:
@@ -162,9 +163,27 @@ def test_placeholder_is_flagged():
 
 def test_other_parameter_values_change_the_detector(fitted):
     block = fdi_pca_block()                              # placeholder defaults
-    p = np.array([fitted.to_parameters()[v.name] for v in block.parameters])
+    p = np.array([fitted.to_parameters().get(v.name, v.start) for v in block.parameters])
     Z = gaussian(50, seed=8) * [1, 2, 3, 4, 5, 6] + [1, -1, 0, 2, 0, 5]
     np.testing.assert_allclose(block_outputs(block, p, Z)[:, 2], pca.monitor(fitted, Z)["T"], rtol=1e-10)
+
+
+def test_accommodation_is_withheld_for_a_channel_the_parity_space_barely_sees(fitted):
+    block = fdi_pca_block(fitted)
+    names = [v.name for v in block.parameters]
+    p = np.array(block.default_vector("p"))
+    den = np.einsum("kj,jl,kl->k", fitted.V, fitted.Sinv, fitted.V)
+    Z = gaussian(200, seed=12) * fitted.scale + fitted.mean
+    Z[:, 3] += 20 * fitted.scale[3]                       # a large fault on channel 4
+    p[names.index("min_visibility")] = den[3] * 1.01       # now channel 4 counts as barely visible
+    out = block_outputs(block, p, Z)
+    sensor, zhat = out[:, 1], out[:, -6:]
+    assert np.mean(sensor == 4) > 0.9
+    np.testing.assert_array_equal(zhat, Z)                # isolated, but not accommodated
+    twin = pca.monitor(fitted, Z, min_visibility=den[3] * 1.01)
+    np.testing.assert_array_equal(twin["zhat"], Z)
+    p[names.index("min_visibility")] = den[3] * 0.99
+    assert not np.allclose(block_outputs(block, p, Z)[:, -6:], Z)
 
 
 # ---------------------------------------------------------------- user errors
