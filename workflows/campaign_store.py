@@ -82,8 +82,12 @@ def read_record(out_dir, key: str) -> dict | None:
 
 def finished(out_dir, keys) -> dict:
     """Stored successful records among ``keys``: key -> record."""
+    try:
+        present = {e.name[:-5] for e in os.scandir(runs_dir(out_dir)) if e.name.endswith(".json")}
+    except OSError:
+        return {}
     out = {}
-    for key in keys:
+    for key in (k for k in keys if k in present):
         record = read_record(out_dir, key)
         if record is not None and record.get("status") == "ok":
             out[key] = record
