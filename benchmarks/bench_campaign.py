@@ -92,25 +92,30 @@ def measure(grid: Grid, workers: int, out: Path, chunk=None) -> dict:
                     detectors=grid.detectors, stop_time=min(grid.stop_time, 1.0), t_on=0.75)
         run_campaign(warm, out / "warm", scheduler=cluster.scheduler_address, chunk=1, figures=False,
                      verbose=False, progress=False)
-        ours = [os.getpid()] + list(client.run(os.getpid).values())
-        ours += [p for p in client.run(os.getppid).values() if p != os.getpid()]   # the nannies
+        worker_pids = list(client.run(os.getpid).values())
+        helpers = [os.getpid()] + [p for p in client.run(os.getppid).values() if p != os.getpid()]
+        ours = worker_pids + helpers                  # workers; client (with the scheduler) and nannies
         busy0, cpu0, t1 = machine_busy(), process_cpu(ours), time.perf_counter()
+        help0 = process_cpu(helpers)
         result = run_campaign(grid, out / "campaign", scheduler=cluster.scheduler_address, chunk=chunk,
                               figures=False, verbose=False, progress=False)
         end_to_end = time.perf_counter() - t1
         other = ((machine_busy() - busy0) - (process_cpu(ours) - cpu0)) / end_to_end
+        helper_load = (process_cpu(helpers) - help0) / end_to_end
     ok = [r for r in result.runs if r["status"] == "ok"]
     return {"workers": workers, "runs": result.computed, "failed": result.failed, "seconds": result.seconds,
             "throughput": result.throughput, "start_up": start_up, "end_to_end": end_to_end,
-            "other_load": max(0.0, other),
+            "other_load": max(0.0, other), "helper_load": helper_load,
+            "busy": sum(r["seconds"] for r in ok) / (workers * result.seconds) if result.seconds else math.nan,
             "run_seconds": statistics.fmean(r["seconds"] for r in ok) if ok else math.nan}
 
 
 def _line(m: dict) -> str:
     return (f"  {m['workers']} worker(s): {m['runs']} runs in {m['seconds']:.2f} s = "
             f"{m['throughput']:.1f} runs/s ({1000 * m['seconds'] / m['runs']:.1f} ms wall per run, "
-            f"{1000 * m['run_seconds']:.1f} ms per run inside a worker; {m['failed']} failed; "
-            f"other load {m['other_load']:.2f} cores; cluster start-up {m['start_up']:.1f} s, not timed)")
+            f"{1000 * m['run_seconds']:.1f} ms per run inside a worker, workers busy {100 * m['busy']:.0f} %; "
+            f"{m['failed']} failed; client+scheduler+nannies {m['helper_load']:.2f} cores, other jobs "
+            f"{m['other_load']:.2f} cores; cluster start-up {m['start_up']:.1f} s, not timed)")
 
 
 def main(argv=None) -> int:
