@@ -66,7 +66,7 @@ def _maker_command(key: str) -> str:
 
 
 def ensure_artifact(path: Path) -> tuple[Path | None, str | None]:
-    """Try to have a missing artefact made.
+    """Have an artefact under the build root made (or, for an FMU, brought up to date).
 
     Returns
     -------
@@ -196,10 +196,16 @@ def parse_value(var: ScalarVariable, text: str, where: str):
 
 def _open_component(desc: SystemDescription, comp: Component, problems: list[str]):
     path = Path(comp.path) if comp.path is not None else desc.base / comp.source
-    if not path.is_file():
+    is_managed_fmu = (_artifact_key(path) or "").startswith("fmu:")
+    if not path.is_file() or is_managed_fmu:
+        # FMUs under the build root are the provider's to keep current (a cache hit
+        # when nothing changed), so an edited block never runs from a stale FMU.
         made, hint = ensure_artifact(path)
+        if made is None and path.is_file() and hint and hint.startswith("make it with"):
+            made = path   # no provider installed: use what is there
         if made is None:
-            problems.append(f"{desc.origin}: component {comp.name!r}: FMU {path} not found"
+            problems.append(f"{desc.origin}: component {comp.name!r}: FMU {path} "
+                            + ("not found" if not path.is_file() else "could not be brought up to date")
                             + (f"; {hint}" if hint else ""))
             return None
         path = made

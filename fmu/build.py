@@ -105,7 +105,9 @@ def build(block, out_dir: str | Path, *, use_cache: bool = True) -> BuildReport:
                                     *compiler.GENERATED_FLAGS, *compiler.LINK_FLAGS]).encode()).hexdigest()[:24]
     cached = cache_dir() / key / f"{block.name}.fmu"
     if use_cache and cached.exists():
-        shutil.copyfile(cached, target)
+        if not (target.exists() and target.stat().st_size == cached.stat().st_size
+                and target.read_bytes() == cached.read_bytes()):
+            shutil.copyfile(cached, target)
         return BuildReport(target, guid, True, time.perf_counter() - start)
     with tempfile.TemporaryDirectory(prefix=f"armcosim-{block.name}-") as tmp:
         src = Path(tmp) / "sources"

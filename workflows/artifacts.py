@@ -20,14 +20,17 @@ PARAMETER_SETS = {
 
 
 def ensure_fmus(names=None, out_dir: str | Path | None = None, *, quiet: bool = False) -> dict[str, Path]:
-    """Build (or take from the cache) the named FMUs; all shipped blocks by default."""
+    """Build (or take from the cache) the named FMUs; all shipped blocks by default.
+
+    ``quiet`` silences cache hits only: a real build is always reported.
+    """
     from fmu.build import build
     from models.registry import block_names, make_block
     out = Path(out_dir) if out_dir else fmu_dir()
     paths = {}
     for name in names or block_names():
         report = build(make_block(name), out)
-        if not quiet:
+        if not quiet or not report.cached:
             how = "cached" if report.cached else f"built in {report.seconds:.2f} s"
             print(f"{report.path} ({how})", file=sys.stderr)
         paths[name] = report.path
@@ -50,8 +53,9 @@ def ensure(key: str) -> Path:
     """
     kind, _, name = key.partition(":")
     if kind == "fmu":
-        target = fmu_dir() / f"{name}.fmu"
-        return target if target.exists() else ensure_fmus([name])[name]
+        # Always through the build cache: cheap when nothing changed, and an
+        # edited block never runs from a stale FMU.
+        return ensure_fmus([name], quiet=True)[name]
     if kind == "params":
         if name not in PARAMETER_SETS:
             raise KeyError(f"unknown parameter set {name!r}; known: {', '.join(PARAMETER_SETS)}")
