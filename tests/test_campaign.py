@@ -254,6 +254,9 @@ def test_sweep_helpers():
     (["--seeds", "0"], "campaign: --seeds 0 must be a positive integer"),
     (["--stop-time", "2", "--t-on", "5"], "campaign: --t-on 5 must lie inside the evaluated window"),
     (["--set", "sensors.nothing=1", "--serial"], "component 'sensors' has no variable 'nothing'"),
+    (["--workers", "0"], "campaign: --workers 0 must be a positive integer"),
+    (["--chunk", "0"], "campaign: --chunk 0 must be a positive integer"),
+    (["--far", "2"], "campaign: --far 2 must lie strictly between 0 and 1"),
 ])
 def test_cli_errors_are_one_line(env, tmp_path, capsys, argv, message):
     from cosim.cli import main

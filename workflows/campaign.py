@@ -180,6 +180,10 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     from workflows.campaign_worker import reference_lap
     if not 0 < far < 1:
         raise CampaignError(f"campaign: --far {far:g} must lie strictly between 0 and 1")
+    if chunk is not None and (int(chunk) != chunk or chunk < 1):
+        raise CampaignError(f"campaign: --chunk {chunk} must be a positive integer")
+    if workers is not None and (int(workers) != workers or workers < 1):
+        raise CampaignError(f"campaign: --workers {workers} must be a positive integer")
     out_dir = Path(out_dir)
     systems = export_systems(grid.detectors, grid.sets)
     references = {det: reference_lap(data, max(LAP, grid.stop_time), grid.skip)
@@ -300,8 +304,6 @@ def _main(args) -> int:
     from cosim.errors import CosimError
     try:
         grid = grid_from_args(args)
-        if args.workers is not None and args.workers < 1:
-            raise CampaignError(f"campaign: --workers {args.workers} must be a positive integer")
         run_campaign(grid, args.out, scheduler=args.scheduler, workers=args.workers, serial=args.serial,
                      chunk=args.chunk, figures=not args.no_figures, far=args.far)
     except (CampaignError, CosimError) as err:   # one line, no traceback (CONVENTIONS.md)

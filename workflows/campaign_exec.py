@@ -120,6 +120,9 @@ def run_dask(work: list, on_record, *, scheduler=None, workers=None, chunk=None,
     futures = []
     try:
         nthreads = client.nthreads()                 # worker address -> threads (task slots)
+        if not nthreads:
+            print(f"campaign: the Dask scheduler {scheduler} has no workers yet; the runs wait for them",
+                  file=sys.stderr)
         n_workers = max(1, len(nthreads))
         slots = max(n_workers, sum(nthreads.values()))
         blobs = {}
