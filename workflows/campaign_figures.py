@@ -81,7 +81,8 @@ def roc(path: Path, runs: list, samples: Samples) -> Path:
             axis.set_ylabel("detection rate")
             axis.grid(True, alpha=0.3)
             axis.legend(fontsize=7, loc="lower right")
-    fig.suptitle("ROC (threshold swept; dot: the detector's own T_limit)", fontsize=10)
+    fig.suptitle("ROC (threshold swept; dot: the detector's own T_limit; false-alarm rates below "
+                 f"{FAR_FLOOR:g} drawn at {FAR_FLOOR:g})", fontsize=10)
     return _save(fig, path)
 
 
