@@ -79,16 +79,24 @@ def _failed(spec: dict, err: BaseException) -> dict:
                 error=f"{type(err).__name__} (task lost): {str(err).strip()[:500]}")
 
 
+#: Dask settings of the local cluster (see :func:`local_cluster`).
+QUIET_DASK = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "100ms",
+              "distributed.worker.memory.monitor-interval": "1s",
+              "distributed.admin.system-monitor.interval": "2s"}
+
+
 def local_cluster(workers: int):
     """A :class:`distributed.LocalCluster` of ``workers`` processes, one thread each.
 
-    The workers' statistical profiler (a thread sampling every stack every
-    10 ms) is switched off: it costs about 9 % of a run's time here and a
-    campaign has nothing to learn from it.
+    Dask's own background work is turned down, since on a small machine it
+    takes CPU from the runs: the workers' statistical profiler (a thread
+    sampling every stack every 10 ms; about 9 % of a run's time here) is
+    off, and the event-loop tick, memory monitor and system monitor run less
+    often (:data:`QUIET_DASK`; idle overhead 0.08 -> 0.03 cores on 2 workers).
     """
     import dask
     from distributed import LocalCluster
-    with dask.config.set({"distributed.worker.profile.enabled": False}):
+    with dask.config.set(QUIET_DASK):
         return LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
                             dashboard_address=None, silence_logs=logging.ERROR)
 
