@@ -114,7 +114,8 @@ def _line(m: dict) -> str:
     return (f"  {m['workers']} worker(s): {m['runs']} runs in {m['seconds']:.2f} s = "
             f"{m['throughput']:.1f} runs/s ({1000 * m['seconds'] / m['runs']:.1f} ms wall per run, "
             f"{1000 * m['run_seconds']:.1f} ms per run inside a worker, workers busy {100 * m['busy']:.0f} %; "
-            f"{m['failed']} failed; client+scheduler+nannies {m['helper_load']:.2f} cores, other jobs "
+            f"{m['failed']} failed; client process (preparation, scheduler, nannies, records, merge) "
+            f"{m['helper_load']:.2f} cores, other jobs "
             f"{m['other_load']:.2f} cores; cluster start-up {m['start_up']:.1f} s, not timed)")
 
 
