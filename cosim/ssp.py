@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import BadFileError, MissingFileError
-from .ssv import SSV_NS, parse_ssv_bytes
+from .ssv import SSV_NS, parse_ssv_bytes, xml_root
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -206,15 +206,8 @@ def parse_ssd_bytes(data: bytes, origin: str, base: Path, *, load_parameter_sets
     -------
     SystemDescription
     """
-    try:
-        root = ET.fromstring(data)
-    except ET.ParseError as exc:
-        raise BadFileError(f"{origin}: not a valid XML system structure ({exc})") from None
-    if root.tag != _d("SystemStructureDescription"):
-        raise BadFileError(
-            f"{origin}: root element is {root.tag!r}, expected ssd:SystemStructureDescription "
-            f"in namespace {SSD_NS}"
-        )
+    root = xml_root(data, origin, _d("SystemStructureDescription"), "ssd:SystemStructureDescription", SSD_NS,
+                    "system structure")
     system = root.find(_d("System"))
     if system is None:
         raise BadFileError(f"{origin}: no ssd:System element")

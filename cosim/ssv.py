@@ -32,6 +32,23 @@ def _q(tag: str) -> str:
     return f"{{{SSV_NS}}}{tag}"
 
 
+def xml_root(data: bytes, origin: str, tag: str, label: str, namespace: str, what: str):
+    """Parse ``data`` and check its root element is ``tag``.
+
+    Raises
+    ------
+    cosim.errors.BadFileError
+        Naming ``origin`` when the XML is malformed or the root is another element.
+    """
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError as exc:
+        raise BadFileError(f"{origin}: not a valid XML {what} ({exc})") from None
+    if root.tag != tag:
+        raise BadFileError(f"{origin}: root element is {root.tag!r}, expected {label} in namespace {namespace}")
+    return root
+
+
 def _element_for(name: str, value) -> tuple[str, str]:
     """Return (type tag, text) for one value, by Python type."""
     if isinstance(value, (bool, np.bool_)):
@@ -95,15 +112,7 @@ def parse_ssv_bytes(data: bytes, origin: str) -> dict:
     dict
         Name -> float / int / bool, in file order.
     """
-    try:
-        root = ET.fromstring(data)
-    except ET.ParseError as exc:
-        raise BadFileError(f"{origin}: not a valid XML parameter set ({exc})") from None
-    if root.tag != _q("ParameterSet"):
-        raise BadFileError(
-            f"{origin}: root element is {root.tag!r}, expected ssv:ParameterSet "
-            f"in namespace {SSV_NS}"
-        )
+    root = xml_root(data, origin, _q("ParameterSet"), "ssv:ParameterSet", SSV_NS, "parameter set")
     params = root.find(_q("Parameters"))
     out: dict = {}
     if params is None:
