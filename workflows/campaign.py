@@ -233,7 +233,8 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
 def _print_outcome(result: CampaignResult) -> None:
     from workflows import campaign_report
     print(campaign_report.read_summary_text(result.out_dir))
-    rate = f", {result.throughput:.1f} runs/s on {result.workers} workers" if result.computed else ""
+    rate = (f", {result.throughput:.1f} runs/s on {result.workers} worker{'s' if result.workers != 1 else ''}"
+            if result.computed else "")
     print(f"campaign: {result.computed} runs computed in {result.seconds:.1f} s{rate}, "
           f"{result.reused} reused, {result.failed} failed", file=sys.stderr)
     for r in [r for r in result.runs if r["status"] != "ok"][:5]:
