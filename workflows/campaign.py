@@ -237,9 +237,13 @@ def _print_outcome(result: CampaignResult) -> None:
             if result.computed else "")
     print(f"campaign: {result.computed} runs computed in {result.seconds:.1f} s{rate}, "
           f"{result.reused} reused, {result.failed} failed", file=sys.stderr)
-    for r in [r for r in result.runs if r["status"] != "ok"][:5]:
+    failed = [r for r in result.runs if r["status"] != "ok"]
+    for r in failed[:5]:
         print(f"  failed: {r['detector']} sensor {r['sensor']} {r['kind']} size {r['size_noise']:g} "
               f"seed {r['seed']}: {r['error']}", file=sys.stderr)
+    if len(failed) > 5:
+        print(f"  ... and {len(failed) - 5} more failed runs (status and error in campaign.parquet)",
+              file=sys.stderr)
     for name, path in result.paths.items():
         print(f"  {name}: {path}", file=sys.stderr)
 
