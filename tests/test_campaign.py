@@ -255,6 +255,8 @@ def test_sweep_helpers():
     (["--stop-time", "2", "--t-on", "5"], "campaign: --t-on 5 must lie inside the evaluated window"),
     (["--set", "sensors.nothing=1", "--serial"], "component 'sensors' has no variable 'nothing'"),
     (["--workers", "0"], "campaign: --workers 0 must be a positive integer"),
+    (["--set", "sensors.sigma[1]=-1", "--serial", "--detectors", "fdi_pca"],
+     "campaign: the fault-free reference lap of fdi_pca (scenario fdi_paper, with the --set values) failed: "),
     (["--chunk", "0"], "campaign: --chunk 0 must be a positive integer"),
     (["--far", "2"], "campaign: --far 2 must lie strictly between 0 and 1"),
 ])

@@ -108,6 +108,17 @@ def export_systems(detectors, sets=()) -> dict:
     return out
 
 
+def _reference(detector: str, data: bytes, grid: Grid) -> dict:
+    """The fault-free reference lap of one detector's system (see :mod:`workflows.campaign_grid`)."""
+    from cosim.errors import CosimError
+    from workflows.campaign_worker import reference_lap
+    try:
+        return reference_lap(data, max(LAP, grid.stop_time), grid.skip)
+    except CosimError as err:
+        raise CampaignError(f"campaign: the fault-free reference lap of {detector} (scenario "
+                            f"{DETECTORS[detector]}, with the --set values) failed: {err}") from None
+
+
 def make_specs(grid: Grid, systems: dict, references: dict) -> list[dict]:
     """One spec per run of ``grid`` (see :mod:`workflows.campaign_worker`)."""
     specs = []
@@ -177,7 +188,6 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     module.
     """
     from workflows import campaign_exec, campaign_report, campaign_store
-    from workflows.campaign_worker import reference_lap
     if not 0 < far < 1:
         raise CampaignError(f"campaign: --far {far:g} must lie strictly between 0 and 1")
     if chunk is not None and (int(chunk) != chunk or chunk < 1):
@@ -186,8 +196,7 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
         raise CampaignError(f"campaign: --workers {workers} must be a positive integer")
     out_dir = Path(out_dir)
     systems = export_systems(grid.detectors, grid.sets)
-    references = {det: reference_lap(data, max(LAP, grid.stop_time), grid.skip)
-                  for det, (data, _) in systems.items()}
+    references = {det: _reference(det, data, grid) for det, (data, _) in systems.items()}
     specs = make_specs(grid, systems, references)
     keys = [s["key"] for s in specs]
     if len(set(keys)) != len(keys):
