@@ -7,13 +7,15 @@ Usage::
     python benchmarks/bench_campaign.py --workers 1,2,4 --seeds 3 --stop-time 6.28
 
 Each measurement runs a fresh campaign (its own output directory, nothing to
-resume) on a local Dask cluster of N worker processes (one thread each) that
-is started as ``armcosim campaign`` starts it (:func:`workflows.campaign_exec.local_cluster`) and warmed up (every worker has imported armcosim and loaded both
-systems) *before* the clock starts: the figure is the steady-state throughput
-of the campaign itself (runs dispatched, simulated, evaluated, and stored by
-the client), not the cluster's start-up, which is printed separately. Runs are
-full laps (6.28 s) of both detectors' scenarios over every sensor, fault kind
-and size unless the options say otherwise.
+resume) on a local Dask cluster of N worker processes (one thread each),
+started as ``armcosim campaign`` starts it
+(:func:`workflows.campaign_exec.local_cluster`) and warmed up (every worker
+has imported armcosim and loaded both systems) *before* the clock starts:
+the figure is the steady-state throughput of the campaign itself (runs
+dispatched, simulated, evaluated, and stored by the client), not the
+cluster's start-up, which is printed separately. Runs are full laps (6.28 s)
+of both detectors' scenarios over every sensor, fault kind and size unless
+the options say otherwise.
 
 A shared 2-core machine is noisy (other jobs take a core for seconds at a
 time), so each worker count is measured ``--repeat`` times, interleaved

@@ -33,7 +33,8 @@ COLUMNS = ("key", "detector", "scenario", "sensor", "kind", "size_noise", "size_
            "n_samples", "n_faulty", "n_fault_free", "detection_rate", "false_alarm_rate",
            "isolation_accuracy", "detected", "delay", "isolation_delay", "T_limit",
            "sweep_mismatch", "system", "host", "pid")
-_TYPES = {"key": pa.string(), "system": pa.string(), "detector": pa.string(), "scenario": pa.string(), "kind": pa.string(),
+_TYPES = {"key": pa.string(), "system": pa.string(), "detector": pa.string(), "scenario": pa.string(),
+          "kind": pa.string(),
           "status": pa.string(), "error": pa.string(), "host": pa.string(), "sensor": pa.int64(),
           "seed": pa.int64(), "n_samples": pa.int64(), "n_faulty": pa.int64(),
           "n_fault_free": pa.int64(), "sweep_mismatch": pa.int64(), "pid": pa.int64(),
