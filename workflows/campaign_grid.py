@@ -42,21 +42,16 @@ import json
 import math
 from dataclasses import dataclass, field
 
+# One lap, the start-up cut, the sensors' channels and fault slots: the same as the
+# detector fitting uses, so campaign metrics and fitted limits see the same window.
+from workflows.fit_fdi import CHANNELS, LAP, N_SLOTS, SKIP  # noqa: F401  (re-exported)
+
 #: Fault kind names -> the sensors block's ``fault[i].kind``.
 KINDS = {"bias": 1, "drift": 2, "stuck": 3, "gain": 4}
 #: Detector name -> the shipped scenario that has it in the ``fdi`` slot.
 DETECTORS = {"fdi_pca": "fdi_paper", "fdi_model": "fdi_model"}
-#: Measured channels of the sensors block.
-CHANNELS = 6
-#: Fault slots of the sensors block.
-N_SLOTS = 4
 #: ``t_off`` meaning "never" (the sensors block's default).
 T_OFF_NEVER = 1e30
-#: One lap of the paper's path (s).
-LAP = 6.28
-#: Default start of the evaluated window (s): the start-up transient before it
-#: is left out, as ``armcosim fit-fdi`` leaves it out of the fit.
-SKIP = 0.5
 
 
 class CampaignError(ValueError):
