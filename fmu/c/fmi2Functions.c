@@ -173,18 +173,28 @@ static void initialize_states(Instance *c) {
     call5(c, mdl_initial, c->s.time, x, z, c->s.x, c->s.z);
 }
 
-/* Outputs (and derivatives) at the current time, computed once per change. */
-static void compute(Instance *c) {
+/* Outputs at the current time, computed once per change; derivatives only when
+ * asked for (co-simulation reads outputs every step, derivatives rarely). */
+#define VALID_Y 1
+#define VALID_XDOT 2
+
+static void compute(Instance *c, int need_xdot) {
     const double *z = c->s.z;
-    if (c->valid) return;
-    if (c->s.state == InitializationMode) initialize_states(c);
+    if ((c->valid & VALID_Y) && (!need_xdot || (c->valid & VALID_XDOT))) return;
+    if (c->s.state == InitializationMode && !c->valid) initialize_states(c);
     if (sample_due(c)) {
-        call5(c, mdl_update, next_sample_time(c), c->s.x, c->s.z, c->z_eval, NULL);
+        if (!(c->valid & VALID_Y))
+            call5(c, mdl_update, next_sample_time(c), c->s.x, c->s.z, c->z_eval, NULL);
         z = c->z_eval;
     }
-    call5(c, mdl_outputs, c->s.time, c->s.x, z, c->y, NULL);
-    if (NX > 0) call5(c, mdl_derivatives, c->s.time, c->s.x, z, c->xdot, NULL);
-    c->valid = 1;
+    if (!(c->valid & VALID_Y)) {
+        call5(c, mdl_outputs, c->s.time, c->s.x, z, c->y, NULL);
+        c->valid |= VALID_Y;
+    }
+    if (need_xdot && NX > 0 && !(c->valid & VALID_XDOT)) {
+        call5(c, mdl_derivatives, c->s.time, c->s.x, z, c->xdot, NULL);
+        c->valid |= VALID_XDOT;
+    }
 }
 
 static void commit_sample(Instance *c, double t) {
@@ -252,9 +262,9 @@ static fmi2Status get_values(Instance *c, const char *function, const fmi2ValueR
     const VariableInfo *v;
     GATE(function, InitializationMode | AFTER_INIT);
     if (n > 0 && (!vr || !out)) return FAIL(c, "%s: NULL array for %u values", function, (unsigned)n);
-    compute(c);
     for (i = 0; i < n; i++) {
         if (!(v = lookup(c, function, vr[i], type))) return fmi2Error;
+        compute(c, v->kind == KIND_DERIVATIVE);
         out[i] = value_of(c, v);
     }
     return fmi2OK;
@@ -622,7 +632,7 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueRefer
         else if (v->kind == KIND_INPUT) du[v->index] += dvKnown[i];
         else return FAIL(c, "fmi2GetDirectionalDerivative: known %s is neither a state nor an input", v->name);
     }
-    compute(c);
+    compute(c, 0);
     t = c->s.time;
     c->arg[0] = &t; c->arg[1] = c->s.x; c->arg[2] = c->s.z; c->arg[3] = c->s.u; c->arg[4] = c->s.p;
     c->arg[5] = dx; c->arg[6] = du;
@@ -715,7 +725,7 @@ fmi2Status fmi2GetDerivatives(fmi2Component comp, fmi2Real derivatives[], size_t
     GATE("fmi2GetDerivatives", InitializationMode | EventMode | ContinuousTimeMode | Terminated | ErrorState);
     if (nx != (size_t)NX) return FAIL(c, "fmi2GetDerivatives: expected %d derivatives but got %u", NX, (unsigned)nx);
     if (nx && !derivatives) return FAIL(c, "fmi2GetDerivatives: NULL array");
-    compute(c);
+    compute(c, 1);
     for (i = 0; i < nx; i++) derivatives[i] = c->xdot[i];
     return fmi2OK;
 }
@@ -734,7 +744,7 @@ fmi2Status fmi2GetContinuousStates(fmi2Component comp, fmi2Real x[], size_t nx) 
     GATE("fmi2GetContinuousStates", InitializationMode | EventMode | ContinuousTimeMode | Terminated | ErrorState);
     if (nx != (size_t)NX) return FAIL(c, "fmi2GetContinuousStates: expected %d states but got %u", NX, (unsigned)nx);
     if (nx && !x) return FAIL(c, "fmi2GetContinuousStates: NULL array");
-    compute(c);
+    compute(c, 0);
     for (i = 0; i < nx; i++) x[i] = c->s.x[i];
     return fmi2OK;
 }
