@@ -109,18 +109,12 @@ def standin_build(root, names=("trajectory", "adaptive", "arm2dof", "sensors", "
 
     from cosim.ssv import write_ssv
 
-    try:
-        from workflows.artifacts import ensure
-    except ImportError as exc:
-        pytest.skip(f"no artefact provider: {exc}")
+    from workflows.artifacts import ensure
     root = Path(root)
     (root / "fmus").mkdir(parents=True, exist_ok=True)
     (root / "params").mkdir(exist_ok=True)
     for name in names:
-        try:
-            shutil.copy(ensure(f"fmu:{name}"), root / "fmus" / f"{name}.fmu")
-        except Exception as exc:  # noqa: BLE001
-            pytest.skip(f"FMU {name} unavailable: {exc}")
+        shutil.copy(ensure(f"fmu:{name}"), root / "fmus" / f"{name}.fmu")
     write_ssv(root / "params" / "nn_theta.ssv", {f"theta0[{i}]": v for i, v in enumerate([1.0, 1, 1, 3, 3], 1)})
     write_ssv(root / "params" / "fdi_pca.ssv", {})
     write_ssv(root / "params" / "fdi_model.ssv", {})

@@ -83,10 +83,7 @@ def test_ssp_export_is_self_contained_and_reproducible(tmp_path, tiny_fmus):  # 
 
 
 def _need_scenario_fmus():
-    try:
-        return cosim.load("pd")
-    except Exception as exc:  # noqa: BLE001
-        pytest.skip(f"scenario FMUs unavailable: {exc}")
+    return cosim.load("pd")
 
 
 def test_native_equals_python_on_pd():
@@ -107,10 +104,7 @@ def test_determinism_identical_files(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_scenarios_native_equals_python(name):
-    try:
-        s = cosim.load(name)
-    except Exception as exc:  # noqa: BLE001
-        pytest.skip(f"{name}: {exc}")
+    s = cosim.load(name)
     out = []
     for native in (True, False):
         try:

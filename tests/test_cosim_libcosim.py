@@ -13,7 +13,6 @@ import cosim
 from cosim.ssp import extract_ssp
 from test_cosim_blocks import system_file, tiny_fmus  # noqa: F401
 
-pytest.importorskip("libcosimpy")
 TOLERANCE = 0.0
 
 
@@ -44,10 +43,7 @@ def test_tiny_multirate_system_matches(tmp_path, tiny_fmus):  # noqa: F811
 
 
 def test_pd_scenario_matches(tmp_path):
-    try:
-        s = cosim.load("pd")
-    except Exception as exc:  # noqa: BLE001
-        pytest.skip(f"scenario FMUs unavailable: {exc}")
+    s = cosim.load("pd")
     ssp = s.export(tmp_path / "pd.ssp")
     ours, lc = compare(ssp, 0.001, 500, tmp_path)
     # and Gauss-Seidel differs from it (no one-step delay)

@@ -161,10 +161,6 @@ def test_cli_options(build_root):
 
 @pytest.mark.slow
 def test_fit_on_the_real_closed_loop(tmp_path, monkeypatch):
-    cosim = pytest.importorskip("cosim")
-    if "fdi_paper" not in cosim.scenarios():
-        pytest.skip("fdi_paper scenario not shipped yet")
-    pytest.importorskip("workflows.train", reason="the nn controller's training is not there yet")
     monkeypatch.setenv("ARMCOSIM_BUILD", str(tmp_path / "build"))
     result = ff.fit_fdi(runs=1, verbose=False, model_out=tmp_path / "fdi_model.ssv")
     lam = result.model.eigenvalues

@@ -17,10 +17,7 @@ BLOCK_NAMES = list(BLOCKS)
 
 @pytest.fixture(params=BLOCK_NAMES)
 def block_fmu(request, build_block):
-    try:
-        return request.param, build_block(request.param)
-    except (ImportError, AttributeError) as err:  # a block still being written
-        pytest.skip(f"block {request.param} not available: {err}")
+    return request.param, build_block(request.param)
 
 
 def test_validates_clean(block_fmu):
@@ -36,16 +33,30 @@ def test_simulates_in_fmpy_cosimulation(block_fmu):
         assert np.all(np.isfinite(res[col].astype(float))), col
 
 
-def test_simulates_in_fmpy_model_exchange_where_offered(block_fmu):
+def test_simulates_in_fmpy_model_exchange_or_refuses_it_clearly(block_fmu):
     name, path = block_fmu
     from fmpy import read_model_description
+    from fmpy.fmi2 import FMU2Model
+    from fmi_harness import unzipped
     md = read_model_description(str(path))
-    if md.modelExchange is None:
-        assert md.coSimulation is not None
-        pytest.skip(f"{name} is a sampled block: co-simulation only")
-    res = simulate_fmu(str(path), fmi_type="ModelExchange", stop_time=0.2, output_interval=0.01)
-    for col in res.dtype.names:
-        assert np.all(np.isfinite(res[col].astype(float))), col
+    if md.modelExchange is not None:
+        res = simulate_fmu(str(path), fmi_type="ModelExchange", stop_time=0.2, output_interval=0.01)
+        for col in res.dtype.names:
+            assert np.all(np.isfinite(res[col].astype(float))), col
+        return
+    # a sampled block: co-simulation only, and asking for model exchange fails cleanly
+    messages = []
+    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, calloc, free)
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(lambda env, inst, st, cat, msg: messages.append(msg.decode()))
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    fmu = FMU2Model(guid=md.guid, unzipDirectory=unzipped(path),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="me")
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        fmu.instantiate(callbacks=callbacks)
+    assert messages == [f"fmi2Instantiate: {name} is a sampled block and offers co-simulation only"]
 
 
 def _outputs(md):
@@ -54,7 +65,6 @@ def _outputs(md):
 
 def test_runs_in_libcosim_like_fmpy(block_fmu):
     name, path = block_fmu
-    libcosimpy = pytest.importorskip("libcosimpy")
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimObserver import CosimObserver
     from libcosimpy.CosimSlave import CosimLocalSlave

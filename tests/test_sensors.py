@@ -312,7 +312,6 @@ def test_fmu_refuses_a_bad_fault_kind(build_block):
 
 
 def test_libcosim_gives_the_same_noise_bits(block, build_block):
-    pytest.importorskip("libcosimpy")
     from fmi_harness import harness
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimObserver import CosimObserver
