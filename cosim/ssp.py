@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import BadFileError, MissingFileError
-from .ssv import SSV_NS, parse_ssv_bytes, xml_root
+from .ssv import SSV_NS, parse_ssv_bytes, read_file, xml_root
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -314,12 +314,7 @@ def read_ssd(path, base: Path | None = None) -> SystemDescription:
         Directory relative sources resolve against (default: the file's directory).
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise MissingFileError(f"{path}: system structure file not found") from None
-    except OSError as exc:
-        raise BadFileError(f"{path}: cannot read ({exc.strerror})") from None
+    data = read_file(path, "system structure file")
     return parse_ssd_bytes(data, str(path), base if base is not None else path.parent)
 
 

@@ -32,6 +32,16 @@ def _q(tag: str) -> str:
     return f"{{{SSV_NS}}}{tag}"
 
 
+def read_file(path: Path, what: str) -> bytes:
+    """The bytes of ``path``; a missing or unreadable file is a clear error naming it and ``what`` it is."""
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise MissingFileError(f"{path}: {what} not found") from None
+    except OSError as exc:
+        raise BadFileError(f"{path}: cannot read {what} ({exc.strerror})") from None
+
+
 def xml_root(data: bytes, origin: str, tag: str, label: str, namespace: str, what: str):
     """Parse ``data`` and check its root element is ``tag``.
 
@@ -174,10 +184,4 @@ def read_ssv(path) -> dict:
         names the file and the offending parameter.
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise MissingFileError(f"{path}: parameter set not found") from None
-    except OSError as exc:
-        raise BadFileError(f"{path}: cannot read parameter set ({exc.strerror})") from None
-    return parse_ssv_bytes(data, str(path))
+    return parse_ssv_bytes(read_file(path, "parameter set"), str(path))

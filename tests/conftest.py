@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import pytest
 
+#: the tiny test FMUs and SSP helpers of the master's tests (fixture tiny_fmus)
+pytest_plugins = ["tiny_systems"]
+
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):

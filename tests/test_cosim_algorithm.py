@@ -5,7 +5,7 @@ import pytest
 
 import cosim
 from cosim.errors import AlgebraicLoopError, ModelError, SystemStructureError
-from test_cosim_blocks import system_file, tiny_fmus  # noqa: F401  (fixture)
+from tiny_systems import system_file
 
 BOTH = pytest.mark.parametrize("native", [True, False], ids=["native", "python"])
 

@@ -7,7 +7,7 @@ import pytest
 
 import cosim
 from cosim.cli import main
-from test_cosim_blocks import system_file, tiny_fmus  # noqa: F401
+from tiny_systems import system_file
 
 
 def test_scenarios_lists_all(capsys):

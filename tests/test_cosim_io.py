@@ -9,7 +9,7 @@ import pytest
 import cosim
 from cosim.observers import Results
 from cosim.ssp import read_ssd, read_ssp, ssd_bytes, write_ssd
-from test_cosim_blocks import system_file, tiny_fmus  # noqa: F401
+from tiny_systems import system_file
 
 SCENARIOS = ["pd", "ct_exact", "ct_mismatch", "adaptive", "nn", "fdi_paper", "fdi_model", "fdi_closed_loop"]
 
@@ -133,7 +133,7 @@ def test_initialization_failure_names_component():
 
 @pytest.mark.parametrize("name", ["nn", "fdi_paper", "fdi_model", "fdi_closed_loop"])
 def test_fdi_scenarios_with_standin_parameters(tmp_path, monkeypatch, name):
-    from test_cosim_blocks import standin_build
+    from tiny_systems import standin_build
 
     monkeypatch.setenv("ARMCOSIM_BUILD", str(standin_build(tmp_path / "build")))
     monkeypatch.setenv("ARMCOSIM_NO_ENSURE", "1")

@@ -7,11 +7,10 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 
 import cosim
 from cosim.ssp import extract_ssp
-from test_cosim_blocks import system_file, tiny_fmus  # noqa: F401
+from tiny_systems import system_file
 
 TOLERANCE = 0.0
 
@@ -52,7 +51,7 @@ def test_pd_scenario_matches(tmp_path):
 
 
 def test_five_fmu_multirate_fdi_system_matches(tmp_path, monkeypatch):
-    from test_cosim_blocks import standin_build
+    from tiny_systems import standin_build
 
     monkeypatch.setenv("ARMCOSIM_BUILD", str(standin_build(tmp_path / "build")))
     monkeypatch.setenv("ARMCOSIM_NO_ENSURE", "1")

@@ -8,7 +8,6 @@ import cosim
 from cosim.errors import BadFileError, MissingFileError, SystemStructureError
 from cosim.ssp import Binding, Component, Connection, Connector, SystemDescription, write_ssd
 from cosim.ssv import write_ssv
-from test_cosim_blocks import system_file, tiny_fmus  # noqa: F401
 
 
 def _desc(tiny, comps, conns=(), **kw):

@@ -1,15 +1,13 @@
 """arm2dof.fmu against physics and the FMI contract beyond the generic one."""
 from ctypes import c_double
 
+import casadi as ca
 import numpy as np
-import pytest
 from scipy.integrate import solve_ivp
 
 from fmi_harness import harness
 from models import arm
 from models.plant import plant_block
-
-import casadi as ca
 
 STATE = ["q[1]", "q[2]", "dq[1]", "dq[2]"]
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import casadi as ca
 import pytest
 
-from cosim.ssp import Component, Connection, Connector, SystemDescription, write_ssd
+from cosim.ssp import Component, Connection, SystemDescription, write_ssd
 from fmu.build import build_fmu
 from models.block import Block, Variable, State, make_functions, symbols
 
@@ -96,10 +96,6 @@ def system_file(path, fmus, components, connections, *, stop=1.0, step=0.01, ste
         conns.append(Connection(ae, ac, be, bc, break_loop=spec in breaks))
     desc = SystemDescription("test", comps, conns, stop_time=stop, step_size=step)
     return write_ssd(desc, path)
-
-
-def test_tiny_fmus_build(tiny_fmus):
-    assert all(Path(p).is_file() for p in tiny_fmus.values())
 
 
 def standin_build(root, names=("trajectory", "adaptive", "arm2dof", "sensors", "fdi_pca", "fdi_model")):
