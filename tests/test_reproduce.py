@@ -125,3 +125,10 @@ def test_ranking_holds_on_the_full_lap(build_root, quick):
     assert all(math.isfinite(r.rms_norm) for r in rows.values())
     # the same ranking on the final errors, the paper's own measure
     assert all(c.passed for c in paper_table.ranking_checks(rows, "final_norm") if c.required)
+
+
+def test_quick_run_keeps_its_short_fit_out_of_the_build_root(build_root, quick):
+    own = quick.out_dir / "build" / "params"
+    assert {p.name for p in own.glob("*.ssv")} == {"nn_theta.ssv", "fdi_pca.ssv", "fdi_model.ssv"}
+    assert quick.fit.path.resolve() == (own / "fdi_pca.ssv").resolve()
+    assert build_root.resolve() not in quick.fit.path.resolve().parents

@@ -18,7 +18,9 @@ The fitted parameter sets go where the shipped scenarios read them
 """
 from __future__ import annotations
 
+import contextlib
 import copy
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -235,6 +237,23 @@ class Reproduction:
     seconds: float = 0.0
 
 
+@contextlib.contextmanager
+def _build_root(root: Path | None):
+    """Use ``root`` as ``ARMCOSIM_BUILD`` inside the block (``None``: leave it)."""
+    if root is None:
+        yield
+        return
+    before = os.environ.get("ARMCOSIM_BUILD")
+    os.environ["ARMCOSIM_BUILD"] = str(root)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("ARMCOSIM_BUILD", None)
+        else:
+            os.environ["ARMCOSIM_BUILD"] = before
+
+
 def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool = False, *,
               train: bool = True, fit: bool = True, build: bool = True) -> Reproduction:
     """Reproduce the paper: build, train, fit, run every scenario, write table, figures, report.
@@ -248,7 +267,8 @@ def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool =
     quick : bool
         Shortened run for tests and CI: stop at 2 s and fit the detectors on
         one run of the same length (a full run fits on five full laps,
-        whatever the stop time).
+        whatever the stop time). Its FMUs, trained and fitted parameter sets
+        go to ``out_dir/build``, so the real ones in the build root stay.
     train, fit, build : bool
         Skip the offline training / detector fitting / FMU building (then
         the existing parameter sets and FMUs are used).
@@ -262,8 +282,6 @@ def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool =
     ReproduceError
         A non-positive stop time, or an output path that is a file.
     """
-    from workflows import paper_report
-
     t_start = time.perf_counter()
     stop = float(stop_time) if stop_time is not None else (QUICK_STOP if quick else LAP)
     if not stop > paper_table.SAMPLE_PERIOD:
@@ -273,6 +291,15 @@ def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool =
     if out.exists() and not out.is_dir():
         raise ReproduceError(f"reproduce: --out {out} is a file; give a directory")
     out.mkdir(parents=True, exist_ok=True)
+    with _build_root(out / "build" if quick else None):
+        return _run_all(out, stop, quick, t_start, train=train, fit=fit, build=build,
+                        stop_given=stop_time is not None)
+
+
+def _run_all(out: Path, stop: float, quick: bool, t_start: float, *, train: bool, fit: bool,
+             build: bool, stop_given: bool) -> Reproduction:
+    """The body of :func:`reproduce`, run inside the chosen build root."""
+    from workflows import paper_report
 
     if build:
         from workflows.artifacts import ensure_fmus
@@ -337,7 +364,7 @@ def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool =
                        diagnostics=diagnostics, pd_at_stop=pd_at_stop, runs=runs,
                        metrics=metrics, training=training, fit=fit_result, figures=figs)
     rep.seconds = time.perf_counter() - t_start
-    paper_report.write_report(rep, out / "report.md", quick=quick, stop_given=stop_time is not None)
+    paper_report.write_report(rep, out / "report.md", quick=quick, stop_given=stop_given)
     _say(f"wrote {out}/report.md, table.md, table.csv and {len(figs)} figures in {rep.seconds:.1f} s")
     return rep
 
@@ -404,7 +431,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help=f"output directory (default {DEFAULT_OUT})")
     p.add_argument("--quick", action="store_true",
                    help=f"shortened run for tests and CI (stop at {QUICK_STOP:g} s, fit on one short run; "
-                        "overwrites build/params/fdi_*.ssv with that short fit)")
+                        "its parameter sets go to DIR/build, the real ones stay)")
     p.add_argument("--stop-time", type=float, default=None, metavar="T",
                    help=f"run length in s (default one lap, {LAP} s)")
     p.add_argument("--no-train", action="store_true", help="use the existing build/params/nn_theta.ssv")
