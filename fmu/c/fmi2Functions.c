@@ -452,34 +452,51 @@ fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
     return get_values((Instance *)comp, "fmi2GetReal", vr, nvr, TYPE_REAL, value);
 }
 
-fmi2Status fmi2GetInteger(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
-    double buf[64];
-    size_t done = 0;
-    while (done < nvr || (nvr == 0 && done == 0)) {
-        size_t k = nvr - done > 64 ? 64 : nvr - done, i;
-        fmi2Status st = get_values((Instance *)comp, "fmi2GetInteger", vr ? vr + done : NULL, k, TYPE_INTEGER, buf);
+/* Integer and Boolean values travel as doubles inside the model; these convert
+ * in chunks so that no call needs a buffer sized by the caller's count. */
+#define CHUNK 64
+
+static fmi2Status get_ints(Instance *c, const char *function, const fmi2ValueReference vr[], size_t nvr,
+                           VariableType type, fmi2Integer value[]) {
+    double buf[CHUNK];
+    size_t done = 0, k, i;
+    fmi2Status st;
+    if (nvr > 0 && !value) return get_values(c, function, vr, nvr, type, NULL);
+    do {
+        k = nvr - done > CHUNK ? CHUNK : nvr - done;
+        st = get_values(c, function, vr ? vr + done : NULL, k, type, buf);
         if (st != fmi2OK) return st;
-        if (k && !value) return fmi2Error;
-        for (i = 0; i < k; i++) value[done + i] = (fmi2Integer)llround(buf[i]);
+        for (i = 0; i < k; i++)
+            value[done + i] = type == TYPE_BOOLEAN ? (buf[i] != 0.0 ? fmi2True : fmi2False)
+                                                   : (fmi2Integer)llround(buf[i]);
         done += k;
-        if (nvr == 0) break;
-    }
+    } while (done < nvr);
     return fmi2OK;
 }
 
-fmi2Status fmi2GetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
-    double buf[64];
-    size_t done = 0;
-    while (done < nvr || (nvr == 0 && done == 0)) {
-        size_t k = nvr - done > 64 ? 64 : nvr - done, i;
-        fmi2Status st = get_values((Instance *)comp, "fmi2GetBoolean", vr ? vr + done : NULL, k, TYPE_BOOLEAN, buf);
+static fmi2Status set_ints(Instance *c, const char *function, const fmi2ValueReference vr[], size_t nvr,
+                           VariableType type, const fmi2Integer value[]) {
+    double buf[CHUNK];
+    size_t done = 0, k, i;
+    fmi2Status st;
+    if (nvr > 0 && !value) return set_values(c, function, vr, nvr, type, NULL);
+    do {
+        k = nvr - done > CHUNK ? CHUNK : nvr - done;
+        for (i = 0; i < k; i++)
+            buf[i] = type == TYPE_BOOLEAN ? (value[done + i] ? 1.0 : 0.0) : (double)value[done + i];
+        st = set_values(c, function, vr ? vr + done : NULL, k, type, buf);
         if (st != fmi2OK) return st;
-        if (k && !value) return fmi2Error;
-        for (i = 0; i < k; i++) value[done + i] = buf[i] != 0.0 ? fmi2True : fmi2False;
         done += k;
-        if (nvr == 0) break;
-    }
+    } while (done < nvr);
     return fmi2OK;
+}
+
+fmi2Status fmi2GetInteger(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
+    return get_ints((Instance *)comp, "fmi2GetInteger", vr, nvr, TYPE_INTEGER, value);
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
+    return get_ints((Instance *)comp, "fmi2GetBoolean", vr, nvr, TYPE_BOOLEAN, value);
 }
 
 fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
@@ -495,33 +512,11 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
 }
 
 fmi2Status fmi2SetInteger(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
-    double buf[64];
-    size_t done = 0;
-    if (nvr > 0 && !value) return set_values((Instance *)comp, "fmi2SetInteger", vr, nvr, TYPE_INTEGER, NULL);
-    do {
-        size_t k = nvr - done > 64 ? 64 : nvr - done, i;
-        fmi2Status st;
-        for (i = 0; i < k; i++) buf[i] = (double)value[done + i];
-        st = set_values((Instance *)comp, "fmi2SetInteger", vr ? vr + done : NULL, k, TYPE_INTEGER, buf);
-        if (st != fmi2OK) return st;
-        done += k;
-    } while (done < nvr);
-    return fmi2OK;
+    return set_ints((Instance *)comp, "fmi2SetInteger", vr, nvr, TYPE_INTEGER, value);
 }
 
 fmi2Status fmi2SetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
-    double buf[64];
-    size_t done = 0;
-    if (nvr > 0 && !value) return set_values((Instance *)comp, "fmi2SetBoolean", vr, nvr, TYPE_BOOLEAN, NULL);
-    do {
-        size_t k = nvr - done > 64 ? 64 : nvr - done, i;
-        fmi2Status st;
-        for (i = 0; i < k; i++) buf[i] = value[done + i] ? 1.0 : 0.0;
-        st = set_values((Instance *)comp, "fmi2SetBoolean", vr ? vr + done : NULL, k, TYPE_BOOLEAN, buf);
-        if (st != fmi2OK) return st;
-        done += k;
-    } while (done < nvr);
-    return fmi2OK;
+    return set_ints((Instance *)comp, "fmi2SetBoolean", vr, nvr, TYPE_BOOLEAN, value);
 }
 
 fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
