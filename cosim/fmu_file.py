@@ -11,16 +11,13 @@ means none.
 
 from __future__ import annotations
 
-import hashlib
-import os
 import platform
-import shutil
 import xml.etree.ElementTree as ET
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import BadFileError, MissingFileError
+from .cache import unpack_archive
+from .errors import BadFileError
 
 TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
 
@@ -70,11 +67,6 @@ class ModelDescription:
         return [v for v in self.variables if v.causality == "parameter"]
 
 
-def _cache_root() -> Path:
-    root = os.environ.get("ARMCOSIM_CACHE")
-    return Path(root) if root else Path.home() / ".cache" / "armcosim"
-
-
 def unpack_fmu(path) -> Path:
     """Unpack ``path`` into a cache directory keyed by the file's content hash.
 
@@ -83,30 +75,7 @@ def unpack_fmu(path) -> Path:
     pathlib.Path
         Directory holding ``modelDescription.xml`` and ``binaries/``.
     """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise MissingFileError(f"{path}: FMU not found") from None
-    digest = hashlib.sha256(data).hexdigest()[:24]
-    out = _cache_root() / "fmu" / digest
-    if (out / "modelDescription.xml").is_file():
-        return out
-    try:
-        zf = zipfile.ZipFile(path)
-    except zipfile.BadZipFile:
-        raise BadFileError(f"{path}: not a valid FMU (not a zip archive)") from None
-    with zf:
-        if "modelDescription.xml" not in zf.namelist():
-            raise BadFileError(f"{path}: not a valid FMU (no modelDescription.xml)")
-        tmp = out.with_name(f"{out.name}.tmp{os.getpid()}")
-        shutil.rmtree(tmp, ignore_errors=True)
-        zf.extractall(tmp)
-    try:
-        tmp.rename(out)
-    except OSError:  # another process won the race
-        shutil.rmtree(tmp, ignore_errors=True)
-    return out
+    return unpack_archive(path, "fmu", "modelDescription.xml", "FMU")
 
 
 def _platform_dir() -> str:

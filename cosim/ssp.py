@@ -29,15 +29,12 @@ Interpretation of the standard (and of libcosim's reading of it)
 
 from __future__ import annotations
 
-import hashlib
-import io
-import os
-import shutil
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .cache import unpack_archive
 from .errors import BadFileError, MissingFileError
 from .ssv import SSV_NS, parse_ssv_bytes, read_file, xml_root
 
@@ -318,11 +315,6 @@ def read_ssd(path, base: Path | None = None) -> SystemDescription:
     return parse_ssd_bytes(data, str(path), base if base is not None else path.parent)
 
 
-def _cache_root() -> Path:
-    root = os.environ.get("ARMCOSIM_CACHE")
-    return Path(root) if root else Path.home() / ".cache" / "armcosim"
-
-
 def extract_ssp(path) -> Path:
     """Unpack an ``.ssp`` archive into a content-addressed cache directory.
 
@@ -331,32 +323,8 @@ def extract_ssp(path) -> Path:
     pathlib.Path
         The directory holding ``SystemStructure.ssd`` and its resources.
     """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise MissingFileError(f"{path}: SSP archive not found") from None
-    digest = hashlib.sha256(data).hexdigest()[:20]
-    out = _cache_root() / "ssp" / digest
-    if (out / "SystemStructure.ssd").is_file():
-        return out
-    try:
-        zf = zipfile.ZipFile(io.BytesIO(data))
-    except zipfile.BadZipFile:
-        raise BadFileError(f"{path}: not a zip archive (an .ssp must be one)") from None
-    if "SystemStructure.ssd" not in zf.namelist():
-        raise BadFileError(f"{path}: archive has no SystemStructure.ssd at its root")
-    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    for member in zf.namelist():
-        if member.startswith("/") or ".." in Path(member).parts:
-            raise BadFileError(f"{path}: unsafe member name {member!r} in archive")
-    zf.extractall(tmp)
-    try:
-        tmp.rename(out)
-    except OSError:  # another process extracted the same archive first
-        shutil.rmtree(tmp, ignore_errors=True)
-    return out
+    return unpack_archive(path, "ssp", "SystemStructure.ssd", "SSP archive",
+                          not_zip="not a zip archive (an .ssp must be one)")
 
 
 def read_ssp(path) -> SystemDescription:

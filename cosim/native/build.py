@@ -17,6 +17,7 @@ import subprocess
 from ctypes import POINTER, Structure, c_char_p, c_double, c_int, c_longlong, c_size_t, c_uint, c_void_p
 from pathlib import Path
 
+from ..cache import cache_root
 from ..errors import CosimError
 
 SOURCE = Path(__file__).with_name("core.c")
@@ -58,8 +59,7 @@ class CCtx(Structure):
 
 
 def _cache_dir() -> Path:
-    root = os.environ.get("ARMCOSIM_CACHE")
-    return (Path(root) if root else Path.home() / ".cache" / "armcosim") / "native"
+    return cache_root() / "native"
 
 
 def library_path() -> Path:
