@@ -28,6 +28,16 @@ def _axes(plt, nrows, ncols, w=3.6, h=3.0):
     return fig, ax
 
 
+def _rate_axis(axis, title: str, xlabel: str, ylabel: str, legend_size: int = 6, loc: str = "best") -> None:
+    """The common dressing of a panel whose y axis is a rate in [0, 1]."""
+    axis.set_ylim(-0.02, 1.02)
+    axis.set_title(title, fontsize=9)
+    axis.set_xlabel(xlabel)
+    axis.set_ylabel(ylabel)
+    axis.grid(True, alpha=0.3)
+    axis.legend(fontsize=legend_size, loc=loc)
+
+
 def _save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
@@ -75,12 +85,7 @@ def roc(path: Path, runs: list, samples: Samples) -> Path:
                 axis.plot(max(f0[0], FAR_FLOOR), d0[0], "o", color=line.get_color(), ms=4)
             axis.set_xscale("log")
             axis.set_xlim(FAR_FLOOR, 1.05)
-            axis.set_ylim(-0.02, 1.02)
-            axis.set_title(f"{det}, {kind}", fontsize=9)
-            axis.set_xlabel("false-alarm rate per sample")
-            axis.set_ylabel("detection rate")
-            axis.grid(True, alpha=0.3)
-            axis.legend(fontsize=7, loc="lower right")
+            _rate_axis(axis, f"{det}, {kind}", "false-alarm rate per sample", "detection rate", 7, "lower right")
     fig.suptitle("ROC (threshold swept; dot: the detector's own T_limit; false-alarm rates below "
                  f"{FAR_FLOOR:g} drawn at {FAR_FLOOR:g})", fontsize=10)
     return _save(fig, path)
@@ -104,12 +109,7 @@ def vs_size(path: Path, coarse: list, far: float) -> Path:
         for a, what in enumerate(("detection rate", "isolation accuracy")):
             axis = ax[a][b]
             _size_ticks(axis, [r["size_noise"] for r in coarse])
-            axis.set_ylim(-0.02, 1.02)
-            axis.set_xlabel("fault size (noise std units)")
-            axis.set_ylabel(what)
-            axis.set_title(f"{det}: {what}", fontsize=9)
-            axis.grid(True, alpha=0.3)
-            axis.legend(fontsize=6)
+            _rate_axis(axis, f"{det}: {what}", "fault size (noise std units)", what)
     fig.suptitle("solid: nominal alpha; dashed: threshold at a fixed false-alarm rate", fontsize=10)
     return _save(fig, path)
 
@@ -137,13 +137,10 @@ def by_sensor(path: Path, fine: list, x: str = "size_noise") -> Path:
                 _size_ticks(axis, [r["size_noise"] for r in fine])
             elif kind != "stuck":
                 axis.set_xscale("log")
-            axis.set_ylim(-0.02, 1.02)
-            axis.set_title(f"{det}, {kind}", fontsize=9)
-            axis.set_xlabel("fault size (noise std units)" if x == "size_noise" else
-                            "fault size (signal std units" + (", after 1 s)" if kind == "drift" else ")"))
-            axis.set_ylabel("detection rate")
-            axis.grid(True, alpha=0.3)
-            axis.legend(fontsize=6)
+            _rate_axis(axis, f"{det}, {kind}",
+                       "fault size (noise std units)" if x == "size_noise" else
+                       "fault size (signal std units" + (", after 1 s)" if kind == "drift" else ")"),
+                       "detection rate")
     return _save(fig, path)
 
 
@@ -165,12 +162,8 @@ def delays(path: Path, runs: list) -> Path:
                 label = "stuck" if kind == "stuck" else f"{size:g} sigma"
                 axis.step(np.concatenate([[0.0], 1000 * d]), np.concatenate([[0.0], y]), where="post",
                           label=f"{label} ({100 * d.size / len(rs):.0f} % detected)")
-            axis.set_ylim(-0.02, 1.02)
-            axis.set_title(f"{det}, {kind}", fontsize=9)
-            axis.set_xlabel("detection delay (ms)")
-            axis.set_ylabel("share of runs detected within")
-            axis.grid(True, alpha=0.3)
-            axis.legend(fontsize=6, loc="lower right")
+            _rate_axis(axis, f"{det}, {kind}", "detection delay (ms)", "share of runs detected within",
+                       loc="lower right")
     return _save(fig, path)
 
 
