@@ -64,7 +64,7 @@ def main(argv=None):
     # C loops: compile the loop and the generated model functions together
     src = tmp / "src"
     src.mkdir()
-    text, header = codegen.generate_c(plant_block())
+    text, header = codegen.generate_c(codegen.model_functions(plant_block()))
     (src / "model_functions.c").write_text(text)
     (src / "model_functions.h").write_text(header)
     so = tmp / "loops.so"

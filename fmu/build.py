@@ -50,22 +50,25 @@ def cache_dir() -> Path:
 def sources(block) -> tuple[dict[str, str], str]:
     """All text files of the FMU (``sources/*`` and modelDescription.xml) and its GUID."""
     table = VariableTable(block)
-    c_source, c_header = codegen.generate_c(block)
+    functions = codegen.model_functions(block)
+    c_source, c_header = codegen.generate_c(functions)
     files = {f"sources/{h}": (_fmi_header_dir() / h).read_text() for h in FMI_HEADERS}
     files["sources/model.h"] = (C_DIR / "model.h").read_text()
     files["sources/fmi2Functions.c"] = (C_DIR / "fmi2Functions.c").read_text()
     files["sources/model_functions.c"] = c_source
     files["sources/model_functions.h"] = c_header
-    draft = dict(files)
-    draft["sources/config.h"] = codegen.config_header(block, table, _GUID_PLACEHOLDER)
-    draft["modelDescription.xml"] = model_description(block, table, _GUID_PLACEHOLDER)
+    # generated once with a placeholder GUID, hashed, then the GUID put in its place
+    files["sources/config.h"] = codegen.config_header(block, table, _GUID_PLACEHOLDER,
+                                                      codegen.work_sizes(functions))
+    files["modelDescription.xml"] = model_description(block, table, _GUID_PLACEHOLDER,
+                                                      codegen.dependencies(block, table))
     digest = hashlib.sha256()
-    for name in sorted(draft):
-        digest.update(name.encode() + b"\0" + draft[name].encode() + b"\0")
+    for name in sorted(files):
+        digest.update(name.encode() + b"\0" + files[name].encode() + b"\0")
     h = digest.hexdigest()
     guid = "{%s-%s-%s-%s-%s}" % (h[:8], h[8:12], h[12:16], h[16:20], h[20:32])
-    files["sources/config.h"] = codegen.config_header(block, table, guid)
-    files["modelDescription.xml"] = model_description(block, table, guid)
+    for name in ("sources/config.h", "modelDescription.xml"):
+        files[name] = files[name].replace(_GUID_PLACEHOLDER, guid)
     return files, guid
 
 

@@ -71,8 +71,8 @@ def _unknowns(tag, items, deps) -> str:
     return f"    <{tag}>\n" + "\n".join(rows) + f"\n    </{tag}>\n"
 
 
-def model_description(block, table: VariableTable, guid: str, stop_time: float = 6.28,
-                      step_size: float = 1e-3) -> str:
+def model_description(block, table: VariableTable, guid: str, deps: dict[int, list[int]],
+                      stop_time: float = 6.28, step_size: float = 1e-3) -> str:
     """The complete modelDescription.xml text (deterministic: no timestamps)."""
     caps = (f'canGetAndSetFMUstate="true" canSerializeFMUstate="true" '
             f'providesDirectionalDerivative="{str(codegen.has_jvp(block)).lower()}" '
@@ -95,7 +95,6 @@ def model_description(block, table: VariableTable, guid: str, stop_time: float =
     parts.append("  <ModelVariables>")
     parts += [_scalar_variable(block, table, r) for r in table.rows]
     parts.append("  </ModelVariables>")
-    deps = codegen.dependencies(block, table)
     outputs = [r for r in table.rows if r.kind == "output"]
     derivs = [table.derivative_variable(i) for i in range(len(block.states))]
     initial = sorted({r.vr: r for r in outputs + derivs +
