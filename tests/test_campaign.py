@@ -139,7 +139,7 @@ def test_a_failed_run_is_reported_not_fatal(env, tmp_path):
         assert "seed=-5 must be an integer in 0..2147483647" in r["error"]
         assert r["error"].startswith("ModelError: ")
         assert math.isnan(r["detection_rate"])
-    assert all(r["status"] == "ok" and r["n_samples"] == 101 for r in result.runs if r["seed"] == 1)
+    assert all(r["status"] == "ok" and r["n_samples"] == 100 for r in result.runs if r["seed"] == 1)
     stored = campaign_store.read_runs(tmp_path / "f")
     assert [r["status"] for r in stored].count("failed") == 2
     # failed runs are retried by the next campaign, finished ones are not
@@ -300,4 +300,4 @@ def test_cli_runs_a_tiny_campaign(env, tmp_path, capsys):
     assert "| fdi_model | bias | 20 | 1 | 0 |" in text.out
     assert "1 runs computed" in text.err
     (row,) = campaign_store.read_runs(out)
-    assert row["status"] == "ok" and row["n_samples"] == 101 and row["sensor"] == 4
+    assert row["status"] == "ok" and row["n_samples"] == 100 and row["sensor"] == 4

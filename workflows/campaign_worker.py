@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workflows.evaluate import CHANNELS, SAMPLE_PERIOD, evaluate, sample_rows
+from workflows.evaluate import CHANNELS, SAMPLE_PERIOD, evaluate, lap_rows, sample_rows
 
 _SYSTEMS: dict = {}
 
@@ -84,7 +84,7 @@ def samples_of(window) -> dict:
         1-based: the channel the detector names whenever it alarms);
         ``truth`` (faulty channel, 0 = none); ``alarm`` (the FMU's own alarm).
     """
-    rows = sample_rows(window.time, SAMPLE_PERIOD)
+    rows = lap_rows(window.time, SAMPLE_PERIOD)
     col = lambda n: np.asarray(window[n], dtype=float)[rows]  # noqa: E731
     df = np.column_stack([col(f"fdi.DF[{i}]") for i in range(1, CHANNELS + 1)])
     truth = np.column_stack([col(f"sensors.fault_active[{i}]") > 0.5 for i in range(1, CHANNELS + 1)])

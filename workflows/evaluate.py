@@ -1,33 +1,82 @@
 """Detection metrics of an FDI run: ``evaluate(results) -> Metrics``, ``armcosim evaluate``.
 
-The truth comes from the run itself: ``sensors.fault_active[1..6]``. The
-detector's ``<detector>.alarm`` and ``<detector>.sensor`` are compared with it
-at the detector's sample instants only (rows at ``k * 10 ms``; the first row
-of a repeated time), so a results file recorded at 1 ms counts each sample
-once.
+Everything comes from the run's own record (a results object, or a CSV or
+Parquet file written by ``armcosim run --out``): the truth is
+``<truth>.fault_active[1..6]`` (the sensors block), the detector's verdict its
+``alarm``, ``sensor`` and, when it has them, ``faulty[1..6]``. Definitions in
+full, with the reasons for each rule: ``docs/FDI.md``.
 
-Per sample
-----------
-* detection rate: share of faulty samples (any channel faulty) with an alarm;
-* false-alarm rate: share of fault-free samples with an alarm;
-* isolation accuracy: share of alarmed faulty samples whose ``sensor`` is a
-  faulty channel;
-* confusion matrix (7 x 7): rows the true channel (0 = none), columns the
-  named one (0 = no alarm); samples with several faulty channels at once are
-  left out of it and counted in :attr:`Metrics.multi_fault_samples`.
+Samples
+-------
+The detector's samples are the rows at ``t_k = k * Ts`` (the first row of a
+repeated time, so a record at 1 ms counts each sample once) **strictly before
+the record's last row**: a run of ``T`` s ends with the row at ``t = T``, the
+end point of the last sample interval, which is the first sample of the next
+lap, not one of this run's. One lap (6.28 s at 10 ms) is therefore 628
+samples, ``k = 0..627``, as in the paper (and as ``fit-fdi`` fits).
 
-Per fault episode (a maximal run of samples with one channel faulty)
----------------------------------------------------------------------
-* detection delay: time from the episode's first sample to its first alarm;
-* isolation delay: the same to the first alarm naming that channel;
-  ``None`` when it never happens within the episode.
+Windows
+-------
+Every fault-free sample falls in exactly one of
+
+* the **start-up** window, ``t < startup`` (default :data:`STARTUP`, the
+  transient fit-fdi leaves out);
+* a **post-fault** window: the ``post_window`` s (default 0.5) after a fault
+  ends (``t_off``), cut at the next onset of any fault;
+* **nominal** operation: every other fault-free sample.
+
+``false_alarm_rate`` is the alarmed share of the fault-free samples after
+start-up (nominal and post-fault together); each window's rate is reported
+as well.
+
+Sustained alarms
+----------------
+Detection delay of a fault episode (a maximal run of samples with one channel
+faulty): from the episode's first sample to the *first sample of the first
+run of* ``sustain`` (default :data:`SUSTAIN` = 3) *consecutive alarmed
+samples* inside it (all of its samples if it is shorter). Isolation delay: the
+same with samples that alarm and name the channel. A lone false alarm that
+happens to fall on the onset is therefore not a 0 ms detection.
+
+The alarm's end after ``t_off`` (``Episode.alarm_end``): the time from the
+first fault-free sample to the end of the last alarm inside the post-fault
+window; 0 when there is none, ``None`` when the window's last sample still
+alarms (the alarm has not ended).
+
+Isolation
+---------
+The channels a sample *names*: ``faulty[1..6]`` when the detector has these
+outputs, else ``{sensor}``; only on alarmed samples. A sample's isolation is
+right when the named set equals the set of faulty channels (so with one
+output ``sensor`` a two-fault sample is never isolated right). Reported:
+``isolation_accuracy`` (right share of the alarmed faulty samples), per
+faulty channel the share of its alarmed samples naming it, the share of
+alarmed faulty samples naming a healthy channel, and on samples with several
+faulty channels the share in which every faulty channel is named.
+
+Visible samples
+---------------
+A faulty sample on channel ``c`` is *visible* when the fault's effect on the
+channel exceeds ``visible_k`` (default :data:`VISIBLE_K` = 3) noise stds. The
+effect is ``z_c`` minus the fault-free signal, the true value the sensor
+sampled: the sensors block's inputs ``<truth>.q[i]``, ``dq[i]``, ``ddq[i]`` if
+recorded, else the plant's outputs ``plant.q[i]`` ... (recorded by default).
+The reference may lag the sample by a communication step or a sample (a
+Jacobi master delivers the previous sample): the lag of 0..:data:`MAX_LAG`
+samples that fits the fault-free samples best is used, per channel. The
+difference ``z_c - reference`` is the effect plus one noise draw; its centred
+moving mean over :data:`EFFECT_WINDOW` samples inside the episode estimates
+the effect (noise std down by 3). The noise std is ``sigma`` if given, else
+estimated from the same difference on fault-free samples after start-up
+(1.4826 x median absolute deviation). Without a reference the visible
+figures are NaN and the table says what to record.
 """
 from __future__ import annotations
 
-import csv
+import json
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,10 +84,64 @@ import numpy as np
 #: Sample period of the sensors and detectors (s).
 SAMPLE_PERIOD = 0.01
 CHANNELS = 6
+#: Default start-up window (s): the nn scenario's transient (fit-fdi leaves it out too).
+STARTUP = 0.5
+#: Default number of consecutive alarmed samples that make an alarm sustained.
+SUSTAIN = 3
+#: Default length of the post-fault window (s).
+POST_WINDOW = 0.5
+#: Default visibility threshold (noise stds).
+VISIBLE_K = 3.0
+#: Samples of the centred moving mean that estimates a fault's effect.
+EFFECT_WINDOW = 9
+#: Largest lag (samples) of the reference signal behind the measurement that is tried.
+MAX_LAG = 2
+#: Channel names of the sensors block's inputs / the plant's outputs, in z order.
+SIGNALS = ("q[1]", "q[2]", "dq[1]", "dq[2]", "ddq[1]", "ddq[2]")
 
 
 class EvaluateError(ValueError):
     """The results cannot be evaluated (missing file or columns); the message says why."""
+
+
+# ---------------------------------------------------------------- rules and samples
+@dataclass(frozen=True)
+class Rules:
+    """The evaluation's conventions (see the module docstring).
+
+    Attributes
+    ----------
+    startup : float
+        End of the start-up window (s).
+    sustain : int
+        Consecutive alarmed samples that make a sustained alarm.
+    post_window : float
+        Length of the post-fault window after each ``t_off`` (s).
+    visible_k : float
+        Visibility threshold in noise stds.
+    ts : float
+        Sample period (s).
+    """
+
+    startup: float = STARTUP
+    sustain: int = SUSTAIN
+    post_window: float = POST_WINDOW
+    visible_k: float = VISIBLE_K
+    ts: float = SAMPLE_PERIOD
+
+    def __post_init__(self):
+        if not (math.isfinite(self.startup) and self.startup >= 0):
+            raise EvaluateError(f"evaluate: --startup {self.startup:g} must be a time >= 0 s")
+        if int(self.sustain) != self.sustain or self.sustain < 1:
+            raise EvaluateError(f"evaluate: --sustain {self.sustain} must be a positive integer "
+                                "(consecutive alarmed samples)")
+        if not (math.isfinite(self.post_window) and self.post_window >= 0):
+            raise EvaluateError(f"evaluate: --post-window {self.post_window:g} must be a time >= 0 s")
+        if not (math.isfinite(self.visible_k) and self.visible_k > 0):
+            raise EvaluateError(f"evaluate: --visible-k {self.visible_k:g} must be a positive "
+                                "number of noise stds")
+        if not self.ts > 0:
+            raise EvaluateError(f"evaluate: sample period {self.ts:g} s must be positive")
 
 
 def sample_rows(time, ts: float = SAMPLE_PERIOD) -> np.ndarray:
@@ -50,63 +153,84 @@ def sample_rows(time, ts: float = SAMPLE_PERIOD) -> np.ndarray:
     return idx[first]
 
 
-class CsvResults:
-    """A results CSV (first column ``time``) with the interface of a results object.
+def lap_rows(time, ts: float = SAMPLE_PERIOD) -> np.ndarray:
+    """The sample rows of a record: :func:`sample_rows` strictly before its last row (the end point)."""
+    time = np.asarray(time, dtype=float)
+    rows = sample_rows(time, ts)
+    if time.size:
+        rows = rows[time[rows] < time[-1] - 1e-6 * ts]
+    return rows
+
+
+@dataclass
+class Series:
+    """A run at its sample instants, as :func:`compute` reads it.
 
     Attributes
     ----------
-    time : numpy.ndarray
-    columns : list of str
+    t : ndarray (n,)
+    truth : ndarray (n, 6) of bool
+        Faulty channels.
+    alarm : ndarray (n,) of bool
+    sensor : ndarray (n,) of int
+        0..6.
+    faulty : ndarray (n, 6) of bool, optional
+        The detector's set-valued isolation; None when it has no such outputs.
+    z : ndarray (n, 6), optional
+        Measured channels.
+    reference : ndarray (n, 6), optional
+        The fault-free signal the sensors sampled (see the module docstring).
     """
 
-    def __init__(self, path):
-        self.path = Path(path)
-        try:
-            with open(self.path, newline="") as fh:
-                rows = list(csv.reader(fh))
-        except FileNotFoundError:
-            raise EvaluateError(f"{self.path}: results file not found") from None
-        if not rows or not rows[0] or rows[0][0].strip() != "time":
-            raise EvaluateError(f"{self.path}: not a results CSV (the first column must be 'time')")
-        self.columns = [c.strip() for c in rows[0]]
-        try:
-            data = np.array([[_number(v) for v in row] for row in rows[1:] if row], dtype=float)
-        except ValueError as err:
-            raise EvaluateError(f"{self.path}: {err}") from None
-        self._data = data.reshape(-1, len(self.columns))
-        self.time = self._data[:, 0]
-
-    def __getitem__(self, name):
-        try:
-            return self._data[:, self.columns.index(name)]
-        except ValueError:
-            raise KeyError(name) from None
+    t: np.ndarray
+    truth: np.ndarray
+    alarm: np.ndarray
+    sensor: np.ndarray
+    faulty: np.ndarray | None = None
+    z: np.ndarray | None = None
+    reference: np.ndarray | None = None
 
 
-def _number(text: str) -> float:
-    t = text.strip().lower()
-    if t in ("true", "false"):
-        return 1.0 if t == "true" else 0.0
-    try:
-        return float(t)
-    except ValueError:
-        raise ValueError(f"value {text!r} is not a number") from None
-
-
+# ---------------------------------------------------------------- results
 @dataclass(frozen=True)
 class Episode:
-    """One fault episode on one channel."""
+    """One fault episode on one channel (times in s).
+
+    ``t_off`` is the time of the first sample after the episode (or the last
+    sample + Ts); ``delay`` and ``isolation_delay`` are measured to the first
+    sample of a sustained alarm (``None``: none inside the episode);
+    ``alarm_end`` is the time from ``t_off`` to the end of the alarm in the
+    post-fault window (``None``: still alarming at its end, or no post-fault
+    window because the run or the next fault follows at once);
+    ``post_samples`` that window's length.
+    """
 
     channel: int
     t_on: float
-    t_off: float          # time of the first sample after the episode (or the last sample + Ts)
+    t_off: float
     samples: int
     delay: float | None
     isolation_delay: float | None
+    alarm_end: float | None = None
+    post_samples: int = 0
+    visible: int = 0
 
     @property
     def detected(self) -> bool:
         return self.delay is not None
+
+
+@dataclass
+class ChannelMetrics:
+    """Figures of one faulty channel over the samples where it is faulty (NaN: no such sample)."""
+
+    channel: int
+    samples: int
+    detection_rate: float
+    isolation_accuracy: float      # share of its alarmed samples that name it
+    visible: int = 0
+    detection_rate_visible: float = float("nan")
+    isolation_accuracy_visible: float = float("nan")
 
 
 @dataclass
@@ -121,94 +245,451 @@ class Metrics:
     false_alarm_rate: float
     isolation_accuracy: float
     confusion: np.ndarray
+    rules: Rules = field(default_factory=Rules)
+    named_by: str = "sensor"
     detection_rate_by_channel: dict = field(default_factory=dict)
+    channels: dict = field(default_factory=dict)
     episodes: list = field(default_factory=list)
     multi_fault_samples: int = 0
+    window_samples: dict = field(default_factory=dict)
+    false_alarm_rate_startup: float = float("nan")
+    false_alarm_rate_nominal: float = float("nan")
+    false_alarm_rate_post: float = float("nan")
+    healthy_named: float = float("nan")
+    all_named_multi: float = float("nan")
+    healthy_named_multi: float = float("nan")
+    n_visible: int = 0
+    detection_rate_visible: float = float("nan")
+    isolation_accuracy_visible: float = float("nan")
+    sigma: list = field(default_factory=list)
+    sigma_source: str = ""
+    reference: str = ""
+    reference_lag: list = field(default_factory=list)
 
     @property
     def labels(self) -> list[str]:
         """Row and column labels of :attr:`confusion`."""
         return ["none"] + [f"z[{i}]" for i in range(1, CHANNELS + 1)]
 
+    @property
+    def worst_alarm_end(self) -> float | None:
+        """The longest :attr:`Episode.alarm_end` (``inf`` if an alarm never ended; None: no fault ended)."""
+        ends = [e.alarm_end for e in self.episodes if e.post_samples]
+        if not ends:
+            return None
+        return math.inf if any(v is None for v in ends) else max(ends)
+
     def to_dict(self) -> dict:
         """Plain values (for tables, JSON, campaign frames)."""
-        return {"detector": self.detector, "n_samples": self.n_samples, "n_faulty": self.n_faulty,
-                "n_fault_free": self.n_fault_free, "detection_rate": self.detection_rate,
-                "false_alarm_rate": self.false_alarm_rate,
-                "isolation_accuracy": self.isolation_accuracy,
-                "confusion": self.confusion.tolist(),
-                "detection_rate_by_channel": dict(self.detection_rate_by_channel),
-                "multi_fault_samples": self.multi_fault_samples,
-                "episodes": [vars(e) | {"detected": e.detected} for e in self.episodes]}
+        out = {k: v for k, v in vars(self).items() if k not in ("confusion", "rules", "channels", "episodes")}
+        out.update(confusion=self.confusion.tolist(), rules=asdict(self.rules),
+                   channels={c: asdict(m) for c, m in self.channels.items()},
+                   episodes=[asdict(e) | {"detected": e.detected} for e in self.episodes])
+        return out
 
     def table(self) -> str:
         """A human-readable report."""
-        pct = lambda v: "   n/a" if math.isnan(v) else f"{100 * v:6.2f} %"  # noqa: E731
+        pct = lambda v: "   n/a" if v is None or math.isnan(v) else f"{100 * v:6.2f} %"  # noqa: E731
+        ms = lambda v: "n/a" if v is None else f"{1000 * v:.0f} ms"  # noqa: E731
+        r, w = self.rules, self.window_samples
         lines = [f"detector {self.detector}: {self.n_samples} samples, {self.n_faulty} faulty, "
-                 f"{self.n_fault_free} fault-free",
-                 f"  detection rate      {pct(self.detection_rate)}",
-                 f"  false-alarm rate    {pct(self.false_alarm_rate)}",
-                 f"  isolation accuracy  {pct(self.isolation_accuracy)}"]
-        for c, r in sorted(self.detection_rate_by_channel.items()):
-            lines.append(f"  detection rate z[{c}] {pct(r)}")
-        lines.append("confusion (rows: true channel, columns: named channel)")
+                 f"{self.n_fault_free} fault-free (isolation read from {self.named_by})",
+                 f"  detection rate            {pct(self.detection_rate)}",
+                 f"  false alarms after start-up {pct(self.false_alarm_rate)}  "
+                 f"({w.get('nominal', 0) + w.get('post', 0)} samples)",
+                 f"    start-up (t < {r.startup:g} s)   {pct(self.false_alarm_rate_startup)}  "
+                 f"({w.get('startup', 0)} samples)",
+                 f"    nominal                 {pct(self.false_alarm_rate_nominal)}  ({w.get('nominal', 0)} samples)",
+                 f"    post-fault ({r.post_window:g} s)     {pct(self.false_alarm_rate_post)}  "
+                 f"({w.get('post', 0)} samples)",
+                 f"  isolation accuracy        {pct(self.isolation_accuracy)}  (named set = faulty set)",
+                 f"  healthy channel named     {pct(self.healthy_named)}  (of alarmed faulty samples)"]
+        if self.multi_fault_samples:
+            lines += [f"  several faulty channels: {self.multi_fault_samples} samples, all named in "
+                      f"{pct(self.all_named_multi).strip()}, a healthy one named in "
+                      f"{pct(self.healthy_named_multi).strip()}"]
+        if self.reference:
+            sig = ", ".join(f"{s:.3g}" for s in self.sigma)
+            lines += [f"  visible samples (effect > {r.visible_k:g} noise std): {self.n_visible}; "
+                      f"detection {pct(self.detection_rate_visible).strip()}, isolation "
+                      f"{pct(self.isolation_accuracy_visible).strip()}",
+                      f"    reference {self.reference} (lag {self.reference_lag} samples); noise std "
+                      f"{self.sigma_source}: [{sig}]"]
+        else:
+            lines.append("  visible samples: n/a (record the sensors' inputs or the plant's q, dq, ddq)")
+        if self.channels:
+            lines.append("  per faulty channel      samples  detection  isolation    visible  det. vis.  iso. vis.")
+            for c, m in sorted(self.channels.items()):
+                lines.append(f"    z[{c}]              {m.samples:9d}   {pct(m.detection_rate)}   "
+                             f"{pct(m.isolation_accuracy)} {m.visible:9d}   {pct(m.detection_rate_visible)}   "
+                             f"{pct(m.isolation_accuracy_visible)}")
+        lines.append("confusion (rows: true channel, columns: named channel `sensor`)")
         lines.append("          " + "".join(f"{lab:>7}" for lab in self.labels))
         for lab, row in zip(self.labels, self.confusion):
             lines.append(f"  {lab:>7} " + "".join(f"{int(v):7d}" for v in row))
         if self.multi_fault_samples:
             lines.append(f"  ({self.multi_fault_samples} samples with several faulty channels left out)")
         if self.episodes:
-            lines.append("episodes")
+            lines.append(f"episodes (delays to the first of {r.sustain} consecutive alarmed samples)")
             for e in self.episodes:
-                d = "missed" if e.delay is None else f"{1000 * e.delay:.0f} ms"
-                i = "never" if e.isolation_delay is None else f"{1000 * e.isolation_delay:.0f} ms"
+                d = "missed" if e.delay is None else f"detected after {ms(e.delay)}"
+                i = "never isolated" if e.isolation_delay is None else f"isolated after {ms(e.isolation_delay)}"
+                end = ("" if not e.post_samples else
+                       ", no alarm after t_off" if e.alarm_end == 0 else
+                       f", alarm over {ms(e.alarm_end)} after t_off" if e.alarm_end is not None else
+                       f", alarm not over {1000 * e.post_samples * r.ts:.0f} ms after t_off")
                 lines.append(f"  z[{e.channel}] {e.t_on:7.3f}-{e.t_off:7.3f} s ({e.samples} samples): "
-                             f"detected after {d}, isolated after {i}")
+                             f"{d}, {i}{end}")
         return "\n".join(lines)
 
 
-def _column(results, name, origin):
-    try:
-        return np.asarray(results[name], dtype=float)
-    except KeyError:
-        raise EvaluateError(f"{origin}: no column {name!r}; record it (component and variable "
-                            "names as in the scenario), or name the detector with --detector") from None
-
-
+# ---------------------------------------------------------------- the computation
 def _rate(hits, total):
-    return float(hits) / total if total else float("nan")
+    return float(hits) / float(total) if total else float("nan")
 
 
-def _episodes(t, truth, alarm, named, ts):
+def sustained_start(hit, m: int) -> int | None:
+    """Index of the first sample starting ``m`` consecutive true values (all, if fewer); None if none."""
+    hit = np.asarray(hit, dtype=bool)
+    need = min(int(m), hit.size)
+    if need == 0:
+        return None
+    run = np.convolve(hit.astype(int), np.ones(need, dtype=int), mode="valid")
+    first = np.flatnonzero(run == need)
+    return int(first[0]) if first.size else None
+
+
+def runs_of(mask) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]`` of the maximal runs of true values in a 1-d mask."""
+    edges = np.diff(np.concatenate([[0], np.asarray(mask, dtype=int), [0]]))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
+
+
+def windows(t, truth, rules: Rules) -> tuple[np.ndarray, np.ndarray, list]:
+    """Masks of the start-up and post-fault samples, and each episode's post-fault window.
+
+    Returns
+    -------
+    startup, post : ndarray of bool
+        Fault-free samples in the start-up window / in a post-fault window
+        (start-up wins where both apply).
+    spans : dict
+        ``(channel, start) -> (b, e)``: the post-fault window of the episode of
+        ``channel`` starting at sample ``start`` is samples ``b .. e-1``.
+    """
+    n = len(t)
+    faulty = truth.any(axis=1)
+    startup = (~faulty) & (t < rules.startup - 1e-9)
+    post = np.zeros(n, bool)
+    onsets = np.flatnonzero(np.diff(np.concatenate([[0], faulty.astype(int)])) == 1)
+    width = int(round(rules.post_window / rules.ts))
+    spans = {}
+    for c in range(truth.shape[1]):
+        for a, b in runs_of(truth[:, c]):
+            if b >= n or faulty[b]:
+                spans[(c + 1, a)] = (b, b)
+                continue
+            nxt = onsets[onsets > b]
+            e = min(b + width, n, int(nxt[0]) if nxt.size else n)
+            spans[(c + 1, a)] = (b, e)
+            post[b:e] = True
+    post &= ~startup
+    return startup, post, spans
+
+
+def named_channels(series: Series) -> np.ndarray:
+    """(n, 6) bool: the channels each alarmed sample names (``faulty[k]``, else ``sensor``)."""
+    n = len(series.t)
+    if series.faulty is not None:
+        return np.asarray(series.faulty, bool) & series.alarm[:, None]
+    named = np.zeros((n, CHANNELS), bool)
+    rows = np.flatnonzero(series.alarm & (series.sensor > 0))
+    named[rows, series.sensor[rows] - 1] = True
+    return named
+
+
+def _lagged(x, lag):
+    out = np.full_like(x, np.nan, dtype=float)
+    out[lag:] = x[:len(x) - lag] if lag else x
+    return out
+
+
+def _mad_std(r):
+    r = r[np.isfinite(r)]
+    return float(1.4826 * np.median(np.abs(r - np.median(r)))) if r.size else float("nan")
+
+
+def residuals(series: Series, calm) -> tuple[np.ndarray, list]:
+    """``z - reference`` per channel at the best lag (0..MAX_LAG samples), and the lags.
+
+    ``calm`` marks the fault-free samples after start-up the lag is fitted on.
+    """
+    z, ref = np.asarray(series.z, float), np.asarray(series.reference, float)
+    res, lags = np.empty_like(z), []
+    for c in range(z.shape[1]):
+        best = None
+        for lag in range(MAX_LAG + 1):
+            r = z[:, c] - _lagged(ref[:, c], lag)
+            spread = _mad_std(r[calm])
+            if best is None or (math.isfinite(spread) and not spread >= best[0]):
+                best = (spread, lag, r)
+        res[:, c] = best[2]
+        lags.append(best[1])
+    return res, lags
+
+
+def effects(res, truth, width: int = EFFECT_WINDOW) -> np.ndarray:
+    """Fault effect estimates: centred moving mean of ``res`` over ``width`` samples inside each episode."""
+    out = np.full(res.shape, np.nan)
+    h = width // 2
+    for c in range(res.shape[1]):
+        for a, b in runs_of(truth[:, c]):
+            seg = res[a:b, c]
+            ok = np.isfinite(seg)
+            s = np.concatenate([[0.0], np.cumsum(np.where(ok, seg, 0.0))])
+            k = np.concatenate([[0], np.cumsum(ok)])
+            i = np.arange(b - a)
+            lo, hi = np.maximum(i - h, 0), np.minimum(i + h + 1, b - a)
+            cnt = k[hi] - k[lo]
+            out[a:b, c] = np.where(cnt > 0, (s[hi] - s[lo]) / np.maximum(cnt, 1), np.nan)
+    return out
+
+
+def _episodes(series, alarm, named, spans, visible, rules):
+    t, truth, ts = series.t, series.truth, rules.ts
     out = []
     for c in range(CHANNELS):
-        on = truth[:, c]
-        edges = np.diff(np.concatenate([[0], on.astype(int), [0]]))
-        for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
-            hit = np.flatnonzero(alarm[a:b])
-            iso = np.flatnonzero(alarm[a:b] & (named[a:b] == c + 1))
+        for a, b in runs_of(truth[:, c]):
+            hit = sustained_start(alarm[a:b], rules.sustain)
+            iso = sustained_start(alarm[a:b] & named[a:b, c], rules.sustain)
             t_end = t[b] if b < len(t) else t[b - 1] + ts
+            pb, pe = spans[(c + 1, a)]
+            end = None
+            if pe > pb:
+                late = np.flatnonzero(alarm[pb:pe])
+                if not late.size:
+                    end = 0.0
+                elif late[-1] < pe - pb - 1:
+                    end = float(t[pb + late[-1]] + ts - t[pb])
             out.append(Episode(channel=c + 1, t_on=float(t[a]), t_off=float(t_end), samples=int(b - a),
-                               delay=float(t[a + hit[0]] - t[a]) if hit.size else None,
-                               isolation_delay=float(t[a + iso[0]] - t[a]) if iso.size else None))
+                               delay=None if hit is None else float(t[a + hit] - t[a]),
+                               isolation_delay=None if iso is None else float(t[a + iso] - t[a]),
+                               alarm_end=end, post_samples=int(pe - pb),
+                               visible=int(visible[a:b, c].sum()) if visible is not None else 0))
     return sorted(out, key=lambda e: (e.t_on, e.channel))
 
 
-def evaluate(results, detector: str = "fdi", *, truth: str = "sensors",
-             ts: float = SAMPLE_PERIOD) -> Metrics:
+def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *, sigma=None,
+            reference: str = "") -> Metrics:
+    """The metrics of one sampled run (see the module docstring).
+
+    Parameters
+    ----------
+    series : Series
+    detector : str
+        Name for the report.
+    rules : Rules, optional
+    sigma : sequence of 6 floats, optional
+        Noise std of each channel (default: estimated, see the module docstring).
+    reference : str
+        Where ``series.reference`` came from (for the report).
+    """
+    rules = rules or Rules()
+    t, truth, alarm = series.t, np.asarray(series.truth, bool), np.asarray(series.alarm, bool)
+    sensor = np.asarray(series.sensor, int)
+    named = named_channels(series)
+    faulty = truth.any(axis=1)
+    n_active = truth.sum(axis=1)
+    startup, post, spans = windows(t, truth, rules)
+    free_after = (~faulty) & ~startup
+    nominal = free_after & ~post
+    alarmed_faulty = alarm & faulty
+    right = alarmed_faulty & np.all(named == truth, axis=1)
+    healthy = alarmed_faulty & np.any(named & ~truth, axis=1)
+    multi = n_active >= 2
+
+    confusion = np.zeros((CHANNELS + 1, CHANNELS + 1), dtype=int)
+    single = n_active <= 1
+    true_label = np.where(faulty, truth.argmax(axis=1) + 1, 0)
+    np.add.at(confusion, (true_label[single], np.where(alarm, sensor, 0)[single]), 1)
+
+    visible, n_vis, sig, lags, source = None, 0, [], [], ""
+    if series.z is not None and series.reference is not None:
+        calm = free_after if free_after.sum() >= 10 else ~faulty
+        res, lags = residuals(series, calm)
+        sig = ([float(s) for s in sigma] if sigma is not None else
+               [_mad_std(res[calm, c]) for c in range(CHANNELS)])
+        source = "given" if sigma is not None else "estimated from the fault-free samples"
+        eff = effects(res, truth)
+        with np.errstate(invalid="ignore"):
+            visible = truth & (np.abs(eff) > rules.visible_k * np.asarray(sig)[None, :])
+        n_vis = int(visible.any(axis=1).sum())
+
+    channels = {}
+    for c in range(CHANNELS):
+        on = truth[:, c]
+        if not on.any():
+            continue
+        m = ChannelMetrics(channel=c + 1, samples=int(on.sum()),
+                           detection_rate=_rate((alarm & on).sum(), on.sum()),
+                           isolation_accuracy=_rate((alarm & on & named[:, c]).sum(), (alarm & on).sum()))
+        if visible is not None:
+            v = visible[:, c]
+            m.visible = int(v.sum())
+            m.detection_rate_visible = _rate((alarm & v).sum(), v.sum())
+            m.isolation_accuracy_visible = _rate((alarm & v & named[:, c]).sum(), (alarm & v).sum())
+        channels[c + 1] = m
+    vis_any = visible.any(axis=1) if visible is not None else np.zeros(len(t), bool)
+    return Metrics(
+        detector=detector, n_samples=len(t), n_faulty=int(faulty.sum()), n_fault_free=int((~faulty).sum()),
+        detection_rate=_rate(alarmed_faulty.sum(), faulty.sum()),
+        false_alarm_rate=_rate((alarm & free_after).sum(), free_after.sum()),
+        isolation_accuracy=_rate(right.sum(), alarmed_faulty.sum()),
+        confusion=confusion, rules=rules, named_by="faulty[k]" if series.faulty is not None else "sensor",
+        detection_rate_by_channel={c: m.detection_rate for c, m in channels.items()},
+        channels=channels, episodes=_episodes(series, alarm, named, spans, visible, rules),
+        multi_fault_samples=int(multi.sum()),
+        window_samples={"startup": int(startup.sum()), "nominal": int(nominal.sum()), "post": int(post.sum())},
+        false_alarm_rate_startup=_rate((alarm & startup).sum(), startup.sum()),
+        false_alarm_rate_nominal=_rate((alarm & nominal).sum(), nominal.sum()),
+        false_alarm_rate_post=_rate((alarm & post).sum(), post.sum()),
+        healthy_named=_rate(healthy.sum(), alarmed_faulty.sum()),
+        all_named_multi=_rate((multi & np.all(named | ~truth, axis=1) & alarm).sum(), multi.sum()),
+        healthy_named_multi=_rate((multi & healthy).sum(), multi.sum()),
+        n_visible=n_vis,
+        detection_rate_visible=_rate((alarm & vis_any).sum(), vis_any.sum()) if visible is not None else float("nan"),
+        isolation_accuracy_visible=(_rate((right & vis_any).sum(), (alarm & vis_any).sum())
+                                    if visible is not None else float("nan")),
+        sigma=sig, sigma_source=source, reference=reference if visible is not None else "", reference_lag=lags)
+
+
+# ---------------------------------------------------------------- reading a record
+def read(path):
+    """A results file (CSV or Parquet, as written by ``armcosim run --out``) as a results object.
+
+    Raises
+    ------
+    EvaluateError
+        Missing file, a directory, an empty file, or data that is neither.
+    """
+    from cosim import read_results
+    from cosim.errors import CosimError
+    path = Path(path)
+    if path.is_dir():
+        raise EvaluateError(f"{path}: is a directory, not a results file; give the .csv or .parquet "
+                            "file written by armcosim run --out")
+    if path.is_file() and path.stat().st_size == 0:
+        raise EvaluateError(f"{path}: empty file, not a results file (CSV with a 'time' column, or Parquet)")
+    try:
+        results = read_results(path)
+    except CosimError as err:
+        raise EvaluateError(str(err).splitlines()[0]) from None
+    except UnicodeDecodeError:
+        raise EvaluateError(f"{path}: binary data, neither a results CSV nor Parquet; give the file "
+                            "written by armcosim run --out") from None
+    except (OSError, ValueError) as err:       # e.g. a damaged Parquet file
+        text = str(err).strip().splitlines()
+        raise EvaluateError(f"{path}: unreadable results file ({text[0] if text else type(err).__name__})") from None
+    results.path = path
+    return results
+
+
+def _components(columns) -> str:
+    comps = sorted({c.split(".", 1)[0] for c in columns if "." in c})
+    return ", ".join(comps) if comps else "none"
+
+
+def _check_columns(results, detector, truth, origin):
+    cols = set(results.columns)
+    problems = []
+    if f"{truth}.fault_active[1]" not in cols:
+        problems.append(f"no column '{truth}.fault_active[1]' (the fault truth: record the sensors "
+                        f"block's outputs, or name its component with --truth)")
+    missing = [f"{detector}.{v}" for v in ("alarm", "sensor") if f"{detector}.{v}" not in cols]
+    if missing:
+        problems.append(f"no column {missing[0]!r} (the detector's verdict: record it, or name the "
+                        "detector's component with --detector)")
+    if problems:
+        raise EvaluateError(f"{origin}: " + "; ".join(problems) + f"; components in the file: "
+                            f"{_components(results.columns)}")
+    more = [f"{truth}.fault_active[{i}]" for i in range(2, CHANNELS + 1)
+            if f"{truth}.fault_active[{i}]" not in cols]
+    if more:
+        raise EvaluateError(f"{origin}: no column {more[0]!r}; record all six fault_active[1..6] of {truth!r}")
+
+
+def reference_columns(columns, truth: str = "sensors", reference: str | None = None) -> str | None:
+    """The component whose ``q[1..2], dq[1..2], ddq[1..2]`` the record holds (see the module docstring)."""
+    cols = set(columns)
+    for comp in ([reference] if reference else [truth, "plant"]):
+        if all(f"{comp}.{s}" in cols for s in SIGNALS):
+            return comp
+    return None
+
+
+def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float = SAMPLE_PERIOD,
+              reference: str | None = None) -> tuple[Series, str]:
+    """The :class:`Series` of a results object, and the reference component used ('' if none).
+
+    Raises
+    ------
+    EvaluateError
+        Missing columns (naming the option that fixes it), no samples, or a
+        ``sensor`` value outside 0..6.
+    """
+    origin = str(getattr(results, "path", "results"))
+    _check_columns(results, detector, truth, origin)
+    rows = lap_rows(results.time, ts)
+    if rows.size == 0:
+        raise EvaluateError(f"{origin}: no rows at the sample instants k * {ts:g} s before the end of the record")
+    col = lambda n: np.asarray(results[n], dtype=float)[rows]  # noqa: E731
+    t = np.asarray(results.time, dtype=float)[rows]
+    sensor = np.rint(col(f"{detector}.sensor")).astype(int)
+    bad = np.flatnonzero((sensor < 0) | (sensor > CHANNELS))
+    if bad.size:
+        raise EvaluateError(f"{origin}: {detector}.sensor = {sensor[bad[0]]} at t = {t[bad[0]]:g} s "
+                            f"is not a channel 0..{CHANNELS}")
+    cols = set(results.columns)
+    stack = lambda names: np.column_stack([col(n) for n in names])  # noqa: E731
+    faulty_names = [f"{detector}.faulty[{i}]" for i in range(1, CHANNELS + 1)]
+    z_names = [f"{truth}.z[{i}]" for i in range(1, CHANNELS + 1)]
+    if reference and not reference_columns(cols, truth, reference):
+        raise EvaluateError(f"{origin}: --reference {reference}: the record has no columns "
+                            f"{reference}.q[1..2], dq[1..2], ddq[1..2]")
+    ref = reference_columns(cols, truth, reference) if all(n in cols for n in z_names) else None
+    series = Series(t=t, truth=stack([f"{truth}.fault_active[{i}]" for i in range(1, CHANNELS + 1)]) > 0.5,
+                    alarm=col(f"{detector}.alarm") > 0.5, sensor=sensor,
+                    faulty=stack(faulty_names) > 0.5 if all(n in cols for n in faulty_names) else None,
+                    z=stack(z_names) if ref else None,
+                    reference=stack([f"{ref}.{s}" for s in SIGNALS]) if ref else None)
+    return series, ref or ""
+
+
+def evaluate(results, detector: str = "fdi", *, truth: str = "sensors", ts: float | None = None,
+             rules: Rules | None = None, sigma=None, reference: str | None = None) -> Metrics:
     """Detection metrics of one run.
 
     Parameters
     ----------
     results : results object or path
         Anything with ``time``, ``columns`` and ``results[name]`` (the master's
-        results), or the path of a results CSV.
+        results), or the path of a results CSV or Parquet file.
     detector : str
-        Component name of the detector (its ``alarm`` and ``sensor`` are read).
+        Component name of the detector (its ``alarm``, ``sensor`` and, if
+        present, ``faulty[1..6]`` are read).
     truth : str
-        Component name of the sensors (its ``fault_active[1..6]`` are the truth).
-    ts : float
-        Sample period of the detector (s).
+        Component name of the sensors (its ``fault_active[1..6]`` are the
+        truth, its ``z[1..6]`` the measurements).
+    ts : float, optional
+        Sample period of the detector (s); default ``rules.ts`` (10 ms).
+    rules : Rules, optional
+        Start-up window, sustained-alarm length, post-fault window, visibility
+        threshold (defaults: the module's constants).
+    sigma : sequence of 6 floats, optional
+        Noise std per channel for the visibility rule (default: estimated).
+    reference : str, optional
+        Component holding the fault-free ``q, dq, ddq`` (default: the sensors'
+        inputs if recorded, else ``plant``).
 
     Returns
     -------
@@ -217,60 +698,65 @@ def evaluate(results, detector: str = "fdi", *, truth: str = "sensors",
     Raises
     ------
     EvaluateError
-        Missing file or columns, or a ``sensor`` value outside 0..6.
+        Missing or unreadable file, missing columns, or a ``sensor`` value outside 0..6.
     """
     if isinstance(results, (str, Path)):
-        results = CsvResults(results)
-    origin = str(getattr(results, "path", "results"))
-    rows = sample_rows(results.time, ts)
-    if rows.size == 0:
-        raise EvaluateError(f"{origin}: no rows at the sample instants k * {ts:g} s")
-    t = np.asarray(results.time, dtype=float)[rows]
-    truth_m = np.column_stack([_column(results, f"{truth}.fault_active[{i}]", origin)[rows] > 0.5
-                               for i in range(1, CHANNELS + 1)])
-    alarm = _column(results, f"{detector}.alarm", origin)[rows] > 0.5
-    sensor = np.rint(_column(results, f"{detector}.sensor", origin)[rows]).astype(int)
-    bad = np.flatnonzero((sensor < 0) | (sensor > CHANNELS))
-    if bad.size:
-        raise EvaluateError(f"{origin}: {detector}.sensor = {sensor[bad[0]]} at t = {t[bad[0]]:g} s "
-                            f"is not a channel 0..{CHANNELS}")
-    named = np.where(alarm, sensor, 0)
-    faulty = truth_m.any(axis=1)
-    n_active = truth_m.sum(axis=1)
-    right = np.zeros(len(t), bool)
-    right[named > 0] = truth_m[np.flatnonzero(named > 0), named[named > 0] - 1]
-    confusion = np.zeros((CHANNELS + 1, CHANNELS + 1), dtype=int)
-    single = n_active <= 1
-    true_label = np.where(faulty, truth_m.argmax(axis=1) + 1, 0)
-    np.add.at(confusion, (true_label[single], named[single]), 1)
-    by_channel = {c + 1: _rate((alarm & truth_m[:, c]).sum(), truth_m[:, c].sum())
-                  for c in range(CHANNELS) if truth_m[:, c].any()}
-    return Metrics(
-        detector=detector, n_samples=len(t), n_faulty=int(faulty.sum()),
-        n_fault_free=int((~faulty).sum()),
-        detection_rate=_rate((alarm & faulty).sum(), faulty.sum()),
-        false_alarm_rate=_rate((alarm & ~faulty).sum(), (~faulty).sum()),
-        isolation_accuracy=_rate((alarm & faulty & right).sum(), (alarm & faulty).sum()),
-        confusion=confusion, detection_rate_by_channel=by_channel,
-        episodes=_episodes(t, truth_m, alarm, named, ts),
-        multi_fault_samples=int((~single).sum()))
+        results = read(results)
+    rules = rules or Rules()
+    if ts is not None:
+        rules = Rules(**dict(asdict(rules), ts=ts))
+    if sigma is not None:
+        sigma = [float(s) for s in sigma]
+        if len(sigma) != CHANNELS or not all(math.isfinite(s) and s > 0 for s in sigma):
+            raise EvaluateError(f"evaluate: --sigma needs {CHANNELS} positive noise stds, got {sigma}")
+    series, ref = series_of(results, detector, truth, rules.ts, reference)
+    return compute(series, detector, rules, sigma=sigma, reference=ref)
 
 
+# ---------------------------------------------------------------- CLI
 def register(subparsers) -> None:
-    """Add ``evaluate RESULTS.csv [--detector fdi]``."""
-    p = subparsers.add_parser("evaluate", help="detection, false-alarm and isolation rates, confusion "
-                                               "matrix and delays of a recorded FDI run")
-    p.add_argument("results", metavar="RESULTS.csv")
+    """Add ``evaluate RESULTS [--detector fdi] [--truth sensors] ...``."""
+    p = subparsers.add_parser(
+        "evaluate", help="detection, false-alarm and isolation rates, confusion matrix and delays of a "
+                         "recorded FDI run",
+        description="Metrics of a recorded FDI run (CSV or Parquet from armcosim run --out): false alarms "
+                    "in the start-up, nominal and post-fault windows, detection and isolation per faulty "
+                    "channel and over visible samples, delays to a sustained alarm. Definitions: "
+                    "docs/FDI.md.")
+    p.add_argument("results", metavar="RESULTS.csv|RESULTS.parquet")
     p.add_argument("--detector", default="fdi", help="detector component (default fdi)")
     p.add_argument("--truth", default="sensors", help="sensors component carrying fault_active (default sensors)")
+    p.add_argument("--reference", default=None, metavar="COMPONENT",
+                   help="component with the fault-free q, dq, ddq (default: the sensors' inputs if recorded, "
+                        "else plant)")
+    p.add_argument("--startup", type=float, default=STARTUP, help=f"start-up window, s (default {STARTUP})")
+    p.add_argument("--sustain", type=int, default=SUSTAIN,
+                   help=f"consecutive alarmed samples of a sustained alarm (default {SUSTAIN})")
+    p.add_argument("--post-window", type=float, default=POST_WINDOW,
+                   help=f"post-fault window after each t_off, s (default {POST_WINDOW})")
+    p.add_argument("--visible-k", type=float, default=VISIBLE_K,
+                   help=f"visibility threshold, noise stds (default {VISIBLE_K:g})")
+    p.add_argument("--sigma", default=None, metavar="S1,...,S6",
+                   help="noise std of each channel (default: estimated from the fault-free samples)")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON instead of the table")
     p.set_defaults(func=_main)
 
 
 def _main(args) -> int:
     try:
-        metrics = evaluate(args.results, args.detector, truth=args.truth)
+        sigma = None
+        if args.sigma is not None:
+            try:
+                sigma = [float(s) for s in args.sigma.split(",")]
+            except ValueError:
+                raise EvaluateError(f"evaluate: --sigma {args.sigma!r}: expected {CHANNELS} comma-separated "
+                                    "numbers") from None
+        rules = Rules(startup=args.startup, sustain=args.sustain, post_window=args.post_window,
+                      visible_k=args.visible_k)
+        metrics = evaluate(args.results, args.detector, truth=args.truth, rules=rules, sigma=sigma,
+                           reference=args.reference)
     except EvaluateError as err:                # one line, no traceback (CONVENTIONS.md)
         print(f"armcosim: error: {err}", file=sys.stderr)
         return 1
-    print(metrics.table())
+    print(json.dumps(metrics.to_dict(), indent=1) if args.json else metrics.table())
     return 0

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from models import pca
-from workflows.evaluate import sample_rows
+from workflows.evaluate import STARTUP, sample_rows
 from workflows.paths import params_dir
 
 #: Fitting seeds are SEED_BASE + 1 .. SEED_BASE + runs.
@@ -35,12 +35,12 @@ SEED_BASE = 1000
 SAMPLE_PERIOD = 0.01
 #: One lap of the paper's path (s): 628 samples at 10 ms.
 LAP = 6.28
-#: Default start of the fitted window (s). The nn scenario starts at 95 % of the
-#: desired state: the first samples (q1'' about -20 rad/s^2 against -0.6 desired)
-#: would dominate the 4th eigenvalue (0.5 instead of 0.05); the tracking error is
-#: below 0.05 deg after 0.5 s. Fitting from there reproduces the paper's
-#: eigenvalues (FIELD-NOTES) and the near-zero row of q1 in V.
-SKIP = 0.5
+#: Default start of the fitted window (s): the end of evaluate's start-up window. The
+#: nn scenario starts at 95 % of the desired state: the first samples (q1'' about
+#: -20 rad/s^2 against -0.6 desired) would dominate the 4th eigenvalue (0.5 instead of
+#: 0.05); the tracking error is below 0.05 deg after 0.5 s. Fitting from there
+#: reproduces the paper's eigenvalues (FIELD-NOTES) and the near-zero row of q1 in V.
+SKIP = STARTUP
 #: Fault slots of the sensors block.
 N_SLOTS = 4
 CHANNELS = 6
