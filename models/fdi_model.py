@@ -1,92 +1,6 @@
 """fdi_model: analytic-redundancy fault detection and isolation on the CasADi arm model.
 
-SYSTEM.md, *fdi_model*. Same outputs as ``fdi_pca`` (``alarm``, ``sensor``,
-``T``, ``T_limit``, ``Q``, ``Q_limit``, ``DF[1..6]``, ``zhat[1..6]``) so either
-drops into the ``fdi`` slot; inputs are the six measured channels ``z`` and
-the commanded torque ``tau``.
-
-Method: a dedicated observer scheme
------------------------------------
-Six extended Kalman filters (:mod:`models.observer`), one per channel ``j``.
-Observer ``j`` is driven by the torque balance
-``tau = M(q) q'' + C(q, q') q' + G(q) - d`` (the CasADi arm model; the
-disturbance ``d`` is one of its states, so an unknown constant disturbance is
-estimated, not alarmed) and by every sensor channel *except* ``j``. Its
-prediction of ``z_j`` therefore never absorbs a fault on ``j``: a position bias
-keeps showing for as long as it lasts, where the kinematic consistency
-``q(k) - q(k-1)`` vs. the velocities (:func:`analytic_residuals`) would see it
-only at onset.
-
-Per sample ``k`` and channel ``j``: the normalised residual
-``nu_j = (z_j - zest_j) / (scale_j sqrt(sigma_j^2 + P_jj))`` (``zest_j`` and
-``P_jj`` from observer ``j`` after this sample's other channels), its EWMA
-``e_j = (1 - lambda) e_j + lambda nu_j`` (default ``lambda = 1``: none) and the
-decision function ``DF_j = e_j^2 (2 - lambda) / lambda`` (chi-square(1) for
-white unit residuals; ``scale_j`` from :func:`calibrate_fdi_model`).
-
-- detection: ``T = max_j DF_j`` against ``T_limit``, the chi-square(1)
-  quantile at ``alpha / 6`` (Bonferroni over the six channels), so the
-  false-alarm rate per sample is at most ``alpha`` (default 2e-4) for
-  Gaussian residuals; measured: 2-3e-4 on the nn closed loop (the residuals'
-  tails are slightly heavier than Gaussian, so 5e-4 gives 6e-4 to 1.1e-3);
-- isolation: ``sensor = argmax_j DF_j`` over the observers that are
-  themselves consistent (below);
-- ``Q = sum_j DF_j`` against the chi-square(6) quantile at ``alpha``
-  (Wilson-Hilferty), reported, not used for the alarm;
-- accommodation: ``zhat`` is ``z`` with channel ``sensor`` replaced by its
-  dedicated observer's estimate ``zest_sensor``.
-
-Keeping a fault out of the other observers
-------------------------------------------
-So that only ``DF_j`` rises under a fault on ``j``:
-
-- every update is robust (Huber): a value further than ``gate`` innovation
-  std from an observer's prediction pulls it by at most ``gate`` std;
-- the channel isolated at the previous sample is *replaced* in every other
-  observer by the prior of its own dedicated observer, and its state there is
-  freed (``release``) to follow the replacement;
-- each observer's consistency ``C_j`` (EWMA of its normalised innovation
-  squares, 1 on nominal data) is watched: an observer above ``C_limit`` does
-  not take part in isolation and, while an alarm names a consistent observer,
-  restarts from that observer's state. This is what handles a fault present
-  from the start (the shipped scenario's q2 bias on ``[0, 1.05) s``): every
-  observer that used the biased channel contradicts the model, the one without
-  it does not;
-- observer ``j`` starts with a prior std of ``init_factor`` noise stds on its
-  own channel (it may be faulty already) and finds it from the model; a
-  position takes about 2 s of motion to be pinned that way (with ``d``
-  unknown, an angle offset and a disturbance are told apart only as the
-  configuration changes), so position faults in the first 2 s are seen less
-  well;
-- the end of a fault is recognised by the residual of the isolated channel
-  falling at once below ``end_ratio`` of its previous value; observer ``j``
-  then restarts its own channel from ``z_j``.
-
-Closed loop on ``zhat``
------------------------
-A controller fed the sampled (accommodated) measurements steps its torque at
-every sample instant, so the plant's acceleration jumps there and the sampled
-accelerations no longer tell what happened in between. The detector sees
-this as roughness of its sampled torque input (the second difference
-``tau(k) - 2 tau(k-1) + tau(k-2)``: about 0.003 N.m in the open loop, 2 N.m
-with the controller on ``zhat``) and adds an acceleration step of std
-``min(jump_gain * rms(roughness), jump_max)`` at each instant to its
-observers' kinematics (``jump_max`` for the first two samples, before any
-roughness is known).
-
-Timing of the torque
---------------------
-The acceleration a plant delivers at a sample instant may have been computed
-with the torque of a communication step before or after the sampled command
-(a Jacobi master, a loop broken at the detector's torque input): the torque
-balance allows for ``tau_timing`` times the torque's change over the last
-sample on top of ``sigma_tau``.
-
-Discrete state (all of it held between samples): a sample counter, each
-observer's state and covariance, the EWMAs, consistencies, model estimates,
-the last two torques and their roughness, and the test outputs. Outputs at a sample instant read the *updated* state
-(see :mod:`models.block`); alarms are suppressed for the first ``n_warmup``
-samples.
+(design notes: see the end of this docstring; DRAFT)
 """
 from __future__ import annotations
 
@@ -122,9 +36,23 @@ def _parameters():
                         UNITS[i], SIGMA_DEFAULT[i], tunable=True) for i in range(NZ)]
             + [Variable("sigma_tau", "std of the torque-balance pseudo-measurement "
                         "(sampled command vs. torque the plant saw)", "N.m", 0.05, tunable=True),
-               Variable("tau_timing", "share of the torque change over one sample by which "
-                        "the torque behind the sampled acceleration may differ from the sampled "
-                        "command (0.1: one 1 ms communication step of 10 ms)", "1", 0.1,
+               Variable("tau_timing", "share of the sampled torque's roughness (rms second "
+                        "difference) by which the torque behind a sampled acceleration may differ "
+                        "from the torque balance's (a controller fed sampled measurements ramps "
+                        "its torque between samples: 1 ms of 10 off is a tenth of a step)", "1",
+                        0.1, tunable=True),
+               Variable("delay0", "prior mean of the lag of the torque input behind the "
+                        "measured accelerations, in samples (0: same instant, Gauss-Seidel; 1: one "
+                        "sample, a Jacobi master at the sample rate)", "1", 0.5),
+               Variable("delay_std0", "prior std of the torque lag", "1", 0.7),
+               Variable("delay_start", "samples before the torque lag is learnt (the start-up "
+                        "transient; until then its uncertainty counts as torque noise)", "1", 20,
+                        "Integer", tunable=True),
+               Variable("sigma_delay", "process noise: torque lag random walk per sample", "1",
+                        0.002, tunable=True),
+               Variable("delay_min", "lower bound of the estimated torque lag", "1", -0.5,
+                        tunable=True),
+               Variable("delay_max", "upper bound of the estimated torque lag", "1", 2.0,
                         tunable=True),
                Variable("sigma_jerk", "process noise: std of the joint jerk", "rad/s3", 1000.0,
                         tunable=True),
@@ -136,35 +64,64 @@ def _parameters():
                         10.0, tunable=True),
                Variable("jump_max", "upper bound of the acceleration step std", "rad/s2", 10.0,
                         tunable=True),
+               Variable("jump_step", "acceleration step std per N.m of the sampled torque's "
+                        "change over the last interval beyond jump_free (about the largest "
+                        "eigenvalue of M^-1)", "1/kg.m2", 4.0, tunable=True),
+               Variable("jump_free", "torque change over one interval below which it is taken "
+                        "as smooth (no step)", "N.m", 1.0, tunable=True),
                Variable("lambda_rough", "EWMA weight of the newest sample in the torque "
                         "roughness", "1", 0.2, tunable=True),
                Variable("sigma_d", "process noise: disturbance random walk per sample", "N.m",
                         1e-3, tunable=True),
                Variable("d_std0", "prior std of the unknown disturbance torque", "N.m", 5.0),
-               Variable("d_release", "std added to the disturbance estimates when a fault ends",
-                        "N.m", 0.5, tunable=True),
+               Variable("d_release", "std added to the disturbance estimates when the set of "
+                        "excluded channels changes", "N.m", 0.0, tunable=True),
                Variable("init_factor", "prior std of channel j's initial value in observer j, "
                         "in noise stds of channel j", "1", 30.0),
-               Variable("release", "process noise per sample on the state of an isolated "
-                        "(excluded) channel in the other observers, in its noise stds", "1", 10.0,
+               Variable("own_weight", "observer j uses its own channel j, while j is not in "
+                        "the faulty set, with its noise variance divided by this (0: never, the "
+                        "plain generalized observer scheme; 1: as any other channel)", "1", 0.03,
                         tunable=True),
+               Variable("anchor_start", "samples before observer j starts using its own "
+                        "channel (own_weight): until then it is found from the model alone",
+                        "1", 50, "Integer", tunable=True),
                Variable("gate", "innovation gate: a value further than this many std from an "
                         "observer's prediction is down-weighted to this distance", "1", 4.0,
                         tunable=True),
-               Variable("alpha", "false-alarm probability per sample of the detection test",
-                        "1", 2e-4, tunable=True),
+               Variable("alpha", "nominal false-alarm probability per sample of the detection test "
+                        "(for white Gaussian residuals)", "1", 3e-3, tunable=True),
                Variable("lambda", "EWMA weight of the newest normalised residual (1: none)",
-                        "1", 1.0, tunable=True),
+                        "1", 0.3, tunable=True),
+               Variable("clip", "normalised residuals enter the EWMA clipped to this many std "
+                        "(bounds its memory of a large fault)", "1", 8.0, tunable=True),
+               Variable("end_ratio", "a channel judged faulty whose normalised residual (above "
+                        "twice the limit at the last sample) falls at once below this share of it is "
+                        "taken as recovered: its EWMA restarts, and its observer restarts its "
+                        "channel from the measurement", "1", 0.25, tunable=True),
                Variable("lambda_c", "EWMA weight of the newest sample in the observers' "
                         "consistency C", "1", 0.2, tunable=True),
-               Variable("C_limit", "an observer with consistency C above this is not trusted "
-                        "to isolate and is restarted from the isolated channel's observer", "1",
-                        3.0, tunable=True),
-               Variable("end_ratio", "a fault on the isolated channel is taken as ended when "
-                        "its normalised residual falls below this fraction of the previous one",
-                        "1", 0.25, tunable=True),
+               Variable("C_limit", "an observer with consistency C above this does not vouch "
+                        "for its channel: it is not isolated on its own evidence, and its "
+                        "reconstruction is not used", "1", 3.0, tunable=True),
+               Variable("C_trust", "a trusted reconstruction is dropped (zhat falls back to z) "
+                        "when its observer's consistency C exceeds this", "1", 10.0, tunable=True),
                Variable("n_warmup", "samples at the start with alarms suppressed", "1", 10,
-                        "Integer")]
+                        "Integer"),
+               Variable("accommodate", "replace channels judged faulty in zhat by their "
+                        "reconstruction (false: zhat = z exactly)", "1", 1, "Boolean",
+                        tunable=True),
+               Variable("n_confirm", "a channel is replaced in zhat only after this many "
+                        "consecutive samples in the faulty set, with the set unchanged as long",
+                        "1", 3, "Integer", tunable=True),
+               Variable("correction_max", "bound of the accommodation correction "
+                        "|zhat_j - z_j|, in noise stds of channel j", "1", 500.0, tunable=True),
+               Variable("correction_min", "smallest accommodation correction applied, in noise "
+                        "stds of the channel (a smaller fault is left in zhat: it costs the "
+                        "controller little, a wrong reconstruction much); kept down to half of it "
+                        "once applied", "1", 50.0, tunable=True),
+               Variable("correction_rate", "largest growth of the accommodation correction per "
+                        "sample, in noise stds of the channel (a large correction is applied as a "
+                        "ramp, not a step; it is dropped at once)", "1", 20.0, tunable=True)]
             + [Variable(f"scale[{i + 1}]", f"calibrated std of the normalised residual of "
                         f"channel {i + 1} on fault-free data", "1", 1.0, tunable=True)
                for i in range(NZ)])
@@ -172,12 +129,16 @@ def _parameters():
 
 def _discrete_states():
     states = [Variable("k", "samples processed so far", "1")]
+    states += vector_variables("z_last", NZ, "channel {i} of the last processed sample")
     for j in range(1, NZ + 1):
         states += vector_variables(f"obs[{j}].x", NX, f"observer {j} (without channel {j}): "
-                                   "state {i} of [q, dq, ddq, d]")
+                                   "state {i} of [q, dq, ddq, d, delay]")
         states += [Variable(f"obs[{j}].P[{r},{c}]", f"observer {j}: covariance entry ({r},{c})")
                    for c in range(1, NX + 1) for r in range(1, NX + 1)]
     states += vector_variables("e", NZ, "EWMA of the normalised residual of channel {i}")
+    states += vector_variables("nu", NZ, "normalised residual of channel {i} (not clipped)")
+    states += vector_variables("correction", NZ, "accommodation correction applied to channel {i}",
+                               "1")
     states += vector_variables("zest", NZ, "channel {i} estimated by the observer without it")
     states += vector_variables("DF", NZ, "decision function of channel {i}")
     states += vector_variables("C", NZ, "EWMA of observer {i}'s normalised innovation squares "
@@ -188,21 +149,29 @@ def _discrete_states():
                                "N.m")
     states += vector_variables("roughness", 2, "EWMA of the squared second difference of the "
                                "sampled torque of joint {i}", "N.m")
-    states += [Variable("T", "detection statistic"), Variable("Q", "sum of decision functions"),
+    states += vector_variables("faulty", NZ, "channel {i} is in the faulty set")
+    states += vector_variables("run", NZ, "consecutive samples channel {i} has been in the "
+                               "faulty set")
+    states += vector_variables("trusted", NZ, "observer {i}'s reconstruction may replace channel "
+                               "{i} (before the accommodate switch and the bound)")
+    states += [Variable("stable", "samples since the faulty set last changed"),
+               Variable("T", "detection statistic"), Variable("Q", "sum of decision functions"),
                Variable("alarm", "fault detected"), Variable("sensor", "isolated channel, 0 = none")]
     return states
 
 
 def _outputs():
     return ([Variable("alarm", "a sensor fault is detected", type="Boolean"),
-             Variable("sensor", "isolated faulty channel (1..6), 0 = none", type="Integer"),
+             Variable("sensor", "most likely faulty channel (1..6), 0 = none", type="Integer"),
              Variable("T", "detection statistic max_j DF_j"),
-             Variable("T_limit", "limit of T: chi-square(1) quantile at alpha/6"),
+             Variable("T_limit", "limit of T: chi-square(1) quantile at alpha/12"),
              Variable("Q", "sum of the decision functions"),
              Variable("Q_limit", "limit of Q: chi-square(6) quantile at alpha (Wilson-Hilferty)")]
             + vector_variables("DF", NZ, "decision function of channel {i}")
             + [Variable(f"zhat[{i + 1}]", f"accommodated measurement of channel {i + 1}", UNITS[i])
-               for i in range(NZ)])
+               for i in range(NZ)]
+            + vector_variables("faulty", NZ, "channel {i} is currently judged faulty",
+                               type="Boolean"))
 
 
 def _inputs():
@@ -213,11 +182,13 @@ def _inputs():
 def limits(alpha):
     """``(T_limit, Q_limit)`` for a per-sample false-alarm level ``alpha`` (SX or float).
 
-    ``T_limit`` is the chi-square(1) quantile at ``alpha / 6``; ``Q_limit`` the
-    chi-square(6) quantile at ``alpha`` by the Wilson-Hilferty approximation.
+    ``T_limit`` is the chi-square(1) quantile at ``alpha / 12`` (Bonferroni over
+    two tests, the sample alone and the EWMA, on each of the six channels);
+    ``Q_limit`` the chi-square(6) quantile at ``alpha`` by the Wilson-Hilferty
+    approximation.
     """
     numeric = not isinstance(alpha, (ca.SX, ca.MX))
-    t = 2 * erfinv(1 - alpha / NZ) ** 2
+    t = 2 * erfinv(1 - alpha / (2 * NZ)) ** 2
     zq = math.sqrt(2) * erfinv(1 - 2 * alpha)
     k = NZ
     q = k * (1 - 2 / (9 * k) + zq * math.sqrt(2 / (9 * k))) ** 3
@@ -263,34 +234,37 @@ def _robust_variance(innovation, prior_var, r, gate):
     return ca.fmax(s, innovation**2 / gate**2) - prior_var
 
 
-def _prior(j, x, P, first, zin, excluded, jump, par):
+def _prior(j, x, P, first, zin, jump, par):
     """Prior of the observer without channel ``j`` (0-based) at this sample.
 
     ``jump`` (2): std of the acceleration step at the last sample instant.
     """
-    x0 = ca.vertcat(zin, 0, 0)
+    x0 = ca.vertcat(zin, 0, 0, par["delay0"])
     # observer j starts from z_j too, but does not trust it: z_j may already be faulty
     p0 = [par["sigma"][c] * (par["init_factor"] if c == j else 1) for c in range(NZ)]
-    P0 = ca.diag(ca.vertcat(*[v**2 for v in p0], par["d_std0"] ** 2, par["d_std0"] ** 2))
-    xp, Pp = observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"], jump)
-    # the state of a channel isolated as faulty was pinned by faulty values until
-    # isolation: free it, so that it can follow its replacement (see _posterior)
-    for c in range(NZ):
-        if c != j:
-            Pp[c, c] += (excluded == c + 1) * (par["release"] * par["sigma"][c]) ** 2
+    P0 = ca.diag(ca.vertcat(*[v**2 for v in p0], par["d_std0"] ** 2, par["d_std0"] ** 2,
+                            par["delay_std0"] ** 2))
+    xp, Pp = observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"], jump,
+                              par["sigma_delay"])
     return ca.if_else(first, x0, xp), ca.if_else(first, P0, Pp)
 
 
-def _posterior(j, x, P, first, zin, tau, excluded, replacement, par):
-    """Measurement updates of observer ``j``: torque balance, then every channel but ``j``.
+def _posterior(j, x, P, first, zin, tau, dtau, excluded, replacement, anchor, par):
+    """Measurement updates of observer ``j`` (0-based) at this sample.
 
-    Returns the posterior and the mean normalised innovation square of the
-    sample (the observer's consistency: about 1 when its model and its
-    channels agree).
+    The torque balance; then the residual of channel ``j`` against this
+    estimate, before any channel of this sample is used (so that a fault
+    appearing now on another channel cannot disturb it); then every channel
+    but ``j``, those in the faulty set ``excluded`` (0/1 per channel, from the
+    last sample) replaced by ``replacement[c] = (value, variance)``, the prior
+    of channel c's own observer (which does not use it); then channel ``j``
+    itself with its variance inflated by ``1 / anchor`` (0: not used), unless
+    it is in the faulty set.
 
-    The channel isolated at the previous sample (``excluded``, 1-based) is
-    replaced by ``replacement = (value, variance)``: the prior of that
-    channel's own dedicated observer, which never saw its faulty values.
+    Returns the posterior (the torque lag clipped to its bounds), the residual
+    ``z_j - zest_j`` with its variance ``P_jj``, and the mean normalised
+    innovation square of the sample over the measurements used (the
+    observer's consistency: about 1 when its model and its channels agree).
     """
     nis = []
 
@@ -298,39 +272,172 @@ def _posterior(j, x, P, first, zin, tau, excluded, replacement, par):
         nis.append(nu**2 / (pv + r))
         return _robust_variance(nu, pv, r, par["gate"])
 
-    x, P = observer.torque_update(x, P, tau, par["sigma_tau_eff"], par["model"], robust)
-    for c in range(NZ):
-        if c == j:
-            continue
-        out = excluded == c + 1
-        y = ca.if_else(out, replacement[c][0], zin[c])
-        r0 = ca.if_else(out, replacement[c][1], par["sigma"][c] ** 2)
+    def channel(x, P, c, y, r0, w, count):
         innovation = y - x[c]
-        r = robust(innovation, P[c, c], r0)
         h = ca.SX.zeros(1, NX)
         h[c] = 1
-        x, P = observer.scalar_update(x, P, innovation, h, r, 1 - first)
-    # mean normalised innovation square, 1 for a consistent observer
-    return x, P, sum(nis) / len(nis)
+        r = robust(innovation, P[c, c], r0) if count else \
+            _robust_variance(innovation, P[c, c], r0, par["gate"])
+        return observer.scalar_update(x, P, innovation, h, r, w)
+
+    x, P = observer.torque_update(x, P, tau, dtau, par["sigma_tau_eff"], par["model"], robust,
+                                  learn_delay=par["learn_delay"])
+    residual, variance = zin[j] - x[j], P[j, j]
+    for c in range(NZ):
+        if c != j:
+            out = excluded[c] > 0.5
+            y = ca.if_else(out, replacement[c][0], zin[c])
+            r0 = ca.if_else(out, replacement[c][1], par["sigma"][c] ** 2)
+            x, P = channel(x, P, c, y, r0, 1 - first, True)
+    x, P = channel(x, P, j, zin[j], par["sigma"][j] ** 2 / ca.fmax(anchor, 1e-12),
+                   (1 - excluded[j]) * (1 - first) * (anchor > 0), False)
+    i = observer.DELAY_INDEX
+    x[i] = ca.fmin(ca.fmax(x[i], par["delay_min"]), par["delay_max"])
+    return x, P, residual, variance, sum(nis) / len(nis)
+
+
+def _restart_channel(j, x, P, zj, r, when):
+    """Restart observer ``j``'s own channel from its measurement ``zj`` (variance ``r``),
+    its correlations with the other states dropped, when ``when``."""
+    x = ca.SX(x)
+    P = ca.SX(P)
+    x[j] = ca.if_else(when, zj, x[j])
+    for i in range(NX):
+        v = ca.if_else(when, r if i == j else 0, P[j, i])
+        P[j, i] = v
+        P[i, j] = v
+    return x, P
+
+
+def _hand_over(post, priors, entered):
+    """Observer ``c``'s estimate of its own channel when ``c`` has just entered the faulty set.
+
+    After the start-up every channel outside the faulty set has been used by
+    every observer but its own, so their priors of its state (from before
+    this sample's measurements) hold the last values that passed every test:
+    the channel's own observer, which from now on tracks it without its
+    measurement, restarts its state from their mean (with their mean posterior
+    variance). A
+    fault then shows as its full size against the value just before it, and
+    an exclusion that a transient caused ends as soon as the measurement is
+    back in line, whatever the own observer had drifted to.
+    """
+    out = []
+    for c, (xc, Pc) in enumerate(post):
+        others = [j for j in range(NZ) if j != c]
+        mean = sum(priors[j][0][c] for j in others) / len(others)
+        # (the priors' variance carries the whole jerk allowance of a sample; the precision
+        # the others had is their posterior one)
+        var = sum(post[j][1][c, c] for j in others) / len(others)
+        out.append(_restart_channel(c, xc, Pc, mean, var, entered[c]))
+    return out
+
+
+def _take_over(post, entered):
+    """Observers' estimates of a channel that has just entered the faulty set.
+
+    Until now every observer but the channel's own used its (possibly already
+    faulty) values: their estimate of that state is replaced by the one of the
+    observer that never used the channel, with its variance, and its
+    correlations with their other states dropped.
+    """
+    out = []
+    for j, (xj, Pj) in enumerate(post):
+        xj, Pj = ca.SX(xj), ca.SX(Pj)
+        for c in range(NZ):
+            if c == j:
+                continue
+            xc, Pc = post[c]
+            xj[c] = ca.if_else(entered[c], xc[c], xj[c])
+            for i in range(NX):
+                v = ca.if_else(entered[c], Pc[c, c] if i == c else 0, Pj[c, i])
+                Pj[c, i] = v
+                Pj[i, c] = v
+        out.append((xj, Pj))
+    return out
+
+
+def _restart_inconsistent(post, C, consistent, alarm, sensor):
+    """Restart inconsistent observers from the isolated channel's (consistent) observer.
+
+    While the alarm names a channel whose observer is consistent, that
+    observer never used the faulty channel: every other observer that
+    contradicts its own measurements (it used the fault, e.g. a fault present
+    from the start, and its estimate of its own channel, which only the
+    model can correct, went astray) restarts from it, state and covariance.
+    With two faults at once no observer is consistent until the first is
+    excluded, so a second fault's observer is never overwritten by one that
+    used it. Returns the observers and their consistencies.
+    """
+    src_x, src_P = post[0]
+    for c in range(1, NZ):
+        src_x = ca.if_else(sensor == c + 1, post[c][0], src_x)
+        src_P = ca.if_else(sensor == c + 1, post[c][1], src_P)
+    source_ok = sum((sensor == c + 1) * consistent[c] for c in range(NZ))
+    new_obs, C_next = [], []
+    for j in range(NZ):
+        reset = alarm * (sensor != j + 1) * (1 - consistent[j]) * source_ok
+        new_obs.append((ca.if_else(reset, src_x, post[j][0]), ca.if_else(reset, src_P, post[j][1])))
+        C_next.append(ca.if_else(reset, 1, C[j]))
+    return new_obs, C_next
+
+
+def _argmax(values):
+    """1-based index of the largest of ``values`` (first on ties)."""
+    best, top = ca.SX(1), values[0]
+    for j in range(1, len(values)):
+        best = ca.if_else(values[j] > top, j + 1, best)
+        top = ca.fmax(top, values[j])
+    return best
+
+
+def _isolate(DF, consistent, excluded, T_limit, alarm):
+    """The faulty set and the most likely channel.
+
+    A channel enters the faulty set when its decision function exceeds the
+    limit and the observer without it vouches for that (is itself
+    consistent); it stays in while its decision function exceeds the limit.
+    The most likely channel (largest DF among consistent observers above the
+    limit, else the largest DF overall) is always in the set when there is an
+    alarm, so a fault that corrupts every observer but one still gets
+    isolated; with two faults at once each observer is corrupted by the other
+    one, so they enter one after the other: the first as the most likely, the
+    second once the first is excluded everywhere and its observer is
+    consistent again.
+    """
+    score = [ca.if_else(consistent[j], DF[j], -1) for j in range(NZ)]
+    use_score = ca.mmax(ca.vertcat(*score)) > T_limit
+    best = alarm * _argmax([ca.if_else(use_score, score[j], DF[j]) for j in range(NZ)])
+    faulty = [alarm * ca.logic_or(ca.logic_and(DF[j] > T_limit,
+                                               ca.logic_or(consistent[j], excluded[j] > 0.5)),
+                                  best == j + 1)
+              for j in range(NZ)]
+    return faulty, best
 
 
 def _unpack(zs):
     """Split the discrete-state vector into named pieces."""
     i = 0
-    k = zs[i]; i += 1
+
+    def take(n):
+        nonlocal i
+        v = zs[i:i + n]
+        i += n
+        return v
+
+    k = take(1)
+    z_last = take(NZ)
     obs = []
     for _ in range(NZ):
-        x = zs[i:i + NX]; i += NX
-        P = ca.reshape(zs[i:i + NX * NX], NX, NX); i += NX * NX
-        obs.append((x, P))
-    e = zs[i:i + NZ]; i += NZ
-    zest = zs[i:i + NZ]; i += NZ
-    DF = zs[i:i + NZ]; i += NZ
-    C = zs[i:i + NZ]; i += NZ
-    tau1, tau2, rough = zs[i:i + 2], zs[i + 2:i + 4], zs[i + 4:i + 6]; i += 6
-    T, Q, alarm, sensor = zs[i], zs[i + 1], zs[i + 2], zs[i + 3]
-    return {"k": k, "obs": obs, "e": e, "zest": zest, "DF": DF, "C": C, "tau1": tau1,
-            "tau2": tau2, "rough": rough, "T": T, "Q": Q, "alarm": alarm, "sensor": sensor}
+        x = take(NX)
+        obs.append((x, ca.reshape(take(NX * NX), NX, NX)))
+    out = {"k": k, "z_last": z_last, "obs": obs}
+    for name, n in (("e", NZ), ("nu", NZ), ("correction", NZ), ("zest", NZ), ("DF", NZ), ("C", NZ), ("tau1", 2), ("tau2", 2),
+                    ("rough", 2), ("faulty", NZ), ("run", NZ), ("trusted", NZ), ("stable", 1),
+                    ("T", 1), ("Q", 1), ("alarm", 1), ("sensor", 1)):
+        out[name] = take(n)
+    assert i == zs.numel()
+    return out
 
 
 def _checks(p, P):
@@ -346,8 +453,14 @@ def _checks(p, P):
         check("lambda", ca.logic_or(P["lambda"] <= 0, P["lambda"] > 1),
               "fdi_model: lambda=%g must lie in (0, 1] (1: no EWMA)", P["lambda"]),
         check("gate", P["gate"] <= 0, "fdi_model: gate=%g must be positive", P["gate"]),
+        check("clip", P["clip"] <= 0, "fdi_model: clip=%g must be positive", P["clip"]),
         check("sigma_tau", P["sigma_tau"] <= 0, "fdi_model: sigma_tau=%g N.m must be positive",
               P["sigma_tau"]),
+        check("delay_bounds", P["delay_min"] > P["delay_max"],
+              "fdi_model: delay_min=%g must not exceed delay_max=%g", P["delay_min"],
+              P["delay_max"]),
+        check("correction_max", P["correction_max"] < 0,
+              "fdi_model: correction_max=%g must not be negative", P["correction_max"]),
     ]
     for i in range(1, NZ + 1):
         checks.append(check(f"sigma_{i}", P[f"sigma[{i}]"] <= 0,
@@ -359,55 +472,6 @@ def _checks(p, P):
     return checks
 
 
-def _restart_channel(j, x, P, zj, r, when):
-    """Restart observer ``j``'s own channel from its measurement ``zj`` (variance ``r``).
-
-    Used when a fault on ``j`` has ended: the observer's estimate may still carry
-    what the model could not tell apart (e.g. an angle offset traded against the
-    unknown disturbance after a fault present from the start).
-    """
-    x_new = ca.vertcat(*[zj if i == j else x[i] for i in range(NX)])
-    keep = ca.DM.ones(NX, NX)
-    keep[j, :] = 0
-    keep[:, j] = 0
-    unit = ca.DM.zeros(NX, NX)
-    unit[j, j] = 1
-    return ca.if_else(when, x_new, x), ca.if_else(when, P * keep + unit * r, P)
-
-
-def _isolate(DF, consistent, T_limit):
-    """1-based channel with the largest decision function among consistent observers.
-
-    An observer corrupted by a faulty channel it used (e.g. a fault present from
-    the start) may predict its own channel wrongly as well; if no consistent
-    observer exceeds the limit, the largest DF overall is named.
-    """
-    score = [ca.if_else(consistent[j], DF[j], -1) for j in range(NZ)]
-    use_score = ca.mmax(ca.vertcat(*score)) > T_limit
-    best, top = ca.SX(1), ca.if_else(use_score, score[0], DF[0])
-    for j in range(1, NZ):
-        v = ca.if_else(use_score, score[j], DF[j])
-        best = ca.if_else(v > top, j + 1, best)
-        top = ca.fmax(top, v)
-    return best
-
-
-def _restart_inconsistent(post, C, consistent, alarm, sensor):
-    """Restart inconsistent observers from the isolated channel's (consistent) observer,
-    the one that never used the faulty channel. Returns the observers and consistencies."""
-    src_x, src_P = post[0]
-    for s in range(1, NZ):
-        src_x = ca.if_else(sensor == s + 1, post[s][0], src_x)
-        src_P = ca.if_else(sensor == s + 1, post[s][1], src_P)
-    source_ok = sum((sensor == s + 1) * consistent[s] for s in range(NZ))
-    new_obs, C_next = [], []
-    for j in range(NZ):
-        reset = alarm * (sensor != j + 1) * (1 - consistent[j]) * source_ok
-        new_obs.append((ca.if_else(reset, src_x, post[j][0]), ca.if_else(reset, src_P, post[j][1])))
-        C_next.append(ca.if_else(reset, 1, C[j]))
-    return new_obs, C_next
-
-
 def fdi_model_block() -> Block:
     """The model-based detector block (see module docstring)."""
     parameters, inputs, outputs = _parameters(), _inputs(), _outputs()
@@ -415,15 +479,20 @@ def fdi_model_block() -> Block:
     t, x, zs, u, p = symbols({"z": len(discrete), "u": len(inputs), "p": len(parameters)})
     P_, U = Named(parameters, p), Named(inputs, u)
     par = {n: P_[n] for n in ("Ts", "sigma_tau", "sigma_jerk", "sigma_d", "d_std0", "gate",
-                              "init_factor", "release", "sigma_jump")}
+                              "init_factor", "own_weight", "delay0", "delay_std0", "sigma_delay", "delay_min",
+                              "delay_max")}
     par["sigma"] = P_.vector("sigma", NZ)
     par["model"] = tuple(P_[n] for n in ("m1", "m2", "l1", "l2", "g"))
     scale, lam, alpha = P_.vector("scale", NZ), P_["lambda"], P_["alpha"]
     zin, tau = U.vector("z", NZ), U.vector("tau", 2)
 
     st = _unpack(zs)
-    k, sensor_prev = st["k"], st["sensor"]
+    k = st["k"]
     first = k < 0.5
+    # a sample identical to the last one processed is that sample seen again (a master that
+    # sets the inputs after reading the outputs at a sample instant): it changes nothing
+    fresh = ca.logic_or(first, sum(zin[c] != st["z_last"][c] for c in range(NZ)) > 0)
+    excluded = st["faulty"]
     # torque roughness at the sample rate: a controller fed sampled measurements steps its
     # torque at every sample instant, so the acceleration over the interval is not the
     # one sampled at its ends; the steps show as second differences of the sampled torque
@@ -432,57 +501,128 @@ def fdi_model_block() -> Block:
     rough = ca.if_else(k < 1.5, 0, (1 - lam_r) * st["rough"] + lam_r * d2**2)
     # (no second difference yet at the first two samples: assume the worst)
     jump = ca.if_else(k < 1.5, P_["jump_max"],
-                      ca.fmin(ca.sqrt(par["sigma_jump"] ** 2 + P_["jump_gain"] ** 2 * rough),
+                      ca.fmin(ca.sqrt(P_["sigma_jump"] ** 2 + P_["jump_gain"] ** 2 * rough),
                               P_["jump_max"]))
-    # the torque the plant delivered its sampled acceleration with may be a communication
-    # step older or newer than the sampled command: allow for that share of its change
-    step = ca.if_else(first, 0, P_["tau_timing"] * (tau - st["tau1"]))
-    par["sigma_tau_eff"] = ca.sqrt(par["sigma_tau"] ** 2 + step**2)
-    priors = [_prior(j, *st["obs"][j], first, zin, sensor_prev, jump, par) for j in range(NZ)]
+    dtau = ca.if_else(first, ca.DM.zeros(2), tau - st["tau1"])
+    # a large torque change over the last interval (a controller's reaction to a new
+    # accommodated measurement, a transient) is a step of the accelerations at its start,
+    # of about M^-1 dtau: no roughness average foresees it. With the measurements lagging
+    # the torque (a master one step late) the change acted over the interval before: either
+    # of the last two changes allows a step
+    dtau_prev = ca.if_else(k < 1.5, ca.DM.zeros(2), st["tau1"] - st["tau2"])
+    change = ca.fmax(ca.norm_2(dtau), ca.norm_2(dtau_prev))
+    step = P_["jump_step"] * ca.fmax(change - P_["jump_free"], 0)
+    jump = ca.sqrt(jump**2 + step**2)
+    # the same steps make the torque behind a sampled acceleration uncertain whenever the
+    # acceleration was not sampled at the instant the torque was (a master that delivers
+    # either a communication step late): a share tau_timing of the torque's roughness
+    par["sigma_tau_eff"] = ca.sqrt(par["sigma_tau"] ** 2 + P_["tau_timing"] ** 2 * rough)
+    T_limit, _ = limits(alpha)
+    post, e_new, nu_new, zest, DF, C = [], [], [], [], [], []
+    # the lag is learnt once the start-up transient is over: the torque then changes slowly
+    # enough for a lag to be told from the model's other errors (before, its uncertainty
+    # counts as torque noise)
+    par["learn_delay"] = k + 1 > P_["delay_start"]
+    priors = [_prior(j, *st["obs"][j], first, zin, jump, par) for j in range(NZ)]
     replacement = [(priors[c][0][c], priors[c][1][c, c]) for c in range(NZ)]
-    post, e_new, zest, DF, C, ended_any = [], [], [], [], [], []
+    # the anchor on the own channel starts after the start-up: a channel faulty from the
+    # start must first be found from the model alone
+    anchor = ca.if_else(k + 1 > P_["anchor_start"], P_["own_weight"], 0)
     for j in range(NZ):
-        xj, Pj, nis = _posterior(j, *priors[j], first, zin, tau, sensor_prev, replacement, par)
-        sd = scale[j] * ca.sqrt(par["sigma"][j] ** 2 + Pj[j, j])
-        # end of a fault on j: its residual falls back at once (a bias switched off is a step
-        # back towards the model)
-        ended = (st["alarm"] * (sensor_prev == j + 1)
-                 * (ca.fabs(zin[j] - xj[j]) < P_["end_ratio"] * sd * ca.fabs(st["e"][j])))
-        xj, Pj = _restart_channel(j, xj, Pj, zin[j], par["sigma"][j] ** 2, ended)
-        ended_any.append(ended)
+        xj, Pj, residual, variance, nis = _posterior(j, *priors[j], first, zin, tau, dtau,
+                                                    excluded, replacement, anchor, par)
+        noise, sd2 = par["sigma"][j] ** 2, par["sigma"][j] ** 2 + variance
+        nu_raw = residual / (scale[j] * ca.sqrt(sd2))
+        nu = ca.fmin(ca.fmax(nu_raw, -P_["clip"]), P_["clip"])
+        # variance of the EWMA of nu: the noise part is averaged, the estimation error (slowly
+        # varying) is not
+        v_e = (noise * lam / (2 - lam) + variance) / sd2
+        # the end of a fault on a channel judged faulty: its residual, above twice the limit (in
+        # std) at the last sample, falls at once to a fraction of it (a fault switching off is a step back,
+        # whatever the observer's own error): the EWMA restarts from this sample, and the
+        # observer restarts its channel from the measurement (its model-only estimate may
+        # carry an error the fault hid)
+        nu_prev = st["nu"][j]
+        ended = (excluded[j] * (nu_prev**2 > 4 * T_limit)
+                 * (nu_raw * ca.sign(nu_prev) < P_["end_ratio"] * ca.fabs(nu_prev)))
+        xj, Pj = _restart_channel(j, xj, Pj, zin[j], noise, ended)
         post.append((xj, Pj))
-        nu = (zin[j] - xj[j]) / (scale[j] * ca.sqrt(par["sigma"][j] ** 2 + Pj[j, j]))
-        ej = ca.if_else(first, 0, (1 - lam) * st["e"][j] + lam * nu)
+        nu_new.append(ca.if_else(first, 0, nu_raw))
+        ej = ca.if_else(first, 0, ca.if_else(ended, lam * nu, (1 - lam) * st["e"][j] + lam * nu))
         e_new.append(ej)
         zest.append(xj[j])
-        DF.append(ej**2 * (2 - lam) / lam)
+        # the sample alone or the EWMA, whichever says more (T_limit is Bonferroni over both)
+        DF.append(ca.fmax(nu**2, ej**2 / v_e))
         C.append(ca.if_else(first, 1, (1 - P_["lambda_c"]) * st["C"][j] + P_["lambda_c"] * nis))
-    T_limit, _ = limits(alpha)
     T = ca.mmax(ca.vertcat(*DF))
     alarm = (k + 1 > P_["n_warmup"]) * (T > T_limit)
-    # after a fault every observer's disturbance estimate may have absorbed part of the
-    # accommodation error: let it settle again
-    free_d = sum(ended_any) * P_["d_release"] ** 2
-    post = [(xj, Pj + ca.diag(ca.vertcat(0, 0, 0, 0, 0, 0, free_d, free_d))) for xj, Pj in post]
     consistent = [C[j] <= P_["C_limit"] for j in range(NZ)]
-    sensor = alarm * _isolate(DF, consistent, T_limit)
-    new_obs, C_next = _restart_inconsistent(post, C, consistent, alarm, sensor)
-    z_next = ca.vertcat(k + 1, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in new_obs],
-                        *e_new, *zest, *DF, *C_next, tau, st["tau1"], rough, T, sum(DF), alarm,
-                        sensor)
+    faulty, sensor = _isolate(DF, consistent, excluded, T_limit, alarm)
+    # a channel entering the faulty set: if its own observer is consistent it is the one to
+    # believe (the others used the channel, and may have followed a slow fault or one present
+    # from the start): the others take over its estimate; if it is not, after the start-up (a
+    # transient threw it off), it restarts from the others' last estimate (during the start-up
+    # an inconsistent own observer may still be converging away from a fault present from the
+    # start, which the others followed)
+    entered = [faulty[c] * (1 - excluded[c]) for c in range(NZ)]
+    changed = sum(ca.fabs(faulty[c] - excluded[c]) for c in range(NZ)) > 0
+    started = k + 1 > P_["anchor_start"]
+    post = _take_over(post, [entered[c] * consistent[c] for c in range(NZ)])
+    post = _hand_over(post, priors, [entered[c] * (1 - consistent[c]) * started
+                                     for c in range(NZ)])
+    # the observers' disturbance estimates may have absorbed part of a fault before it was
+    # isolated (or part of the reconstruction error after): let them settle again
+    free_d = changed * P_["d_release"] ** 2
+    release = ca.diag(ca.vertcat(*([0] * 6), free_d, free_d, 0))
+    post = [(xj, Pj + release) for xj, Pj in post]
+    post, C = _restart_inconsistent(post, C, consistent, alarm, sensor)
+    run = [faulty[c] * (st["run"][c] + 1) for c in range(NZ)]
+    stable = ca.if_else(changed, 0, st["stable"] + 1)
+    # accommodation: a channel's reconstruction is trusted after a confirmed, unchanged
+    # isolation with a consistent observer, and stays trusted while the channel is in the
+    # faulty set and its observer is not grossly inconsistent (the correction's own torque step
+    # disturbs every observer for a few samples)
+    # ... and only while at most two channels are judged faulty (beyond that the detector is
+    # outside what it can tell apart: raw z is the safer guess)
+    few = sum(faulty) <= 2
+    trusted = [few * faulty[c] * ca.logic_or(
+        (run[c] >= P_["n_confirm"]) * (stable >= P_["n_confirm"]) * consistent[c],
+        st["trusted"][c] * (C[c] <= P_["C_trust"])) for c in range(NZ)]
+    # the correction: bounded, grown at a bounded rate, dropped at once when not trusted
+    bound = P_["correction_max"] * par["sigma"]
+    rate = P_["correction_rate"] * par["sigma"]
+    corr = []
+    least = P_["correction_min"] * par["sigma"]
+    for c in range(NZ):
+        prev = st["correction"][c]
+        wanted = zest[c] - zin[c]
+        # a small fault costs the controller little, a wrong reconstruction much: correct only
+        # faults above correction_min (kept down to half of it once applied)
+        worth = ca.fabs(wanted) >= ca.if_else(prev != 0, 0.5, 1) * least[c]
+        target = trusted[c] * worth * ca.fmin(ca.fmax(wanted, -bound[c]), bound[c])
+        shrink = ca.logic_and(ca.fabs(target) <= ca.fabs(prev), target * prev >= 0)
+        corr.append(ca.if_else(shrink, target,
+                               prev + ca.fmin(ca.fmax(target - prev, -rate[c]), rate[c])))
+    z_next = ca.vertcat(k + 1, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
+                        *e_new, *nu_new, *corr, *zest, *DF, *C, tau, st["tau1"], rough, *faulty, *run, *trusted,
+                        stable, T, sum(DF), alarm, sensor)
+    z_next = ca.if_else(fresh, z_next, zs)
 
     # outputs read the (updated) discrete state; zhat needs the current input
     st = _unpack(zs)
-    zest_s, DF_s, T_s, Q_s, alarm_s, sensor_s = (st[n] for n in ("zest", "DF", "T", "Q", "alarm", "sensor"))
     T_lim, Q_lim = limits(alpha)
-    zhat = ca.vertcat(*[ca.if_else(sensor_s == j + 1, zest_s[j], zin[j]) for j in range(NZ)])
-    y = ca.vertcat(alarm_s, sensor_s, T_s, T_lim, Q_s, Q_lim, DF_s, zhat)
+    zhat = [ca.if_else(P_["accommodate"] > 0.5, zin[j] + st["correction"][j], zin[j])
+            for j in range(NZ)]
+    y = ca.vertcat(st["alarm"], st["sensor"], st["T"], T_lim, st["Q"], Q_lim, st["DF"], *zhat,
+                   st["faulty"])
 
     functions = make_functions(t, x, zs, u, p, y=y, z_next=z_next,
                                z0=ca.DM([v.start for v in discrete]))
     return Block(name="fdi_model",
-                 description="model-based sensor FDI: dedicated EKF bank on the CasADi arm model "
-                             "(torque balance with estimated disturbance, constant-jerk kinematics)",
+                 description="model-based sensor FDI: bank of observers on the CasADi arm model "
+                             "(torque balance with estimated disturbance and torque lag, "
+                             "constant-jerk kinematics), set-valued isolation, guarded "
+                             "accommodation",
                  parameters=parameters, inputs=inputs, outputs=outputs,
                  discrete_states=discrete, sample_period="Ts", checks=_checks(p, P_),
                  **functions)
@@ -524,11 +664,19 @@ def parameter_vector(block, params=None):
     return p
 
 
-def run(block, Z, TAU, params=None, Ts=0.01):
+def run(block, Z, TAU, params=None, Ts=0.01, timing="gauss-seidel"):
     """Evaluate the detector block over ``R`` sampled runs at once (numpy in, numpy out).
 
-    The discrete update and the outputs are called as an FMU calls them at
-    each sample instant (update, then outputs with the updated state).
+    The discrete update and the outputs are called as the FMU wrapper calls
+    them at each sample instant under a master ``timing``:
+
+    ``"gauss-seidel"``
+        the inputs of sample ``k`` are set before the outputs are read: the
+        outputs at ``k`` read ``update(state_{k-1}, u_k)``, which is committed;
+    ``"jacobi"``
+        the outputs at ``k`` are read before the master sets the new inputs,
+        so they are computed from ``update(state_{k-1}, u_{k-1})`` (the last
+        sample, seen again), while ``update(state_{k-1}, u_k)`` is committed.
 
     Parameters
     ----------
@@ -540,13 +688,18 @@ def run(block, Z, TAU, params=None, Ts=0.01):
         Commanded torque at the sample instants.
     params : dict, optional
         Parameter overrides ``{name: value}``.
+    Ts : float
+    timing : {"gauss-seidel", "jacobi"}
 
     Returns
     -------
     dict
         ``alarm`` (bool), ``sensor`` (int), ``T``, ``Q`` of shape (R, n);
-        ``DF``, ``zhat`` of shape (R, n, 6); ``T_limit``, ``Q_limit`` (floats).
+        ``DF``, ``zhat`` of shape (R, n, 6), ``faulty`` (bool, R x n x 6) if the
+        block has it; ``T_limit``, ``Q_limit`` (floats).
     """
+    if timing not in ("gauss-seidel", "jacobi"):
+        raise ValueError(f"timing must be 'gauss-seidel' or 'jacobi', not {timing!r}")
     Z = np.asarray(Z, float)
     R, n, _ = Z.shape
     TAU = np.broadcast_to(np.asarray(TAU, float), (R, n, 2))
@@ -556,18 +709,25 @@ def run(block, Z, TAU, params=None, Ts=0.01):
     zs = np.tile(np.array(block.initial(0, [], np.zeros(nz), np.zeros(nu), p)[1]), (1, R))
     ys = np.empty((n, len(block.outputs), R))
     empty = ca.DM(0, R)
+    u_prev = None
     for k in range(n):
         u = np.vstack([Z[:, k, :].T, TAU[:, k, :].T])
-        zs = upd(k * Ts, empty, zs, u, p)
-        ys[k] = np.array(outf(k * Ts, empty, zs, u, p))
+        u_read = u if timing == "gauss-seidel" or u_prev is None else u_prev
+        z_read = upd(k * Ts, empty, zs, u_read, p)
+        ys[k] = np.array(outf(k * Ts, empty, z_read, u_read, p))
+        zs = z_read if u_read is u else upd(k * Ts, empty, zs, u, p)
+        u_prev = u
     ys = ys.transpose(2, 0, 1)
     col = {v.name: i for i, v in enumerate(block.outputs)}
-    return {"alarm": ys[:, :, col["alarm"]] > 0.5,
-            "sensor": ys[:, :, col["sensor"]].round().astype(int),
-            "T": ys[:, :, col["T"]], "Q": ys[:, :, col["Q"]],
-            "T_limit": float(ys[0, 0, col["T_limit"]]), "Q_limit": float(ys[0, 0, col["Q_limit"]]),
-            "DF": ys[:, :, col["DF[1]"]:col["DF[1]"] + NZ],
-            "zhat": ys[:, :, col["zhat[1]"]:col["zhat[1]"] + NZ]}
+    out = {"alarm": ys[:, :, col["alarm"]] > 0.5,
+           "sensor": ys[:, :, col["sensor"]].round().astype(int),
+           "T": ys[:, :, col["T"]], "Q": ys[:, :, col["Q"]],
+           "T_limit": float(ys[0, 0, col["T_limit"]]), "Q_limit": float(ys[0, 0, col["Q_limit"]]),
+           "DF": ys[:, :, col["DF[1]"]:col["DF[1]"] + NZ],
+           "zhat": ys[:, :, col["zhat[1]"]:col["zhat[1]"] + NZ]}
+    if "faulty[1]" in col:
+        out["faulty"] = ys[:, :, col["faulty[1]"]:col["faulty[1]"] + NZ] > 0.5
+    return out
 
 
 #: Columns calibrate_fdi_model reads from each record.
@@ -597,15 +757,21 @@ def _sampled(record, index, Ts):
     return z, tau
 
 
-def calibrate_fdi_model(records, base=None) -> dict:
+#: Start of the calibrated window (s): the start-up transient of the nn scenario (95 % of the
+#: desired state), which ``fit-fdi`` and ``evaluate`` leave out too.
+CALIBRATION_SKIP = 0.5
+
+
+def calibrate_fdi_model(records, base=None, skip=CALIBRATION_SKIP) -> dict:
     """Calibrate the residual scales of fdi_model on fault-free records.
 
     Runs the detector (with ``base`` parameters and unit scales) over each
     record and sets ``scale[j]`` to the RMS of the decision-function root of
-    channel ``j`` after warm-up, so that ``DF_j`` has unit mean on nominal
-    data and the chi-square limit at ``alpha`` holds as stated (the observers'
-    covariances do not know the unmodelled effects: torque sampled at 10 ms,
-    the plant's own transients).
+    channel ``j`` over the samples at ``t >= skip``, so that ``DF_j`` has unit
+    mean in nominal operation and the chi-square limit at ``alpha`` holds as
+    stated (the observers' covariances do not know the unmodelled effects:
+    the residuals' correlation in time, which the EWMA sums, the torque
+    sampled at 10 ms, the plant's own transients).
 
     Parameters
     ----------
@@ -615,6 +781,8 @@ def calibrate_fdi_model(records, base=None) -> dict:
         DataFrames), sampled every ``Ts`` (finer rows are subsampled).
     base : dict, optional
         Detector parameters to calibrate for (``Ts``, ``sigma[j]``, ``lambda``...).
+    skip : float
+        Leave out the samples before this time (s); at least one sample must remain.
 
     Returns
     -------
@@ -630,18 +798,19 @@ def calibrate_fdi_model(records, base=None) -> dict:
     block = fdi_model_block()
     p = parameter_vector(block, base)
     Ts = float(p[block.index("p", "Ts")])
-    n_warm = int(p[block.index("p", "n_warmup")])
+    n_skip = max(int(p[block.index("p", "n_warmup")]), int(math.ceil(skip / Ts - 1e-9)))
     if not records:
         raise CalibrationError("fdi_model calibration: no records given; pass fault-free runs")
     base.update({f"scale[{j}]": 1.0 for j in range(1, NZ + 1)})
     sums, count = np.zeros(NZ), 0
     for i, record in enumerate(records):
         z, tau = _sampled(record, i, Ts)
-        if len(z) <= n_warm + 1:
+        if len(z) <= n_skip:
             raise CalibrationError(
                 f"fdi_model calibration: record {i} has {len(z)} samples, needs more than "
-                f"n_warmup + 1 = {n_warm + 1}; record longer fault-free runs")
-        DF = run(block, z[None], tau[None], base, Ts)["DF"][0, n_warm:]
+                f"{n_skip} (the start-up window skip = {skip:g} s is left out); record longer "
+                "fault-free runs")
+        DF = run(block, z[None], tau[None], base, Ts)["DF"][0, n_skip:]
         sums += DF.sum(axis=0)
         count += len(DF)
     return {f"scale[{j + 1}]": float(np.sqrt(sums[j] / count)) for j in range(NZ)}

@@ -1,24 +1,32 @@
 """An extended Kalman filter on the CasADi arm model, written symbolically.
 
-The state of one observer is ``x = [q(2), q'(2), a(2), d(2)]``: joint angles,
-velocities, accelerations and the (unknown, slowly varying) disturbance
-torque of ``M(q) q'' + C(q, q') q' + G(q) = tau + d``.
+The state of one observer is ``x = [q(2), q'(2), a(2), d(2), delta]``: joint
+angles, velocities, accelerations, the (unknown, slowly varying) disturbance
+torque of ``M(q) q'' + C(q, q') q' + G(q) = tau + d``, and the lag ``delta``
+(in samples) of the torque input behind the measurements.
 
 Process model (over one sampling interval ``Ts``)
     *constant jerk* for the joints: ``j ~ N(0, sigma_jerk^2)`` on each joint,
     ``q+ = q + Ts q' + Ts^2/2 a + Ts^3/6 j``, ``q'+ = q' + Ts a + Ts^2/2 j``,
-    ``a+ = a + Ts j``; a random walk for ``d`` (``sigma_d`` per sample).
-    With ``a`` pinned at both ends of the interval by the torque balance this
-    is the exact kinematics of a linearly varying acceleration
-    (``q'+ = q' + Ts (a + a+)/2``, ``q+ = q + Ts q' + Ts^2 (2 a + a+)/6``),
-    so noise-free data from such a trajectory give zero innovations.
+    ``a+ = a + Ts j``; random walks for ``d`` (``sigma_d`` per sample) and
+    ``delta`` (``sigma_delay`` per sample). With ``a`` pinned at both ends of
+    the interval by the torque balance this is the exact kinematics of a
+    linearly varying acceleration (``q'+ = q' + Ts (a + a+)/2``,
+    ``q+ = q + Ts q' + Ts^2 (2 a + a+)/6``), so noise-free data from such a
+    trajectory give zero innovations.
 Measurements
     ``z_c = x_c + noise`` for the six sensor channels (``c = 0..5`` map to the
     first six states), and the torque balance as a pseudo-measurement of the
-    known commanded torque, ``tau = M(q) a + C(q, q') q' + G(q) - d`` with a
-    small std ``sigma_tau`` (the torque the plant really saw at the sample
-    instant can differ from the sampled command by a fraction of a
-    communication step).
+    known commanded torque,
+    ``tau(k) = M(q) a + C(q, q') q' + G(q) - d + delta (tau(k) - tau(k-1))``
+    with a small std ``sigma_tau``. The ``delta`` term is the first-order
+    model of a torque sampled at a different instant than the accelerations:
+    the torque behind the sampled acceleration is ``tau(k) - delta dtau``
+    (``delta = 0``: same instant, as a Gauss-Seidel master delivers it;
+    ``delta = 1``: the torque of one sample before, as a Jacobi master at the
+    sample rate delivers it, every connection one communication step late).
+    Estimating ``delta`` online makes the filter valid for any small input
+    delay instead of the one it was tuned with.
 
 Measurements are processed one scalar at a time (no matrix inverse in the
 generated code); each scalar update can be switched off by a weight
@@ -30,38 +38,44 @@ import casadi as ca
 
 from models import arm
 
-#: Number of observer states: q, q', a, d (two each).
-NX = 8
-#: Number of sensor channels (the first NX - 2 states are measured directly).
+#: Number of observer states: q, q', a, d (two each) and the torque lag delta.
+NX = 9
+#: Number of sensor channels (the first NZ states are measured directly).
 NZ = 6
+#: Index of the disturbance states and of the torque lag in the state vector.
+D_INDEX = (6, 7)
+DELAY_INDEX = 8
 
 
 def transition_matrix(Ts):
-    """Constant-jerk transition ``F`` (8x8) and jerk input ``Gj`` (8x2)."""
-    I2, Z2 = ca.SX.eye(2), ca.SX.zeros(2, 2)
-    F = ca.blockcat([[I2, Ts * I2, Ts**2 / 2 * I2, Z2],
-                     [Z2, I2, Ts * I2, Z2],
-                     [Z2, Z2, I2, Z2],
-                     [Z2, Z2, Z2, I2]])
-    Gj = ca.vertcat(Ts**3 / 6 * I2, Ts**2 / 2 * I2, Ts * I2, Z2)
+    """Constant-jerk transition ``F`` (9x9) and jerk input ``Gj`` (9x2)."""
+    I2, Z2, z21, z12 = ca.SX.eye(2), ca.SX.zeros(2, 2), ca.SX.zeros(2, 1), ca.SX.zeros(1, 2)
+    F = ca.blockcat([[I2, Ts * I2, Ts**2 / 2 * I2, Z2, z21],
+                     [Z2, I2, Ts * I2, Z2, z21],
+                     [Z2, Z2, I2, Z2, z21],
+                     [Z2, Z2, Z2, I2, z21],
+                     [z12, z12, z12, z12, ca.SX.ones(1, 1)]])
+    Gj = ca.vertcat(Ts**3 / 6 * I2, Ts**2 / 2 * I2, Ts * I2, Z2, z12)
     return F, Gj
 
 
-def predict(x, P, Ts, sigma_jerk, sigma_d, sigma_jump=0):
+def predict(x, P, Ts, sigma_jerk, sigma_d, sigma_jump=0, sigma_delay=0):
     """Time update over one interval: ``(x, P) -> (F x, F P F^T + Q)``.
 
     ``sigma_jump`` (rad/s2, scalar or one per joint): std of a jump of the
-    accelerations just after the sample instant, before the interval starts. A controller fed sampled
-    measurements changes its torque in steps at the sample instants, so the
-    acceleration the interval starts from is not the one measured at the
-    instant (which the plant delivered with the torque before the step).
+    accelerations just after the sample instant, before the interval starts.
+    A controller fed sampled measurements changes its torque in steps at the
+    sample instants, so the acceleration the interval starts from is not the
+    one measured at the instant (which the plant delivered with the torque
+    before the step). ``sigma_delay``: random walk of the torque lag per sample.
     """
     jump = sigma_jump * ca.DM.ones(2) if not hasattr(sigma_jump, "shape") else sigma_jump
-    P = P + ca.diag(ca.vertcat(0, 0, 0, 0, jump[0] ** 2, jump[1] ** 2, 0, 0))
+    P = P + ca.diag(ca.vertcat(0, 0, 0, 0, jump[0] ** 2, jump[1] ** 2, 0, 0, 0))
     F, Gj = transition_matrix(Ts)
     Q = sigma_jerk**2 * (Gj @ Gj.T)
-    Q[6, 6] += sigma_d**2
-    Q[7, 7] += sigma_d**2
+    for i in D_INDEX:
+        Q[i, i] += sigma_d**2
+    Q[DELAY_INDEX, DELAY_INDEX] += sigma_delay**2
     return F @ x, F @ P @ F.T + Q
 
 
@@ -71,11 +85,11 @@ def scalar_update(x, P, innovation, h, r, w):
     Parameters
     ----------
     x, P : SX
-        Prior state (8) and covariance (8x8).
+        Prior state (NX) and covariance (NX x NX, symmetric).
     innovation : SX
         Measured minus predicted value.
     h : SX
-        Measurement Jacobian row (1x8).
+        Measurement Jacobian row (1 x NX).
     r : SX
         Measurement noise variance.
     w : SX
@@ -84,40 +98,57 @@ def scalar_update(x, P, innovation, h, r, w):
     Returns
     -------
     x, P : SX
-        Posterior state and covariance (symmetrised).
+        Posterior state and covariance. ``P - K (P h^T)^T`` is written for the
+        upper triangle only and mirrored, so it stays exactly symmetric and the
+        generated code does half the work.
     """
     Ph = P @ h.T
     s = ca.mtimes(h, Ph) + r
     K = w * Ph / s
     x = x + K * innovation
-    P = P - K @ Ph.T
-    return x, 0.5 * (P + P.T)
+    n = P.shape[0]
+    entries = {}
+    for i in range(n):
+        for j in range(i, n):
+            entries[i, j] = P[i, j] - K[i] * Ph[j]
+    P = ca.SX(n, n)
+    for (i, j), v in entries.items():
+        P[i, j] = v
+        P[j, i] = v
+    return x, P
 
 
-def torque_balance(x, m1, m2, l1, l2, g):
-    """Model torque ``M(q) a + C(q, q') q' + G(q) - d`` (2) of an observer state."""
+def torque_balance(x, dtau, m1, m2, l1, l2, g):
+    """Model of the sampled torque, ``M(q) a + C(q, q') q' + G(q) - d + delta dtau`` (2)."""
     q, dq, a, d = x[0:2], x[2:4], x[4:6], x[6:8]
-    return arm.inverse_dynamics(q, dq, a, m1, m2, l1, l2, g) - d
+    return arm.inverse_dynamics(q, dq, a, m1, m2, l1, l2, g) - d + x[DELAY_INDEX] * dtau
 
 
-def torque_update(x, P, tau, sigma_tau, model, variance=None):
+def torque_update(x, P, tau, dtau, sigma_tau, model, variance=None, w=1, learn_delay=1):
     """Both torque-balance pseudo-measurements, linearised at the running estimate.
 
+    ``dtau`` (2) is the change of the sampled torque over the last sample;
     ``model`` is ``(m1, m2, l1, l2, g)``; ``sigma_tau`` a scalar or one std per
-    joint. Each joint is one scalar EKF update
-    whose Jacobian row is taken at the estimate after the previous update.
-    ``variance(innovation, prior_var, r) -> r_used`` may down-weight outliers.
+    joint. Each joint is one scalar EKF update whose Jacobian row is taken at
+    the estimate after the previous update. ``variance(innovation, prior_var,
+    r) -> r_used`` may down-weight outliers; ``w`` (0 or 1) switches the
+    updates off. With ``learn_delay`` 0 the lag is not estimated from this
+    sample: its uncertainty ``P_delta dtau^2`` counts as measurement noise
+    instead (used while the torque changes too violently to tell a lag from
+    the model's other errors).
     """
-    xs = ca.SX.sym("xs", NX)
-    h = torque_balance(xs, *model)
+    xs, ds = ca.SX.sym("xs", NX), ca.SX.sym("ds", 2)
+    h = torque_balance(xs, ds, *model)
     H = ca.jacobian(h, xs)
     for i in range(2):
-        hx, Hx = ca.substitute([h, H], [xs], [x])
-        H_i = Hx[i, :]
+        hx, Hx = ca.substitute([h, H], [xs, ds], [x, dtau])
+        H_i = ca.SX(Hx[i, :])
+        H_i[DELAY_INDEX] = learn_delay * H_i[DELAY_INDEX]
         nu = tau[i] - hx[i]
         r = (sigma_tau[i] if hasattr(sigma_tau, "shape") and sigma_tau.shape[0] == 2
              else sigma_tau) ** 2
+        r = r + (1 - learn_delay) * P[DELAY_INDEX, DELAY_INDEX] * dtau[i] ** 2
         if variance is not None:
             r = variance(nu, ca.mtimes(H_i, P @ H_i.T), r)
-        x, P = scalar_update(x, P, nu, H_i, r, 1)
+        x, P = scalar_update(x, P, nu, H_i, r, w)
     return x, P

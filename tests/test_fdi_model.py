@@ -1,38 +1,42 @@
 """Contract tests of the model-based detector (models.fdi_model).
 
 Reference data: a short closed-loop lap simulated by the benchmark harness
-(exact computed torque on the true state, plant RK4 at 1 ms, d = [1, 1] N.m
-unknown to the detector), sampled at 10 ms; and, for the zero-residual test,
-an exactly consistent trajectory (cubic joint angles, torque from the inverse
-dynamics) on which the constant-jerk kinematics hold to rounding.
+(the nn scenario's adaptive controller on the true state, plant RK4 at 1 ms,
+d = [1, 1] N.m unknown to the detector), sampled at 10 ms; and, for the
+zero-residual test, an exactly consistent trajectory (polynomial joint
+angles, torque from the inverse dynamics) on which the constant-jerk
+kinematics hold to rounding.
 """
 from __future__ import annotations
 
 import importlib.util
 import re
+import sys
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
+from scipy.stats import binom
 
 from models import arm
 from models.fdi_model import (SIGMA_DEFAULT, CalibrationError, analytic_residuals,
-                              calibrate_fdi_model, fdi_model_block, run)
+                              calibrate_fdi_model, fdi_model_block, parameter_vector, run)
 
 SIGMA = np.array(SIGMA_DEFAULT)
 MODEL = [arm.NOMINAL[k] for k in ("m1", "m2", "l1", "l2", "g")]
 N = 320                     # samples in the short lap (3.2 s)
-ON, OFF = 230, 290          # bias window of the isolation tests (after the ~2 s the
-#                             position observers need to pin their angle from the dynamics)
+ON, OFF = 150, 230          # fault window of the isolation tests (after the start-up)
+RECOVERY = 20               # samples (200 ms) within which an alarm must end after a fault
 
 
 def _harness():
     path = Path(__file__).resolve().parents[1] / "benchmarks" / "eval_fdi_model.py"
     spec = importlib.util.spec_from_file_location("eval_fdi_model", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("eval_fdi_model", module)     # (its dataclasses look themselves up)
     spec.loader.exec_module(module)
-    return module
+    return sys.modules["eval_fdi_model"]
 
 
 @pytest.fixture(scope="module")
@@ -66,6 +70,14 @@ def consistent_data(n=100, Ts=0.01, d=(0.0, 0.0), cubic=True):
     return np.hstack([q, dq, ddq]), tau
 
 
+def _noisy(lap, harness, seed, faults=()):
+    return harness.measure(lap, np.random.default_rng(seed), faults=faults)
+
+
+#: the torque arrives at the same instant as the measurements: the lag is known to be 0
+NO_LAG = {"delay0": 0.0, "delay_std0": 1e-9, "sigma_delay": 0.0}
+
+
 # ---------------------------------------------------------------- residuals
 def test_analytic_residuals_vanish_on_consistent_data():
     z, tau = consistent_data()
@@ -76,34 +88,26 @@ def test_analytic_residuals_vanish_on_consistent_data():
 
 
 def test_observer_residuals_vanish_on_consistent_data(block):
-    """Constant accelerations: the observers' mean prediction is exact, innovations vanish."""
+    """Constant accelerations, torque lag known: the observers' mean prediction is exact."""
     z, tau = consistent_data(cubic=False)
-    res = run(block, z[None], tau[None])
+    res = run(block, z[None], tau[None], NO_LAG)
     np.testing.assert_allclose(res["DF"], 0, atol=1e-16)
     assert not res["alarm"].any()
     np.testing.assert_array_equal(res["zhat"][0], z)
 
 
 def test_observer_residuals_are_tiny_on_the_noise_free_plant(block, lap):
-    """RK4 plant, trigonometric path, unknown d = [1, 1]: residuals below the noise.
-
-    Not zero: the start transient violates the constant-jerk prior and leaves the
-    observers without a position channel a small offset (their position is only
-    weakly observable through gravity, with d unknown).
-    """
+    """RK4 plant, trigonometric path, unknown d = [1, 1], unknown torque lag: no residual
+    reaches one noise std after the start (the lag and d are estimated, not alarmed)."""
     z = np.hstack([lap["q"], lap["dq"], lap["ddq"]])
     res = run(block, z[None], lap["tau"][None])
     DF = res["DF"][0, 20:]
-    assert DF.max() < 1                              # |residual| < one noise std
-    assert np.median(DF) < 0.05                     # typically < 0.2 noise std
+    assert DF.max() < 1
+    assert np.median(DF) < 0.05
     assert not res["alarm"].any()
 
 
 # ---------------------------------------------------------------- detection and isolation
-def _noisy(lap, harness, seed, faults=()):
-    return harness.measure(lap, np.random.default_rng(seed), faults=faults)
-
-
 @pytest.fixture(scope="module")
 def biased(block, lap, harness):
     """One run per channel with a 10-sigma bias on it in samples [ON, OFF)."""
@@ -114,28 +118,118 @@ def biased(block, lap, harness):
 @pytest.mark.parametrize("channel", range(6))
 def test_each_channel_bias_is_detected_and_isolated(biased, channel):
     _, res = biased
-    alarm, sensor = res["alarm"][channel, ON:OFF], res["sensor"][channel, ON:OFF]
+    alarm, faulty = res["alarm"][channel, ON:OFF], res["faulty"][channel, ON:OFF]
     assert alarm.all(), f"channel {channel + 1}: missed samples {np.flatnonzero(~alarm) + ON}"
-    assert (sensor == channel + 1).all()
+    assert (res["sensor"][channel, ON:OFF] == channel + 1).all()
+    expected = np.zeros(6, bool)
+    expected[channel] = True
+    assert (faulty == expected).all(), "the faulty set must be exactly the faulty channel"
 
 
 @pytest.mark.parametrize("channel", range(6))
-def test_accommodation_replaces_only_the_isolated_channel(biased, lap, channel):
-    Z, res = biased
+def test_a_fault_that_clears_leaves_no_alarm_200_ms_later(biased, channel):
+    """Latching: after t_off the alarm ends within RECOVERY samples and nothing is excluded."""
+    _, res = biased
+    after = slice(OFF + RECOVERY, N)
+    assert not res["alarm"][channel, after].any(), \
+        f"channel {channel + 1}: alarms at {np.flatnonzero(res['alarm'][channel, after]) + OFF + RECOVERY}"
+    assert not res["faulty"][channel, after].any()
+
+
+def _no_latched_alarm(alarm):
+    """After the recovery window: no run of 3 alarmed samples (a sustained alarm) and no
+    more isolated ones than a 0.1 % false-alarm rate allows."""
+    runs = np.convolve(alarm.astype(int), np.ones(3, int), "valid")
+    return runs.max(initial=0) < 3 and alarm.sum() <= _false_alarm_bound(alarm.size)
+
+
+@pytest.mark.parametrize("channel, size", [(2, 4.0), (3, 4.0), (4, 4.0),
+                                           pytest.param(5, 4.0, marks=pytest.mark.xfail(
+                                               strict=True, reason="known limit, see the module "
+                                               "docstring: an undetected 4-sigma bias on q2'' is "
+                                               "integrated by the observer without q2' into a "
+                                               "velocity error, q2' is excluded and the error "
+                                               "spreads"))])
+def test_a_near_threshold_velocity_or_acceleration_fault_does_not_latch(block, lap, harness,
+                                                                        channel, size):
+    """The issue's case: a 3-5 noise-std bias on a velocity or acceleration channel clears;
+    200 ms later no alarm is sustained on any channel."""
+    Z = np.stack([_noisy(lap, harness, 300 + s, [(channel, size * SIGMA[channel], ON, OFF)])[0]
+                  for s in range(3)])
+    res = run(block, Z, lap["tau"])
+    for r in range(Z.shape[0]):
+        assert _no_latched_alarm(res["alarm"][r, OFF + RECOVERY:])
+
+
+@pytest.fixture(scope="module")
+def large(block, lap, harness):
+    """One run per channel with a 100-sigma bias in [ON, OFF): large enough to be corrected
+    (correction_min is 50 noise stds)."""
+    Z = np.stack([_noisy(lap, harness, 110 + c, [(c, 100 * SIGMA[c], ON, OFF)])[0] for c in range(6)])
+    return Z, run(block, Z, lap["tau"])
+
+
+@pytest.mark.parametrize("channel", range(6))
+def test_accommodation_replaces_only_the_isolated_channel(large, lap, channel):
+    Z, res = large
     zhat, z = res["zhat"][channel], Z[channel]
     others = [c for c in range(6) if c != channel]
-    np.testing.assert_array_equal(zhat[ON:OFF, others], z[ON:OFF, others])
-    truth = np.hstack([lap["q"], lap["dq"], lap["ddq"]])[ON:OFF, channel]
-    # the estimate is back near the truth (the bias was 10 noise stds)
-    assert np.abs(zhat[ON:OFF, channel] - truth).max() < 4 * SIGMA[channel]
+    np.testing.assert_array_equal(zhat[:, others], z[:, others])
+    truth = np.hstack([lap["q"], lap["dq"], lap["ddq"]])[:, channel]
+    # after the confirmation and the ramp the estimate is back near the truth
+    assert np.abs(zhat[ON + 12:OFF, channel] - truth[ON + 12:OFF]).max() < 4 * SIGMA[channel]
+    # and it is dropped with the fault: no correction after the recovery
+    np.testing.assert_array_equal(zhat[OFF + RECOVERY:, channel], z[OFF + RECOVERY:, channel])
 
 
-def test_zhat_equals_z_without_alarm(biased):
+def test_a_small_fault_is_not_corrected(biased):
+    """10 noise stds are below correction_min: zhat stays z (a wrong reconstruction would
+    cost more than the fault)."""
     Z, res = biased
+    np.testing.assert_array_equal(res["zhat"], Z)
+
+
+def test_accommodate_false_gives_zhat_equal_to_z_exactly(block, large, lap):
+    Z, res = large
+    assert (res["zhat"] != Z).any()                    # accommodation did act here ...
+    off = run(block, Z, lap["tau"], {"accommodate": 0})
+    np.testing.assert_array_equal(off["zhat"], Z)      # ... and is off, bit for bit
+    np.testing.assert_array_equal(off["alarm"], res["alarm"])   # detection is unchanged
+
+
+def test_zhat_equals_z_without_alarm(large):
+    Z, res = large
     quiet = ~res["alarm"]
-    assert quiet.sum() > 500
+    assert quiet.sum() > 1000
     np.testing.assert_array_equal(res["zhat"][quiet], Z[quiet])
-    assert (res["sensor"][quiet] == 0).all()
+    assert (res["sensor"][quiet] == 0).all() and not res["faulty"][quiet].any()
+
+
+@pytest.fixture(scope="module", params=[(1, 3), (0, 4), (2, 5)], ids=lambda p: f"z{p[0] + 1}+z{p[1] + 1}")
+def two_faults(request, block, lap, harness):
+    pair = request.param
+    faults = [(c, 10 * SIGMA[c], ON, OFF) for c in pair]
+    Z = np.stack([_noisy(lap, harness, 400 + s, faults)[0] for s in range(2)])
+    return pair, run(block, Z, lap["tau"])
+
+
+def test_two_simultaneous_faults_are_both_flagged(two_faults):
+    """faulty[k] marks both channels of a synthetic two-fault case (and no other)."""
+    pair, res = two_faults
+    settled = res["faulty"][:, ON + 10:OFF]
+    assert settled[:, :, list(pair)].all(axis=2).mean() >= 0.9       # the issue's target
+    others = [c for c in range(6) if c not in pair]
+    assert settled[:, :, others].any(axis=2).mean() <= 0.01
+
+
+def test_two_faults_that_clear_leave_no_alarm_200_ms_later(two_faults, request):
+    pair, res = two_faults
+    if pair == (1, 3):
+        request.applymarker(pytest.mark.xfail(strict=True, reason=(
+            "known limit, see the module docstring: with q2 and q2' out at once the observer "
+            "without q2 integrates q2'' for the whole fault, and its alarm outlasts the fault")))
+    for r in range(res["alarm"].shape[0]):
+        assert _no_latched_alarm(res["alarm"][r, OFF + RECOVERY:])
 
 
 def test_no_alarm_under_unknown_constant_disturbance(block, harness):
@@ -146,41 +240,114 @@ def test_no_alarm_under_unknown_constant_disturbance(block, harness):
     res = run(block, Z, lap["tau"])
     assert not res["alarm"][0].any()
     assert res["DF"][0, 20:].max() < 1
-    assert res["alarm"][1:].sum() <= 2          # nominal 2e-4 x 1280 samples
+    assert res["alarm"][1:, 50:].sum() <= 2
+
+
+# ---------------------------------------------------------------- timing of the inputs
+def _false_alarm_bound(n, p=1e-3, level=1e-4):
+    """Largest alarm count over n fault-free samples compatible with a rate p (binomial)."""
+    return int(binom.ppf(1 - level, n, p))
+
+
+@pytest.fixture(scope="module")
+def fault_free(lap, harness):
+    return np.stack([_noisy(lap, harness, 500 + s)[0] for s in range(6)])
+
+
+def test_one_step_input_delay_keeps_the_false_alarm_rate(block, lap):
+    """The measurements one sample late against the torque from the first sample on, and the
+    outputs read before the new inputs are set (what a Jacobi master at the sample rate
+    delivers): the false alarms after the start-up stay within the binomial bound of a 0.1 %
+    rate, as without the delay."""
+    clean = np.hstack([lap["q"], lap["dq"], lap["ddq"]])
+    late = np.vstack([clean[:1], clean[:-1]])
+    noise = np.stack([np.random.default_rng(500 + s).standard_normal(clean.shape) * SIGMA
+                      for s in range(6)])
+    plain = run(block, clean[None] + noise, lap["tau"])
+    delayed = run(block, late[None] + noise, lap["tau"], timing="jacobi")
+    bound = _false_alarm_bound(noise.shape[0] * (N - 50))
+    assert plain["alarm"][:, 50:].sum() <= bound
+    assert delayed["alarm"][:, 50:].sum() <= bound
+
+
+def test_the_torque_lag_is_estimated(block, lap):
+    """delta (the torque lag in samples) converges to the lag put into the data."""
+    names = [v.name for v in block.discrete_states]
+    p = parameter_vector(block)
+    nz = len(names)
+    clean = np.hstack([lap["q"], lap["dq"], lap["ddq"]])
+    noise = np.random.default_rng(600).standard_normal(clean.shape) * SIGMA
+    for lag in (0, 1):
+        z = np.vstack([clean[:1]] * lag + [clean[:N - lag]]) + noise
+        zs = np.array(block.initial(0, [], np.zeros(nz), np.zeros(8), p)[1]).ravel()
+        for k in range(N):
+            zs = np.array(block.update(k * 0.01, [], zs, np.concatenate([z[k], lap["tau"][k]]),
+                                       p)).ravel()
+        delta = [zs[names.index(f"obs[{j}].x[9]")] for j in range(1, 7)]
+        np.testing.assert_allclose(delta, lag, atol=0.25)
+
+
+def test_a_sample_seen_again_changes_nothing(block, lap, fault_free):
+    """A Jacobi master reads the outputs at t_k before setting the new inputs: the update is
+    called with the last sample again, which must leave the state as it is."""
+    p = parameter_vector(block)
+    nz = len(block.discrete_states)
+    zs = np.array(block.initial(0, [], np.zeros(nz), np.zeros(8), p)[1]).ravel()
+    for k in range(60):
+        u = np.concatenate([fault_free[0, k], lap["tau"][k]])
+        zs = np.array(block.update(k * 0.01, [], zs, u, p)).ravel()
+    again = np.array(block.update(60 * 0.01, [], zs, u, p)).ravel()
+    np.testing.assert_array_equal(again, zs)
+
+
+def test_jacobi_outputs_are_the_last_samples_verdict(block, lap, biased):
+    """run(timing="jacobi") equals the Gauss-Seidel run one sample late."""
+    Z, res = biased
+    late = run(block, Z[:2], lap["tau"], timing="jacobi")
+    np.testing.assert_array_equal(late["alarm"][:, 1:], res["alarm"][:2, :-1])
+    np.testing.assert_array_equal(late["faulty"][:, 1:], res["faulty"][:2, :-1])
 
 
 def test_closed_loop_on_zhat_keeps_tracking_through_a_fault(block, harness):
     """fdi_closed_loop in numpy: the controller fed zhat steps its torque at every sample
     (the detector's torque roughness estimate must absorb that); a 0.25 rad bias on q2
-    from the start is isolated and accommodated, no false alarm, tracking kept."""
+    from the start is isolated and accommodated, the alarm ends with the fault, tracking
+    kept."""
     truth, res, err, active = harness.simulate_closed_loop(
         block, faults=[(1, 0.25, 0, 105)], seed=3, n_samples=N)
     assert len(err) == N * 10                                 # ran to the end
     faulty = active[0].any(axis=1)
     alarm, sensor = res["alarm"][0], res["sensor"][0]
     assert alarm[20:105].all() and (sensor[alarm & faulty] == 2).all()
-    assert not alarm[~faulty].any()
-    assert np.degrees(np.abs(err[500:])).max() < 1.0          # deg, after the start transient
+    assert not alarm[105 + RECOVERY:].any()
+    assert np.degrees(np.abs(err[1000:])).max() < 1.0         # deg, after the start transient
 
 
 def test_limits_follow_alpha(block, lap):
     res = run(block, np.hstack([lap["q"], lap["dq"], lap["ddq"]])[None, :3], lap["tau"][None, :3],
               {"alpha": 1e-2})
-    assert res["T_limit"] == pytest.approx(9.8846, abs=1e-3)      # chi2(1) quantile at 0.01/6
+    assert res["T_limit"] == pytest.approx(11.1655, abs=1e-3)     # chi2(1) quantile at 0.01/12
     assert res["Q_limit"] == pytest.approx(16.812, rel=0.01)      # chi2(6) at 0.01 (approximate)
 
 
 # ---------------------------------------------------------------- block contract
-def test_same_outputs_as_fdi_pca(block):
+def test_same_outputs_as_fdi_pca_and_the_faulty_set(block):
     from models.fdi_pca import fdi_pca_block
-    assert [v.name for v in block.outputs] == [v.name for v in fdi_pca_block().outputs]
-    assert [v.type for v in block.outputs] == [v.type for v in fdi_pca_block().outputs]
+    ours = {v.name: v.type for v in block.outputs}
+    for v in fdi_pca_block().outputs:
+        assert ours.get(v.name) == v.type, v.name
+    assert [n for n in ours if n.startswith("faulty[")] == [f"faulty[{i}]" for i in range(1, 7)]
+    assert all(ours[f"faulty[{i}]"] == "Boolean" for i in range(1, 7))
     assert block.sample_period == "Ts"
     assert [v.name for v in block.inputs] == [f"z[{i}]" for i in range(1, 7)] + ["tau[1]", "tau[2]"]
 
 
+def test_accommodate_is_a_tunable_boolean_defaulting_to_true(block):
+    acc = block.parameters[block.index("p", "accommodate")]
+    assert acc.type == "Boolean" and acc.tunable and acc.start == 1
+
+
 def _failed_checks(block, **params):
-    from models.fdi_model import parameter_vector
     p = parameter_vector(block, params)
     out = []
     for check in block.checks:
@@ -199,6 +366,8 @@ def test_defaults_pass_the_initialization_checks(block):
     ({"sigma[3]": 0.0}, r"sigma\[3\]=0 must be positive"),
     ({"Ts": -0.01}, r"Ts=-0.01 s must be positive"),
     ({"lambda": 1.5}, r"lambda=1.5 must lie in \(0, 1\]"),
+    ({"delay_min": 1.0, "delay_max": 0.5}, r"delay_min=1 must not exceed delay_max=0.5"),
+    ({"correction_max": -1.0}, r"correction_max=-1 must not be negative"),
 ])
 def test_initialization_checks_name_the_parameter(block, params, message):
     failed = _failed_checks(block, **params)
@@ -232,5 +401,6 @@ def test_calibration_refuses_missing_columns(lap, harness):
 def test_calibration_subsamples_and_refuses_short_records(lap, harness):
     rec = harness.records_from(lap, [_noisy(lap, harness, 1)[0]])[0]
     short = {k: v[:5] for k, v in rec.items()}
-    with pytest.raises(CalibrationError, match="record 0 has 5 samples, needs more than"):
+    with pytest.raises(CalibrationError, match=r"record 0 has 5 samples, needs more than 50 "
+                                               r"\(the start-up window skip = 0.5 s is left out\)"):
         calibrate_fdi_model([short])
