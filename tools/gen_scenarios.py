@@ -116,9 +116,14 @@ def main():
     faults, fault_txt = fault_values()
 
     def with_fdi(desc, fdi_fmu, params, closed_loop=False):
-        desc.components.append(Component("sensors", "fmus/sensors.fmu", step_size=H_SLOW,
+        # In the closed loop the sampled blocks exchange at the loop's 1 ms (they still sample
+        # at Ts = 10 ms): under a Jacobi master every connection is one communication step
+        # late, and at a 10 ms exchange plant -> sensors -> fdi -> controller picks up 20 ms
+        # of delay, which destabilises the loop; at 1 ms it is 2 ms (Gauss-Seidel unchanged).
+        exchange = H_FAST if closed_loop else H_SLOW
+        desc.components.append(Component("sensors", "fmus/sensors.fmu", step_size=exchange,
                                          bindings=[Binding(values=faults, name="faults")]))
-        desc.components.append(Component("fdi", f"fmus/{fdi_fmu}.fmu", step_size=H_SLOW,
+        desc.components.append(Component("fdi", f"fmus/{fdi_fmu}.fmu", step_size=exchange,
                                          bindings=[Binding(source=f"params/{params}.ssv")]))
         for s, base in (("q", 0), ("dq", 2), ("ddq", 4)):
             for i in (1, 2):
@@ -128,7 +133,8 @@ def main():
         if fdi_fmu == "fdi_model":
             desc.connections += [Connection("controller", f"tau[{i}]", "fdi", f"tau[{i}]", break_loop=closed_loop)
                                  for i in (1, 2)]
-        desc.sets += [f"sensors and fdi at {H_SLOW * 1e3:g} ms", *fault_txt,
+        desc.sets += [f"sensors and fdi sample at {H_SLOW * 1e3:g} ms (Ts) and exchange every "
+                      f"{exchange * 1e3:g} ms", *fault_txt,
                       f"fdi: {fdi_fmu}, fitted parameters from build/params/{params}.ssv (`armcosim fit-fdi`)"]
         if closed_loop:
             desc.connections = [c for c in desc.connections
