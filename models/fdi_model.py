@@ -222,6 +222,12 @@ def erfinv(y):
     return x
 
 
+def _select(w, a, b):
+    """``a`` where ``w`` is 1, ``b`` where it is 0, as arithmetic (exact for finite values):
+    a branch-free select, which keeps the generated C (and its compile time) small."""
+    return w * a + (1 - w) * b
+
+
 def _robust_variance(innovation, prior_var, r, gate):
     """Measurement variance with Huber-type down-weighting beyond ``gate`` std.
 
@@ -246,7 +252,7 @@ def _prior(j, x, P, first, zin, jump, par):
                             par["delay_std0"] ** 2))
     xp, Pp = observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"], jump,
                               par["sigma_delay"])
-    return ca.if_else(first, x0, xp), ca.if_else(first, P0, Pp)
+    return _select(first, x0, xp), _select(first, P0, Pp)
 
 
 def _posterior(j, x, P, first, zin, tau, dtau, excluded, replacement, anchor, par):
@@ -286,8 +292,8 @@ def _posterior(j, x, P, first, zin, tau, dtau, excluded, replacement, anchor, pa
     for c in range(NZ):
         if c != j:
             out = excluded[c] > 0.5
-            y = ca.if_else(out, replacement[c][0], zin[c])
-            r0 = ca.if_else(out, replacement[c][1], par["sigma"][c] ** 2)
+            y = _select(out, replacement[c][0], zin[c])
+            r0 = _select(out, replacement[c][1], par["sigma"][c] ** 2)
             x, P = channel(x, P, c, y, r0, 1 - first, True)
     x, P = channel(x, P, j, zin[j], par["sigma"][j] ** 2 / ca.fmax(anchor, 1e-12),
                    (1 - excluded[j]) * (1 - first) * (anchor > 0), False)
@@ -301,9 +307,9 @@ def _restart_channel(j, x, P, zj, r, when):
     its correlations with the other states dropped, when ``when``."""
     x = ca.SX(x)
     P = ca.SX(P)
-    x[j] = ca.if_else(when, zj, x[j])
+    x[j] = _select(when, zj, x[j])
     for i in range(NX):
-        v = ca.if_else(when, r if i == j else 0, P[j, i])
+        v = _select(when, r if i == j else 0, P[j, i])
         P[j, i] = v
         P[i, j] = v
     return x, P
@@ -348,9 +354,9 @@ def _take_over(post, entered):
             if c == j:
                 continue
             xc, Pc = post[c]
-            xj[c] = ca.if_else(entered[c], xc[c], xj[c])
+            xj[c] = _select(entered[c], xc[c], xj[c])
             for i in range(NX):
-                v = ca.if_else(entered[c], Pc[c, c] if i == c else 0, Pj[c, i])
+                v = _select(entered[c], Pc[c, c] if i == c else 0, Pj[c, i])
                 Pj[c, i] = v
                 Pj[i, c] = v
         out.append((xj, Pj))
@@ -371,14 +377,14 @@ def _restart_inconsistent(post, C, consistent, alarm, sensor):
     """
     src_x, src_P = post[0]
     for c in range(1, NZ):
-        src_x = ca.if_else(sensor == c + 1, post[c][0], src_x)
-        src_P = ca.if_else(sensor == c + 1, post[c][1], src_P)
+        src_x = _select(sensor == c + 1, post[c][0], src_x)
+        src_P = _select(sensor == c + 1, post[c][1], src_P)
     source_ok = sum((sensor == c + 1) * consistent[c] for c in range(NZ))
     new_obs, C_next = [], []
     for j in range(NZ):
         reset = alarm * (sensor != j + 1) * (1 - consistent[j]) * source_ok
-        new_obs.append((ca.if_else(reset, src_x, post[j][0]), ca.if_else(reset, src_P, post[j][1])))
-        C_next.append(ca.if_else(reset, 1, C[j]))
+        new_obs.append((_select(reset, src_x, post[j][0]), _select(reset, src_P, post[j][1])))
+        C_next.append(_select(reset, 1, C[j]))
     return new_obs, C_next
 
 
@@ -606,7 +612,7 @@ def fdi_model_block() -> Block:
     z_next = ca.vertcat(k + 1, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
                         *e_new, *nu_new, *corr, *zest, *DF, *C, tau, st["tau1"], rough, *faulty, *run, *trusted,
                         stable, T, sum(DF), alarm, sensor)
-    z_next = ca.if_else(fresh, z_next, zs)
+    z_next = _select(fresh, z_next, zs)
 
     # outputs read the (updated) discrete state; zhat needs the current input
     st = _unpack(zs)
