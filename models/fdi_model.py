@@ -1,6 +1,140 @@
 """fdi_model: analytic-redundancy fault detection and isolation on the CasADi arm model.
 
-(design notes: see the end of this docstring; DRAFT)
+SYSTEM.md, *fdi_model*. Same outputs as ``fdi_pca`` (``alarm``, ``sensor``,
+``T``, ``T_limit``, ``Q``, ``Q_limit``, ``DF[1..6]``, ``zhat[1..6]``) plus
+``faulty[1..6]`` (the set of channels judged faulty), so either drops into the
+``fdi`` slot; inputs are the six measured channels ``z`` and the commanded
+torque ``tau``. Numbers quoted below are measured with
+``python benchmarks/eval_fdi_model.py`` (the issue-9 target table); README.md
+has the table.
+
+The observers
+-------------
+Six extended Kalman filters (:mod:`models.observer`), one per channel ``j``,
+on the state ``[q, q', q'', d, delta]``: constant-jerk kinematics, the torque
+balance ``tau = M(q) q'' + C q' + G - d`` (the CasADi arm model, the
+disturbance ``d`` a state: an unknown constant torque is estimated, not
+alarmed) as a pseudo-measurement, and every channel but ``j`` (the
+generalized observer scheme). Observer ``j`` also uses its own channel with
+its variance inflated by ``1 / own_weight`` (default 0.1, from sample
+``anchor_start`` = 50 on): without such an anchor an angle is pinned by the
+dynamics only (about 2 s of motion with ``d`` unknown); with it a persistent
+fault is still seen for the ten-odd samples the anchor takes to absorb it, by
+which time it is excluded (below). Until ``anchor_start`` observer ``j`` is
+model-only, so a fault present from the start (the shipped scenarios' q2
+bias) is found.
+
+Timing of the inputs (any master)
+---------------------------------
+- *A sample is processed once.* A Jacobi master (ours, libcosim) reads the
+  outputs at ``t_k`` before it sets the inputs of ``t_k``, so the wrapper
+  evaluates the update with the previous sample again; a sample equal bit for
+  bit to the last one processed changes nothing. The outputs at ``t_k`` then
+  hold the verdict on the previous sample: a Jacobi master's one-step latency,
+  which :mod:`benchmarks.eval_fdi_model` reports both aligned and as recorded.
+- *The torque lag is estimated.* The torque behind a sampled acceleration is
+  modelled as ``tau(k) - delta (tau(k) - tau(k-1))``; ``delta`` (samples) is
+  a state of every observer (prior ``delay0`` = 0.5 +- ``delay_std0`` = 0.7,
+  random walk ``sigma_delay``, clipped to ``[delay_min, delay_max]`` =
+  [-0.5, 2]), learnt from sample ``delay_start`` = 20 on (the start-up
+  transient's torque steps of 100 N.m would teach it noise; until then its
+  uncertainty counts as torque noise). Measured: 0.0 under Gauss-Seidel, 1.0-1.1
+  under Jacobi at a 10 ms exchange, 0.2 at 1 ms. One calibration serves all.
+- *Torque steps at sample instants.* A controller fed the sampled ``zhat``
+  steps its torque there; each observer allows an acceleration step at the
+  instant, from the torque's roughness (``jump_gain``, ``jump_max``) and from a
+  large change of the torque over either of the last two intervals
+  (``jump_step`` per N.m beyond ``jump_free``), and inflates the torque
+  balance's noise by ``tau_timing`` of the roughness (the torque within an
+  interval is not the sampled one).
+
+Decision: per channel, two statistics
+-------------------------------------
+``nu_j = (z_j - zest_j) / (scale_j sqrt(sigma_j^2 + P_jj))`` with ``zest_j``
+observer ``j``'s estimate after the torque balance, before any channel of
+this sample (a fault appearing now elsewhere cannot disturb it);
+``e_j`` its EWMA (``lambda`` = 0.3, inputs clipped to ``clip`` = 8);
+``DF_j = max(nu_j^2, e_j^2 / v_j)`` with ``v_j`` the variance of ``e_j``
+(the noise share is averaged by the EWMA, the estimation error ``P_jj`` is
+not). ``T = max_j DF_j`` against ``T_limit``, the chi-square(1) quantile at
+``alpha / 12`` (Bonferroni over 2 tests x 6 channels; ``alpha`` = 3e-3 is the
+nominal rate for white Gaussian residuals; measured after start-up: 0 to
+3.5e-4 per sample on the fault-free laps). ``scale_j`` comes from
+:func:`calibrate_fdi_model` (``armcosim fit-fdi``). ``Q = sum_j DF_j``
+against the chi-square(6) quantile at ``alpha`` (reported only).
+
+Set-valued isolation (``faulty[1..6]``, ``sensor``)
+---------------------------------------------------
+Each observer's consistency ``C_j`` (EWMA of its normalised innovation
+squares, ``lambda_c``) says whether it can vouch for its verdict
+(``C_j <= C_limit`` = 3). A channel *enters* the faulty set when
+``DF_j > T_limit`` and its observer is consistent; it *stays* while
+``DF_j > T_limit``. The most likely channel (largest ``DF`` among consistent
+observers above the limit, else overall) is always in the set when ``T``
+exceeds the limit: ``alarm`` is the set being non-empty, ``sensor`` that
+channel. Two simultaneous faults corrupt every observer but none: the first
+enters as the most likely, the second a few samples later, once the first
+is excluded everywhere and its observer is consistent again. A channel in
+the set is replaced in the other observers by its own observer's prior (value
+and variance), which never saw its measurements. On entry, if its observer
+is consistent the others take over its estimate of the channel (they may have
+followed a slow fault, or one present from the start); if not (after the
+start-up), it restarts from the others' last estimate (a transient threw it
+off). While an alarm names a channel with a consistent observer, every
+inconsistent observer restarts from that one.
+
+Recovery (no latching)
+----------------------
+A channel leaves the set as soon as its ``DF`` falls below the limit (the
+clipped EWMA forgets a large fault in 4-5 samples). When its residual, above
+twice the limit at the last sample, falls at once below ``end_ratio`` (0.25)
+of it, the fault has switched off: the EWMA restarts and its observer
+restarts its channel from the measurement, whatever error its model-only
+estimate carried. Measured: the alarm ends 0-50 ms after ``t_off`` for 10
+sigma faults on every channel.
+
+Accommodation (``zhat``)
+------------------------
+``accommodate`` (Boolean, tunable, default true; false: ``zhat = z`` exactly).
+Channel ``j`` is corrected only if it has been in the faulty set for
+``n_confirm`` (3) samples with the set unchanged as long and a consistent
+observer (it stays trusted while in the set and ``C_j <= C_trust`` = 10: the
+correction's own torque step disturbs every observer for a few samples), at
+most two channels are in the set, and the correction ``zest_j - z_j`` is at
+least ``correction_min`` (50) noise std (a smaller fault costs the
+controller little, a wrong reconstruction much; kept down to half of it once
+applied). The correction is bounded by ``correction_max`` (500) noise std,
+grows by at most ``correction_rate`` (20) noise std per sample (a large fault
+is corrected along a ramp, not a torque step), and is dropped at once when the
+trust goes.
+
+Known limits (measured, see benchmarks/eval_fdi_model.py)
+---------------------------------------------------------
+- A position drift (10 sigma/s) and a velocity bias are kinematically the same
+  for a few hundred ms (both say the integral of ``q'`` does not match ``q``);
+  only gravity tells them apart, so isolation of drifts on z1/z2 stays below
+  the 95 % target.
+- An undetected near-threshold bias on an acceleration channel is integrated
+  by the observer without the velocity of that joint; the velocity can then be
+  excluded instead and the error spreads (strict xfail in the tests).
+- q2 and q2' faulty at once leave q2 pinned by the dynamics only: the alarm
+  on q2 may outlast the fault (strict xfail in the tests).
+- In the closed loop on ``zhat`` (controller steps at every sample) velocity
+  faults of 10 sigma are near the noise of what the observer without that
+  velocity knows; they are detected late or named as the position.
+- Under a Jacobi master with the sampled blocks exchanging faster than they
+  sample (``fdi_closed_loop``, 1 ms), the wrapper shows one sample at the
+  instant (from the inputs held since the last step) and commits another (from
+  the inputs set after the read); the detector's outputs at the sample
+  instants are then from the stale inputs (docs/NOTES.md).
+
+Discrete state (all of it held between samples): a sample counter, the last
+sample, each observer's state and covariance, the EWMAs, last residuals,
+corrections, estimates, decision functions, consistencies, the last two
+torques and their roughness, the faulty set, its run lengths and trust, and
+the test outputs. Outputs at a sample instant read the *updated* state (see
+:mod:`models.block`); alarms are suppressed for the first ``n_warmup``
+samples.
 """
 from __future__ import annotations
 
@@ -80,7 +214,7 @@ def _parameters():
                         "in noise stds of channel j", "1", 30.0),
                Variable("own_weight", "observer j uses its own channel j, while j is not in "
                         "the faulty set, with its noise variance divided by this (0: never, the "
-                        "plain generalized observer scheme; 1: as any other channel)", "1", 0.03,
+                        "plain generalized observer scheme; 1: as any other channel)", "1", 0.1,
                         tunable=True),
                Variable("anchor_start", "samples before observer j starts using its own "
                         "channel (own_weight): until then it is found from the model alone",
