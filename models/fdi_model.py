@@ -90,8 +90,13 @@ clipped EWMA forgets a large fault in 4-5 samples). When its residual, above
 twice the limit at the last sample, falls at once below ``end_ratio`` (0.25)
 of it, the fault has switched off: the EWMA restarts and its observer
 restarts its channel from the measurement, whatever error its model-only
-estimate carried. Measured: the alarm ends 0-50 ms after ``t_off`` for 10
-sigma faults on every channel.
+estimate carried. A channel whose fault did not end with a step (it was
+excluded in place of another, faulty, channel whose effect its observer
+integrated) would stay out: after ``max_exclusion`` (150) samples in the set
+its observer trusts the measurement again, so no exclusion outlives 1.5 s
+without fresh evidence (the price: a constant fault lasting longer is
+forgotten then). Measured: the alarm ends 0-50 ms after ``t_off`` for 10
+sigma faults on every channel in the open loop.
 
 Accommodation (``zhat``)
 ------------------------
@@ -232,6 +237,10 @@ def _parameters():
                         "twice the limit at the last sample) falls at once below this share of it is "
                         "taken as recovered: its EWMA restarts, and its observer restarts its "
                         "channel from the measurement", "1", 0.25, tunable=True),
+               Variable("max_exclusion", "samples after which a channel in the faulty set is "
+                        "re-tested: its observer restarts from its measurement (a constant fault "
+                        "longer than this is forgotten; an exclusion that outlived its cause ends)",
+                        "1", 150, "Integer", tunable=True),
                Variable("lambda_c", "EWMA weight of the newest sample in the observers' "
                         "consistency C", "1", 0.2, tunable=True),
                Variable("C_limit", "an observer with consistency C above this does not vouch "
@@ -685,6 +694,11 @@ def fdi_model_block() -> Block:
         nu_prev = st["nu"][j]
         ended = (excluded[j] * (nu_prev**2 > 4 * T_limit)
                  * (nu_raw * ca.sign(nu_prev) < P_["end_ratio"] * ca.fabs(nu_prev)))
+        # an exclusion is re-tested after max_exclusion samples: the observer trusts the
+        # measurement again. A constant fault that long is then forgotten (its alarm ends);
+        # an observer that drifted while the channel was out (its own estimate carries a
+        # fault of another channel, which has ended) stops latching the channel
+        ended = ca.logic_or(ended, excluded[j] * (st["run"][j] >= P_["max_exclusion"]))
         xj, Pj = _restart_channel(j, xj, Pj, zin[j], noise, ended)
         post.append((xj, Pj))
         nu_new.append(ca.if_else(first, 0, nu_raw))
