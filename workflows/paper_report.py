@@ -88,12 +88,10 @@ def _commands_section(rep, cmd: str) -> list[str]:
                         and "=" in s)
         lines.append(f"armcosim run fdi_paper{st} {sets} --out fdi_paper_alpha001.csv")
     lines.append("armcosim evaluate fdi_paper.csv")
-    lines += ["```", "",
-              f"The closed loop without accommodation ({'fdi_closed_loop/raw_z'}) rewires the scenario "
-              "through the API:", "", "```python",
-              "from workflows.reproduce import without_accommodation",
-              "system, changed = without_accommodation('fdi_closed_loop')",
-              f"results = system.simulate(stop_time={stop:g})", "```", ""]
+    lines += [f"armcosim run fdi_closed_loop{st} --set fdi.accommodate=false --out raw_z.csv",
+              "```", "",
+              "(`fdi_closed_loop/raw_z`: with `accommodate` false the detector's `zhat` is `z` "
+              "exactly, so the controller is fed the raw measurements.)", ""]
     return lines
 
 

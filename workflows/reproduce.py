@@ -39,7 +39,7 @@ QUICK_STOP = 2.0
 CONTROLLERS = ("pd", "ct_exact", "ct_mismatch", "adaptive", "nn")
 #: FDI scenarios.
 FDI = ("fdi_paper", "fdi_model", "fdi_closed_loop")
-#: Name of the fdi_closed_loop variant with the controller fed by raw ``z``.
+#: Name of the fdi_closed_loop variant with the controller fed by raw ``z`` (fdi.accommodate false).
 RAW = "fdi_closed_loop/raw_z"
 #: The nn scenario's disturbance, applied to the other controllers in the sensitivity runs.
 DISTURBANCE = {"plant.d[1]": 1.0, "plant.d[2]": 1.0}
@@ -133,42 +133,6 @@ def simulate(name: str, stop_time: float, *, system=None, sets: dict | None = No
         _say(f"  {label} FAILED: {run.error}")
     run.seconds = time.perf_counter() - t0
     return run
-
-
-def without_accommodation(name: str = "fdi_closed_loop"):
-    """The scenario ``name`` with the controller fed by the raw measurements ``sensors.z``.
-
-    Every connection ``fdi.zhat[k] -> controller.<input>`` becomes
-    ``sensors.z[k] -> controller.<input>``; everything else (faults, detector,
-    parameter sets) stays. Built through :func:`cosim.describe` and
-    :func:`cosim.system.load_system`, no file is written.
-
-    Returns
-    -------
-    tuple
-        ``(cosim.System, list of str)``: the system and the rewired connections.
-
-    Raises
-    ------
-    ReproduceError
-        If no controller input is fed by ``fdi.zhat`` in that scenario.
-    """
-    import cosim
-    from cosim.system import load_system
-
-    desc = copy.deepcopy(cosim.describe(name))
-    changed = []
-    for c in desc.connections:
-        if c.end_element == "controller" and c.start_element == "fdi" and c.start_connector.startswith("zhat["):
-            k = c.start_connector[len("zhat["):-1]
-            changed.append(f"controller.{c.end_connector} fed by sensors.z[{k}] instead of fdi.zhat[{k}]")
-            c.start_element, c.start_connector = "sensors", f"z[{k}]"
-    if not changed:
-        raise ReproduceError(f"scenario {name!r}: no connection fdi.zhat[k] -> controller; the 'without "
-                             "accommodation' variant needs a scenario whose controller reads fdi.zhat")
-    desc.sets = [s for s in desc.sets if "zhat" not in s] + changed
-    desc.origin = f"{desc.origin} (rewired: controller fed by sensors.z)"
-    return cosim.System(load_system(desc)), changed
 
 
 # ------------------------------------------------------------------ steps
@@ -310,11 +274,8 @@ def _run_all(out: Path, stop: float, quick: bool, t_start: float, *, train: bool
     fit_result = _fit(quick, stop) if fit else None
 
     runs = {n: simulate(n, stop) for n in CONTROLLERS + FDI}
-    try:
-        raw_system, rewired = without_accommodation("fdi_closed_loop")
-        runs[RAW] = simulate("fdi_closed_loop", stop, system=raw_system, label=RAW)
-    except ReproduceError as err:
-        runs[RAW] = Run(RAW, error=str(err))
+    # without accommodation: the detector's zhat is then z exactly, the controller fed raw z
+    runs[RAW] = simulate("fdi_closed_loop", stop, sets={"fdi.accommodate": False}, label=RAW)
     runs["fdi_paper/fault_free"] = simulate(
         "fdi_paper", stop, sets={f"sensors.fault[{i}].sensor": 0 for i in range(1, 5)},
         label="fdi_paper/fault_free")
