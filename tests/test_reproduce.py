@@ -89,12 +89,14 @@ def test_quick_run_reports_fdi_metrics_and_training(quick):
     assert np.allclose(quick.training["trained theta"], [1, 1, 1, 3, 3], atol=1e-6)
 
 
-def test_without_accommodation_feeds_the_controller_raw_z(build_root, quick):
-    from workflows.reproduce import without_accommodation
-    system, changed = without_accommodation("fdi_closed_loop")
-    feeds = {c.end_connector: c.start for c in system.description.connections if c.end_element == "controller"}
-    assert feeds["q[1]"] == "sensors.z[1]" and feeds["dq[2]"] == "sensors.z[4]"
-    assert len(changed) == 4
+def test_raw_z_run_feeds_the_controller_the_measurements(quick):
+    """fdi_closed_loop/raw_z is fdi.accommodate = false: zhat is z exactly."""
+    from workflows.reproduce import RAW
+    run = quick.runs[RAW]
+    assert any(s.startswith("fdi.accommodate = ") for s in run.sets)
+    res = run.results
+    for k in range(1, 5):
+        np.testing.assert_array_equal(res[f"fdi.zhat[{k}]"], res[f"sensors.z[{k}]"])
 
 
 def test_cli_errors_are_one_line(build_root, tmp_path, capsys):
