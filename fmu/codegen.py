@@ -62,20 +62,56 @@ def jvp_function(block) -> ca.Function:
                        ["t", "x", "z", "u", "p", "dx", "du"], ["dxdot", "dy"])
 
 
+#: values a check may report besides its verdict (CHECK_VALUES in fmu/c/model.h)
+CHECK_VALUES = 4
+
+
 def checks_function(block) -> ca.Function:
-    """All checks stacked: five values per check (violated, then up to four message values).
+    """All checks stacked: ``1 + CHECK_VALUES`` values per check (violated, then the message values).
 
     Built in MX so that a check written with ``Function.map(..., "serial")``
     stays a loop in C instead of being unrolled.
     """
+    width = 1 + CHECK_VALUES
     p = ca.MX.sym("p", len(block.parameters))
     rows = []
     for check in block.checks:
         out = ca.vec(check.function(p))
-        if out.numel() > 5:
-            raise ValueError(f"block {block.name}: a check may return at most 5 values")
-        rows.append(ca.vertcat(out, ca.MX.zeros(5 - out.numel(), 1)))
+        if out.numel() > width:
+            raise ValueError(f"block {block.name}: a check may return at most {width} values")
+        rows.append(ca.vertcat(out, ca.MX.zeros(width - out.numel(), 1)))
     return ca.Function(FUNCTION_PREFIX + "checks", [p], [ca.densify(ca.vertcat(*rows))], ["p"], ["out"])
+
+
+def message_pieces(block_name: str, message: str) -> list[str]:
+    """Split a check message at its ``%g`` placeholders (``%%`` is a literal ``%``).
+
+    The C layer prints the numbers between the pieces, so a message is data
+    and never reaches printf as a format. Any other ``%`` directive, or more
+    than :data:`CHECK_VALUES` placeholders, is refused here, at build time.
+    """
+    pieces, current, i = [], [], 0
+    while i < len(message):
+        ch = message[i]
+        if ch != "%":
+            current.append(ch)
+            i += 1
+            continue
+        nxt = message[i + 1:i + 2]
+        if nxt == "%":
+            current.append("%")
+        elif nxt == "g":
+            pieces.append("".join(current))
+            current = []
+        else:
+            raise ValueError(f"block {block_name}: check message {message!r} uses %{nxt}; "
+                             "only %g placeholders (and %% for a percent sign) are allowed")
+        i += 2
+    pieces.append("".join(current))
+    if len(pieces) - 1 > CHECK_VALUES:
+        raise ValueError(f"block {block_name}: check message {message!r} has more than {CHECK_VALUES} "
+                         "%g placeholders")
+    return pieces
 
 
 def generate_c(functions: list[ca.Function]) -> tuple[str, str]:
@@ -165,7 +201,10 @@ def config_header(block, table: VariableTable, token: str, sizes: dict[str, int]
     names = [table.state_variable(i).name for i in range(len(block.states))] or ["none"]
     lines.append("static const char *STATE_NAMES[ALLOC_SIZE(NX)] = {%s};" % ", ".join(map(_c_string, names)))
     if block.checks:
-        lines.append("static const char *CHECK_MESSAGES[NCHECKS] = {%s};"
-                     % ", ".join(_c_string(c.message) for c in block.checks))
+        lines.append("static const CheckMessage CHECK_MESSAGES[NCHECKS] = {")
+        for c in block.checks:
+            pieces = message_pieces(block.name, c.message)
+            lines.append(f"    {{{len(pieces) - 1}, {{{', '.join(map(_c_string, pieces))}}}}},")
+        lines.append("};")
     lines += ["", "#endif", ""]
     return "\n".join(lines)

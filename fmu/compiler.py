@@ -8,10 +8,12 @@ from functools import lru_cache
 from pathlib import Path
 
 #: The wrapper is ours: every warning is an error.
-WRAPPER_FLAGS = ["-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-Wpedantic", "-Werror"]
+WRAPPER_FLAGS = ["-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-Wpedantic", "-Werror",
+                 "-Wformat=2", "-Wformat-nonliteral", "-Wformat-security"]
 #: CasADi's generated code declares parameters it does not use.
 GENERATED_FLAGS = ["-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-Werror",
-                   "-Wno-unused-parameter", "-Wno-unused-variable", "-Wno-unused-function"]
+                   "-Wno-unused-parameter", "-Wno-unused-variable", "-Wno-unused-function",
+                   "-Wformat-nonliteral", "-Wformat-security"]
 LINK_FLAGS = ["-shared", "-s", "-Wl,--build-id=none"]
 
 

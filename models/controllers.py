@@ -18,6 +18,7 @@ import casadi as ca
 
 from models import arm
 from models.block import Block, Named, State, Variable, make_functions, symbols, vector_variables
+from models.plant import positive_checks
 
 #: theta of the adaptive scenario's start (m1 = 0.8, m2 = 0.4, l1 = l2 = 1):
 #: [0.4, 0.4, 0.4, 1.2, 1.2], the default of ``theta0[1..5]``.
@@ -101,10 +102,12 @@ def computed_torque_block() -> Block:
     tau = (P["mass_scale"] * arm.mass_matrix(q, *m) @ v
            + arm.coriolis_matrix(q, dq, *m) @ dq + arm.gravity(q, *m, P["g_hat"]))
     functions = make_functions(t, x, z, u, p, y=ca.vertcat(tau, e))
+    checks = positive_checks("computed_torque", parameters, p,
+                             ("m1_hat", "m2_hat", "l1_hat", "l2_hat", "mass_scale"))
     return Block(name="computed_torque",
                  description="Computed-torque control: tau = mass_scale M^(q) (ddqd + Kv e' + Kp e) "
                              "+ C^(q, dq) dq + G^(q), e = qd - q",
-                 parameters=parameters, inputs=inputs, outputs=outputs, **functions)
+                 parameters=parameters, inputs=inputs, outputs=outputs, checks=checks, **functions)
 
 
 def adaptive_block() -> Block:

@@ -55,7 +55,8 @@ Checks at initialization
   itself the inverse kinematics is singular, ``dqd`` unbounded, as for any
   arm);
 * the semi-axes are positive (the direction of travel is the sign of ``omega``);
-* ``elbow`` is +1 or -1.
+* ``elbow`` is +1 or -1;
+* the link lengths ``l1``, ``l2`` are positive.
 """
 from __future__ import annotations
 
@@ -65,6 +66,7 @@ import casadi as ca
 
 from models import arm
 from models.block import Block, Check, Named, Variable, make_functions, symbols, vector_variables
+from models.plant import positive_checks
 
 #: Number of samples over one lap used by the workspace check.
 CHECK_SAMPLES = 2000
@@ -272,6 +274,7 @@ def trajectory_block() -> Block:
         Check(ca.Function("elbow", [p], [ca.vertcat(
             ca.logic_and(P["elbow"] != 1, P["elbow"] != -1), P["elbow"])]),
             "trajectory: elbow=%g must be +1 or -1"),
+        *positive_checks("trajectory", parameters, p, ("l1", "l2")),
         _workspace_check(p, P),
     ]
     return Block(name="trajectory",

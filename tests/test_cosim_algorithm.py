@@ -151,8 +151,9 @@ def test_fmu_error_stops_with_component_and_time(tmp_path, tiny_fmus, native):  
     p = system_file(tmp_path / "e.ssd", tiny_fmus, {"s": "sqrtblk"}, [], stop=1.0, step=0.01,
                     bindings={"s": {"T": 0.5}})
     out = tmp_path / "partial.csv"
-    with pytest.raises(ModelError, match=r"component 's': fmi2DoStep returned Error at t=0\.5 "
-                                         r"\(\[s\] Error .*fmi2DoStep: state .* became -?(nan|NaN) at t = 0\.51") as ei:
+    # FMI 2.0: a state turning NaN discards the step (StepFailed); the FMU names the substep's end
+    with pytest.raises(ModelError, match=r"component 's': fmi2DoStep returned Discard at t=0\.5 "
+                                         r"\(\[s\] Discard .*fmi2DoStep: state xs became NaN at t = 0\.501\)") as ei:
         cosim.load(p).simulate(out=out, native=native)
     part = ei.value.partial
     assert ei.value.component == "s" and ei.value.time == 0.5

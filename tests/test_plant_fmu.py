@@ -3,6 +3,7 @@ from ctypes import c_double
 
 import casadi as ca
 import numpy as np
+import pytest
 from scipy.integrate import solve_ivp
 
 from fmi_harness import harness
@@ -146,11 +147,33 @@ def test_deserializing_garbage_is_refused(plant_fmu):
         assert "is not a serialized state of this FMU" in msg
 
 
-def test_non_finite_state_fails_the_step_with_its_name(plant_fmu):
+def test_non_finite_state_discards_the_step_with_its_name(plant_fmu):
+    """FMI 2.0: fmi2DoStep returning fmi2Discard puts the slave in StepFailed,
+    where the last successful time can be asked for and the master may terminate."""
+    import ctypes
+    from fmpy.fmi1 import FMICallException
     with harness(plant_fmu) as hs:
-        hs.setup(m2=0.0, l2=0.0)   # singular mass matrix: q'' = 0/0
-        msg = hs.expect_error(hs.fmu.doStep, 0.0, 1e-3)
-        assert "fmi2DoStep: state" in msg and "q[1] became NaN" in msg
+        hs.setup(**{"tau[1]": 1e308})   # an acceleration no double holds: the state overflows
+        with pytest.raises(FMICallException) as err:
+            hs.fmu.doStep(0.0, 1e-3)
+        assert err.value.status == 2   # fmi2Discard
+        assert "fmi2DoStep: state" in hs.last_error() and "became" in hs.last_error()
+        lib = hs.fmu.dll
+        last = ctypes.c_double(-1.0)
+        lib.fmi2GetRealStatus.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(ctypes.c_double)]
+        assert lib.fmi2GetRealStatus(hs.fmu.component, 2, ctypes.byref(last)) == 0   # fmi2LastSuccessfulTime
+        assert last.value == 0.0
+        assert "expected state StepComplete but was StepFailed" in hs.expect_error(hs.fmu.doStep, 1e-3, 1e-3)
+
+
+@pytest.mark.parametrize("name, value", [("m1", 0.0), ("m2", -1.0), ("l1", 0.0), ("l2", -0.5)])
+def test_non_physical_parameters_are_refused_by_name(plant_fmu, name, value):
+    with harness(plant_fmu) as hs:
+        hs.fmu.setupExperiment(startTime=0.0)
+        hs.fmu.enterInitializationMode()
+        hs.set(**{name: value})
+        msg = hs.expect_error(hs.fmu.exitInitializationMode)
+        assert f"arm2dof: {name}={value:g}" in msg and "must be positive" in msg
 
 
 def test_two_instances_in_one_process_are_independent(plant_fmu):

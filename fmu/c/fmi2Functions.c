@@ -8,15 +8,32 @@
  * Every entry point first checks the instance's state against the mask of
  * states in which the standard allows the call, and returns fmi2Error with a
  * logged reason ("expected ... but was ...") otherwise. No global state: any
- * number of instances may live in one process.
+ * number of instances may live in one process; each keeps its own copy of the
+ * environment's callbacks.
  *
  * Sampled blocks (NZ > 0): sample k falls at t_k = t_start + k * Ts. At a
  * communication point that is a sample instant the outputs already reflect
  * update(t_k, ...) computed from the inputs set at t_k; the update is
  * committed when fmi2DoStep leaves t_k. Sample instants strictly inside a
  * communication step use the inputs held from its start.
+ *
+ * Bounded steps: one fmi2DoStep takes at most MAX_SUBSTEPS RK4 substeps and
+ * MAX_SAMPLES sample instants, never goes past a stop time given to
+ * fmi2SetupExperiment, and never takes a step the time variable cannot
+ * resolve; such a step is refused with fmi2Error before anything changes.
+ *
+ * Failures (FMI 2.0 state machine): an illegal call or argument returns
+ * fmi2Error and leaves the instance as it was; a state that turns NaN or Inf
+ * during fmi2DoStep returns fmi2Discard and leaves the instance in StepFailed
+ * (fmi2GetRealStatus(fmi2LastSuccessfulTime) says how far it got); a failed
+ * initialization check or a failing model function returns fmi2Error and
+ * enters the error state.
+ *
+ * Messages are data: check messages are stored as text pieces with the
+ * numbers put between them, never passed to printf as a format.
  */
 #include <float.h>
+#include <limits.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -33,18 +50,48 @@
 #define NY_A ALLOC_SIZE(NY)
 #define NP_A ALLOC_SIZE(NP)
 
+/* Most work one fmi2DoStep may do (a few seconds at most); longer steps are refused. */
+#define MAX_SUBSTEPS 1e7
+#define MAX_SAMPLES 1e7
+/* A communication point must continue the last one within this (libcosim's times wobble). */
+#define TIME_TOL(t) (1e-9 * (1.0 + fabs(t)))
+
+#if defined(__GNUC__)
+#define PRINTF_LIKE(f, a) __attribute__((format(printf, f, a)))
+#else
+#define PRINTF_LIKE(f, a)
+#endif
+
 /* Everything that makes up the FMU state; copied whole by Get/SetFMUstate. */
 typedef struct {
     double time;
     double start_time;
+    double stop_time;      /* meaningful when stop_defined */
+    double last_ok_time;   /* fmi2LastSuccessfulTime */
     double n_samples;      /* committed samples, an integer stored exactly */
     int state;
-    int pad;
+    int stop_defined;
     double x[NX_A];
     double z[NZ_A];
     double u[NU_A];
     double p[NP_A];
 } Snapshot;
+
+/* Every FMU state this FMU hands out (and every serialized one) starts with a
+ * tag, checked before the state is used: another FMU's state, or bytes that
+ * are not a state at all, are refused instead of copied. */
+#define STATE_MAGIC 0x41524D43u /* "ARMC" */
+#define TOKEN_SIZE 40
+typedef struct {
+    unsigned int magic;
+    unsigned int size;     /* sizeof(Snapshot) of the FMU that made it */
+    char token[TOKEN_SIZE];
+} StateTag;
+
+typedef struct {
+    StateTag tag;
+    Snapshot s;
+} StoredState;
 
 typedef struct {
     Snapshot s;
@@ -55,7 +102,7 @@ typedef struct {
     int logging;
     fmi2Type type;
     char *instance_name;
-    const fmi2CallbackFunctions *cb;
+    fmi2CallbackFunctions cb;   /* a copy: the environment's struct may not outlive fmi2Instantiate */
     /* CasADi work memory */
     const casadi_real *arg[SZ_ARG];
     casadi_real *res[SZ_RES];
@@ -64,13 +111,6 @@ typedef struct {
     /* RK4 scratch */
     double k1[NX_A], k2[NX_A], k3[NX_A], k4[NX_A], xs[NX_A];
 } Instance;
-
-#define SERIAL_MAGIC 0x41524D43u /* "ARMC" */
-typedef struct {
-    unsigned int magic;
-    unsigned int size;
-    char token[40];
-} SerialHeader;
 
 static const char *state_name(int s) {
     switch (s) {
@@ -90,11 +130,12 @@ static const char *state_name(int s) {
 /* Log through the environment's logger. The message is formatted here and
  * '%' escaped, since some loggers (e.g. Python callbacks) print it verbatim
  * and others format it again. */
-static void log_message(Instance *c, fmi2Status status, const char *category, const char *fmt, ...) {
+static void log_message(Instance *c, fmi2Status status, const char *fmt, ...) PRINTF_LIKE(3, 4);
+static void log_message(Instance *c, fmi2Status status, const char *fmt, ...) {
     char buf[1024], esc[2048];
     size_t i, j;
     va_list ap;
-    if (!c || !c->cb || !c->cb->logger) return;
+    if (!c || !c->cb.logger) return;
     if (status == fmi2OK && !c->logging) return;
     va_start(ap, fmt);
     vsnprintf(buf, sizeof buf, fmt, ap);
@@ -104,10 +145,10 @@ static void log_message(Instance *c, fmi2Status status, const char *category, co
         esc[j++] = buf[i];
     }
     esc[j] = '\0';
-    c->cb->logger(c->cb->componentEnvironment, c->instance_name ? c->instance_name : "?", status, category, esc);
+    c->cb.logger(c->cb.componentEnvironment, c->instance_name ? c->instance_name : "?", status, "logStatusError", esc);
 }
 
-#define FAIL(c, ...) (log_message((c), fmi2Error, "logStatusError", __VA_ARGS__), fmi2Error)
+#define FAIL(c, ...) (log_message((c), fmi2Error, __VA_ARGS__), fmi2Error)
 
 static void describe_mask(int mask, char *out, size_t n) {
     int bit, first = 1;
@@ -127,8 +168,7 @@ static int not_allowed(Instance *c, const char *function, int mask) {
     if (!c) return 1;
     if (c->s.state & mask) return 0;
     describe_mask(mask, expected, sizeof expected);
-    log_message(c, fmi2Error, "logStatusError", "%s: expected state %s but was %s", function, expected,
-                state_name(c->s.state));
+    log_message(c, fmi2Error, "%s: expected state %s but was %s", function, expected, state_name(c->s.state));
     return 1;
 }
 
@@ -141,6 +181,12 @@ static int not_allowed(Instance *c, const char *function, int mask) {
 /* ---- evaluation of the generated functions -------------------------------- */
 
 typedef int (*casadi_fn)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
+
+/* A generated function returned non-zero: the instance cannot be trusted any more. */
+static fmi2Status model_failed(Instance *c, const char *function, const char *model_function) {
+    c->s.state = ErrorState;
+    return FAIL(c, "%s: model function %s failed", function, model_function);
+}
 
 static int call5(Instance *c, casadi_fn f, double t, const double *x, const double *z, double *r0, double *r1) {
     c->arg[0] = &t;
@@ -157,6 +203,10 @@ static double sample_period(const Instance *c) {
     return SAMPLE_PERIOD_INDEX >= 0 ? c->s.p[SAMPLE_PERIOD_INDEX >= 0 ? SAMPLE_PERIOD_INDEX : 0] : 0.0;
 }
 
+static double solver_step(const Instance *c) {
+    return SOLVER_STEP_INDEX >= 0 ? c->s.p[SOLVER_STEP_INDEX >= 0 ? SOLVER_STEP_INDEX : 0] : 1e-3;
+}
+
 static double next_sample_time(const Instance *c) {
     return c->s.start_time + c->s.n_samples * sample_period(c);
 }
@@ -166,81 +216,143 @@ static int sample_due(const Instance *c) {
     return NZ > 0 && fabs(c->s.time - next_sample_time(c)) <= 1e-6 * ts;
 }
 
-static void initialize_states(Instance *c) {
+static int initialize_states(Instance *c) {
     double x[NX_A], z[NZ_A];
     memset(x, 0, sizeof x);
     memset(z, 0, sizeof z);
-    call5(c, mdl_initial, c->s.time, x, z, c->s.x, c->s.z);
+    return call5(c, mdl_initial, c->s.time, x, z, c->s.x, c->s.z);
 }
 
 /* Outputs at the current time, computed once per change; derivatives only when
- * asked for (co-simulation reads outputs every step, derivatives rarely). */
+ * asked for (co-simulation reads outputs every step, derivatives rarely).
+ * Returns NULL, or the name of the model function that failed. */
 #define VALID_Y 1
 #define VALID_XDOT 2
 
-static void compute(Instance *c, int need_xdot) {
+static const char *compute(Instance *c, int need_xdot) {
     const double *z = c->s.z;
-    if ((c->valid & VALID_Y) && (!need_xdot || (c->valid & VALID_XDOT))) return;
-    if (c->s.state == InitializationMode && !c->valid) initialize_states(c);
+    if ((c->valid & VALID_Y) && (!need_xdot || (c->valid & VALID_XDOT))) return NULL;
+    if (c->s.state == InitializationMode && !c->valid && initialize_states(c)) return "mdl_initial";
     if (sample_due(c)) {
-        if (!(c->valid & VALID_Y))
-            call5(c, mdl_update, next_sample_time(c), c->s.x, c->s.z, c->z_eval, NULL);
+        if (!(c->valid & VALID_Y) && call5(c, mdl_update, next_sample_time(c), c->s.x, c->s.z, c->z_eval, NULL))
+            return "mdl_update";
         z = c->z_eval;
     }
     if (!(c->valid & VALID_Y)) {
-        call5(c, mdl_outputs, c->s.time, c->s.x, z, c->y, NULL);
+        if (call5(c, mdl_outputs, c->s.time, c->s.x, z, c->y, NULL)) return "mdl_outputs";
         c->valid |= VALID_Y;
     }
     if (need_xdot && NX > 0 && !(c->valid & VALID_XDOT)) {
-        call5(c, mdl_derivatives, c->s.time, c->s.x, z, c->xdot, NULL);
+        if (call5(c, mdl_derivatives, c->s.time, c->s.x, z, c->xdot, NULL)) return "mdl_derivatives";
         c->valid |= VALID_XDOT;
     }
+    return NULL;
 }
 
-static void commit_sample(Instance *c, double t) {
+#define COMPUTE(c, function, need_xdot) \
+    do { const char *failed_ = compute((c), (need_xdot)); \
+         if (failed_) return model_failed((c), (function), failed_); } while (0)
+
+static int commit_sample(Instance *c, double t) {
     double zn[NZ_A];
-    call5(c, mdl_update, t, c->s.x, c->s.z, zn, NULL);
+    if (call5(c, mdl_update, t, c->s.x, c->s.z, zn, NULL)) return 1;
     memcpy(c->s.z, zn, sizeof zn);
     c->s.n_samples += 1.0;
+    return 0;
 }
 
 /* One classical RK4 step of size h from (t, x) with inputs held. */
-static void rk4(Instance *c, double t, double h) {
+static int rk4(Instance *c, double t, double h) {
     int i;
     const double *z = c->s.z;
-    call5(c, mdl_derivatives, t, c->s.x, z, c->k1, NULL);
+    if (call5(c, mdl_derivatives, t, c->s.x, z, c->k1, NULL)) return 1;
     for (i = 0; i < NX; i++) c->xs[i] = c->s.x[i] + 0.5 * h * c->k1[i];
-    call5(c, mdl_derivatives, t + 0.5 * h, c->xs, z, c->k2, NULL);
+    if (call5(c, mdl_derivatives, t + 0.5 * h, c->xs, z, c->k2, NULL)) return 1;
     for (i = 0; i < NX; i++) c->xs[i] = c->s.x[i] + 0.5 * h * c->k2[i];
-    call5(c, mdl_derivatives, t + 0.5 * h, c->xs, z, c->k3, NULL);
+    if (call5(c, mdl_derivatives, t + 0.5 * h, c->xs, z, c->k3, NULL)) return 1;
     for (i = 0; i < NX; i++) c->xs[i] = c->s.x[i] + h * c->k3[i];
-    call5(c, mdl_derivatives, t + h, c->xs, z, c->k4, NULL);
+    if (call5(c, mdl_derivatives, t + h, c->xs, z, c->k4, NULL)) return 1;
     for (i = 0; i < NX; i++) c->s.x[i] += h / 6.0 * (c->k1[i] + 2.0 * c->k2[i] + 2.0 * c->k3[i] + c->k4[i]);
+    return 0;
 }
 
-static void integrate(Instance *c, double t0, double t1) {
-    double hmax = SOLVER_STEP_INDEX >= 0 ? c->s.p[SOLVER_STEP_INDEX >= 0 ? SOLVER_STEP_INDEX : 0] : 1e-3;
-    double span = t1 - t0, h;
+static int first_nonfinite(const double *v, int n) {
+    int i;
+    for (i = 0; i < n; i++)
+        if (!isfinite(v[i])) return i;
+    return -1;
+}
+
+/* Substeps of [t0, t1]: whole steps no longer than solver_step. */
+static double substeps(const Instance *c, double t0, double t1) {
+    double n = ceil((t1 - t0) / solver_step(c) - 1e-9);
+    return n < 1.0 ? 1.0 : n;
+}
+
+/* Integrate [t0, t1]. A state that turns non-finite stops the step there:
+ * fmi2Discard, StepFailed, time at the end of the failing substep. */
+static fmi2Status integrate(Instance *c, double t0, double t1) {
+    double h;
     long n, k;
-    if (NX == 0 || span <= 0) return;
-    n = (long)ceil(span / hmax - 1e-9);
-    if (n < 1) n = 1;
-    h = span / (double)n;
-    for (k = 0; k < n; k++) rk4(c, t0 + (double)k * h, h);
+    int bad;
+    if (NX == 0 || t1 - t0 <= 0) return fmi2OK;
+    n = (long)substeps(c, t0, t1); /* within MAX_SUBSTEPS: checked by step_refused */
+    h = (t1 - t0) / (double)n;
+    for (k = 0; k < n; k++) {
+        double tk = t0 + (double)k * h;
+        if (rk4(c, tk, h)) return model_failed(c, "fmi2DoStep", "mdl_derivatives");
+        if ((bad = first_nonfinite(c->s.x, NX)) >= 0) {
+            c->s.time = tk + h;
+            c->s.last_ok_time = tk;
+            c->s.state = StepFailed;
+            c->valid = 0;
+            log_message(c, fmi2Discard, "fmi2DoStep: state %s became %s at t = %.17g", STATE_NAMES[bad],
+                        isnan(c->s.x[bad]) ? "NaN" : "Inf", tk + h);
+            return fmi2Discard;
+        }
+    }
+    return fmi2OK;
+}
+
+/* Refuse (log, return 1) a step from t to end that cannot be taken in bounded
+ * time: too many sample instants or RK4 substeps. */
+static int step_refused(Instance *c, double t, double end) {
+    double samples = 0.0, work;
+    if (NZ > 0) {
+        double ts = sample_period(c);
+        samples = floor((end - next_sample_time(c)) / ts) + 1.0;
+        if (samples < 0.0) samples = 0.0;
+        if (!(samples <= MAX_SAMPLES)) {
+            log_message(c, fmi2Error,
+                        "fmi2DoStep: a step of %g s holds %g sample instants of Ts = %g s, more than the %g one "
+                        "fmi2DoStep may take; take shorter communication steps", end - t, samples, ts, MAX_SAMPLES);
+            return 1;
+        }
+    }
+    if (NX > 0) {
+        work = substeps(c, t, end) + samples;
+        if (!(work <= MAX_SUBSTEPS)) {
+            log_message(c, fmi2Error,
+                        "fmi2DoStep: a step of %g s needs %g RK4 substeps of solver_step = %g s, more than the %g "
+                        "one fmi2DoStep may take; take shorter communication steps or a larger solver_step",
+                        end - t, work, solver_step(c), MAX_SUBSTEPS);
+            return 1;
+        }
+    }
+    return 0;
 }
 
 static const VariableInfo *lookup(Instance *c, const char *function, fmi2ValueReference vr, VariableType type) {
     static const char *type_names[] = {"Real", "Integer", "Boolean"};
     const VariableInfo *v;
     if (vr >= NVR) {
-        log_message(c, fmi2Error, "logStatusError", "%s: unknown value reference %u (this FMU has 0..%d)",
-                    function, vr, NVR - 1);
+        log_message(c, fmi2Error, "%s: unknown value reference %u (this FMU has 0..%d)", function, vr, NVR - 1);
         return NULL;
     }
     v = &VARIABLES[vr];
     if (v->type != type) {
-        log_message(c, fmi2Error, "logStatusError", "%s: variable %s (value reference %u) is %s, not %s",
-                    function, v->name, vr, type_names[v->type], type_names[type]);
+        log_message(c, fmi2Error, "%s: variable %s (value reference %u) is %s, not %s", function, v->name, vr,
+                    type_names[v->type], type_names[type]);
         return NULL;
     }
     return v;
@@ -264,7 +376,7 @@ static fmi2Status get_values(Instance *c, const char *function, const fmi2ValueR
     if (n > 0 && (!vr || !out)) return FAIL(c, "%s: NULL array for %u values", function, (unsigned)n);
     for (i = 0; i < n; i++) {
         if (!(v = lookup(c, function, vr[i], type))) return fmi2Error;
-        compute(c, v->kind == KIND_DERIVATIVE);
+        COMPUTE(c, function, v->kind == KIND_DERIVATIVE);
         out[i] = value_of(c, v);
     }
     return fmi2OK;
@@ -316,11 +428,17 @@ fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggingOn, size_t
     for (i = 0; i < n; i++) {
         if (!categories || !categories[i] ||
             (strcmp(categories[i], "logStatusError") && strcmp(categories[i], "logAll")))
-            return FAIL(c, "fmi2SetDebugLogging: unknown log category %s (known: logStatusError, logAll)",
+            return FAIL(c, "fmi2SetDebugLogging: unknown log category %.64s (known: logStatusError, logAll)",
                         categories && categories[i] ? categories[i] : "(null)");
     }
     c->logging = loggingOn ? 1 : 0;
     return fmi2OK;
+}
+
+static fmi2Component refuse_instance(Instance *c) {
+    free(c->instance_name);
+    free(c);
+    return NULL;
 }
 
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
@@ -332,27 +450,24 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     if (!functions || !instanceName) return NULL;
     c = (Instance *)calloc(1, sizeof(Instance));
     if (!c) return NULL;
-    c->cb = functions;
+    memcpy(&c->cb, functions, sizeof c->cb);
     c->instance_name = (char *)malloc(strlen(instanceName) + 1);
     if (!c->instance_name) { free(c); return NULL; }
     strcpy(c->instance_name, instanceName);
     c->logging = loggingOn ? 1 : 0;
     if (!fmuGUID || strcmp(fmuGUID, INSTANTIATION_TOKEN) != 0) {
-        log_message(c, fmi2Error, "logStatusError", "fmi2Instantiate: GUID %s does not match this FMU's %s",
+        log_message(c, fmi2Error, "fmi2Instantiate: GUID %.64s does not match this FMU's %s",
                     fmuGUID ? fmuGUID : "(null)", INSTANTIATION_TOKEN);
-        free(c->instance_name); free(c);
-        return NULL;
+        return refuse_instance(c);
     }
     if (fmuType == fmi2ModelExchange && !HAS_MODEL_EXCHANGE) {
-        log_message(c, fmi2Error, "logStatusError",
-                    "fmi2Instantiate: %s is a sampled block and offers co-simulation only", MODEL_IDENTIFIER_STRING);
-        free(c->instance_name); free(c);
-        return NULL;
+        log_message(c, fmi2Error, "fmi2Instantiate: %s is a sampled block and offers co-simulation only",
+                    MODEL_IDENTIFIER_STRING);
+        return refuse_instance(c);
     }
     if (fmuType != fmi2ModelExchange && fmuType != fmi2CoSimulation) {
-        log_message(c, fmi2Error, "logStatusError", "fmi2Instantiate: unknown fmuType %d", (int)fmuType);
-        free(c->instance_name); free(c);
-        return NULL;
+        log_message(c, fmi2Error, "fmi2Instantiate: unknown fmuType %d", (int)fmuType);
+        return refuse_instance(c);
     }
     c->type = fmuType;
     reset_instance(c);
@@ -372,9 +487,12 @@ fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
     (void)toleranceDefined; (void)tolerance;
     GATE("fmi2SetupExperiment", Instantiated);
     if (!isfinite(startTime)) return FAIL(c, "fmi2SetupExperiment: start time is not finite");
-    if (stopTimeDefined && !(stopTime >= startTime))
-        return FAIL(c, "fmi2SetupExperiment: stop time %g is before start time %g", stopTime, startTime);
-    c->s.time = c->s.start_time = startTime;
+    if (stopTimeDefined && !(stopTime >= startTime && isfinite(stopTime)))
+        return FAIL(c, "fmi2SetupExperiment: stop time %g is not a finite time after the start time %g", stopTime,
+                    startTime);
+    c->s.time = c->s.start_time = c->s.last_ok_time = startTime;
+    c->s.stop_defined = stopTimeDefined ? 1 : 0;
+    c->s.stop_time = stopTimeDefined ? stopTime : 0.0;
     return fmi2OK;
 }
 
@@ -386,18 +504,32 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component comp) {
     return fmi2OK;
 }
 
+#if NCHECKS > 0
+/* "text0 v1 text1 v2 ..." with each number printed by a literal %g. */
+static void check_message(const CheckMessage *m, const double *values, char *out, size_t n) {
+    int k;
+    char num[32];
+    out[0] = '\0';
+    strncat(out, m->text[0], n - strlen(out) - 1);
+    for (k = 0; k < m->n_values && k < CHECK_VALUES; k++) {
+        snprintf(num, sizeof num, "%g", values[k]);
+        strncat(out, num, n - strlen(out) - 1);
+        strncat(out, m->text[k + 1], n - strlen(out) - 1);
+    }
+}
+#endif
+
 static fmi2Status run_checks(Instance *c) {
 #if NCHECKS > 0
-    double out[5 * NCHECKS];
+    double out[CHECK_WIDTH * NCHECKS];
     int i;
     c->arg[0] = c->s.p;
     c->res[0] = out;
-    mdl_checks(c->arg, c->res, c->iw, c->w, 0);
+    if (mdl_checks(c->arg, c->res, c->iw, c->w, 0)) return model_failed(c, "fmi2ExitInitializationMode", "mdl_checks");
     for (i = 0; i < NCHECKS; i++) {
-        if (out[5 * i] > 0) {
+        if (out[CHECK_WIDTH * i] > 0) {
             char msg[512];
-            snprintf(msg, sizeof msg, CHECK_MESSAGES[i], out[5 * i + 1], out[5 * i + 2], out[5 * i + 3],
-                     out[5 * i + 4]);
+            check_message(&CHECK_MESSAGES[i], &out[CHECK_WIDTH * i + 1], msg, sizeof msg);
             c->s.state = ErrorState;
             return FAIL(c, "fmi2ExitInitializationMode: %s", msg);
         }
@@ -410,25 +542,25 @@ static fmi2Status run_checks(Instance *c) {
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
     Instance *c = (Instance *)comp;
-    int i;
+    int bad;
     GATE("fmi2ExitInitializationMode", InitializationMode);
     if (SAMPLE_PERIOD_INDEX >= 0 && !(sample_period(c) > 0)) {
         c->s.state = ErrorState;
         return FAIL(c, "fmi2ExitInitializationMode: sample period %s must be > 0, was %g",
                     VARIABLES[SAMPLE_PERIOD_INDEX >= 0 ? SAMPLE_PERIOD_INDEX : 0].name, sample_period(c));
     }
-    if (SOLVER_STEP_INDEX >= 0 && !(c->s.p[SOLVER_STEP_INDEX >= 0 ? SOLVER_STEP_INDEX : 0] > 0)) {
+    if (SOLVER_STEP_INDEX >= 0 && !(solver_step(c) > 0)) {
         c->s.state = ErrorState;
-        return FAIL(c, "fmi2ExitInitializationMode: solver_step must be > 0");
+        return FAIL(c, "fmi2ExitInitializationMode: solver_step must be > 0, was %g", solver_step(c));
     }
     if (run_checks(c) != fmi2OK) return fmi2Error;
-    initialize_states(c);
-    for (i = 0; i < NX; i++)
-        if (!isfinite(c->s.x[i])) {
-            c->s.state = ErrorState;
-            return FAIL(c, "fmi2ExitInitializationMode: initial value of state %s is not finite", STATE_NAMES[i]);
-        }
+    if (initialize_states(c)) return model_failed(c, "fmi2ExitInitializationMode", "mdl_initial");
+    if ((bad = first_nonfinite(c->s.x, NX)) >= 0) {
+        c->s.state = ErrorState;
+        return FAIL(c, "fmi2ExitInitializationMode: initial value of state %s is not finite", STATE_NAMES[bad]);
+    }
     c->s.n_samples = 0;
+    c->s.last_ok_time = c->s.time;
     c->s.state = c->type == fmi2CoSimulation ? StepComplete : EventMode;
     c->valid = 0;
     return fmi2OK;
@@ -466,9 +598,16 @@ static fmi2Status get_ints(Instance *c, const char *function, const fmi2ValueRef
         k = nvr - done > CHUNK ? CHUNK : nvr - done;
         st = get_values(c, function, vr ? vr + done : NULL, k, type, buf);
         if (st != fmi2OK) return st;
-        for (i = 0; i < k; i++)
-            value[done + i] = type == TYPE_BOOLEAN ? (buf[i] != 0.0 ? fmi2True : fmi2False)
-                                                   : (fmi2Integer)llround(buf[i]);
+        for (i = 0; i < k; i++) {
+            if (type == TYPE_BOOLEAN) {
+                value[done + i] = buf[i] != 0.0 ? fmi2True : fmi2False;
+            } else if (buf[i] >= (double)INT_MIN && buf[i] <= (double)INT_MAX) {
+                value[done + i] = (fmi2Integer)llround(buf[i]);
+            } else {
+                return FAIL(c, "%s: value %g of %s does not fit an fmi2Integer", function, buf[i],
+                            VARIABLES[vr[done + i]].name);
+            }
+        }
         done += k;
     } while (done < nvr);
     return fmi2OK;
@@ -529,32 +668,103 @@ fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size
 
 /* ---- FMU state -------------------------------------------------------------- */
 
+static void make_tag(StateTag *tag) {
+    memset(tag, 0, sizeof *tag);
+    tag->magic = STATE_MAGIC;
+    tag->size = (unsigned int)sizeof(Snapshot);
+    strncpy(tag->token, INSTANTIATION_TOKEN, sizeof tag->token - 1);
+}
+
+/* NULL if the tag is this FMU's, else why not. */
+static const char *tag_problem(const StateTag *tag) {
+    if (tag->magic != STATE_MAGIC) return "is not an FMU state made by this FMU";
+    if (tag->size != sizeof(Snapshot) || strncmp(tag->token, INSTANTIATION_TOKEN, sizeof tag->token) != 0)
+        return "belongs to another FMU (its GUID differs)";
+    return NULL;
+}
+
+static int all_finite(const double *v, int n) { return first_nonfinite(v, n) < 0; }
+
+/* NULL if the snapshot is one this instance could have been in, else why not
+ * (a forged or corrupted state must not take the instance anywhere else). */
+static const char *snapshot_problem(const Instance *c, const Snapshot *s) {
+    int reachable = c->type == fmi2CoSimulation
+                        ? (Instantiated | InitializationMode | StepComplete | StepFailed | Terminated | ErrorState)
+                        : (Instantiated | InitializationMode | EventMode | ContinuousTimeMode | Terminated | ErrorState);
+    int failed = s->state & (StepFailed | ErrorState);
+    if (!(s->state & reachable) || (s->state & (s->state - 1)))
+        return c->type == fmi2CoSimulation ? "holds an instance state a co-simulation instance cannot be in"
+                                           : "holds an instance state a model-exchange instance cannot be in";
+    if (!isfinite(s->time) || !isfinite(s->start_time) || !isfinite(s->last_ok_time) || !isfinite(s->stop_time))
+        return "holds a time that is not finite";
+    if (s->stop_defined != 0 && s->stop_defined != 1) return "holds a corrupt stop-time flag";
+    if (!(s->n_samples >= 0.0 && s->n_samples <= 9007199254740992.0 && floor(s->n_samples) == s->n_samples))
+        return "holds a sample count that is not a whole number";
+    if (!all_finite(s->p, NP) || !all_finite(s->u, NU)) return "holds a parameter or input that is not finite";
+    if (!failed && (!all_finite(s->x, NX) || !all_finite(s->z, NZ)))
+        return "holds a state that is not finite outside StepFailed and Error";
+    if (s->state & (StepComplete | StepFailed | EventMode | ContinuousTimeMode | Terminated)) {
+        if (SAMPLE_PERIOD_INDEX >= 0 && !(s->p[SAMPLE_PERIOD_INDEX >= 0 ? SAMPLE_PERIOD_INDEX : 0] > 0))
+            return "holds a sample period that is not positive";
+        if (SOLVER_STEP_INDEX >= 0 && !(s->p[SOLVER_STEP_INDEX >= 0 ? SOLVER_STEP_INDEX : 0] > 0))
+            return "holds a solver_step that is not positive";
+    }
+    return NULL;
+}
+
+/* The state behind an FMUstate pointer, or NULL (logged) if it is not this FMU's. */
+static StoredState *own_state(Instance *c, const char *function, fmi2FMUstate FMUstate) {
+    StoredState *st = (StoredState *)FMUstate;
+    const char *why;
+    if (!st) {
+        log_message(c, fmi2Error, "%s: FMUstate is NULL", function);
+        return NULL;
+    }
+    if ((why = tag_problem(&st->tag)) != NULL) {
+        log_message(c, fmi2Error, "%s: the FMUstate %s", function, why);
+        return NULL;
+    }
+    return st;
+}
+
 fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)comp;
+    StoredState *st;
     GATE("fmi2GetFMUstate", ~0);
     if (!FMUstate) return FAIL(c, "fmi2GetFMUstate: FMUstate pointer is NULL");
-    if (!*FMUstate) {
-        *FMUstate = malloc(sizeof(Snapshot));
-        if (!*FMUstate) return FAIL(c, "fmi2GetFMUstate: out of memory");
+    if (*FMUstate) {
+        if (!(st = own_state(c, "fmi2GetFMUstate", *FMUstate))) return fmi2Error;
+    } else {
+        st = (StoredState *)malloc(sizeof(StoredState));
+        if (!st) return FAIL(c, "fmi2GetFMUstate: out of memory");
+        *FMUstate = st;
     }
-    memcpy(*FMUstate, &c->s, sizeof(Snapshot));
+    make_tag(&st->tag);
+    memcpy(&st->s, &c->s, sizeof(Snapshot));
     return fmi2OK;
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate) {
     Instance *c = (Instance *)comp;
+    StoredState *st;
+    const char *why;
     GATE("fmi2SetFMUstate", ~0);
-    if (!FMUstate) return FAIL(c, "fmi2SetFMUstate: FMUstate is NULL");
-    memcpy(&c->s, FMUstate, sizeof(Snapshot));
+    if (!(st = own_state(c, "fmi2SetFMUstate", FMUstate))) return fmi2Error;
+    if ((why = snapshot_problem(c, &st->s)) != NULL) return FAIL(c, "fmi2SetFMUstate: the FMUstate %s", why);
+    memcpy(&c->s, &st->s, sizeof(Snapshot));
     c->valid = 0;
     return fmi2OK;
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)comp;
+    StoredState *st;
     GATE("fmi2FreeFMUstate", ~0);
     if (!FMUstate) return FAIL(c, "fmi2FreeFMUstate: FMUstate pointer is NULL");
-    free(*FMUstate);
+    if (!*FMUstate) return fmi2OK;
+    if (!(st = own_state(c, "fmi2FreeFMUstate", *FMUstate))) return fmi2Error;
+    st->tag.magic = 0;
+    free(st);
     *FMUstate = NULL;
     return fmi2OK;
 }
@@ -562,47 +772,48 @@ fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FMUstate, size_t *size) {
     Instance *c = (Instance *)comp;
     GATE("fmi2SerializedFMUstateSize", ~0);
-    if (!FMUstate || !size) return FAIL(c, "fmi2SerializedFMUstateSize: NULL argument");
-    *size = sizeof(SerialHeader) + sizeof(Snapshot);
+    if (!size) return FAIL(c, "fmi2SerializedFMUstateSize: size pointer is NULL");
+    if (!own_state(c, "fmi2SerializedFMUstateSize", FMUstate)) return fmi2Error;
+    *size = sizeof(StoredState);
     return fmi2OK;
 }
 
+/* The serialized form is the tagged state, byte for byte. */
 fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size) {
     Instance *c = (Instance *)comp;
-    SerialHeader h;
+    StoredState *st;
     GATE("fmi2SerializeFMUstate", ~0);
-    if (!FMUstate || !serializedState) return FAIL(c, "fmi2SerializeFMUstate: NULL argument");
-    if (size < sizeof h + sizeof(Snapshot))
+    if (!serializedState) return FAIL(c, "fmi2SerializeFMUstate: serializedState is NULL");
+    if (!(st = own_state(c, "fmi2SerializeFMUstate", FMUstate))) return fmi2Error;
+    if (size < sizeof(StoredState))
         return FAIL(c, "fmi2SerializeFMUstate: buffer of %u bytes is too small, need %u", (unsigned)size,
-                    (unsigned)(sizeof h + sizeof(Snapshot)));
-    memset(&h, 0, sizeof h);
-    h.magic = SERIAL_MAGIC;
-    h.size = (unsigned int)sizeof(Snapshot);
-    strncpy(h.token, INSTANTIATION_TOKEN, sizeof h.token - 1);
-    memcpy(serializedState, &h, sizeof h);
-    memcpy(serializedState + sizeof h, FMUstate, sizeof(Snapshot));
+                    (unsigned)sizeof(StoredState));
+    memcpy(serializedState, st, sizeof(StoredState));
     return fmi2OK;
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)comp;
-    SerialHeader h;
+    StoredState *st, copy;
+    const char *why;
     GATE("fmi2DeSerializeFMUstate", ~0);
     if (!serializedState || !FMUstate) return FAIL(c, "fmi2DeSerializeFMUstate: NULL argument");
-    if (size != sizeof h + sizeof(Snapshot))
+    if (size != sizeof(StoredState))
         return FAIL(c, "fmi2DeSerializeFMUstate: %u bytes is not a serialized state of this FMU (expected %u)",
-                    (unsigned)size, (unsigned)(sizeof h + sizeof(Snapshot)));
-    memcpy(&h, serializedState, sizeof h);
-    h.token[sizeof h.token - 1] = '\0';
-    if (h.magic != SERIAL_MAGIC || h.size != sizeof(Snapshot) ||
-        strncmp(h.token, INSTANTIATION_TOKEN, sizeof h.token - 1) != 0)
-        return FAIL(c, "fmi2DeSerializeFMUstate: serialized state belongs to another FMU");
-    if (!*FMUstate) {
-        *FMUstate = malloc(sizeof(Snapshot));
-        if (!*FMUstate) return FAIL(c, "fmi2DeSerializeFMUstate: out of memory");
+                    (unsigned)size, (unsigned)sizeof(StoredState));
+    memcpy(&copy, serializedState, sizeof copy);   /* the bytes need not be aligned */
+    if ((why = tag_problem(&copy.tag)) != NULL) return FAIL(c, "fmi2DeSerializeFMUstate: the serialized state %s", why);
+    if ((why = snapshot_problem(c, &copy.s)) != NULL)
+        return FAIL(c, "fmi2DeSerializeFMUstate: the serialized state %s", why);
+    if (*FMUstate) {
+        if (!(st = own_state(c, "fmi2DeSerializeFMUstate", *FMUstate))) return fmi2Error;
+    } else {
+        st = (StoredState *)malloc(sizeof(StoredState));
+        if (!st) return FAIL(c, "fmi2DeSerializeFMUstate: out of memory");
+        *FMUstate = st;
     }
-    memcpy(*FMUstate, serializedState + sizeof h, sizeof(Snapshot));
+    memcpy(st, &copy, sizeof copy);
     return fmi2OK;
 }
 
@@ -627,12 +838,12 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueRefer
         else if (v->kind == KIND_INPUT) du[v->index] += dvKnown[i];
         else return FAIL(c, "fmi2GetDirectionalDerivative: known %s is neither a state nor an input", v->name);
     }
-    compute(c, 0);
+    COMPUTE(c, "fmi2GetDirectionalDerivative", 0);
     t = c->s.time;
     c->arg[0] = &t; c->arg[1] = c->s.x; c->arg[2] = c->s.z; c->arg[3] = c->s.u; c->arg[4] = c->s.p;
     c->arg[5] = dx; c->arg[6] = du;
     c->res[0] = dxdot; c->res[1] = dy;
-    mdl_jvp(c->arg, c->res, c->iw, c->w, 0);
+    if (mdl_jvp(c->arg, c->res, c->iw, c->w, 0)) return model_failed(c, "fmi2GetDirectionalDerivative", "mdl_jvp");
     for (i = 0; i < nUnknown; i++) {
         if (!(v = lookup(c, "fmi2GetDirectionalDerivative", vUnknown_ref[i], TYPE_REAL))) return fmi2Error;
         if (v->kind == KIND_OUTPUT) dvUnknown[i] = dy[v->index];
@@ -720,7 +931,7 @@ fmi2Status fmi2GetDerivatives(fmi2Component comp, fmi2Real derivatives[], size_t
     GATE("fmi2GetDerivatives", InitializationMode | EventMode | ContinuousTimeMode | Terminated | ErrorState);
     if (nx != (size_t)NX) return FAIL(c, "fmi2GetDerivatives: expected %d derivatives but got %u", NX, (unsigned)nx);
     if (nx && !derivatives) return FAIL(c, "fmi2GetDerivatives: NULL array");
-    compute(c, 1);
+    COMPUTE(c, "fmi2GetDerivatives", 1);
     for (i = 0; i < nx; i++) derivatives[i] = c->xdot[i];
     return fmi2OK;
 }
@@ -739,7 +950,7 @@ fmi2Status fmi2GetContinuousStates(fmi2Component comp, fmi2Real x[], size_t nx) 
     GATE("fmi2GetContinuousStates", InitializationMode | EventMode | ContinuousTimeMode | Terminated | ErrorState);
     if (nx != (size_t)NX) return FAIL(c, "fmi2GetContinuousStates: expected %d states but got %u", NX, (unsigned)nx);
     if (nx && !x) return FAIL(c, "fmi2GetContinuousStates: NULL array");
-    compute(c, 0);
+    COMPUTE(c, "fmi2GetContinuousStates", 0);
     for (i = 0; i < nx; i++) x[i] = c->s.x[i];
     return fmi2OK;
 }
@@ -775,39 +986,47 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component comp, const fmi2ValueRefer
 fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     Instance *c = (Instance *)comp;
-    double t, end, tk, ts = 0.0;
-    int i;
+    double t, end, tk, next = 0.0, ts = 0.0;
+    fmi2Status st;
     (void)noSetFMUStatePriorToCurrentPoint;
     GATE("fmi2DoStep", StepComplete);
     if (c->type != fmi2CoSimulation) return FAIL(c, "fmi2DoStep: instance is not co-simulation");
     if (!(communicationStepSize > 0) || !isfinite(communicationStepSize))
         return FAIL(c, "fmi2DoStep: communication step size must be > 0, was %g", communicationStepSize);
     if (!isfinite(currentCommunicationPoint) ||
-        fabs(currentCommunicationPoint - c->s.time) > 1e-9 * (1.0 + fabs(c->s.time)))
+        fabs(currentCommunicationPoint - c->s.time) > TIME_TOL(c->s.time))
         return FAIL(c, "fmi2DoStep: communication point %.17g does not continue the last one (%.17g)",
                     currentCommunicationPoint, c->s.time);
     t = currentCommunicationPoint;
     end = t + communicationStepSize;
+    if (!(end > t))
+        return FAIL(c, "fmi2DoStep: communication step size %g is below the time resolution at t = %.17g",
+                    communicationStepSize, t);
+    if (c->s.stop_defined && end > c->s.stop_time + TIME_TOL(c->s.stop_time))
+        return FAIL(c, "fmi2DoStep: the step to t = %.17g goes past the stop time %.17g given to fmi2SetupExperiment",
+                    end, c->s.stop_time);
+    if (step_refused(c, t, end)) return fmi2Error;
     c->s.time = t;
     if (NZ > 0) {
         ts = sample_period(c);
-        if (sample_due(c)) commit_sample(c, next_sample_time(c));
-        for (tk = next_sample_time(c); tk < end - 1e-6 * ts; tk = next_sample_time(c)) {
-            integrate(c, t, tk);
+        if (sample_due(c) && commit_sample(c, next_sample_time(c))) return model_failed(c, "fmi2DoStep", "mdl_update");
+        for (tk = next_sample_time(c); tk < end - 1e-6 * ts; tk = next) {
+            if ((st = integrate(c, t, tk)) != fmi2OK) return st;
             t = tk;
             c->s.time = t;
-            commit_sample(c, tk);
+            if (commit_sample(c, tk)) return model_failed(c, "fmi2DoStep", "mdl_update");
+            next = next_sample_time(c);
+            if (!(next > tk)) {
+                c->s.state = ErrorState;
+                return FAIL(c, "fmi2DoStep: sample instants of Ts = %g s no longer advance at t = %.17g "
+                               "(below the time resolution)", ts, tk);
+            }
         }
     }
-    integrate(c, t, end);
+    if ((st = integrate(c, t, end)) != fmi2OK) return st;
     c->s.time = end;
+    c->s.last_ok_time = end;
     c->valid = 0;
-    for (i = 0; i < NX; i++)
-        if (!isfinite(c->s.x[i])) {
-            c->s.state = StepFailed;
-            return FAIL(c, "fmi2DoStep: state %s became %s at t = %.17g", STATE_NAMES[i],
-                        isnan(c->s.x[i]) ? "NaN" : "Inf", end);
-        }
     return fmi2OK;
 }
 
@@ -828,7 +1047,7 @@ fmi2Status fmi2GetRealStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Rea
     Instance *c = (Instance *)comp;
     GATE("fmi2GetRealStatus", StepComplete | StepFailed | Terminated);
     if (s != fmi2LastSuccessfulTime || !value) return FAIL(c, "fmi2GetRealStatus: only fmi2LastSuccessfulTime is provided");
-    *value = c->s.time;
+    *value = c->s.last_ok_time;
     return fmi2OK;
 }
 

@@ -10,11 +10,11 @@
  *   SAMPLE_PERIOD_INDEX, SOLVER_STEP_INDEX (index into p, or -1)
  *   SZ_ARG, SZ_RES, SZ_IW, SZ_W (largest CasADi work sizes)
  *   VARIABLES[NVR] (VariableInfo), P_START[NP], U_START[NU],
- *   CHECK_MESSAGES[NCHECKS], STATE_NAMES[NX] (names of the continuous states)
+ *   CHECK_MESSAGES[NCHECKS] (CheckMessage), STATE_NAMES[NX] (names of the continuous states)
  * and include the CasADi header declaring
  *   mdl_derivatives, mdl_outputs, mdl_update, mdl_initial  (t, x, z, u, p)
  *   mdl_jvp (t, x, z, u, p, dx, du) -> (dxdot, dy)        if HAS_JVP
- *   mdl_checks (p) -> 5 values per check                   if NCHECKS
+ *   mdl_checks (p) -> CHECK_WIDTH values per check         if NCHECKS
  */
 #ifndef ARMCOSIM_MODEL_H
 #define ARMCOSIM_MODEL_H
@@ -30,6 +30,15 @@ typedef struct {
     int state;        /* continuous state this variable holds, or -1 */
     int tunable;      /* parameters: may change after initialization */
 } VariableInfo;
+
+/* A check's values: [violated, v1 .. v4]; its message is data, never a printf
+ * format: n_values numbers go between the n_values + 1 text pieces. */
+#define CHECK_VALUES 4
+#define CHECK_WIDTH (1 + CHECK_VALUES)
+typedef struct {
+    int n_values;
+    const char *text[CHECK_VALUES + 1];
+} CheckMessage;
 
 /* Instance states, one bit each so that every entry point checks a mask. */
 typedef enum {
