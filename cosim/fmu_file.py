@@ -11,12 +11,15 @@ means none.
 
 from __future__ import annotations
 
+import math
 import platform
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .cache import unpack_archive
+from . import binary
+from .cache import display_name, unpack_archive
 from .errors import BadFileError
 
 TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
@@ -90,8 +93,97 @@ def binary_path(unpacked: Path, md: ModelDescription) -> Path:
     return unpacked / "binaries" / _platform_dir() / f"{md.model_identifier}{ext}"
 
 
+#: FMI 2.0 value references are fmi2ValueReference (unsigned int).
+_VR_MAX = 2**32 - 1
+_INT_MIN, _INT_MAX = -2**31, 2**31 - 1
+_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_CAUSALITIES = ("parameter", "calculatedParameter", "input", "output", "local", "independent")
+_VARIABILITIES = ("constant", "fixed", "tunable", "discrete", "continuous")
+
+
+def _int(text, origin, what, lo=None, hi=None) -> int:
+    try:
+        value = int(text)
+    except (TypeError, ValueError):
+        raise BadFileError(f"{origin}: {what} is {text!r}, not an integer") from None
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise BadFileError(f"{origin}: {what} is {value}, outside {lo}..{hi}")
+    return value
+
+
+def _start(typ, name, origin):
+    start = typ.get("start")
+    if start is None:
+        return None
+    where = f"variable {name!r}: start"
+    if typ.tag == "Real":
+        try:
+            return float(start)
+        except ValueError:
+            raise BadFileError(f"{origin}: {where} {start!r} is not a number") from None
+    if typ.tag in ("Integer", "Enumeration"):
+        return _int(start, origin, where, _INT_MIN, _INT_MAX)
+    if typ.tag == "Boolean":
+        if start not in ("true", "false", "1", "0"):
+            raise BadFileError(f"{origin}: {where} {start!r} is not true or false")
+        return start in ("true", "1")
+    return start
+
+
+def _step_size(root, origin):
+    default = root.find("DefaultExperiment")
+    text = default.get("stepSize") if default is not None else None
+    if not text:
+        return None
+    try:
+        step = float(text)
+    except ValueError:
+        raise BadFileError(f"{origin}: DefaultExperiment stepSize {text!r} is not a number") from None
+    if not (math.isfinite(step) and step > 0):
+        raise BadFileError(f"{origin}: DefaultExperiment stepSize {text!r} is not a positive finite number")
+    return step
+
+
+def _variables(root, origin) -> list[ScalarVariable]:
+    variables, seen = [], set()
+    mv = root.find("ModelVariables")
+    for i, sv in enumerate([] if mv is None else mv.findall("ScalarVariable"), 1):
+        name = sv.get("name")
+        if not name:
+            raise BadFileError(f"{origin}: ModelVariables entry #{i} has no name")
+        if name in seen:
+            raise BadFileError(f"{origin}: variable name {name!r} is used twice")
+        seen.add(name)
+        typ = next((c for c in sv if c.tag in TYPES), None)
+        if typ is None:
+            raise BadFileError(f"{origin}: variable {name!r} has no type element")
+        causality, variability = sv.get("causality", "local"), sv.get("variability", "continuous")
+        if causality not in _CAUSALITIES:
+            raise BadFileError(f"{origin}: variable {name!r}: causality {causality!r} is not one of "
+                               f"{', '.join(_CAUSALITIES)}")
+        if variability not in _VARIABILITIES:
+            raise BadFileError(f"{origin}: variable {name!r}: variability {variability!r} is not one of "
+                               f"{', '.join(_VARIABILITIES)}")
+        if sv.get("valueReference") is None:
+            raise BadFileError(f"{origin}: variable {name!r} has no valueReference")
+        vr = _int(sv.get("valueReference"), origin, f"variable {name!r}: valueReference", 0, _VR_MAX)
+        variables.append(ScalarVariable(
+            name=name, vr=vr, type="Integer" if typ.tag == "Enumeration" else typ.tag,
+            causality=causality, variability=variability, start=_start(typ, name, origin),
+            unit=typ.get("unit"), description=sv.get("description", ""), index=i))
+    return variables
+
+
 def parse_model_description(data: bytes, origin: str) -> ModelDescription:
-    """Parse modelDescription.xml content (FMI 2.0 co-simulation)."""
+    """Parse modelDescription.xml content (FMI 2.0 co-simulation).
+
+    Raises
+    ------
+    cosim.errors.BadFileError
+        Naming ``origin`` and the variable for anything malformed: bad XML,
+        another FMI version, no co-simulation interface, a modelIdentifier
+        that is not a plain identifier, bad or out-of-range numbers.
+    """
     try:
         root = ET.fromstring(data)
     except ET.ParseError as exc:
@@ -102,46 +194,22 @@ def parse_model_description(data: bytes, origin: str) -> ModelDescription:
     cs = root.find("CoSimulation")
     if cs is None:
         raise BadFileError(f"{origin}: the FMU has no CoSimulation interface (model exchange only)")
-    variables = []
-    mv = root.find("ModelVariables")
-    for i, sv in enumerate([] if mv is None else mv.findall("ScalarVariable"), 1):
-        typ = next((c for c in sv if c.tag in TYPES), None)
-        if typ is None:
-            raise BadFileError(f"{origin}: variable {sv.get('name')!r} has no type element")
-        start = typ.get("start")
-        if start is not None:
-            try:
-                if typ.tag == "Real":
-                    start = float(start)
-                elif typ.tag in ("Integer", "Enumeration"):
-                    start = int(start)
-                elif typ.tag == "Boolean":
-                    start = start in ("true", "1")
-            except ValueError:
-                raise BadFileError(f"{origin}: variable {sv.get('name')!r}: bad start {start!r}") from None
-        try:
-            vr = int(sv.get("valueReference"))
-        except (TypeError, ValueError):
-            raise BadFileError(f"{origin}: variable {sv.get('name')!r} has no valid valueReference") from None
-        variables.append(ScalarVariable(
-            name=sv.get("name"), vr=vr, type="Integer" if typ.tag == "Enumeration" else typ.tag,
-            causality=sv.get("causality", "local"), variability=sv.get("variability", "continuous"),
-            start=start, unit=typ.get("unit"), description=sv.get("description", ""), index=i))
-    default = root.find("DefaultExperiment")
+    ident = cs.get("modelIdentifier", "")
+    if not _IDENTIFIER.match(ident):
+        raise BadFileError(f"{origin}: modelIdentifier {ident!r} is not a plain identifier (letters, digits, _): "
+                           "it names the binary inside the FMU")
+    variables = _variables(root, origin)
     md = ModelDescription(
         fmi_version=version, model_name=root.get("modelName", ""), guid=root.get("guid", ""),
-        model_identifier=cs.get("modelIdentifier", ""), variables=variables,
-        can_get_set_state=cs.get("canGetAndSetFMUstate") == "true",
-        default_step=float(default.get("stepSize")) if default is not None and default.get("stepSize") else None)
+        model_identifier=ident, variables=variables,
+        can_get_set_state=cs.get("canGetAndSetFMUstate") == "true", default_step=_step_size(root, origin))
     by_index = {v.index: v for v in variables}
     inputs = [v.name for v in variables if v.causality == "input"]
     outs = root.find("ModelStructure/Outputs")
     listed = set()
     for u in [] if outs is None else outs.findall("Unknown"):
-        try:
-            var = by_index[int(u.get("index"))]
-        except (TypeError, ValueError, KeyError):
-            raise BadFileError(f"{origin}: ModelStructure/Outputs has a bad index {u.get('index')!r}") from None
+        index = _int(u.get("index"), origin, "ModelStructure/Outputs index", 1, len(variables))
+        var = by_index[index]
         listed.add(var.name)
         deps = u.get("dependencies")
         if deps is None:
@@ -149,7 +217,7 @@ def parse_model_description(data: bytes, origin: str) -> ModelDescription:
         else:
             names = []
             for d in deps.split():
-                dv = by_index.get(int(d))
+                dv = by_index.get(_int(d, origin, f"ModelStructure dependency of {var.name!r}", 1, len(variables)))
                 if dv is not None and dv.causality == "input":
                     names.append(dv.name)
             md.feedthrough[var.name] = names
@@ -160,7 +228,12 @@ def parse_model_description(data: bytes, origin: str) -> ModelDescription:
 
 
 def read_fmu(path) -> tuple[ModelDescription, Path]:
-    """Unpack an FMU and parse its model description.
+    """Unpack an FMU, parse its model description and check its binary.
+
+    The binary for this platform is checked before anything maps it (see
+    :mod:`cosim.binary`): a truncated or garbage library is a
+    :class:`~cosim.errors.BadFileError`, not a crash. Messages name the
+    user's file (``system.ssp!resources/x.fmu`` for an FMU inside an SSP).
 
     Returns
     -------
@@ -168,9 +241,17 @@ def read_fmu(path) -> tuple[ModelDescription, Path]:
         The description and the unpacked directory.
     """
     unpacked = unpack_fmu(path)
-    md = parse_model_description((unpacked / "modelDescription.xml").read_bytes(), str(path))
-    if not binary_path(unpacked, md).is_file():
-        raise BadFileError(
-            f"{path}: no binary for this platform "
-            f"(expected binaries/{_platform_dir()}/{md.model_identifier}.so)")
+    origin = display_name(path)
+    try:
+        data = (unpacked / "modelDescription.xml").read_bytes()
+    except OSError as exc:
+        raise BadFileError(f"{origin}: cannot read modelDescription.xml ({exc.strerror or exc})") from None
+    md = parse_model_description(data, origin)
+    lib = binary_path(unpacked, md)
+    member = lib.relative_to(unpacked).as_posix()
+    if not lib.is_file():
+        raise BadFileError(f"{origin}: no binary for this platform (expected {member})")
+    bad = binary.problems(lib, binary.MASTER)
+    if bad:
+        raise BadFileError(f"{origin}: binary {member} {bad[0]}")
     return md, unpacked

@@ -20,6 +20,7 @@ no provider installed the error says which command makes the file.
 from __future__ import annotations
 
 import difflib
+import math
 import os
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -159,13 +160,17 @@ def coerce(var: ScalarVariable, value, where: str):
     """Check and convert ``value`` for ``var``'s type (raises ValueError-based error)."""
     if var.type == "Real":
         if isinstance(value, (int, float)) and not isinstance(value, bool) or hasattr(value, "dtype"):
+            if not math.isfinite(float(value)):  # the FMU would refuse it at instantiation
+                raise SystemStructureError(f"{where}: {float(value)} is not a finite number for {var.name!r}")
             return float(value)
     elif var.type == "Integer":
         if isinstance(value, bool):
             pass
-        elif isinstance(value, int) or (hasattr(value, "dtype") and float(value).is_integer()):
-            return int(value)
-        elif isinstance(value, float) and value.is_integer():
+        elif (isinstance(value, int) or (hasattr(value, "dtype") and float(value).is_integer())
+              or (isinstance(value, float) and value.is_integer())):
+            if not -2**31 <= int(value) <= 2**31 - 1:  # an fmi2Integer is a C int
+                raise SystemStructureError(f"{where}: {int(value)} is outside the range of an FMI Integer "
+                                           f"(-2147483648..2147483647) for {var.name!r}")
             return int(value)
     elif var.type == "Boolean":
         if isinstance(value, bool) or (isinstance(value, int) and value in (0, 1)):
@@ -179,9 +184,9 @@ def parse_value(var: ScalarVariable, text: str, where: str):
     t = text.strip()
     try:
         if var.type == "Real":
-            return float(t)
+            return coerce(var, float(t), where)
         if var.type == "Integer":
-            return int(t)
+            return coerce(var, int(t), where)
         if var.type == "Boolean":
             low = t.lower()
             if low in ("true", "1", "yes", "on"):
@@ -189,6 +194,8 @@ def parse_value(var: ScalarVariable, text: str, where: str):
             if low in ("false", "0", "no", "off"):
                 return False
             raise ValueError(t)
+    except SystemStructureError:
+        raise
     except ValueError:
         pass
     raise SystemStructureError(f"{where}: {text!r} is not a valid {var.type} for {var.name!r}")
