@@ -51,18 +51,19 @@ Initial exchange
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from .errors import AlgebraicLoopError, SystemStructureError
+from .native.abi import EV_PATCH, EV_SET, OP_GET, OP_ITER_BEGIN, OP_ITER_END, OP_PREFETCH, OP_SET, T_CODE  # noqa: F401
 from .system import LoadedSystem
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
 LOOP_MODES = ("error", "iterate")
 #: fixed-point iteration of algebraic loops: |y_k - y_{k-1}| <= LOOP_TOL * (1 + |y_k|), at most LOOP_MAX_ITER
 LOOP_TOL, LOOP_MAX_ITER = 1e-12, 200
-T_CODE = {"Real": 0, "Integer": 1, "Boolean": 2}
-OP_SET, OP_GET, OP_PREFETCH, OP_ITER_BEGIN, OP_ITER_END = 0, 1, 2, 3, 4
-EV_SET, EV_PATCH = 0, 1
+#: Largest |time| in integer nanoseconds the grid allows (int64 with room: t0 + n h never overflows).
+MAX_NS = 2**62
 
 
 def to_ns(x: float) -> int:
@@ -87,29 +88,49 @@ class Grid:
         return self.time(self.n_total)
 
 
+def _seconds(value, what: str, problems: list) -> float | None:
+    """``value`` as finite seconds within the grid's range, or None (a problem recorded)."""
+    if value is None:
+        return None
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        problems.append(f"{what} {value!r} is not a number")
+        return None
+    if not math.isfinite(x):
+        problems.append(f"{what} {x} is not a finite number")
+        return None
+    if abs(x) * 1e9 > MAX_NS:
+        problems.append(f"{what} {x:g} s is beyond the {MAX_NS / 1e9:.3g} s the integer-nanosecond clock holds")
+        return None
+    return x
+
+
 def make_grid(system: LoadedSystem, start: float | None, stop: float | None, step: float | None) -> Grid:
     """Check the run's times against the system and build the grid.
 
     Raises
     ------
     cosim.errors.SystemStructureError
-        Listing every problem: no stop time or step, stop not after start,
-        run length not a whole number of base steps, a component step that is
-        not a multiple of the base step.
+        Listing every problem: no stop time or step, a time that is not a
+        finite number or lies beyond the integer-nanosecond clock, stop not
+        after start, run length not a whole number of base steps, a
+        component step that is not a multiple of the base step.
     """
     d = system.description
-    start = d.start_time if start is None else start
-    stop = d.stop_time if stop is None else stop
+    problems: list[str] = []
+    start = _seconds(d.start_time if start is None else start, "start time", problems)
+    stop = _seconds(d.stop_time if stop is None else stop, "stop time", problems)
     comp_steps = [c.step_size for c in system.components if c.step_size]
     step = step if step is not None else d.step_size if d.step_size else (min(comp_steps) if comp_steps else None)
-    problems = []
-    if stop is None:
+    step = _seconds(step, "step size", problems)
+    if stop is None and not problems:
         problems.append("no stop time (the system has no DefaultExperiment stopTime): give stop_time / --stop-time")
-    if step is None:
+    if step is None and not problems:
         problems.append("no step size (no base step or component step in the system): give step / --step")
-    elif not step > 0:
+    elif step is not None and not step > 0:
         problems.append(f"step size {step} is not positive")
-    if problems:
+    if problems or start is None or stop is None or step is None:
         raise SystemStructureError(f"{system.origin}: " + "; ".join(problems))
     t0, h, tf = to_ns(start), to_ns(step), to_ns(stop)
     if h <= 0:
@@ -120,7 +141,10 @@ def make_grid(system: LoadedSystem, start: float | None, stop: float | None, ste
         problems.append(f"run length {stop:g} - {start:g} s is not a whole number of base steps {step:g} s")
     ks = []
     for c in system.components:
-        cs = to_ns(c.step_size) if c.step_size else h
+        comp_step = _seconds(c.step_size, f"component {c.name!r}: step", problems)
+        if comp_step is None and c.step_size is not None:
+            continue
+        cs = to_ns(comp_step) if comp_step else h
         if cs % h:
             problems.append(f"component {c.name!r}: step {c.step_size:g} s is not a multiple of the base step {step:g} s")
         ks.append(max(1, cs // h))
@@ -131,7 +155,15 @@ def make_grid(system: LoadedSystem, start: float | None, stop: float | None, ste
 
 @dataclass
 class Op:
-    """One batched fmi2Set*/fmi2Get* call of the schedule (see module doc)."""
+    """One batched fmi2Set*/fmi2Get* call of the schedule, or a loop bracket (see module doc).
+
+    ``kind`` is one of cosim.native.abi's ``OP_*``. Set ops read ``idx`` (source
+    slots, transformed by ``factor``/``offset``); get and prefetch ops write
+    ``idx``; a prefetch of a component not due copies ``held`` instead. A loop
+    is ``OP_ITER_BEGIN`` (snapshot ``idx`` into ``held``), its ops, then
+    ``OP_ITER_END`` (converged when every ``|idx - held| <= tol (1 + |idx|)``,
+    else back to the op after ``begin``, at most ``max_iter`` passes).
+    """
 
     slave: int
     kind: int
@@ -142,6 +174,9 @@ class Op:
     held: list[int] | None = None
     factor: list[float] | None = None
     offset: list[float] | None = None
+    begin: int = -1
+    max_iter: int = 0
+    tol: float = 0.0
 
 
 @dataclass
@@ -226,6 +261,190 @@ def find_loop(system: LoadedSystem, unresolved: set) -> list[str]:
     return []
 
 
+class _Emitter:
+    """The buffer layout and the ops emitted so far (shared by the schedule's roles)."""
+
+    def __init__(self, system: LoadedSystem):
+        self.system = system
+        self.comps = system.components
+        self.slot: dict[tuple, int] = {}
+        for ci, c in enumerate(self.comps):
+            for v in c.md.outputs:
+                self.slot[(ci, v.name)] = len(self.slot)
+        self.n_slots = len(self.slot)
+        self.conn_in = {(c.dst, c.dst_var.name): c for c in system.connections}
+        self.ops: list[Op] = []
+        self.input_sets: dict = {}
+        self.loops: dict = {}
+
+    def new_slots(self, n: int) -> list[int]:
+        first = self.n_slots
+        self.n_slots += n
+        return list(range(first, self.n_slots))
+
+    def source(self, ci, name) -> tuple:
+        c = self.conn_in[(ci, name)]
+        return c.src, c.src_var.name
+
+    def connected_inputs(self, ci, keep=lambda ci, name: True) -> list[str]:
+        return [v.name for v in self.comps[ci].md.inputs if (ci, v.name) in self.conn_in and keep(ci, v.name)]
+
+    def set(self, ci, names, src_slots):
+        items = []
+        for name, s in zip(names, src_slots):
+            c = self.conn_in[(ci, name)]
+            items.append((name, c.dst_var, s, c.factor, c.offset))
+        for op in _group(ci, OP_SET, items):
+            for pos, name in enumerate(op.names):
+                self.input_sets[(ci, name)] = (len(self.ops), pos)
+            self.ops.append(op)
+
+    def get(self, ci, names):
+        md = self.comps[ci].md
+        self.ops.extend(_group(ci, OP_GET, [(n, md.by_name[n], self.slot[(ci, n)]) for n in names]))
+
+
+def _jacobi(em: _Emitter) -> int:
+    """Every output read, then every input set from the values just read; returns the init passes."""
+    for ci, c in enumerate(em.comps):
+        em.get(ci, [v.name for v in c.md.outputs])
+    for ci in range(len(em.comps)):
+        ins = em.connected_inputs(ci)
+        em.set(ci, ins, [em.slot[em.source(ci, n)] for n in ins])
+    return max(1, len(em.comps))
+
+
+class _GaussSeidel:
+    """Outputs read in feedthrough order; loop-breaking sources prefetched; loops refused or iterated."""
+
+    def __init__(self, em: _Emitter, loops: str):
+        self.em, self.loops_mode = em, loops
+        self.pre: dict[tuple, int] = {}
+        self.resolved: set = set()
+        self.is_set: set = set()
+        comps, system = em.comps, em.system
+        self.pending = {(ci, v.name) for ci, c in enumerate(comps) for v in c.md.outputs}
+        self.needed = {(c.src, c.src_var.name) for c in system.connections if not c.break_loop}
+
+    def run(self) -> int:
+        self._prefetch()
+        while self.pending:
+            if not self._resolve_ready():
+                self._loop()
+        em = self.em
+        for ci in range(len(em.comps)):
+            ins = em.connected_inputs(ci, lambda ci, n: (ci, n) not in self.is_set)
+            em.set(ci, ins, [self.src_slot(ci, n) for n in ins])
+        return 1
+
+    def _prefetch(self):
+        """The sources of loop-breaking connections, fetched into their own slots before the exchange."""
+        em = self.em
+        for c in em.system.connections:
+            key = (c.src, c.src_var.name)
+            if c.break_loop and key not in self.pre:
+                self.pre[key] = em.new_slots(1)[0]
+        by_comp: dict[int, list] = {}
+        for key in self.pre:
+            by_comp.setdefault(key[0], []).append(key)
+        for ci, keys in by_comp.items():
+            md = em.comps[ci].md
+            em.ops.extend(_group(ci, OP_PREFETCH, [(n, md.by_name[n], self.pre[(ci, n)], em.slot[(ci, n)])
+                                                   for _, n in keys]))
+
+    def ready_input(self, ci, name) -> bool:
+        c = self.em.conn_in.get((ci, name))
+        return c is None or c.break_loop or (c.src, c.src_var.name) in self.resolved
+
+    def src_slot(self, ci, name) -> int:
+        c = self.em.conn_in[(ci, name)]
+        key = (c.src, c.src_var.name)
+        return self.pre[key] if c.break_loop else self.em.slot[key]
+
+    def _ready_outputs(self, ci, c):
+        return [v.name for v in c.md.outputs if (ci, v.name) in self.pending
+                and all(self.ready_input(ci, i) for i in c.md.feedthrough.get(v.name, []))]
+
+    def _resolve_ready(self) -> bool:
+        """One pass: read what is ready. Fewest fmi2 calls: a component's outputs in one call when all
+        are ready; only when nothing can proceed so are the ready outputs another input waits for read
+        early (then any ready ones). False when nothing was ready (a loop)."""
+        em = self.em
+        for stage in ("all", "needed", "any"):
+            progress = False
+            for ci, c in enumerate(em.comps):
+                outs = self._ready_outputs(ci, c)
+                left = [v.name for v in c.md.outputs if (ci, v.name) in self.pending]
+                if stage == "all" and len(outs) < len(left):
+                    continue
+                if stage == "needed":
+                    outs = [o for o in outs if (ci, o) in self.needed]
+                if not outs:
+                    continue
+                ins = em.connected_inputs(ci, lambda ci, n: (ci, n) not in self.is_set and self.ready_input(ci, n))
+                em.set(ci, ins, [self.src_slot(ci, n) for n in ins])
+                self.is_set.update((ci, n) for n in ins)
+                em.get(ci, outs)
+                self.resolved.update((ci, n) for n in outs)
+                self.pending.difference_update((ci, n) for n in outs)
+                progress = True
+            if progress:
+                return True
+        return False
+
+    def _loop(self):
+        """Every output still pending is on or behind an algebraic loop: refuse it, or iterate it."""
+        em, pending = self.em, self.pending
+        loop = find_loop(em.system, pending)
+        if self.loops_mode == "error":
+            raise AlgebraicLoopError(
+                f"{em.system.origin}: algebraic loop (direct feedthrough cycle): {' -> '.join(loop)}; "
+                "break it with a BreakLoop annotation on one of its connections, solve it with "
+                "loops='iterate', or use algorithm='jacobi'")
+        group = sorted(pending)
+        gslots = [em.slot[k] for k in group]
+        snap = em.new_slots(len(group))
+        begin = len(em.ops)
+        em.ops.append(Op(-1, OP_ITER_BEGIN, "Real", [], gslots, [], held=snap))
+        for ci, c in enumerate(em.comps):
+            outs = [v.name for v in c.md.outputs if (ci, v.name) in pending]
+            if not outs:
+                continue
+            ins = em.connected_inputs(ci, lambda ci, n: (ci, n) not in self.is_set
+                                      and (self.ready_input(ci, n) or em.source(ci, n) in pending))
+            em.set(ci, ins, [self.src_slot(ci, n) for n in ins])
+            em.get(ci, outs)
+        em.ops.append(Op(-1, OP_ITER_END, "Real", [], gslots, [], held=snap, begin=begin,
+                         max_iter=LOOP_MAX_ITER, tol=LOOP_TOL))
+        em.loops[len(em.ops) - 1] = " -> ".join(loop)
+        self.is_set.update((op.slave, n) for op in em.ops[begin:] if op.kind == OP_SET for n in op.names)
+        self.resolved.update(pending)
+        pending.clear()
+
+
+def _recording(em: _Emitter, record) -> tuple[list, list, list]:
+    """Columns, their types and slots; variables no op reads yet get a slot and a get op."""
+    columns, types, rec = [], [], []
+    names = [c.name for c in em.comps]
+    if record is None:
+        record = [f"{c.name}.{v.name}" for c in em.comps for v in c.md.outputs]
+    extra = []
+    for target in record:
+        ci, var = em.system.resolve(target)
+        key = (ci, var.name)
+        if key not in em.slot:
+            if var.type == "String":
+                raise SystemStructureError(f"{em.system.origin}: cannot record String variable {target}")
+            em.slot[key] = em.new_slots(1)[0]
+            extra.append((ci, var))
+        columns.append(f"{names[ci]}.{var.name}")
+        types.append(var.type)
+        rec.append(em.slot[key])
+    for ci, var in extra:
+        em.ops.extend(_group(ci, OP_GET, [(var.name, var, em.slot[(ci, var.name)])]))
+    return columns, types, rec
+
+
 def build_schedule(system: LoadedSystem, algorithm: str, record=None, loops: str = "error") -> Schedule:
     """Lay out the value buffer and the ops for ``algorithm``.
 
@@ -243,150 +462,10 @@ def build_schedule(system: LoadedSystem, algorithm: str, record=None, loops: str
         raise SystemStructureError(f"unknown loops mode {loops!r}; choose one of {', '.join(LOOP_MODES)}")
     if algorithm not in ALGORITHMS:
         raise SystemStructureError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
-    comps = system.components
-    slot: dict[tuple, int] = {}
-    for ci, c in enumerate(comps):
-        for v in c.md.outputs:
-            slot[(ci, v.name)] = len(slot)
-    n_slots = len(slot)
-    conn_in = {(c.dst, c.dst_var.name): c for c in system.connections}
-    ops: list[Op] = []
-    input_sets: dict = {}
-    loop_names: dict = {}
-
-    def emit_set(ci, names, src_slots):
-        items = []
-        for name, s in zip(names, src_slots):
-            c = conn_in[(ci, name)]
-            items.append((name, c.dst_var, s, c.factor, c.offset))
-        for op in _group(ci, OP_SET, items):
-            for pos, name in enumerate(op.names):
-                input_sets[(ci, name)] = (len(ops), pos)
-            ops.append(op)
-
-    def emit_get(ci, names):
-        md = comps[ci].md
-        ops.extend(_group(ci, OP_GET, [(n, md.by_name[n], slot[(ci, n)]) for n in names]))
-
-    if algorithm == "jacobi":
-        for ci, c in enumerate(comps):
-            emit_get(ci, [v.name for v in c.md.outputs])
-        for ci, c in enumerate(comps):
-            ins = [v.name for v in c.md.inputs if (ci, v.name) in conn_in]
-            emit_set(ci, ins, [slot[(conn_in[(ci, n)].src, conn_in[(ci, n)].src_var.name)] for n in ins])
-        init_passes = max(1, len(comps))
-    else:
-        # prefetch the sources of loop-breaking connections into their own slots
-        pre: dict[tuple, int] = {}
-        for c in system.connections:
-            key = (c.src, c.src_var.name)
-            if c.break_loop and key not in pre:
-                pre[key] = n_slots
-                n_slots += 1
-        by_comp: dict[int, list] = {}
-        for key, s in pre.items():
-            by_comp.setdefault(key[0], []).append(key)
-        for ci, keys in by_comp.items():
-            md = comps[ci].md
-            ops.extend(_group(ci, OP_PREFETCH, [(n, md.by_name[n], pre[(ci, n)], slot[(ci, n)]) for _, n in keys]))
-        resolved: set = set()
-        is_set: set = set()
-
-        def ready_input(ci, name):
-            c = conn_in.get((ci, name))
-            return c is None or c.break_loop or (c.src, c.src_var.name) in resolved
-
-        def src_slot(ci, name):
-            c = conn_in[(ci, name)]
-            key = (c.src, c.src_var.name)
-            return pre[key] if c.break_loop else slot[key]
-
-        pending = {(ci, v.name) for ci, c in enumerate(comps) for v in c.md.outputs}
-        needed = {(c.src, c.src_var.name) for c in system.connections if not c.break_loop}
-
-        def ready_outputs(ci, c):
-            return [v.name for v in c.md.outputs if (ci, v.name) in pending
-                    and all(ready_input(ci, i) for i in c.md.feedthrough.get(v.name, []))]
-
-        # Fewest fmi2 calls: a component's outputs are read in one call when they are all
-        # ready; only when nothing can proceed so are the ready outputs some other input
-        # waits for read early (then any ready ones; then it is a loop).
-        while pending:
-            progress = False
-            for stage in ("all", "needed", "any"):
-                for ci, c in enumerate(comps):
-                    outs = ready_outputs(ci, c)
-                    left = [v.name for v in c.md.outputs if (ci, v.name) in pending]
-                    if stage == "all" and len(outs) < len(left):
-                        continue
-                    if stage == "needed":
-                        outs = [o for o in outs if (ci, o) in needed]
-                    if not outs:
-                        continue
-                    ins = [v.name for v in c.md.inputs if (ci, v.name) in conn_in
-                           and (ci, v.name) not in is_set and ready_input(ci, v.name)]
-                    emit_set(ci, ins, [src_slot(ci, n) for n in ins])
-                    is_set.update((ci, n) for n in ins)
-                    emit_get(ci, outs)
-                    resolved.update((ci, n) for n in outs)
-                    pending.difference_update((ci, n) for n in outs)
-                    progress = True
-                if progress:
-                    break
-            if not progress:
-                loop = find_loop(system, pending)
-                if loops == "error":
-                    raise AlgebraicLoopError(
-                        f"{system.origin}: algebraic loop (direct feedthrough cycle): {' -> '.join(loop)}; "
-                        "break it with a BreakLoop annotation on one of its connections, solve it with "
-                        "loops='iterate', or use algorithm='jacobi'")
-                # iterate over every output still pending: set the group's inputs, get its outputs
-                group = sorted(pending)
-                gslots = [slot[k] for k in group]
-                snap = list(range(n_slots, n_slots + len(group)))
-                n_slots += len(group)
-                begin = len(ops)
-                ops.append(Op(-1, OP_ITER_BEGIN, "Real", [], gslots, [], held=snap))
-                for ci, c in enumerate(comps):
-                    outs = [v.name for v in c.md.outputs if (ci, v.name) in pending]
-                    if not outs:
-                        continue
-                    ins = [v.name for v in c.md.inputs if (ci, v.name) in conn_in and (ci, v.name) not in is_set
-                           and (ready_input(ci, v.name) or (conn_in[(ci, v.name)].src,
-                                                            conn_in[(ci, v.name)].src_var.name) in pending)]
-                    emit_set(ci, ins, [src_slot(ci, n) for n in ins])
-                    emit_get(ci, outs)
-                ops.append(Op(begin, OP_ITER_END, "Real", [LOOP_MAX_ITER], gslots, [], held=snap,
-                              factor=[LOOP_TOL]))
-                loop_names[len(ops) - 1] = " -> ".join(loop)
-                is_set.update(k for op in ops[begin:] if op.kind == OP_SET for k in
-                              ((op.slave, n) for n in op.names))
-                resolved.update(pending)
-                pending.clear()
-        for ci, c in enumerate(comps):
-            ins = [v.name for v in c.md.inputs if (ci, v.name) in conn_in and (ci, v.name) not in is_set]
-            emit_set(ci, ins, [src_slot(ci, n) for n in ins])
-        init_passes = 1
-    columns, types, rec = [], [], []
-    names = [c.name for c in comps]
-    if record is None:
-        record = [f"{c.name}.{v.name}" for c in comps for v in c.md.outputs]
-    extra = []
-    for target in record:
-        ci, var = system.resolve(target)
-        key = (ci, var.name)
-        if key not in slot:
-            if var.type == "String":
-                raise SystemStructureError(f"{system.origin}: cannot record String variable {target}")
-            slot[key] = n_slots
-            n_slots += 1
-            extra.append((ci, var))
-        columns.append(f"{names[ci]}.{var.name}")
-        types.append(var.type)
-        rec.append(slot[key])
-    for ci, var in extra:
-        ops.extend(_group(ci, OP_GET, [(var.name, var, slot[(ci, var.name)])]))
-    return Schedule(n_slots, ops, columns, types, rec, init_passes, input_sets=input_sets, loops=loop_names)
+    em = _Emitter(system)
+    init_passes = _jacobi(em) if algorithm == "jacobi" else _GaussSeidel(em, loops).run()
+    columns, types, rec = _recording(em, record)
+    return Schedule(em.n_slots, em.ops, columns, types, rec, init_passes, input_sets=em.input_sets, loops=em.loops)
 
 
 def schedule_events(system: LoadedSystem, schedule: Schedule, grid: Grid, overrides) -> None:
@@ -407,6 +486,8 @@ def schedule_events(system: LoadedSystem, schedule: Schedule, grid: Grid, overri
         from .system import coerce
 
         value = coerce(var, value, where)
+        if not math.isfinite(t):
+            raise SystemStructureError(f"{where}: the time is not a finite number")
         k = grid.k[ci]
         rel = to_ns(t) - grid.t0_ns
         if rel < 0 or rel > grid.n_total * grid.h_ns:

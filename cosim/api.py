@@ -24,9 +24,9 @@ import copy
 from pathlib import Path
 
 from .algorithm import ALGORITHMS, build_schedule, make_grid, schedule_events
-from .errors import BadFileError, ModelError, SystemStructureError
-from .execution import Interrupted, execute
-from .observers import Results, read_results
+from .errors import BadFileError, SystemStructureError
+from .execution import execute
+from .observers import Results, ResultsWriter, read_results
 from .ssp import SystemDescription, read_ssd, read_ssp, write_ssp
 from .system import LoadedSystem, build_root, closest, coerce, load_system, parse_value
 
@@ -210,18 +210,11 @@ class System:
         schedule = build_schedule(self.loaded, algorithm, record, loops)
         schedule_events(self.loaded, schedule, grid, self._overrides)
 
-        def flush(partial):
-            if out is not None:
-                partial.save(out)
-
-        try:
-            res = execute(self.loaded, schedule, grid, starts=self._starts, native=native,
-                          progress=progress, timing=timing, on_partial=flush, record_every=record_every)
-        except (ModelError, Interrupted):
-            raise
+        # rows stream into out while the run goes; whatever ends the run, out holds them
+        sink = ResultsWriter(out, schedule.columns, schedule.column_types) if out is not None else None
+        res = execute(self.loaded, schedule, grid, starts=self._starts, native=native, progress=progress,
+                      timing=timing, record_every=record_every, sink=sink)
         res.meta["algorithm"] = algorithm
-        if out is not None:
-            res.save(out)
         return res
 
     def export(self, path) -> Path:

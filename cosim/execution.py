@@ -4,9 +4,15 @@ Two interchangeable step loops execute the same :class:`cosim.algorithm.Schedule
 with the same fmi2 calls in the same order, so they give bit-identical results:
 
 - :class:`NativeLoop` hands the whole loop to the C core
-  (``cosim/native/core.c``), called in chunks of communication points so
-  Python can update the progress bar and react to Ctrl-C between chunks;
-- :class:`PythonLoop` runs it with raw ctypes calls (no compiler needed).
+  (``cosim/native/core.c``, its boundary generated from
+  ``cosim/native/abi.py``), called in chunks of communication points sized
+  to about :data:`SLICE` seconds each, so Python updates the progress bar,
+  streams the rows to the output file and reacts to Ctrl-C between chunks;
+- :class:`PythonLoop` runs it with raw ctypes calls (no compiler needed); it
+  is the reference the native loop is tested against.
+
+Each run has its own :class:`cosim.slave.RunLog`: the FMUs' messages of one
+run never mix with another's, even in threads.
 """
 
 from __future__ import annotations
@@ -18,22 +24,32 @@ from ctypes import POINTER, c_double, c_int, c_longlong, c_uint
 
 import numpy as np
 
-from .algorithm import EV_PATCH, OP_ITER_BEGIN, OP_ITER_END, OP_PREFETCH, OP_SET, T_CODE, Grid, Schedule
-from .errors import ModelError, SystemStructureError
+from .algorithm import Grid, Schedule
+from .errors import BadFileError, ModelError, SystemStructureError
+from .native.abi import (ERR_CAPACITY, ERR_INDEX, ERR_LOOP, ERR_NONFINITE, ERR_RANGE, ERR_STATUS, EV_PATCH,
+                         OP_ITER_BEGIN, OP_ITER_END, OP_PREFETCH, OP_SET, T_CODE)
 from .observers import ComponentTiming, Progress, Recorder, Results
-from .slave import FmiLibrary, Slave, VrArray
+from .signals import Terminated
+from .slave import FmiLibrary, RunLog, Slave, VrArray
 from .system import LoadedSystem
 
+#: Points of the first chunk; later chunks are sized to take about SLICE seconds.
 CHUNK = 8192
+SLICE = 0.1
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+INT_MIN, INT_MAX = -2**31, 2**31 - 1
 
 
 class Interrupted(KeyboardInterrupt):
-    """Ctrl-C during a run; ``partial`` holds the results recorded so far."""
+    """Ctrl-C (or, in the CLI, SIGTERM) during a run; ``partial`` holds the results recorded so far.
 
-    def __init__(self, partial):
+    ``terminated`` is True when SIGTERM stopped it.
+    """
+
+    def __init__(self, partial, terminated: bool = False):
         super().__init__("interrupted")
         self.partial = partial
+        self.terminated = terminated
 
 
 def _libraries(system: LoadedSystem):
@@ -44,17 +60,25 @@ def _libraries(system: LoadedSystem):
     for c in system.components:
         p = binary_path(c.unpacked, c.md)
         if p not in libs:
-            libs[p] = FmiLibrary(p)
+            try:
+                libs[p] = FmiLibrary(p)
+            except BadFileError as exc:  # a bad binary: name the component too
+                raise BadFileError(f"component {c.name!r}: {exc}") from None
         out.append(libs[p])
     return out
 
 
-def instantiate(system: LoadedSystem, grid: Grid, starts_override: dict, logging=False) -> list[Slave]:
-    """Instantiate every component, set up the experiment and the start values."""
+def instantiate(system: LoadedSystem, grid: Grid, starts_override: dict, logging=False,
+                log: RunLog | None = None) -> list[Slave]:
+    """Instantiate every component, set up the experiment and the start values.
+
+    All slaves log to ``log`` (a new :class:`~cosim.slave.RunLog` if None).
+    """
+    log = log if log is not None else RunLog()
     slaves = []
     try:
         for c, lib in zip(system.components, _libraries(system)):
-            s = Slave(lib, c.name, c.md.guid, (c.unpacked / "resources").resolve().as_uri(), logging)
+            s = Slave(lib, c.name, c.md.guid, (c.unpacked / "resources").resolve().as_uri(), logging, log=log)
             slaves.append(s)
             s.setup_experiment(grid.time(0), grid.stop_time)
         for ci, (c, s) in enumerate(zip(system.components, slaves)):
@@ -64,7 +88,7 @@ def instantiate(system: LoadedSystem, grid: Grid, starts_override: dict, logging
                 items = [(c.md.by_name[n], v) for n, v in starts.items() if c.md.by_name[n].type == t]
                 if items:
                     arr = VrArray([v.vr for v, _ in items], t)
-                    for i, (_, val) in enumerate(items):
+                    for i, (_, val) in enumerate(items):  # Integers: in range, see cosim.system.coerce
                         arr.values[i] = float(val) if t == "Real" else int(val)
                     s.set(arr)
     except BaseException:
@@ -75,7 +99,7 @@ def instantiate(system: LoadedSystem, grid: Grid, starts_override: dict, logging
 
 
 class PythonLoop:
-    """The step loop in Python over raw ctypes (reference implementation)."""
+    """The step loop in Python over raw ctypes (the reference implementation)."""
 
     def __init__(self, system, schedule: Schedule, grid: Grid, slaves, timing=True, every=1):
         self.system, self.s, self.grid, self.slaves = system, schedule, grid, slaves
@@ -105,12 +129,18 @@ class PythonLoop:
             for i, sl in enumerate(slots):
                 v = vals[i]
                 if check and not math.isfinite(v):
-                    raise self._fail(op.slave, n, f"component {s.name!r}: output {op.names[i]!r} is {v} "
-                                                  f"at t={self.grid.time(n):.9g}", op.names[i])
+                    raise self._fail(op.slave, n, nonfinite_message(s.name, op.names[i], v, self.grid.time(n)),
+                                     op.names[i])
                 buf[sl] = v
         else:
             for i, sl in enumerate(slots):
                 buf[sl] = float(vals[i])
+
+    def _int(self, op, i, v, n):
+        if not (INT_MIN - 1 < v < INT_MAX + 1):
+            raise self._fail(op.slave, n, range_message(self.slaves[op.slave].name, op.names[i], v,
+                                                        self.grid.time(n)), op.names[i])
+        return int(v)
 
     def _set(self, op, arr, idx, n, init=False):
         buf = self.buf
@@ -134,7 +164,7 @@ class PythonLoop:
             elif op.type == "Boolean":
                 vals[i] = int(v != 0.0)
             else:
-                vals[i] = int(v)
+                vals[i] = self._int(op, i, v, n)
         self.slaves[op.slave].set(arr, self.grid.time(n))
 
     def exchange(self, n, init=False):
@@ -149,14 +179,13 @@ class PythonLoop:
                 continue
             if op.kind == OP_ITER_END:
                 new, old = buf[op.idx], buf[op.held]
-                if np.all(np.abs(new - old) <= op.factor[0] * (1.0 + np.abs(new))):
+                if np.all(np.abs(new - old) <= op.tol * (1.0 + np.abs(new))):
                     continue
                 iteration += 1
-                if iteration >= op.vrs[0]:
-                    raise ModelError(f"algebraic loop did not converge in {op.vrs[0]} iterations at "
-                                     f"t={self.grid.time(n):.9g}: {self.s.loops[i - 1]}", time=self.grid.time(n))
+                if iteration >= op.max_iter:
+                    raise ModelError(loop_message(self.s, i - 1, self.grid.time(n)), time=self.grid.time(n))
                 buf[op.held] = new
-                i = op.slave + 1
+                i = op.begin + 1
                 continue
             due = init or n % self.grid.k[op.slave] == 0
             if op.kind == OP_SET:
@@ -165,8 +194,8 @@ class PythonLoop:
             elif due:  # values in initialization mode are provisional: checked after exit
                 self._get(op, arr, op.idx, n, check=not init)
             elif op.kind == OP_PREFETCH:
-                for i, h in zip(op.idx, op.held):
-                    self.buf[i] = self.buf[h]
+                for j, h in zip(op.idx, op.held):
+                    self.buf[j] = self.buf[h]
 
     def _event(self, ev, n):
         if ev.kind == EV_PATCH:
@@ -174,8 +203,15 @@ class PythonLoop:
             self.ops[ev.op][2][ev.pos] = ev.slot
             return
         arr = VrArray([ev.vr], ev.type)
-        arr.values[0] = ev.value if ev.type == "Real" else (int(ev.value != 0.0) if ev.type == "Boolean"
-                                                             else int(ev.value))
+        if ev.type == "Real":
+            arr.values[0] = ev.value
+        elif ev.type == "Boolean":
+            arr.values[0] = int(ev.value != 0.0)
+        else:
+            if not (INT_MIN - 1 < ev.value < INT_MAX + 1):
+                raise self._fail(ev.slave, n, range_message(self.slaves[ev.slave].name, ev.target, ev.value,
+                                                            self.grid.time(n)))
+            arr.values[0] = int(ev.value)
         self.slaves[ev.slave].set(arr, self.grid.time(n))
 
     def run(self, n_begin, n_end, out: np.ndarray) -> int:
@@ -208,6 +244,21 @@ class PythonLoop:
         return self.rows
 
 
+def nonfinite_message(component, variable, value, t) -> str:
+    return f"component {component!r}: output {variable!r} is {value} at t={t:.9g}"
+
+
+def range_message(component, variable, value, t) -> str:
+    return (f"component {component!r}: value {value!r} for Integer {variable!r} at t={t:.9g} does not fit an "
+            f"FMI Integer ({INT_MIN}..{INT_MAX})")
+
+
+def loop_message(schedule: Schedule, op_index: int, t) -> str:
+    op = schedule.ops[op_index]
+    return (f"algebraic loop did not converge in {op.max_iter} iterations at t={t:.9g}: "
+            f"{schedule.loops[op_index]}")
+
+
 class NativeLoop:
     """The step loop in the C core; same semantics as :class:`PythonLoop`."""
 
@@ -218,19 +269,19 @@ class NativeLoop:
         self.system, self.s, self.grid, self.slaves = system, schedule, grid, slaves
         self._keep = []
         n = len(slaves)
-        cs = (CSlave * n)()
-        for i, (c, sl) in enumerate(zip(system.components, slaves)):
-            if self.core.cosim_resolve(str(sl.lib.path).encode(), ctypes.byref(cs[i])) != 0:
-                raise ModelError(f"component {c.name!r}: native core cannot resolve the fmi2 functions "
-                                 f"of {sl.lib.path}", component=c.name)
+        cs = (CSlave * max(1, n))()
+        for i, sl in enumerate(slaves):
+            lib = sl.lib
             cs[i].instance = sl.instance
             cs[i].k = grid.k[i]
+            for field in ("doStep", "setReal", "getReal", "setInteger", "getInteger", "setBoolean", "getBoolean"):
+                setattr(cs[i], field, lib.address(f"fmi2{field[0].upper()}{field[1:]}"))
         ops = (COp * max(1, len(schedule.ops)))()
         width = 1
         for i, op in enumerate(schedule.ops):
             o = ops[i]
             o.slave, o.kind, o.type = op.slave, op.kind, T_CODE[op.type]
-            o.n = len(op.idx) if op.kind in (OP_ITER_BEGIN, OP_ITER_END) else len(op.vrs)
+            o.n = len(op.idx)
             width = max(width, len(op.vrs))
             o.vrs = self._arr(c_uint, op.vrs)
             o.idx = self._arr(c_int, op.idx)
@@ -239,28 +290,32 @@ class NativeLoop:
             if op.factor is not None:
                 o.factor = self._arr(c_double, op.factor)
                 o.offset = self._arr(c_double, op.offset if op.offset is not None else [0.0] * len(op.factor))
+            o.begin, o.max_iter, o.tol = op.begin, op.max_iter, op.tol
         evs = (CEvent * max(1, len(schedule.events)))()
         for i, e in enumerate(schedule.events):
             evs[i] = CEvent(e.step, e.kind, e.slave, T_CODE[e.type], e.vr, e.value, e.op, e.pos, e.slot)
         self.buf = np.zeros(max(1, schedule.n_slots))
-        self.t_sum, self.t_max, self.t_count = ((c_longlong * n)() for _ in range(3))
+        self.t_sum, self.t_max, self.t_count = ((c_longlong * max(1, n))() for _ in range(3))
         ctx = CCtx()
-        ctx.n_slaves, ctx.slaves = n, cs
-        ctx.n_ops, ctx.ops = len(schedule.ops), ops
-        ctx.buf = self.buf.ctypes.data_as(POINTER(c_double))
+        ctx.n_slaves, ctx.slaves = n, ctypes.cast(cs, ctypes.c_void_p)
+        ctx.n_ops, ctx.ops = len(schedule.ops), ctypes.cast(ops, ctypes.c_void_p)
+        ctx.n_slots, ctx.buf = schedule.n_slots, self.buf.ctypes.data_as(POINTER(c_double))
         ctx.n_rec = len(schedule.rec_slots)
         ctx.rec = self._arr(c_int, schedule.rec_slots or [0])
-        ctx.n_events, ctx.events, ctx.next_event = len(schedule.events), evs, 0
+        ctx.n_events, ctx.events, ctx.next_event = len(schedule.events), ctypes.cast(evs, ctypes.c_void_p), 0
         ctx.t0_ns, ctx.h_ns, ctx.n_total = grid.t0_ns, grid.h_ns, grid.n_total
         ctx.timing = int(timing)
         ctx.rec_every = int(every)
-        due = (c_int * n)()
+        due = (c_int * max(1, n))()
         ctx.due = due
         ctx.t_sum, ctx.t_max, ctx.t_count = self.t_sum, self.t_max, self.t_count
         scratch, iscratch = (c_double * width)(), (c_int * width)()
-        ctx.scratch, ctx.iscratch = scratch, iscratch
+        ctx.width, ctx.scratch, ctx.iscratch = width, scratch, iscratch
         self._keep += [cs, ops, evs, scratch, iscratch, due]
         self.ctx = ctx
+        if self.core.cosim_check(ctypes.byref(ctx)) != 0:
+            raise RuntimeError(f"internal error: the native core refused the schedule ({ctx.err_func.decode()} "
+                               f"at op/event {ctx.err_op}, position {ctx.err_pos})")
 
     def _arr(self, ctype, values):
         a = (ctype * max(1, len(values)))(*values)
@@ -273,33 +328,37 @@ class NativeLoop:
     def run(self, n_begin, n_end, out: np.ndarray) -> int:
         if out.shape[1] == 0:
             out = np.empty((n_end - n_begin + 1, 1))
-        done = self.core.cosim_run(ctypes.byref(self.ctx), n_begin, n_end, out.ctypes.data_as(POINTER(c_double)))
+        done = self.core.cosim_run(ctypes.byref(self.ctx), n_begin, n_end, out.ctypes.data_as(POINTER(c_double)),
+                                   out.shape[0])
         if done < 0:
-            rows = -1 - done
-            raise self._error(rows)
+            raise self._error(-1 - done)
         return done
 
     def _error(self, rows):
         c = self.ctx
         n = c.err_step
-        comp = self.slaves[c.err_slave]
         t = self.grid.time(n)
-        if c.err_kind == 4:
-            err = ModelError(f"algebraic loop did not converge in {self.s.ops[c.err_op].vrs[0]} iterations at "
-                             f"t={t:.9g}: {self.s.loops[c.err_op]}", time=t)
+        if c.err_code == ERR_LOOP:
+            err = ModelError(loop_message(self.s, c.err_op, t), time=t)
             err.rows = rows
             return err
-        if c.err_kind == 2:
+        if c.err_code in (ERR_CAPACITY, ERR_INDEX):
+            raise RuntimeError(f"internal error: native core stopped at t={t:.9g}: "
+                               f"{(c.err_func or b'?').decode()} out of bounds")
+        comp = self.slaves[c.err_slave]
+        if c.err_code == ERR_NONFINITE:
             name = self.s.ops[c.err_op].names[c.err_pos]
-            err = ModelError(f"component {comp.name!r}: output {name!r} is "
-                             f"{c.scratch[c.err_pos]} at t={t:.9g}", component=comp.name, variable=name, time=t)
+            err = ModelError(nonfinite_message(comp.name, name, c.err_value, t), component=comp.name, variable=name,
+                             time=t)
+        elif c.err_code == ERR_RANGE:
+            name = (self.s.ops[c.err_op].names[c.err_pos] if c.err_op >= 0 else self.s.events[c.err_pos].target)
+            err = ModelError(range_message(comp.name, name, c.err_value, t), component=comp.name, variable=name,
+                             time=t)
         else:
-            from .slave import recent_messages
-
-            msgs = "; ".join(recent_messages(comp.name, 1)) or "no message logged"
+            assert c.err_code == ERR_STATUS, c.err_code
             func = (c.err_func or b"?").decode()
-            err = ModelError(f"component {comp.name!r}: {func} returned {_STATUS[c.err_status]} at t={t:.9g} ({msgs})",
-                             component=comp.name, time=t)
+            err = ModelError(f"component {comp.name!r}: {func} returned {_STATUS[c.err_status]} at t={t:.9g} "
+                             f"({comp.last_message()})", component=comp.name, time=t)
         comp.state = "error"
         err.rows = rows
         return err
@@ -316,8 +375,21 @@ def recorded_points(grid: Grid, every: int) -> np.ndarray:
     return pts if pts[-1] == grid.n_total else np.append(pts, grid.n_total)
 
 
+class _Chunks:
+    """Chunk sizes (in points) that keep each call of a loop near :data:`SLICE` seconds."""
+
+    def __init__(self, every: int):
+        self.points = CHUNK * every
+        self.every = every
+
+    def adapt(self, points: int, seconds: float):
+        if points and seconds > 0:
+            want = points * SLICE / seconds
+            self.points = int(min(max(want, self.every), 64 * self.points, 1 << 24))
+
+
 def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None, native=True,
-            progress=None, timing=True, on_partial=None, record_every=1) -> Results:
+            progress=None, timing=True, on_partial=None, record_every=1, sink=None) -> Results:
     """Run ``schedule`` on ``system`` over ``grid``.
 
     Parameters
@@ -332,36 +404,54 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
         Measure each component's doStep time.
     on_partial : callable, optional
         Called with the partial :class:`Results` before an error or interrupt
-        propagates (the API uses it to flush the output file).
+        propagates.
+    record_every : int
+        Record every k-th communication point (and the last).
+    sink : cosim.observers.ResultsWriter, optional
+        Receives the rows as they are computed and is closed when the run
+        ends, however it ends: the file then holds every row recorded.
 
     Raises
     ------
     cosim.errors.ModelError
         With ``partial`` holding the rows recorded before the failure.
     Interrupted
-        On Ctrl-C, with ``partial``.
+        On Ctrl-C (or SIGTERM in the CLI), with ``partial``.
     """
     if int(record_every) != record_every or record_every < 1:
         raise SystemStructureError(f"{system.origin}: record_every must be a positive integer, not {record_every!r}")
     record_every = int(record_every)
-    slaves = instantiate(system, grid, starts or {})
     n_points = grid.n_total + 1
     points = recorded_points(grid, record_every)
     rec = Recorder(len(points), len(schedule.columns))
     times = (grid.t0_ns + points * grid.h_ns) / 1e9
     meta = {"algorithm": None, "native": native, "step": grid.h_ns / 1e9, "k": list(grid.k)}
-    bar = Progress(n_points, progress)
+    log = RunLog()
+    slaves = []
+    bar = None
     loop = py = None
     in_chunk = False
+    streamed = 0
+
+    def stream():
+        nonlocal streamed
+        if sink is not None and rec.rows > streamed:
+            sink.write(times[streamed:rec.rows], rec.data[streamed:rec.rows])
+            streamed = rec.rows
 
     def partial(error):
         r = Results(times[: rec.rows], rec.data[: rec.rows], schedule.columns, schedule.column_types,
                     timing=timing_dict(system, loop) if loop else {}, complete=False, error=error, meta=meta)
+        if sink is not None:
+            stream()
+            sink.close()
         if on_partial is not None:
             on_partial(r)
         return r
 
     try:
+        slaves = instantiate(system, grid, starts or {}, log=log)
+        bar = Progress(n_points, progress)
         py = PythonLoop(system, schedule, grid, slaves, timing, record_every)
         try:
             for s in slaves:
@@ -379,29 +469,41 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
         else:
             loop = py
         n = 0
-        in_chunk = False
+        chunks = _Chunks(record_every)
         t_loop = _time.perf_counter()
         while n < n_points:
-            m = min(n + CHUNK * record_every, n_points)
+            m = min(n + chunks.points, n_points)
+            t_chunk = _time.perf_counter()
             try:
                 in_chunk = True
                 got = loop.run(n, m, rec.data[rec.rows:])
                 rec.rows, in_chunk = rec.rows + got, False
             except ModelError as exc:
+                in_chunk = False
                 rec.rows += exc.rows if native else loop.rows
                 exc.partial = partial(str(exc))
                 raise
+            stream()
+            chunks.adapt(m - n, _time.perf_counter() - t_chunk)
             bar.update(m - n)
             n = m
         meta["loop_seconds"] = _time.perf_counter() - t_loop
-    except KeyboardInterrupt:
+        if sink is not None:
+            stream()
+            sink.close()
+    except KeyboardInterrupt as exc:
         if in_chunk and loop is py:  # rows the Python loop wrote before the interrupt
             rec.rows += py.rows
-        raise Interrupted(partial("interrupted")) from None
+        raise Interrupted(partial("interrupted"), terminated=isinstance(exc, Terminated)) from None
+    except BaseException:
+        if sink is not None:  # keep what was recorded; nothing recorded, nothing written
+            sink.close() if rec.rows else sink.abandon()
+        raise
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
         for s in slaves:
             s.free()
+        log.close()
     return Results(times, rec.data, schedule.columns, schedule.column_types,
                    timing=timing_dict(system, loop), complete=True, meta=meta)
-

@@ -10,6 +10,7 @@ the types (float64, int32, bool).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import sys
 from dataclasses import dataclass, field
@@ -18,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import BadFileError, MissingFileError
+from .outputs import RESULTS, OutputPathError, commit, discard, temporary_for
+from .signals import deferred
 
 _NP = {"Real": np.float64, "Integer": np.int64, "Boolean": np.bool_}
 
@@ -101,48 +104,153 @@ class Results:
 
     # ---------------------------------------------------------------- files
     def to_csv(self, path) -> Path:
-        """Write the CSV format of the module docstring (atomic)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".part")
-        conv = [repr if t == "Real" else (lambda v: str(int(v))) for t in self.types]
-        with open(tmp, "w", newline="") as f:
-            f.write(",".join(["time"] + self.columns) + "\n")
-            rows = self._data.tolist()
-            times = self.time.tolist()
-            lines = []
-            for t, row in zip(times, rows):
-                lines.append(",".join([repr(t)] + [c(v) for c, v in zip(conv, row)]))
-                if len(lines) >= 4096:
-                    f.write("\n".join(lines) + "\n")
-                    lines = []
-            if lines:
-                f.write("\n".join(lines) + "\n")
-        tmp.replace(path)
-        return path
+        """Write the CSV format of the module docstring (atomically, see :mod:`cosim.outputs`)."""
+        with ResultsWriter(path, self.columns, self.types, fmt="csv") as w:
+            w.write(self.time, self._data)
+        return Path(path)
 
     def to_parquet(self, path) -> Path:
-        """Write a Parquet file (typed columns; metadata: FMI types)."""
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        arrays = [pa.array(self.time)]
-        for i, t in enumerate(self.types):
-            col = self._data[:, i]
-            arrays.append(pa.array(col if t == "Real" else col.astype(np.int32 if t == "Integer" else np.bool_)))
-        table = pa.Table.from_arrays(arrays, names=["time"] + self.columns)
-        table = table.replace_schema_metadata({"armcosim.types": ",".join(self.types)})
-        tmp = path.with_name(path.name + ".part")
-        pq.write_table(table, tmp)
-        tmp.replace(path)
-        return path
+        """Write a Parquet file (typed columns; metadata: FMI types), atomically."""
+        with ResultsWriter(path, self.columns, self.types, fmt="parquet") as w:
+            w.write(self.time, self._data)
+        return Path(path)
 
     def save(self, path) -> Path:
-        """Write by extension: ``.parquet``/``.pq`` as Parquet, otherwise CSV."""
-        p = Path(path)
-        return self.to_parquet(p) if p.suffix in (".parquet", ".pq") else self.to_csv(p)
+        """Write by extension: ``.parquet``/``.pq`` as Parquet, ``.csv`` as CSV; anything else is refused."""
+        with ResultsWriter(path, self.columns, self.types) as w:
+            w.write(self.time, self._data)
+        return Path(path)
+
+
+def results_format(path) -> str:
+    """``"csv"`` or ``"parquet"`` by the extension of ``path``.
+
+    Raises
+    ------
+    cosim.outputs.OutputPathError
+        For any other extension (``x.txt`` is not silently written as CSV).
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in RESULTS:
+        raise OutputPathError(f"{path}: unknown extension {suffix or '(none)'!r} for a results file; "
+                              f"use {' or '.join(RESULTS)}")
+    return "csv" if suffix == ".csv" else "parquet"
+
+
+class ResultsWriter:
+    """Streams rows into a results file while a run goes.
+
+    The rows go to a unique temporary file next to ``path`` (see
+    :mod:`cosim.outputs`); :meth:`close` renames it over ``path``, so the
+    file at ``path`` is always complete and readable, whether the run
+    finished, failed or was interrupted, and a second Ctrl-C during the final
+    flush is held back until the rename is done (:func:`cosim.signals.deferred`).
+
+    Parameters
+    ----------
+    path : path-like
+        ``.csv``, or ``.parquet``/``.pq``.
+    columns, types : list of str
+        Column names (without ``time``) and FMI types.
+    fmt : {"csv", "parquet"}, optional
+        Force a format (default: by extension, see :func:`results_format`).
+    """
+
+    def __init__(self, path, columns, types, fmt: str | None = None):
+        self.path = Path(path)
+        self.fmt = fmt or results_format(path)
+        self.columns, self.types = list(columns), list(types)
+        self.rows = 0
+        self._tmp = temporary_for(self.path)
+        self._writer = None
+        self._file = None
+        try:
+            if self.fmt == "csv":
+                self._file = open(self._tmp, "w", newline="")
+                self._file.write(",".join(["time"] + self.columns) + "\n")
+                self._conv = [repr if t == "Real" else (lambda v: str(int(v))) for t in self.types]
+            else:
+                import pyarrow.parquet as pq
+
+                self._schema = _arrow_table([], np.zeros((0, len(self.columns))), self.columns, self.types).schema
+                self._writer = pq.ParquetWriter(self._tmp, self._schema)
+        except BaseException:
+            self._abandon()
+            raise
+
+    def write(self, times, data) -> None:
+        """Append rows (``times`` and the matching rows of ``data``)."""
+        if self._tmp is None:
+            raise ValueError(f"{self.path}: results file already closed")
+        if len(times) == 0:
+            return
+        with deferred():
+            if self.fmt == "csv":
+                lines = []
+                for t, row in zip(np.asarray(times).tolist(), np.asarray(data).tolist()):
+                    lines.append(",".join([repr(t)] + [c(v) for c, v in zip(self._conv, row)]))
+                    if len(lines) >= 4096:
+                        self._file.write("\n".join(lines) + "\n")
+                        lines = []
+                if lines:
+                    self._file.write("\n".join(lines) + "\n")
+            else:
+                self._writer.write_table(_arrow_table(times, data, self.columns, self.types, self._schema))
+            self.rows += len(times)
+
+    def close(self) -> Path:
+        """Finish the file and rename it over ``path`` (a second call does nothing)."""
+        if self._tmp is None:
+            return self.path
+        with deferred():
+            try:
+                if self._file is not None:
+                    self._file.close()
+                if self._writer is not None:
+                    self._writer.close()
+            except BaseException:
+                self._abandon()
+                raise
+            tmp, self._tmp = self._tmp, None
+            commit(tmp, self.path)
+        return self.path
+
+    def abandon(self) -> None:
+        """Drop the temporary file; ``path`` stays as it was."""
+        self._abandon()
+
+    def _abandon(self) -> None:
+        for f in (self._file, self._writer):
+            with contextlib.suppress(Exception):
+                if f is not None:
+                    f.close()
+        if self._tmp is not None:
+            discard(self._tmp)
+            self._tmp = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self._abandon()
+        return False
+
+
+def _arrow_table(times, data, columns, types, schema=None):
+    import pyarrow as pa
+
+    data = np.asarray(data, dtype=np.float64).reshape(len(times), len(columns))
+    arrays = [pa.array(np.asarray(times, dtype=np.float64))]
+    for i, t in enumerate(types):
+        col = data[:, i]
+        arrays.append(pa.array(col if t == "Real" else col.astype(np.int32 if t == "Integer" else np.bool_)))
+    if schema is not None:
+        return pa.Table.from_arrays(arrays, schema=schema)
+    table = pa.Table.from_arrays(arrays, names=["time"] + list(columns))
+    return table.replace_schema_metadata({"armcosim.types": ",".join(types)})
 
 
 def read_results(path) -> Results:

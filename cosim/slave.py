@@ -28,7 +28,9 @@ from ctypes import (CFUNCTYPE, POINTER, Structure, c_char_p, c_double, c_int, c_
                     c_uint, c_void_p)
 from pathlib import Path
 
-from .errors import ModelError
+from . import binary
+from .cache import display_name
+from .errors import BadFileError, ModelError
 
 fmi2Component = c_void_p
 fmi2Status = c_int
@@ -51,41 +53,75 @@ _libc = ctypes.CDLL(None)
 _CALLOC = ctypes.cast(_libc.calloc, c_void_p).value
 _FREE = ctypes.cast(_libc.free, c_void_p).value
 
-#: Python fallback logger (used when the native core is not available).
-_py_messages: list[str] = []
+#: Capacity of a run's log (older half dropped when full).
+LOG_BYTES = 65536
+
+
+class RunLog:
+    """Where the FMUs of one run log to (the ``componentEnvironment`` of their callbacks).
+
+    One per run, so runs in several threads (Dask workers with threads) never
+    share a buffer or see each other's messages. With the native core its C
+    logger formats the messages' varargs into a buffer owned here; without a
+    compiler a Python logger keeps them unformatted.
+    """
+
+    def __init__(self):
+        self._core = _native_core()
+        self._messages: list[str] = []
+        if self._core is not None:
+            from .native.build import CLog
+
+            self._buf = ctypes.create_string_buffer(LOG_BYTES)
+            self._log = CLog(ctypes.cast(self._buf, c_void_p), LOG_BYTES, 0)
+            self.env = ctypes.addressof(self._log)
+            self.logger = ctypes.cast(self._core.cosim_logger, c_void_p).value
+        else:
+            self._log = None
+            self.env = id(self)
+            _PY_LOGS[self.env] = self
+            self.logger = ctypes.cast(_py_logger, c_void_p).value
+
+    def messages(self) -> list[str]:
+        """Every message kept, oldest first."""
+        if self._log is not None:
+            text = ctypes.string_at(self._buf, self._log.len).decode(errors="replace")
+            return [m for m in text.split("\n") if m]
+        return list(self._messages)
+
+    def recent(self, instance: str | None = None, n: int = 5) -> list[str]:
+        """The last ``n`` messages (of one instance, if given)."""
+        msgs = self.messages()
+        if instance is not None:
+            msgs = [m for m in msgs if m.startswith(f"[{instance}]")]
+        return msgs[-n:]
+
+    def close(self):
+        _PY_LOGS.pop(self.env, None)
+
+
+def _native_core():
+    try:
+        from .native.build import load_core
+
+        return load_core()
+    except Exception:  # noqa: BLE001 - no compiler: fall back, messages unformatted
+        return None
+
+
+#: Python fallback logger (no native core): env -> its RunLog
+_PY_LOGS: dict[int, RunLog] = {}
 
 
 @LoggerT
 def _py_logger(env, instance, status, category, message):  # pragma: no cover - FMU driven
-    _py_messages.append(
+    log = _PY_LOGS.get(env or 0)
+    if log is None:
+        return
+    log._messages.append(
         f"[{(instance or b'?').decode(errors='replace')}] {STATUS[status] if 0 <= status < 6 else status} "
         f"{(category or b'').decode(errors='replace')}: {(message or b'').decode(errors='replace')}")
-    del _py_messages[:-200]
-
-
-def _logger_address():
-    """Address of the logger: the native core's (formats varargs) or Python's."""
-    try:
-        from .native.build import load_core
-
-        core = load_core()
-        return ctypes.cast(core.cosim_logger, c_void_p).value, core
-    except Exception:  # noqa: BLE001 - no compiler: fall back, messages unformatted
-        return ctypes.cast(_py_logger, c_void_p).value, None
-
-
-def recent_messages(instance: str | None = None, n: int = 5) -> list[str]:
-    """Last log messages of FMUs (optionally of one instance)."""
-    _, core = _logger_address()
-    msgs = []
-    if core is not None:
-        buf = ctypes.create_string_buffer(65536)
-        core.cosim_log_fetch(buf, len(buf))
-        msgs = [m for m in buf.value.decode(errors="replace").split("\n") if m]
-    msgs += _py_messages
-    if instance is not None:
-        msgs = [m for m in msgs if m.startswith(f"[{instance}]")]
-    return msgs[-n:]
+    del log._messages[:-200]
 
 
 _FUNCS = {
@@ -106,21 +142,29 @@ _FUNCS = {
 
 
 class FmiLibrary:
-    """The fmi2 functions of one FMU binary, resolved once."""
+    """The fmi2 functions of one FMU binary, resolved once.
+
+    The file is checked (:mod:`cosim.binary`) before it is mapped, so a
+    truncated or garbage binary raises instead of crashing the process.
+    """
 
     def __init__(self, path: Path):
         self.path = Path(path)
+        name = display_name(self.path)
+        bad = binary.problems(self.path, binary.MASTER)
+        if bad:
+            raise BadFileError(f"{name}: FMU binary {bad[0]}")
         try:
             self.dll = ctypes.CDLL(str(self.path))
         except OSError as exc:
-            raise ModelError(f"{self.path}: cannot load FMU binary ({exc})") from None
-        for name, (res, args) in _FUNCS.items():
+            raise BadFileError(f"{name}: cannot load FMU binary ({exc})") from None
+        for fname, (res, args) in _FUNCS.items():
             try:
-                f = getattr(self.dll, name)
+                f = getattr(self.dll, fname)
             except AttributeError:
-                raise ModelError(f"{self.path}: FMU binary does not export {name}") from None
+                raise BadFileError(f"{name}: FMU binary does not export {fname}") from None
             f.restype, f.argtypes = res, args
-            setattr(self, name[4:], f)
+            setattr(self, fname[4:], f)
 
     def address(self, name: str) -> int:
         """Raw address of ``fmi2<name>`` (for the native core)."""
@@ -153,19 +197,23 @@ class Slave:
         Ask the FMU to log (fmi2Instantiate's loggingOn).
     """
 
-    def __init__(self, library: FmiLibrary, name: str, guid: str, resource_uri: str, logging: bool = False):
+    def __init__(self, library: FmiLibrary, name: str, guid: str, resource_uri: str, logging: bool = False,
+                 log: RunLog | None = None):
         self.lib = library
         self.name = name
         self.state = "instantiated"
-        logger, self._core = _logger_address()
-        self._callbacks = CallbackFunctions(logger, _CALLOC, _FREE, None, None)
+        self.log = log if log is not None else RunLog()
+        self._callbacks = CallbackFunctions(self.log.logger, _CALLOC, _FREE, None, self.log.env)
         inst = library.Instantiate(name.encode(), 1, guid.encode(), resource_uri.encode(),
                                    ctypes.byref(self._callbacks), 0, int(logging))
         if not inst:
             self.state = "error"
-            msgs = "; ".join(recent_messages(name, 1)) or "no message logged"
-            raise ModelError(f"component {name!r}: fmi2Instantiate failed ({msgs})", component=name)
+            raise ModelError(f"component {name!r}: fmi2Instantiate failed ({self.last_message()})", component=name)
         self.instance = inst
+
+    def last_message(self) -> str:
+        """The FMU's last logged message, or ``"no message logged"``."""
+        return "; ".join(self.log.recent(self.name, 1)) or "no message logged"
 
     # -- state machine ----------------------------------------------------
     def _expect(self, *states):
@@ -177,11 +225,10 @@ class Slave:
         if status <= 1:
             return
         self.state = "error"
-        msgs = "; ".join(recent_messages(self.name, 1)) or "no message logged"
         at = f" at t={time:.9g}" if time is not None else ""
         raise ModelError(
-            f"component {self.name!r}: {function} returned {STATUS[status] if status < 6 else status}{at} ({msgs})",
-            component=self.name, time=time)
+            f"component {self.name!r}: {function} returned {STATUS[status] if 0 <= status < 6 else status}{at} "
+            f"({self.last_message()})", component=self.name, time=time)
 
     def setup_experiment(self, start_time: float, stop_time: float | None = None):
         self._expect("instantiated")

@@ -1,10 +1,12 @@
 """Compile the native stepping core with gcc at first use and load it.
 
 The shared library lives in ``$ARMCOSIM_CACHE/native/<hash>/`` (default
-``~/.cache/armcosim``), where ``<hash>`` is the SHA-256 of the C source and
-the compiler flags: editing the source or the flags rebuilds, anything else
-reuses the cached build. Compilation is atomic (build to a temporary name,
-rename), so concurrent first uses are safe.
+``~/.cache/armcosim``), where ``<hash>`` is the SHA-256 of the C source, the
+generated ``core_abi.h`` (see :mod:`cosim.native.abi`) and the compiler
+flags: editing any of them rebuilds, anything else reuses the cached build.
+Compilation is atomic (build to a temporary name, rename), so concurrent
+first uses are safe. At load the library's ABI version and struct layout are
+compared with :mod:`cosim.native.abi`'s; a mismatch is refused.
 """
 
 from __future__ import annotations
@@ -14,84 +16,103 @@ import hashlib
 import os
 import shutil
 import subprocess
-from ctypes import POINTER, Structure, c_char_p, c_double, c_int, c_longlong, c_size_t, c_uint, c_void_p
+import tempfile
+import threading
+from ctypes import POINTER, c_double, c_int, c_longlong, c_size_t
 from pathlib import Path
 
-from ..cache import cache_root
+from . import abi
+from ..cache import cache_dir
 from ..errors import CosimError
 
 SOURCE = Path(__file__).with_name("core.c")
-FLAGS = ["-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra"]
+FLAGS = ["-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra",
+         "-Wformat=2", "-Wformat-nonliteral", "-Wformat-security", "-Werror"]
 _core = None
+_lock = threading.Lock()
+
+CSlave, COp, CEvent, CLog, CCtx = (abi.ctypes_struct(n) for n in ("Slave", "Op", "Event", "Log", "Ctx"))
 
 
 class NativeUnavailable(CosimError, RuntimeError):
-    """The native core cannot be built (no compiler, or it failed)."""
+    """The native core cannot be built (no compiler, or it failed) or loaded."""
 
 
-class CSlave(Structure):
-    _fields_ = [("instance", c_void_p), ("k", c_int), ("doStep", c_void_p), ("setReal", c_void_p),
-                ("getReal", c_void_p), ("setInteger", c_void_p), ("getInteger", c_void_p),
-                ("setBoolean", c_void_p), ("getBoolean", c_void_p)]
+def compile_core(out: Path, cc: str | None = None, extra_flags=()) -> Path:
+    """Compile ``core.c`` with the generated ``core_abi.h`` into the shared library ``out``.
 
-
-class COp(Structure):
-    _fields_ = [("slave", c_int), ("kind", c_int), ("type", c_int), ("n", c_int),
-                ("vrs", POINTER(c_uint)), ("idx", POINTER(c_int)), ("held", POINTER(c_int)),
-                ("factor", POINTER(c_double)), ("offset", POINTER(c_double))]
-
-
-class CEvent(Structure):
-    _fields_ = [("step", c_longlong), ("kind", c_int), ("slave", c_int), ("type", c_int), ("vr", c_uint),
-                ("value", c_double), ("op", c_int), ("pos", c_int), ("slot", c_int)]
-
-
-class CCtx(Structure):
-    _fields_ = [("n_slaves", c_int), ("slaves", POINTER(CSlave)), ("n_ops", c_int), ("ops", POINTER(COp)),
-                ("buf", POINTER(c_double)), ("n_rec", c_int), ("rec", POINTER(c_int)),
-                ("n_events", c_int), ("events", POINTER(CEvent)), ("next_event", c_int),
-                ("t0_ns", c_longlong), ("h_ns", c_longlong), ("n_total", c_longlong),
-                ("timing", c_int), ("t_sum", POINTER(c_longlong)), ("t_max", POINTER(c_longlong)),
-                ("t_count", POINTER(c_longlong)), ("scratch", POINTER(c_double)), ("iscratch", POINTER(c_int)),
-                ("err_kind", c_int), ("err_slave", c_int), ("err_status", c_int), ("err_op", c_int),
-                ("err_pos", c_int), ("err_step", c_longlong), ("err_func", c_char_p),
-                ("rec_every", c_longlong), ("due", POINTER(c_int))]
-
-
-def _cache_dir() -> Path:
-    return cache_root() / "native"
+    ``extra_flags`` are added after :data:`FLAGS` (the sanitizer tests build with
+    ``-fsanitize=...``). Raises :class:`NativeUnavailable` when it fails.
+    """
+    cc = cc or os.environ.get("CC", "gcc")
+    if shutil.which(cc) is None:
+        raise NativeUnavailable(f"C compiler {cc!r} not found; the native core needs one (or use native=False)")
+    out = Path(out)
+    with tempfile.TemporaryDirectory(prefix="armcosim-core-") as tmp:
+        (Path(tmp) / "core_abi.h").write_text(abi.c_header())
+        shutil.copyfile(SOURCE, Path(tmp) / "core.c")
+        tmp_out = out.with_name(f"{out.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+        proc = subprocess.run([cc, *FLAGS, *extra_flags, "-I", tmp, "-o", str(tmp_out), str(Path(tmp) / "core.c"),
+                               "-lm"], capture_output=True, text=True)
+        if proc.returncode != 0:
+            tmp_out.unlink(missing_ok=True)
+            raise NativeUnavailable(f"compiling {SOURCE} failed:\n{proc.stderr}")
+        tmp_out.replace(out)
+    return out
 
 
 def library_path() -> Path:
     """Build (if needed) and return the path of the compiled core."""
-    src = SOURCE.read_bytes()
     cc = os.environ.get("CC", "gcc")
-    digest = hashlib.sha256(src + " ".join([cc] + FLAGS).encode()).hexdigest()[:16]
-    out = _cache_dir() / digest / "libarmcosim_core.so"
+    digest = hashlib.sha256(SOURCE.read_bytes() + abi.c_header().encode()
+                            + " ".join([cc] + FLAGS).encode()).hexdigest()[:16]
+    out = cache_dir("native") / digest / "libarmcosim_core.so"
     if out.is_file():
         return out
-    if shutil.which(cc) is None:
-        raise NativeUnavailable(f"C compiler {cc!r} not found; the native core needs one (or use native=False)")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")
-    proc = subprocess.run([cc, *FLAGS, "-o", str(tmp), str(SOURCE), "-ldl", "-lm"],
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise NativeUnavailable(f"compiling {SOURCE} failed:\n{proc.stderr}")
-    tmp.replace(out)
-    return out
+    return compile_core(out, cc)
 
 
-def load_core():
-    """The loaded core (a ctypes.CDLL with argtypes set), built on first use."""
+def _declare(lib) -> None:
+    lib.cosim_abi_version.restype, lib.cosim_abi_version.argtypes = c_int, []
+    lib.cosim_abi_layout.restype, lib.cosim_abi_layout.argtypes = c_size_t, [POINTER(c_size_t), c_size_t]
+    lib.cosim_check.restype, lib.cosim_check.argtypes = c_int, [POINTER(CCtx)]
+    lib.cosim_run.restype = c_longlong
+    lib.cosim_run.argtypes = [POINTER(CCtx), c_longlong, c_longlong, POINTER(c_double), c_longlong]
+
+
+def check_abi(lib, path) -> None:
+    """Refuse a library built from another definition than :mod:`cosim.native.abi`."""
+    version = lib.cosim_abi_version()
+    if version != abi.ABI_VERSION:
+        raise NativeUnavailable(f"{path}: native core ABI version {version}, expected {abi.ABI_VERSION}")
+    want = abi.layout()
+    got = (c_size_t * len(want))()
+    n = lib.cosim_abi_layout(got, len(want))
+    if n != len(want) or list(got) != want:
+        raise NativeUnavailable(f"{path}: native core struct layout differs from cosim/native/abi.py "
+                                f"({list(got)[:n]} != {want}); delete the file to rebuild it")
+
+
+def load_core(path: Path | None = None):
+    """The loaded core (a ctypes.CDLL with argtypes set, ABI checked), built on first use.
+
+    ``path`` loads a given build instead of the cached one (it is not kept).
+    """
     global _core
-    if _core is None:
-        lib = ctypes.CDLL(str(library_path()))
-        lib.cosim_run.restype = c_longlong
-        lib.cosim_run.argtypes = [POINTER(CCtx), c_longlong, c_longlong, POINTER(c_double)]
-        lib.cosim_resolve.restype = c_int
-        lib.cosim_resolve.argtypes = [c_char_p, POINTER(CSlave)]
-        lib.cosim_log_fetch.restype = c_size_t
-        lib.cosim_log_fetch.argtypes = [c_char_p, c_size_t]
-        _core = lib
+    if path is not None:
+        lib = ctypes.CDLL(str(path))
+        _declare(lib)
+        check_abi(lib, path)
+        return lib
+    with _lock:
+        if _core is None:
+            p = library_path()
+            try:
+                lib = ctypes.CDLL(str(p))
+            except OSError as exc:
+                raise NativeUnavailable(f"{p}: cannot load the native core ({exc})") from None
+            _declare(lib)
+            check_abi(lib, p)
+            _core = lib
     return _core

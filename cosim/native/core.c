@@ -2,8 +2,10 @@
  *
  * Runs the fixed-step master loop over FMI 2 co-simulation slaves without any
  * Python per step.  Python builds the schedule (see cosim/algorithm.py) and
- * passes it here as plain arrays; the semantics are exactly those of the
- * pure-Python loop in cosim/algorithm.py (same calls, same order, same values).
+ * passes it here as plain arrays whose layout is generated, with the op kinds
+ * and error codes, from cosim/native/abi.py (core_abi.h); the semantics are
+ * exactly those of the pure-Python loop in cosim/execution.py (same calls,
+ * same order, same values).
  *
  * Per communication point n (t_n = (t0_ns + n*h_ns) / 1e9):
  *   1. apply events scheduled at n (parameter sets, input overrides);
@@ -11,97 +13,128 @@
  *      skipped, except a PREFETCH op, which then copies the held value;
  *   3. record the row (values at t_n) if n % rec_every == 0 or n is the last;
  *   4. if n < n_total: doStep every due slave over min(k, n_total-n) base steps.
- * The slaves' fmi2 functions are resolved once with dlopen/dlsym.
+ *
+ * The caller resolves the slaves' fmi2 functions and passes their pointers;
+ * cosim_check validates every index and capacity of a context once, before
+ * cosim_run trusts them. The FMU logger writes into the Log its
+ * componentEnvironment points at: one per run, so runs in several threads
+ * never share (or race on) a buffer.
  */
-#include <dlfcn.h>
+#include <limits.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <string.h>
 #include <time.h>
 
-typedef void *fmi2Component;
-typedef int (*doStep_t)(fmi2Component, double, double, int);
-typedef int (*setReal_t)(fmi2Component, const unsigned *, size_t, const double *);
-typedef int (*getReal_t)(fmi2Component, const unsigned *, size_t, double *);
-typedef int (*setInt_t)(fmi2Component, const unsigned *, size_t, const int *);
-typedef int (*getInt_t)(fmi2Component, const unsigned *, size_t, int *);
+#include "core_abi.h"
 
-enum { T_REAL = 0, T_INT = 1, T_BOOL = 2 };
-enum { OP_SET = 0, OP_GET = 1, OP_PREFETCH = 2, OP_ITER_BEGIN = 3, OP_ITER_END = 4 };
-enum { EV_SET = 0, EV_PATCH = 1 };
-enum { ERR_STATUS = 1, ERR_NONFINITE = 2, ERR_DLSYM = 3, ERR_LOOP = 4 };
-
-typedef struct {
-    void *instance;
-    int k; /* decimation: steps every k base steps */
-    doStep_t doStep;
-    setReal_t setReal; getReal_t getReal;
-    setInt_t setInteger; getInt_t getInteger;
-    setInt_t setBoolean; getInt_t getBoolean;
-} Slave;
-
-/* OP_ITER_BEGIN / OP_ITER_END bracket a fixed-point iteration over an
- * algebraic loop: idx = the loop's output slots, held = snapshot slots; for
- * ITER_END, slave = index of its ITER_BEGIN, vrs[0] = max iterations and
- * factor[0] = tolerance (|y - y_prev| <= tol * (1 + |y|)). */
-typedef struct {
-    int slave, kind, type, n;
-    const unsigned *vrs;
-    int *idx;            /* buffer slots: source (set) or destination (get/prefetch) */
-    const int *held;     /* prefetch: slot copied when the source slave is not due */
-    const double *factor, *offset; /* set: linear transformation, NULL for none */
-} Op;
-
-typedef struct {
-    long long step;
-    int kind, slave, type;
-    unsigned vr;
-    double value;
-    int op, pos, slot; /* EV_PATCH: ops[op].idx[pos] = slot; buf[slot] = value */
-} Event;
-
-typedef struct {
-    int n_slaves; Slave *slaves;
-    int n_ops; Op *ops;
-    double *buf;
-    int n_rec; const int *rec;
-    int n_events; const Event *events; int next_event;
-    long long t0_ns, h_ns, n_total;
-    int timing; long long *t_sum, *t_max, *t_count;
-    double *scratch; int *iscratch; /* sized >= largest op */
-    /* error report */
-    int err_kind, err_slave, err_status, err_op, err_pos; long long err_step; const char *err_func;
-    long long rec_every; /* record points n % rec_every == 0, and the last one */
-    int *due;            /* n_slaves flags: slave i steps at the current point */
-} Ctx;
+#if defined(__GNUC__)
+#define PRINTF_LIKE(f, a) __attribute__((format(printf, f, a)))
+#else
+#define PRINTF_LIKE(f, a)
+#endif
 
 static double tm(const Ctx *c, long long n) { return (double)(c->t0_ns + n * c->h_ns) / 1e9; }
 
-int cosim_resolve(const char *path, Slave *s)
+int cosim_abi_version(void) { return COSIM_ABI_VERSION; }
+
+/* Copies the struct layout (sizes and offsets, see abi.py) into out; returns its length. */
+size_t cosim_abi_layout(size_t *out, size_t cap)
 {
-    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!h) return -1;
-    s->doStep = (doStep_t)dlsym(h, "fmi2DoStep");
-    s->setReal = (setReal_t)dlsym(h, "fmi2SetReal");
-    s->getReal = (getReal_t)dlsym(h, "fmi2GetReal");
-    s->setInteger = (setInt_t)dlsym(h, "fmi2SetInteger");
-    s->getInteger = (getInt_t)dlsym(h, "fmi2GetInteger");
-    s->setBoolean = (setInt_t)dlsym(h, "fmi2SetBoolean");
-    s->getBoolean = (getInt_t)dlsym(h, "fmi2GetBoolean");
-    if (!s->doStep || !s->setReal || !s->getReal || !s->setInteger || !s->getInteger
-        || !s->setBoolean || !s->getBoolean) return -2;
-    return 0;
+    size_t i;
+    for (i = 0; i < COSIM_LAYOUT_SIZE && i < cap; i++) out[i] = COSIM_LAYOUT[i];
+    return COSIM_LAYOUT_SIZE;
 }
 
-static int fail(Ctx *c, int kind, int slave, int status, long long n, int op, int pos, const char *func)
+static int fail(Ctx *c, int code, int slave, int status, long long n, int op, int pos, const char *func)
 {
-    c->err_kind = kind; c->err_slave = slave; c->err_status = status;
+    c->err_code = code; c->err_slave = slave; c->err_status = status;
     c->err_step = n; c->err_op = op; c->err_pos = pos; c->err_func = func;
     return -1;
 }
 
-static int get_values(Ctx *c, const Slave *s, const Op *o, int *slots, long long n, int oi)
+/* ---- validation of a context, once before running ------------------------- */
+
+static int slot_ok(const Ctx *c, int s) { return s >= 0 && s < c->n_slots; }
+
+static int slots_ok(const Ctx *c, const int *slots, int n)
+{
+    int i;
+    if (n > 0 && !slots) return 0;
+    for (i = 0; i < n; i++)
+        if (!slot_ok(c, slots[i])) return 0;
+    return 1;
+}
+
+static int bad_index(Ctx *c, int op, int pos, const char *what)
+{
+    c->err_value = 0.0;
+    return fail(c, ERR_INDEX, -1, 0, 0, op, pos, what);
+}
+
+/* 0 if every index and capacity of c is within bounds, else -1 (err_* say which). */
+int cosim_check(Ctx *c)
+{
+    int i;
+    c->err_code = ERR_NONE;
+    if (c->n_slaves < 0 || c->n_ops < 0 || c->n_slots < 0 || c->n_rec < 0 || c->n_events < 0 || c->width < 0)
+        return bad_index(c, -1, 0, "a negative count");
+    if ((c->n_slaves && (!c->slaves || !c->due || !c->t_sum || !c->t_max || !c->t_count)) || (c->n_ops && !c->ops)
+        || (c->n_slots && !c->buf) || (c->n_events && !c->events) || !c->scratch || !c->iscratch)
+        return bad_index(c, -1, 0, "a NULL array");
+    if (c->h_ns <= 0 || c->n_total < 0 || c->rec_every < 1)
+        return bad_index(c, -1, 0, "the time grid");
+    if (c->t0_ns > 0 ? c->n_total > (LLONG_MAX - c->t0_ns) / c->h_ns : c->n_total > LLONG_MAX / c->h_ns)
+        return bad_index(c, -1, 0, "the time grid (nanoseconds overflow)");
+    for (i = 0; i < c->n_slaves; i++) {
+        const Slave *s = &c->slaves[i];
+        if (!s->instance || s->k < 1 || !s->doStep || !s->setReal || !s->getReal || !s->setInteger
+            || !s->getInteger || !s->setBoolean || !s->getBoolean)
+            return bad_index(c, -1, i, "a slave (instance, k or fmi2 function)");
+    }
+    for (i = 0; i < c->n_ops; i++) {
+        const Op *o = &c->ops[i];
+        if (o->n < 0) return bad_index(c, i, 0, "an op's count");
+        if (o->kind == OP_ITER_BEGIN || o->kind == OP_ITER_END) {
+            if (!slots_ok(c, o->idx, o->n) || !slots_ok(c, o->held, o->n))
+                return bad_index(c, i, 0, "a loop's slots");
+            if (o->kind == OP_ITER_END && (o->begin < 0 || o->begin >= i || c->ops[o->begin].kind != OP_ITER_BEGIN
+                                           || o->max_iter < 1))
+                return bad_index(c, i, 0, "a loop's begin or iteration limit");
+            continue;
+        }
+        if (o->kind != OP_SET && o->kind != OP_GET && o->kind != OP_PREFETCH)
+            return bad_index(c, i, 0, "an op kind");
+        if (o->slave < 0 || o->slave >= c->n_slaves) return bad_index(c, i, 0, "an op's slave");
+        if (o->type != T_REAL && o->type != T_INT && o->type != T_BOOL) return bad_index(c, i, 0, "an op's type");
+        if (o->n > c->width) return bad_index(c, i, 0, "an op wider than the scratch buffers");
+        if (o->n && !o->vrs) return bad_index(c, i, 0, "an op's value references");
+        if (!slots_ok(c, o->idx, o->n)) return bad_index(c, i, 0, "an op's slots");
+        if (o->kind == OP_PREFETCH && !slots_ok(c, o->held, o->n)) return bad_index(c, i, 0, "a prefetch's slots");
+        if ((o->factor == NULL) != (o->offset == NULL)) return bad_index(c, i, 0, "a transformation");
+    }
+    if (!slots_ok(c, c->rec, c->n_rec)) return bad_index(c, -1, 0, "a recorded slot");
+    for (i = 0; i < c->n_events; i++) {
+        const Event *e = &c->events[i];
+        if (i > 0 && e->step < c->events[i - 1].step) return bad_index(c, i, 0, "the event order");
+        if (e->slave < 0 || e->slave >= c->n_slaves) return bad_index(c, i, 0, "an event's slave");
+        if (e->type != T_REAL && e->type != T_INT && e->type != T_BOOL) return bad_index(c, i, 0, "an event's type");
+        if (e->kind == EV_PATCH) {
+            if (e->op < 0 || e->op >= c->n_ops || c->ops[e->op].kind != OP_SET || e->pos < 0
+                || e->pos >= c->ops[e->op].n || !slot_ok(c, e->slot))
+                return bad_index(c, i, 0, "an override's op, position or slot");
+        } else if (e->kind != EV_SET) {
+            return bad_index(c, i, 0, "an event kind");
+        }
+    }
+    if (c->next_event < 0 || c->next_event > c->n_events) return bad_index(c, -1, 0, "the next event");
+    return 0;
+}
+
+/* ---- the loop --------------------------------------------------------------- */
+
+static int get_values(Ctx *c, const Slave *s, const Op *o, long long n, int oi)
 {
     int st, i;
     if (o->type == T_REAL) {
@@ -109,15 +142,29 @@ static int get_values(Ctx *c, const Slave *s, const Op *o, int *slots, long long
         if (st > 1) return fail(c, ERR_STATUS, o->slave, st, n, oi, 0, "fmi2GetReal");
         for (i = 0; i < o->n; i++) {
             double v = c->scratch[i];
-            if (!isfinite(v)) return fail(c, ERR_NONFINITE, o->slave, 0, n, oi, i, "fmi2GetReal");
-            c->buf[slots[i]] = v;
+            if (!isfinite(v)) {
+                c->err_value = v;
+                return fail(c, ERR_NONFINITE, o->slave, 0, n, oi, i, "fmi2GetReal");
+            }
+            c->buf[o->idx[i]] = v;
         }
     } else {
         st = (o->type == T_INT ? s->getInteger : s->getBoolean)(s->instance, o->vrs, (size_t)o->n, c->iscratch);
         if (st > 1) return fail(c, ERR_STATUS, o->slave, st, n, oi, 0,
                                 o->type == T_INT ? "fmi2GetInteger" : "fmi2GetBoolean");
-        for (i = 0; i < o->n; i++) c->buf[slots[i]] = (double)c->iscratch[i];
+        for (i = 0; i < o->n; i++) c->buf[o->idx[i]] = (double)c->iscratch[i];
     }
+    return 0;
+}
+
+/* A double for an fmi2Integer: truncated toward zero, refused outside int's range. */
+static int to_int(Ctx *c, double v, int *out)
+{
+    if (!(v > (double)INT_MIN - 1.0 && v < (double)INT_MAX + 1.0)) {
+        c->err_value = v;
+        return -1;
+    }
+    *out = (int)v;
     return 0;
 }
 
@@ -136,7 +183,8 @@ static int set_values(Ctx *c, const Slave *s, const Op *o, long long n, int oi)
         for (i = 0; i < o->n; i++) {
             double v = c->buf[o->idx[i]];
             if (o->factor) v = v * o->factor[i] + o->offset[i];
-            c->iscratch[i] = o->type == T_BOOL ? (v != 0.0) : (int)v;
+            if (o->type == T_BOOL) c->iscratch[i] = v != 0.0;
+            else if (to_int(c, v, &c->iscratch[i])) return fail(c, ERR_RANGE, o->slave, 0, n, oi, i, "fmi2SetInteger");
         }
         st = (o->type == T_INT ? s->setInteger : s->setBoolean)(s->instance, o->vrs, (size_t)o->n, c->iscratch);
         if (st > 1) return fail(c, ERR_STATUS, o->slave, st, n, oi, 0,
@@ -148,7 +196,7 @@ static int set_values(Ctx *c, const Slave *s, const Op *o, long long n, int oi)
 static int apply_event(Ctx *c, const Event *e, long long n)
 {
     const Slave *s = &c->slaves[e->slave];
-    int st;
+    int st, ei = (int)(e - c->events);
     if (e->kind == EV_PATCH) {
         c->buf[e->slot] = e->value;
         c->ops[e->op].idx[e->pos] = e->slot;
@@ -157,20 +205,63 @@ static int apply_event(Ctx *c, const Event *e, long long n)
     if (e->type == T_REAL) {
         st = s->setReal(s->instance, &e->vr, 1, &e->value);
     } else {
-        int iv = e->type == T_BOOL ? (e->value != 0.0) : (int)e->value;
+        int iv = e->value != 0.0;
+        if (e->type == T_INT && to_int(c, e->value, &iv)) return fail(c, ERR_RANGE, e->slave, 0, n, -1, ei, "fmi2SetInteger (override)");
         st = (e->type == T_INT ? s->setInteger : s->setBoolean)(s->instance, &e->vr, 1, &iv);
     }
-    if (st > 1) return fail(c, ERR_STATUS, e->slave, st, n, -1, 0, "fmi2Set (override)");
+    if (st > 1) return fail(c, ERR_STATUS, e->slave, st, n, -1, ei, "fmi2Set (override)");
     return 0;
 }
 
-/* Run communication points n_begin .. n_end-1; writes one row per recorded
- * point into out (n_rec doubles each).  Returns the number of rows written, or
+/* Fixed-point iteration of a loop: 0 converged, 1 iterate again, -1 failed. */
+static int iteration_end(Ctx *c, const Op *o, unsigned *iteration, long long n, int oi)
+{
+    int j;
+    for (j = 0; j < o->n; j++) {
+        double y = c->buf[o->idx[j]];
+        if (!(fabs(y - c->buf[o->held[j]]) <= o->tol * (1.0 + fabs(y)))) break;
+    }
+    if (j == o->n) return 0;
+    if (++*iteration >= (unsigned)o->max_iter) return fail(c, ERR_LOOP, -1, 0, n, oi, 0, "loop");
+    for (j = 0; j < o->n; j++) c->buf[o->held[j]] = c->buf[o->idx[j]];
+    return 1;
+}
+
+static int step_slave(Ctx *c, int i, long long n)
+{
+    const Slave *s = &c->slaves[i];
+    long long m = n + s->k < c->n_total ? n + s->k : c->n_total;
+    double t = tm(c, n), h = tm(c, m) - t;
+    int st;
+    if (c->timing) {
+        struct timespec a, b;
+        long long d;
+        clock_gettime(CLOCK_MONOTONIC, &a);
+        st = s->doStep(s->instance, t, h, 1);
+        clock_gettime(CLOCK_MONOTONIC, &b);
+        d = (long long)(b.tv_sec - a.tv_sec) * 1000000000LL + (b.tv_nsec - a.tv_nsec);
+        c->t_sum[i] += d; c->t_count[i]++;
+        if (d > c->t_max[i]) c->t_max[i] = d;
+    } else {
+        st = s->doStep(s->instance, t, h, 1);
+    }
+    if (st > 1) return fail(c, ERR_STATUS, i, st, n, -1, 0, "fmi2DoStep");
+    return 0;
+}
+
+/* Run communication points n_begin .. n_end-1 of a context cosim_check
+ * accepted; writes one row per recorded point into out (n_rec doubles each,
+ * room for out_rows rows).  Returns the number of rows written, or
  * -1 - rows on error (details in the ctx err_* fields). */
-long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out)
+long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out, long long out_rows)
 {
     long long n, rows = 0;
     unsigned iteration = 0;
+    c->err_code = ERR_NONE;
+    if (n_begin < 0 || n_end > c->n_total + 1 || n_begin > n_end) {
+        bad_index(c, -1, 0, "the range of points");
+        return -1;
+    }
     for (n = n_begin; n < n_end; n++) {
         int i;
         for (i = 0; i < c->n_slaves; i++) c->due[i] = (n % c->slaves[i].k) == 0;
@@ -180,7 +271,6 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out)
         }
         for (i = 0; i < c->n_ops; i++) {
             const Op *o = &c->ops[i];
-            const Slave *s;
             int due;
             if (o->kind == OP_ITER_BEGIN) {
                 int j;
@@ -189,99 +279,69 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out)
                 continue;
             }
             if (o->kind == OP_ITER_END) {
-                int j, converged = 1;
-                for (j = 0; j < o->n; j++) {
-                    double y = c->buf[o->idx[j]];
-                    if (!(fabs(y - c->buf[o->held[j]]) <= o->factor[0] * (1.0 + fabs(y)))) { converged = 0; break; }
-                }
-                if (converged) continue;
-                if (++iteration >= o->vrs[0]) return fail(c, ERR_LOOP, 0, 0, n, i, 0, "loop"), -1 - rows;
-                for (j = 0; j < o->n; j++) c->buf[o->held[j]] = c->buf[o->idx[j]];
-                i = o->slave; /* the loop's ops follow its ITER_BEGIN */
+                int r = iteration_end(c, o, &iteration, n, i);
+                if (r < 0) return -1 - rows;
+                if (r > 0) i = o->begin; /* the loop's ops follow its ITER_BEGIN */
                 continue;
             }
-            s = &c->slaves[o->slave];
             due = c->due[o->slave];
             if (o->kind == OP_SET) {
-                if (due && set_values(c, s, o, n, i)) return -1 - rows;
-            } else if (o->kind == OP_GET) {
-                if (due && get_values(c, s, o, o->idx, n, i)) return -1 - rows;
-            } else {
-                if (due) {
-                    if (get_values(c, s, o, o->idx, n, i)) return -1 - rows;
-                } else {
-                    int j;
-                    for (j = 0; j < o->n; j++) c->buf[o->idx[j]] = c->buf[o->held[j]];
-                }
+                if (due && set_values(c, &c->slaves[o->slave], o, n, i)) return -1 - rows;
+            } else if (due) {
+                if (get_values(c, &c->slaves[o->slave], o, n, i)) return -1 - rows;
+            } else if (o->kind == OP_PREFETCH) {
+                int j;
+                for (j = 0; j < o->n; j++) c->buf[o->idx[j]] = c->buf[o->held[j]];
             }
         }
         if (n % c->rec_every == 0 || n == c->n_total) {
-            double *row = out + rows * c->n_rec;
+            double *row;
+            if (rows >= out_rows) {
+                fail(c, ERR_CAPACITY, -1, 0, n, -1, 0, "out");
+                return -1 - rows;
+            }
+            row = out + rows * c->n_rec;
             for (i = 0; i < c->n_rec; i++) row[i] = c->buf[c->rec[i]];
             rows++;
         }
         if (n >= c->n_total) continue;
-        for (i = 0; i < c->n_slaves; i++) {
-            const Slave *s = &c->slaves[i];
-            if (c->due[i]) {
-                long long m = n + s->k < c->n_total ? n + s->k : c->n_total;
-                double t = tm(c, n), h = tm(c, m) - t;
-                int st;
-                if (c->timing) {
-                    struct timespec a, b;
-                    long long d;
-                    clock_gettime(CLOCK_MONOTONIC, &a);
-                    st = s->doStep(s->instance, t, h, 1);
-                    clock_gettime(CLOCK_MONOTONIC, &b);
-                    d = (long long)(b.tv_sec - a.tv_sec) * 1000000000LL + (b.tv_nsec - a.tv_nsec);
-                    c->t_sum[i] += d; c->t_count[i]++;
-                    if (d > c->t_max[i]) c->t_max[i] = d;
-                } else {
-                    st = s->doStep(s->instance, t, h, 1);
-                }
-                if (st > 1) { fail(c, ERR_STATUS, i, st, n, -1, 0, "fmi2DoStep"); return -1 - rows; }
-            }
-        }
+        for (i = 0; i < c->n_slaves; i++)
+            if (c->due[i] && step_slave(c, i, n)) return -1 - rows;
     }
     return rows;
 }
 
-/* ---- FMU logger (fmi2CallbackLogger): formats varargs into a ring buffer ---- */
-#define LOG_SIZE 65536
-static char log_buf[LOG_SIZE];
-static size_t log_len = 0;
+/* ---- FMU logger (fmi2CallbackLogger): formats varargs into the run's Log ---- */
 static const char *status_names[] = {"OK", "Warning", "Discard", "Error", "Fatal", "Pending"};
 
 void cosim_logger(void *env, const char *instance, int status, const char *category, const char *fmt, ...)
+    PRINTF_LIKE(5, 6);
+void cosim_logger(void *env, const char *instance, int status, const char *category, const char *fmt, ...)
 {
+    Log *log = (Log *)env;
     char line[1024];
-    int k;
+    size_t k;
+    int w;
     va_list ap;
-    (void)env;
-    k = snprintf(line, sizeof line, "[%s] %s %s: ", instance ? instance : "?",
+    if (!log || !log->buf || log->cap < 4) return;
+    w = snprintf(line, sizeof line, "[%s] %s %s: ", instance ? instance : "?",
                  (status >= 0 && status < 6) ? status_names[status] : "?", category ? category : "");
-    if (k < 0) return;
-    if ((size_t)k >= sizeof line) k = (int)sizeof line - 1;
-    va_start(ap, fmt);
-    vsnprintf(line + k, sizeof line - (size_t)k, fmt ? fmt : "", ap);
-    va_end(ap);
-    k = (int)strlen(line);
-    if (log_len + (size_t)k + 2 > LOG_SIZE) { /* drop the older half */
-        size_t keep = log_len / 2;
-        memmove(log_buf, log_buf + log_len - keep, keep);
-        log_len = keep;
+    if (w < 0) return;
+    k = (size_t)w >= sizeof line ? sizeof line - 1 : (size_t)w;
+    if (fmt) {
+        va_start(ap, fmt);
+        vsnprintf(line + k, sizeof line - k, fmt, ap);
+        va_end(ap);
     }
-    memcpy(log_buf + log_len, line, (size_t)k);
-    log_len += (size_t)k;
-    log_buf[log_len++] = '\n';
-    log_buf[log_len] = 0;
-}
-
-/* Copy the log (newest last) into dst; returns its length. */
-size_t cosim_log_fetch(char *dst, size_t cap)
-{
-    size_t n = log_len < cap - 1 ? log_len : cap - 1;
-    memcpy(dst, log_buf + log_len - n, n);
-    dst[n] = 0;
-    return n;
+    k = strlen(line);
+    if (k > log->cap - 2) k = log->cap - 2;
+    if (log->len + k + 2 > log->cap) { /* drop the older half */
+        size_t keep = log->len / 2 < log->cap - k - 2 ? log->len / 2 : 0;
+        memmove(log->buf, log->buf + log->len - keep, keep);
+        log->len = keep;
+    }
+    memcpy(log->buf + log->len, line, k);
+    log->len += k;
+    log->buf[log->len++] = '\n';
+    log->buf[log->len] = 0;
 }
