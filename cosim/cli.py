@@ -6,16 +6,38 @@ from the entry-point group ``armcosim.commands``: each entry point is a
 warning on stderr, so a broken workflow never breaks ``run``.
 
 User errors (:class:`cosim.errors.CosimError`) print one line on stderr and
-exit 1; Ctrl-C flushes the partial results (with ``--out``) and exits 130.
+exit 1; a bad command line (unknown option, bad value) one line and exit 2.
+Output paths are checked before any work (:mod:`cosim.outputs`): an unknown
+extension, a directory where a file goes or a file where a directory goes is
+refused, and a directory that has to be created is announced. Ctrl-C keeps
+the partial results (with ``--out``) and exits 130; SIGTERM does the same and
+exits 143; a second Ctrl-C while the file is finished waits for it.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
+import signal
 import sys
 from importlib import metadata
 
 from .errors import CosimError
+from .outputs import FIGURES, RESULTS, SSP, OutputDir, OutputFile
+from .signals import terminate_like_interrupt
+
+
+class UsageError(CosimError, ValueError):
+    """A bad command line (argparse's complaint, as one line)."""
+
+    exit_code = 2
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (no usage block) and an exception, not an exit."""
+
+    def error(self, message):
+        raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
 def _cmd_scenarios(args) -> int:
@@ -35,8 +57,29 @@ def _parse_set(system, text: str):
     return target.strip(), value
 
 
+def _plot_record(system, names):
+    """The variables to record so that every ``--plot`` name can be drawn (None: the default, outputs)."""
+    extra = []
+    for name in names or []:
+        ci, var = system.loaded.resolve(name)   # an unknown name fails here, before the run
+        if var.causality != "output":
+            extra.append(name)
+    if not extra:
+        return None
+    return [f"{c.name}.{v.name}" for c in system.loaded.components for v in c.md.outputs] + extra
+
+
+def _kept(partial, out) -> str:
+    n = len(partial)
+    if not out:
+        return ""
+    return f"; {n} rows (t = {partial.time[0]:g} .. {partial.time[-1]:g} s) kept in {out}" if n else \
+        f"; no rows recorded, {out} holds the header only"
+
+
 def _cmd_run(args) -> int:
     from . import api
+    from .errors import ModelError
     from .execution import Interrupted
     from .observers import timing_table
 
@@ -44,16 +87,23 @@ def _cmd_run(args) -> int:
     for text in args.set or []:
         target, value = _parse_set(system, text)
         system.set(target, value)
+    record = _plot_record(system, args.plot)
     print(f"{args.system}: running ({args.algorithm}"
           f"{', python loop' if args.python else ''})", file=sys.stderr, flush=True)
     try:
-        res = system.simulate(stop_time=args.stop_time, step=args.step, algorithm=args.algorithm,
+        res = system.simulate(stop_time=args.stop_time, step=args.step, algorithm=args.algorithm, record=record,
                               out=args.out, progress=args.progress, native=not args.python)
     except Interrupted as exc:
         n = len(exc.partial)
-        where = f"; {n} rows written to {args.out}" if args.out else ""
-        print(f"armcosim: interrupted at t={exc.partial.time[-1] if n else 0:g}{where}", file=sys.stderr)
-        return 130
+        how = "terminated (SIGTERM)" if exc.terminated else "interrupted"
+        print(f"armcosim: {how} at t={exc.partial.time[-1] if n else 0:g}{_kept(exc.partial, args.out)}",
+              file=sys.stderr)
+        return 143 if exc.terminated else 130
+    except ModelError as exc:
+        part = exc.partial
+        print(f"armcosim: error: {_one_line(str(exc))}{_kept(part, args.out) if part is not None else ''}",
+              file=sys.stderr)
+        return exc.exit_code
     print(f"{args.system}: {len(res)} rows x {len(res.columns)} columns, t = {res.time[0]:g} .. "
           f"{res.time[-1]:g} s ({res.meta['algorithm']})" + (f" -> {args.out}" if args.out else ""),
           file=sys.stderr)
@@ -81,8 +131,8 @@ def _cmd_export(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser with cosim's subcommands and every registered workflow command."""
-    parser = argparse.ArgumentParser(prog="armcosim", description="Robot motion control under sensor "
-                                     "failure, co-simulated as FMI components.")
+    parser = Parser(prog="armcosim", description="Robot motion control under sensor "
+                    "failure, co-simulated as FMI components.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     p = sub.add_parser("scenarios", help="list the shipped scenarios")
@@ -92,17 +142,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-time", type=float, help="stop time in s (default: the system's)")
     p.add_argument("--step", type=float, help="base step in s (default: the system's)")
     p.add_argument("--set", action="append", metavar="C.V=VALUE", help="set a parameter or input start value")
-    p.add_argument("--out", help="results file (.csv, or .parquet)")
+    p.add_argument("--out", type=OutputFile(*RESULTS, what="results"), help="results file (.csv, or .parquet)")
     p.add_argument("--algorithm", choices=["gauss-seidel", "jacobi"], default="gauss-seidel")
     p.add_argument("--plot", nargs="+", metavar="VAR", help="plot these recorded variables")
-    p.add_argument("--plot-out", metavar="FILE.png", help="where to save the plot (default plot.png)")
+    p.add_argument("--plot-out", metavar="FILE.png", type=OutputFile(*FIGURES, what="figure"),
+                   help="where to save the plot (.png, .pdf or .svg; default plot.png)")
     p.add_argument("--timing", action="store_true", help="print per-component doStep timing")
     p.add_argument("--python", action="store_true", help="use the pure-Python step loop")
     p.add_argument("--progress", action="store_true", default=None, help="show a progress bar")
     p.set_defaults(func=_cmd_run)
     p = sub.add_parser("export", help="write a scenario as a self-contained .ssp archive")
     p.add_argument("scenario")
-    p.add_argument("--out", required=True, metavar="FILE.ssp")
+    p.add_argument("--out", required=True, metavar="FILE.ssp", type=OutputFile(*SSP, what="SSP archive"))
     p.add_argument("--set", action="append", metavar="C.V=VALUE", help="bake a value into the archive")
     p.set_defaults(func=_cmd_export)
     for ep in metadata.entry_points(group="armcosim.commands"):
@@ -114,21 +165,64 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(msg: str) -> str:
+    first, _, rest = msg.partition("\n")
+    return first + (f" {'; '.join(line.strip() for line in rest.splitlines())}" if rest else "")
+
+
+def _prepare_outputs(parser, args) -> None:
+    """Check every output path a command was given, and create its output directories (announced
+    on stderr), before it runs: a bad path costs nothing."""
+    from .outputs import OutputPathError
+
+    sub = next((a for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
+    chosen = sub.choices.get(args.command) if sub is not None else None
+    for action in chosen._actions if chosen is not None else []:
+        value = getattr(args, action.dest, None)
+        if isinstance(action.type, (OutputFile, OutputDir)) and value:
+            try:
+                action.type.check(value, action.option_strings[0] if action.option_strings else action.dest)
+            except OutputPathError as exc:
+                raise OutputPathError(f"{args.command}: {exc}") from None
+
+
+class _Announce(logging.Handler):
+    """cosim's announcements (``armcosim`` logger, INFO and up) as ``armcosim: ...`` lines on stderr."""
+
+    def emit(self, record):
+        print(f"armcosim: {record.getMessage()}", file=sys.stderr)
+
+
 def main(argv=None) -> int:
     """Entry point of the ``armcosim`` console script."""
+    announce = _Announce(logging.INFO)
+    logger = logging.getLogger("armcosim")
+    logger.addHandler(announce)
+    old_level = logger.level
+    logger.setLevel(logging.INFO)
+    old_term = terminate_like_interrupt()
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
+        _prepare_outputs(parser, args)
         code = args.func(args)
+    except UsageError as exc:
+        print(_one_line(str(exc)), file=sys.stderr)
+        return exc.exit_code
     except CosimError as exc:
-        msg = str(exc)
-        first, _, rest = msg.partition("\n")
-        print(f"armcosim: error: {first}" + (f" {'; '.join(l.strip() for l in rest.splitlines())}" if rest else ""),
-              file=sys.stderr)
+        print(f"armcosim: error: {_one_line(str(exc))}", file=sys.stderr)
         return getattr(exc, "exit_code", 1)
-    except KeyboardInterrupt:
-        print("armcosim: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        from .signals import Terminated
+
+        terminated = isinstance(exc, Terminated)
+        print(f"armcosim: {'terminated (SIGTERM)' if terminated else 'interrupted'}", file=sys.stderr)
+        return 143 if terminated else 130
+    finally:
+        logger.removeHandler(announce)
+        logger.setLevel(old_level)
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
     return int(code or 0)
 
 

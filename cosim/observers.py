@@ -184,7 +184,7 @@ class ResultsWriter:
             raise ValueError(f"{self.path}: results file already closed")
         if len(times) == 0:
             return
-        with deferred():
+        with deferred(), self._writing():
             if self.fmt == "csv":
                 lines = []
                 for t, row in zip(np.asarray(times).tolist(), np.asarray(data).tolist()):
@@ -204,16 +204,26 @@ class ResultsWriter:
             return self.path
         with deferred():
             try:
-                if self._file is not None:
-                    self._file.close()
-                if self._writer is not None:
-                    self._writer.close()
+                with self._writing():
+                    if self._file is not None:
+                        self._file.close()
+                    if self._writer is not None:
+                        self._writer.close()
             except BaseException:
                 self._abandon()
                 raise
             tmp, self._tmp = self._tmp, None
             commit(tmp, self.path)
         return self.path
+
+    @contextlib.contextmanager
+    def _writing(self):
+        """A full disk or a vanished directory is one line naming the file, not a traceback."""
+        try:
+            yield
+        except OSError as exc:
+            self._abandon()
+            raise OutputPathError(f"{self.path}: writing the results failed ({exc.strerror or exc})") from None
 
     def abandon(self) -> None:
         """Drop the temporary file; ``path`` stays as it was."""

@@ -17,7 +17,6 @@ One rule for every command that writes (``run --out`` and ``--plot-out``,
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import logging
 import os
@@ -148,8 +147,10 @@ def atomic_output(path):
 
 
 class OutputFile:
-    """argparse ``type=`` for an output file with one of ``extensions`` (see :func:`check_file`).
+    """Marks an argparse option as an output file with one of ``extensions``.
 
+    Used as ``type=``: the value is kept as given, and the CLI checks it with
+    :meth:`check` (see :func:`check_file`) before the command runs.
     ``keep`` lists sentinel values passed through unchecked (e.g. ``"default"``).
     """
 
@@ -157,24 +158,22 @@ class OutputFile:
         self.extensions, self.what, self.keep = tuple(extensions), what, tuple(keep)
 
     def __call__(self, text: str) -> str:
-        if text in self.keep:
-            return text
-        try:
-            check_file(text, self.extensions, self.what, option="")
-        except OutputPathError as exc:
-            raise argparse.ArgumentTypeError(str(exc).strip()) from None
         return text
+
+    def check(self, value, option: str) -> None:
+        if value not in self.keep:
+            check_file(value, self.extensions, self.what, option)
 
 
 class OutputDir:
-    """argparse ``type=`` for an output directory (see :func:`check_dir`); created before the command runs."""
+    """Marks an argparse option as an output directory, checked (:func:`check_dir`) by the CLI
+    before the command runs; the command creates it with :func:`ensure_dir`."""
 
     def __call__(self, text: str) -> str:
-        try:
-            check_dir(text, option="")
-        except OutputPathError as exc:
-            raise argparse.ArgumentTypeError(str(exc).strip()) from None
         return text
+
+    def check(self, value, option: str) -> None:
+        check_dir(value, option)
 
 
 __all__ = ["RESULTS", "FIGURES", "SSP", "SSV", "SSD", "OutputPathError", "check_file", "check_dir",

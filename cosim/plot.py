@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .outputs import atomic_output
+
 
 def plot_results(results, names, out) -> Path:
     """Save a figure with one subplot per variable in ``names``.
@@ -27,7 +29,9 @@ def plot_results(results, names, out) -> Path:
     axes[-1, 0].set_xlabel("time (s)")
     fig.tight_layout()
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    try:
+        with atomic_output(out) as tmp:   # the format by the target's extension, not the temporary's
+            fig.savefig(tmp, dpi=110, format=(out.suffix[1:] or "png").lower())
+    finally:
+        plt.close(fig)
     return out

@@ -26,10 +26,17 @@ def _raise_terminated(signum, frame):
     raise Terminated("terminated by SIGTERM")
 
 
-def terminate_like_interrupt() -> None:
-    """Make SIGTERM raise :class:`Terminated` in the main thread (no-op elsewhere)."""
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _raise_terminated)
+def terminate_like_interrupt():
+    """Make SIGTERM raise :class:`Terminated` (main thread only; elsewhere a no-op).
+
+    Returns
+    -------
+    The previous handler, to restore with ``signal.signal(signal.SIGTERM, previous)``,
+    or None when nothing was installed.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _raise_terminated)
 
 
 @contextlib.contextmanager

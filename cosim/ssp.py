@@ -34,8 +34,9 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .cache import unpack_archive
+from .cache import display_name, unpack_archive
 from .errors import BadFileError, MissingFileError
+from .outputs import atomic_output
 from .ssv import SSV_NS, parse_ssv_bytes, read_file, xml_root
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -262,7 +263,7 @@ def parse_ssd_bytes(data: bytes, origin: str, base: Path, *, load_parameter_sets
             if src:
                 b = Binding(source=src, path=_resolve(base, src))
                 if load_parameter_sets and b.path.is_file():
-                    b.values = parse_ssv_bytes(b.path.read_bytes(), str(b.path))
+                    b.values = parse_ssv_bytes(read_file(b.path, "parameter set"), display_name(b.path))
             else:
                 pv = pb.find(f"{_d('ParameterValues')}/{{{SSV_NS}}}ParameterSet")
                 if pv is None:
@@ -328,11 +329,10 @@ def extract_ssp(path) -> Path:
 
 
 def read_ssp(path) -> SystemDescription:
-    """Read an ``.ssp`` archive (``SystemStructure.ssd`` at its root)."""
+    """Read an ``.ssp`` archive (``SystemStructure.ssd`` at its root); messages name ``path!member``."""
     d = extract_ssp(path)
-    desc = read_ssd(d / "SystemStructure.ssd")
-    desc.origin = f"{path}!SystemStructure.ssd"
-    return desc
+    origin = f"{path}!SystemStructure.ssd"
+    return parse_ssd_bytes(read_file(d / "SystemStructure.ssd", "system structure file"), origin, d)
 
 
 # ---------------------------------------------------------------- writing
@@ -437,8 +437,9 @@ def write_ssd(desc: SystemDescription, path, *, inline_parameters=False) -> Path
         Write every parameter set inline instead of referring to ``.ssv`` files.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(ssd_bytes(desc, inline_parameters=inline_parameters))
+    data = ssd_bytes(desc, inline_parameters=inline_parameters)
+    with atomic_output(path) as tmp:
+        tmp.write_bytes(data)
     return path
 
 
@@ -487,13 +488,10 @@ def write_ssp(desc: SystemDescription, path) -> Path:
         start_time=desc.start_time, stop_time=desc.stop_time, step_size=desc.step_size,
         description=desc.description, sets=list(desc.sets), system_name=desc.system_name)
     members = {"SystemStructure.ssd": ssd_bytes(out), **members}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+    with atomic_output(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
         for name, data in members.items():
             info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
             zf.writestr(info, data)
-    tmp.replace(path)
     return path

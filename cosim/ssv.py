@@ -17,7 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .cache import display_name
 from .errors import BadFileError, MissingFileError
+from .outputs import atomic_output
 
 SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -32,14 +34,26 @@ def _q(tag: str) -> str:
     return f"{{{SSV_NS}}}{tag}"
 
 
+#: Largest XML file (.ssd, .ssv) read, bytes.
+MAX_XML_BYTES = 256 << 20
+
+
 def read_file(path: Path, what: str) -> bytes:
-    """The bytes of ``path``; a missing or unreadable file is a clear error naming it and ``what`` it is."""
+    """The bytes of ``path``; a missing, unreadable, special or huge file is a clear error naming it
+    (as the user knows it, see :func:`cosim.cache.display_name`) and ``what`` it is."""
+    name = display_name(path)
     try:
+        if path.exists() and not path.is_file():
+            raise BadFileError(f"{name}: is {'a directory' if path.is_dir() else 'not a regular file'}, "
+                               f"not a {what}")
+        if path.stat().st_size > MAX_XML_BYTES:
+            raise BadFileError(f"{name}: {path.stat().st_size} bytes is larger than a {what} may be "
+                               f"({MAX_XML_BYTES} bytes)")
         return path.read_bytes()
     except FileNotFoundError:
-        raise MissingFileError(f"{path}: {what} not found") from None
+        raise MissingFileError(f"{name}: {what} not found") from None
     except OSError as exc:
-        raise BadFileError(f"{path}: cannot read {what} ({exc.strerror})") from None
+        raise BadFileError(f"{name}: cannot read {what} ({exc.strerror or exc})") from None
 
 
 def xml_root(data: bytes, origin: str, tag: str, label: str, namespace: str, what: str):
@@ -101,9 +115,9 @@ def write_ssv(path, values: dict, name: str = "parameters") -> Path:
         p = ET.SubElement(params, _q("Parameter"), {"name": str(pname)})
         ET.SubElement(p, _q(tag), {"value": text})
     ET.indent(root)
-    path.parent.mkdir(parents=True, exist_ok=True)
     data = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
-    path.write_bytes(data + b"\n")
+    with atomic_output(path) as tmp:   # a unique temporary name, renamed: readers never see half a file
+        tmp.write_bytes(data + b"\n")
     return path
 
 

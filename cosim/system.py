@@ -26,10 +26,11 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
-from .errors import BadFileError, CosimError, SystemStructureError
+from .cache import display_name
+from .errors import BadFileError, CosimError, MissingFileError, SystemStructureError
 from .fmu_file import ModelDescription, ScalarVariable, read_fmu
 from .ssp import Component, SystemDescription
-from .ssv import parse_ssv_bytes
+from .ssv import parse_ssv_bytes, read_file
 
 _SETTABLE = ("parameter", "input")
 
@@ -211,7 +212,7 @@ def _open_component(desc: SystemDescription, comp: Component, problems: list[str
         if made is None and path.is_file() and hint and hint.startswith("make it with"):
             made = path   # no provider installed: use what is there
         if made is None:
-            problems.append(f"{desc.origin}: component {comp.name!r}: FMU {path} "
+            problems.append(f"{desc.origin}: component {comp.name!r}: FMU {display_name(path)} "
                             + ("not found" if not path.is_file() else "could not be brought up to date")
                             + (f"; {hint}" if hint else ""))
             return None
@@ -232,18 +233,19 @@ def _bind(desc, comp: Component, lc: LoadedComponent, problems):
             if not path.is_file():
                 made, hint = ensure_artifact(path)
                 if made is None:
-                    problems.append(f"{where}: parameter set {path} not found" + (f"; {hint}" if hint else ""))
+                    problems.append(f"{where}: parameter set {display_name(path)} not found"
+                                    + (f"; {hint}" if hint else ""))
                     continue
                 path = made
             try:
-                values = parse_ssv_bytes(path.read_bytes(), str(path))
-            except BadFileError as exc:
+                values = parse_ssv_bytes(read_file(path, "parameter set"), display_name(path))
+            except (BadFileError, MissingFileError) as exc:
                 problems.append(f"{where}: {exc}")
                 continue
             b.values, b.path = values, path
-            where = f"{path} (bound to component {comp.name!r})"
+            where = f"{display_name(path)} (bound to component {comp.name!r})"
         elif b.path is not None:
-            where = f"{b.path} (bound to component {comp.name!r})"
+            where = f"{display_name(b.path)} (bound to component {comp.name!r})"
         if lc is None:
             continue
         for name, value in values.items():

@@ -35,6 +35,7 @@ from pathlib import Path
 # Only the grid at import time: ``armcosim`` registers this command on every start, and
 # the worker, store and Dask modules (numpy, pyarrow, distributed) are imported when a
 # campaign runs.
+from cosim.outputs import OutputDir, ensure_dir
 from workflows.campaign_grid import (DETECTORS, KINDS, LAP, N_SLOTS, SKIP, CampaignError, Grid,
                                      fault_size, parse_list, run_key, run_sets)
 
@@ -204,7 +205,7 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
                             "sizes or detectors); list each value once")
     done = campaign_store.finished(out_dir, keys)
     todo = [s for s in specs if s["key"] not in done]
-    out_dir.mkdir(parents=True, exist_ok=True)
+    ensure_dir(out_dir)
     (out_dir / "reference.json").write_text(json.dumps(references, indent=1))
     fresh = {}
 
@@ -284,7 +285,7 @@ def register(subparsers) -> None:
                    help=f"leave samples before this time out of the metrics, s (default {SKIP})")
     p.add_argument("--set", action="append", default=[], metavar="COMPONENT.VARIABLE=VALUE",
                    help="set a value in every run (repeatable)")
-    p.add_argument("--out", default=OUT_DEFAULT, help=f"output directory (default {OUT_DEFAULT})")
+    p.add_argument("--out", default=OUT_DEFAULT, type=OutputDir(), help=f"output directory (default {OUT_DEFAULT})")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="address of an existing Dask scheduler (default: start a local cluster)")
     p.add_argument("--workers", type=int, default=None,

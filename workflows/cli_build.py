@@ -4,6 +4,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from cosim.outputs import OutputDir, ensure_dir
+
 
 class UsageError(ValueError):
     """A user mistake on the command line; the CLI prints it and exits 1."""
@@ -13,7 +15,7 @@ def register_build(subparsers) -> None:
     """Add ``build [--out DIR] [BLOCK ...]``."""
     p = subparsers.add_parser("build", help="generate, compile and package FMUs (default: all blocks)")
     p.add_argument("blocks", nargs="*", metavar="BLOCK", help="block names (default: all)")
-    p.add_argument("--out", default=None, help="output directory (default build/fmus)")
+    p.add_argument("--out", default=None, type=OutputDir(), help="output directory (default build/fmus)")
     p.add_argument("--no-cache", action="store_true", help="rebuild even if an identical build is cached")
     p.set_defaults(func=run_build)
 
@@ -43,7 +45,7 @@ def _build(args) -> int:
     unknown = [n for n in names if n not in block_names()]
     if unknown:
         raise UsageError(f"unknown block {', '.join(unknown)}; known blocks: {', '.join(block_names())}")
-    out = Path(args.out) if args.out else fmu_dir()
+    out = ensure_dir(Path(args.out) if args.out else fmu_dir())
     for name in names:
         try:
             report = build(make_block(name), out, use_cache=not args.no_cache)

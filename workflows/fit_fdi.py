@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.outputs import SSV, OutputFile
 from models import pca
 from workflows.evaluate import sample_rows
 from workflows.paths import params_dir
@@ -259,14 +260,16 @@ def register(subparsers) -> None:
     """Add ``fit-fdi [--out FILE.ssv] [--runs N] [--alpha A] [--dp N]``."""
     p = subparsers.add_parser("fit-fdi", help="fit the PCA detector (and calibrate fdi_model) on "
                                               "fault-free runs; writes SSP parameter sets")
-    p.add_argument("--out", default=None, help="fdi_pca parameter set (default build/params/fdi_pca.ssv)")
+    p.add_argument("--out", default=None, type=OutputFile(*SSV, what="parameter set"),
+                   help="fdi_pca parameter set (default build/params/fdi_pca.ssv)")
     p.add_argument("--runs", type=int, default=5, help="fault-free laps, one noise seed each (default 5)")
     p.add_argument("--alpha", type=float, default=pca.ALPHA_DEFAULT, help="significance level (default 0.1)")
     p.add_argument("--dp", type=int, default=pca.DP_DEFAULT, help="kept principal components (default 3)")
     p.add_argument("--scenario", default="fdi_paper", help="scenario with a sensors component (default fdi_paper)")
     p.add_argument("--skip", type=float, default=SKIP,
                    help=f"leave out the start-up transient before this time, s (default {SKIP})")
-    p.add_argument("--model-out", default=None, help="fdi_model parameter set (default build/params/fdi_model.ssv)")
+    p.add_argument("--model-out", default=None, type=OutputFile(*SSV, what="parameter set"),
+                   help="fdi_model parameter set (default build/params/fdi_model.ssv)")
     p.set_defaults(func=_main)
 
 

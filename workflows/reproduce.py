@@ -26,6 +26,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cosim.outputs import OutputDir, ensure_dir
 from workflows import figures, paper_table
 from workflows.paths import params_dir
 
@@ -290,7 +291,7 @@ def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool =
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ReproduceError(f"reproduce: --out {out} is a file; give a directory")
-    out.mkdir(parents=True, exist_ok=True)
+    ensure_dir(out)
     with _build_root(out / "build" if quick else None):
         return _run_all(out, stop, quick, t_start, train=train, fit=fit, build=build,
                         stop_given=stop_time is not None)
@@ -428,7 +429,8 @@ def register(subparsers) -> None:
     """Add ``reproduce [--out DIR] [--quick] [--stop-time T]``."""
     p = subparsers.add_parser("reproduce", help="reproduce the paper: train, fit, run every scenario; "
                                                 "table beside the paper's numbers, figures, report")
-    p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help=f"output directory (default {DEFAULT_OUT})")
+    p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", type=OutputDir(),
+                   help=f"output directory (default {DEFAULT_OUT})")
     p.add_argument("--quick", action="store_true",
                    help=f"shortened run for tests and CI (stop at {QUICK_STOP:g} s, fit on one short run; "
                         "its parameter sets go to DIR/build, the real ones stay)")

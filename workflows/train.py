@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.errors import CosimError
+from cosim.outputs import FIGURES, SSV, OutputFile, atomic_output
 from models import arm, rls
 
 #: Communication step of the test rig (s): the torque is held over it.
@@ -340,7 +341,6 @@ def plot_convergence(history: rls.RLSHistory, path, title: str = "") -> Path:
     import matplotlib.pyplot as plt
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     floor = 1e-17                                   # exact zeros cannot be drawn on a log axis
     steps = np.arange(len(history.residual))
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
@@ -366,8 +366,11 @@ def plot_convergence(history: rls.RLSHistory, path, title: str = "") -> Path:
     ax2.set_xlim(0, max(shown, 1))
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp, dpi=110, format=(path.suffix[1:] or "png").lower())
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -403,7 +406,7 @@ def register(subparsers) -> None:
         description="Drive the plant FMU with an exciting torque, record q, dq, ddq, tau, run "
                     "recursive least squares from a random theta and write theta0[1..5] as an "
                     "SSP parameter set for the adaptive block.")
-    p.add_argument("--out", metavar="FILE.ssv", default=None,
+    p.add_argument("--out", metavar="FILE.ssv", default=None, type=OutputFile(*SSV, what="parameter set"),
                    help="parameter set to write (default $ARMCOSIM_BUILD/params/nn_theta.ssv)")
     p.add_argument("--noise", metavar="SIGMA", type=float, nargs="+", default=[0.0],
                    help="std of Gaussian noise added to the recorded q, dq, ddq: one value for all "
@@ -416,6 +419,7 @@ def register(subparsers) -> None:
     p.add_argument("--interval", metavar="DT", type=float, default=DEFAULT_INTERVAL,
                    help=f"time between samples in s (default {DEFAULT_INTERVAL})")
     p.add_argument("--plot", metavar="FILE.png", default="default",
+                   type=OutputFile(*FIGURES, what="figure", keep=("default",)),
                    help="convergence plot (default rls_convergence.png beside the .ssv)")
     p.add_argument("--no-plot", action="store_true", help="do not draw the convergence plot")
     p.add_argument("--sweep", metavar="SIGMA", type=float, nargs="+", default=None,
