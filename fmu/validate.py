@@ -1,9 +1,63 @@
 """Check an FMU file: readable archive, schema-valid model description (fmpy's
-validator), and a binary for this platform."""
+validator), and for every interface it declares a plain modelIdentifier and a
+binary for this platform that can be loaded (ELF headers, every segment inside
+the file, the fmi2 functions the interface needs: see :mod:`cosim.binary`)."""
 from __future__ import annotations
 
+import re
+import tempfile
 import zipfile
 from pathlib import Path
+
+from cosim import binary
+from cosim.cache import MAX_UNPACKED_BYTES
+
+_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def _archive_problems(path: Path) -> tuple[list[str], set[str]]:
+    if path.is_dir():
+        return [f"{path}: is a directory, not an FMU file"], set()
+    if not zipfile.is_zipfile(path):
+        return [f"{path}: not an FMU (not a zip archive)"], set()
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = zf.infolist()
+            declared = sum(i.file_size for i in infos)
+            if declared > MAX_UNPACKED_BYTES:
+                return [f"{path}: members declare {declared} bytes unpacked, more than {MAX_UNPACKED_BYTES}"], set()
+            bad = zf.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, NotImplementedError, RuntimeError) as err:
+        return [f"{path}: corrupt archive ({err})"], set()
+    if bad:
+        return [f"{path}: corrupt archive member {bad} (bad CRC)"], set()
+    names = {i.filename for i in infos}
+    if "modelDescription.xml" not in names:
+        return [f"{path}: no modelDescription.xml in the archive"], names
+    return [], names
+
+
+def _binary_problems(path: Path, md, names: set[str]) -> list[str]:
+    from fmpy import platform
+    problems = []
+    interfaces = [(md.coSimulation, binary.CO_SIMULATION), (md.modelExchange, binary.MODEL_EXCHANGE)]
+    for iface, functions in interfaces:
+        if iface is None:
+            continue
+        ident = iface.modelIdentifier
+        if not _IDENTIFIER.match(ident or ""):
+            problems.append(f"{path}: modelIdentifier {ident!r} is not a plain identifier (letters, digits, _)")
+            continue
+        member = f"binaries/{platform}/{ident}.so"
+        if member not in names:
+            problems.append(f"{path}: no binary for platform {platform} ({member})")
+            continue
+        with zipfile.ZipFile(path) as zf, tempfile.TemporaryDirectory(prefix="armcosim-validate-") as tmp:
+            lib = Path(tmp) / f"{ident}.so"
+            lib.write_bytes(zf.read(member))
+            for p in binary.problems(lib, binary.COMMON + functions):
+                problems.append(f"{path}: binary {member} {p}")
+    return sorted(set(problems), key=problems.index)
 
 
 def validate(path: str | Path) -> list[str]:
@@ -15,28 +69,15 @@ def validate(path: str | Path) -> list[str]:
     path = Path(path)
     if not path.exists():
         return [f"{path}: no such file"]
-    if not zipfile.is_zipfile(path):
-        return [f"{path}: not an FMU (not a zip archive)"]
-    try:
-        with zipfile.ZipFile(path) as zf:
-            names = set(zf.namelist())
-            bad = zf.testzip()
-    except (zipfile.BadZipFile, OSError) as err:
-        return [f"{path}: corrupt archive ({err})"]
-    if bad:
-        return [f"{path}: corrupt archive member {bad}"]
-    if "modelDescription.xml" not in names:
-        return [f"{path}: no modelDescription.xml in the archive"]
+    problems, names = _archive_problems(path)
+    if problems:
+        return problems
     from fmpy.validation import validate_fmu
     try:
         problems = [f"{path}: {p}" for p in validate_fmu(str(path))]
     except Exception as err:  # fmpy raises plain Exceptions for malformed XML
         return [f"{path}: invalid modelDescription.xml ({err})"]
     if not problems:
-        from fmpy import platform, read_model_description
-        md = read_model_description(str(path))
-        ids = {i.modelIdentifier for i in (md.coSimulation, md.modelExchange) if i is not None}
-        for ident in ids:
-            if not any(n.startswith(f"binaries/{platform}/{ident}.") for n in names):
-                problems.append(f"{path}: no binary for platform {platform} (binaries/{platform}/{ident}.so)")
+        from fmpy import read_model_description
+        problems = _binary_problems(path, read_model_description(str(path)), names)
     return problems
