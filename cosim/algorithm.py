@@ -122,7 +122,7 @@ def make_grid(system: LoadedSystem, start: float | None, stop: float | None, ste
     start = _seconds(d.start_time if start is None else start, "start time", problems)
     stop = _seconds(d.stop_time if stop is None else stop, "stop time", problems)
     comp_steps = [c.step_size for c in system.components if c.step_size]
-    step = step if step is not None else d.step_size if d.step_size else (min(comp_steps) if comp_steps else None)
+    step = step if step is not None else d.step_size if d.step_size is not None else (min(comp_steps) if comp_steps else None)
     step = _seconds(step, "step size", problems)
     if stop is None and not problems:
         problems.append("no stop time (the system has no DefaultExperiment stopTime): give stop_time / --stop-time")

@@ -20,6 +20,7 @@ import argparse
 import logging
 import signal
 import sys
+import threading
 from importlib import metadata
 
 from .errors import CosimError
@@ -37,7 +38,7 @@ class Parser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are one line (no usage block) and an exception, not an exit."""
 
     def error(self, message):
-        raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
+        raise UsageError(f"{self.prog}: error: {message} (see {self.prog} --help)")
 
 
 def _cmd_scenarios(args) -> int:
@@ -92,7 +93,8 @@ def _cmd_run(args) -> int:
           f"{', python loop' if args.python else ''})", file=sys.stderr, flush=True)
     try:
         res = system.simulate(stop_time=args.stop_time, step=args.step, algorithm=args.algorithm, record=record,
-                              out=args.out, progress=args.progress, native=not args.python)
+                              out=args.out, progress=args.progress, native=not args.python,
+                              record_every=args.record_every)
     except Interrupted as exc:
         n = len(exc.partial)
         how = "terminated (SIGTERM)" if exc.terminated else "interrupted"
@@ -148,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot-out", metavar="FILE.png", type=OutputFile(*FIGURES, what="figure"),
                    help="where to save the plot (.png, .pdf or .svg; default plot.png)")
     p.add_argument("--timing", action="store_true", help="print per-component doStep timing")
+    p.add_argument("--record-every", type=int, default=1, metavar="K",
+                   help="record every K-th communication point and the last (default 1: all)")
     p.add_argument("--python", action="store_true", help="use the pure-Python step loop")
     p.add_argument("--progress", action="store_true", default=None, help="show a progress bar")
     p.set_defaults(func=_cmd_run)
@@ -194,7 +198,19 @@ class _Announce(logging.Handler):
 
 
 def main(argv=None) -> int:
-    """Entry point of the ``armcosim`` console script."""
+    """Entry point of the ``armcosim`` console script.
+
+    Called as the program (``argv`` None), a run stopped by Ctrl-C or SIGTERM
+    ignores further Ctrl-C while the interpreter exits: the results are on
+    disk, and the exit status stays 130 (143).
+    """
+    code = _main(argv)
+    if argv is None and code in (130, 143) and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return code
+
+
+def _main(argv) -> int:
     announce = _Announce(logging.INFO)
     logger = logging.getLogger("armcosim")
     logger.addHandler(announce)

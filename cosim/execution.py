@@ -19,17 +19,19 @@ from __future__ import annotations
 
 import ctypes
 import math
+import os
 import time as _time
 from ctypes import POINTER, c_double, c_int, c_longlong, c_uint
 
 import numpy as np
 
 from .algorithm import Grid, Schedule
+from .cache import display_name
 from .errors import BadFileError, ModelError, SystemStructureError
 from .native.abi import (ERR_CAPACITY, ERR_INDEX, ERR_LOOP, ERR_NONFINITE, ERR_RANGE, ERR_STATUS, EV_PATCH,
                          OP_ITER_BEGIN, OP_ITER_END, OP_PREFETCH, OP_SET, T_CODE)
 from .observers import ComponentTiming, Progress, Recorder, Results
-from .signals import Terminated
+from .signals import Terminated, ignored
 from .slave import FmiLibrary, RunLog, Slave, VrArray
 from .system import LoadedSystem
 
@@ -78,7 +80,10 @@ def instantiate(system: LoadedSystem, grid: Grid, starts_override: dict, logging
     slaves = []
     try:
         for c, lib in zip(system.components, _libraries(system)):
-            s = Slave(lib, c.name, c.md.guid, (c.unpacked / "resources").resolve().as_uri(), logging, log=log)
+            try:
+                s = Slave(lib, c.name, c.md.guid, (c.unpacked / "resources").resolve().as_uri(), logging, log=log)
+            except ModelError as exc:
+                raise ModelError(f"{exc} (FMU {display_name(c.fmu)})", component=c.name) from None
             slaves.append(s)
             s.setup_experiment(grid.time(0), grid.stop_time)
         for ci, (c, s) in enumerate(zip(system.components, slaves)):
@@ -369,6 +374,23 @@ def timing_dict(system, loop) -> dict:
             for i, c in enumerate(system.components)}
 
 
+def memory_budget() -> int:
+    """Bytes the recorded results of one run may take: half of this machine's memory."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") // 2
+    except (ValueError, OSError, AttributeError):  # not on this platform
+        return 8 << 30
+
+
+def _check_size(system, n_rows: int, n_cols: int) -> None:
+    need = n_rows * max(1, n_cols) * 8
+    if need > memory_budget():
+        raise SystemStructureError(
+            f"{system.origin}: recording {n_rows} points x {n_cols} columns needs {need / 2**30:.3g} GiB, more "
+            f"than half this machine's memory ({2 * memory_budget() / 2**30:.3g} GiB); run shorter, take a larger "
+            "step, or record fewer points (--record-every, record_every=) or variables (record=)")
+
+
 def recorded_points(grid: Grid, every: int) -> np.ndarray:
     """Indices of the recorded communication points: multiples of ``every`` and the last."""
     pts = np.arange(0, grid.n_total + 1, every, dtype=np.int64)
@@ -422,6 +444,7 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
         raise SystemStructureError(f"{system.origin}: record_every must be a positive integer, not {record_every!r}")
     record_every = int(record_every)
     n_points = grid.n_total + 1
+    _check_size(system, n_points // record_every + 1, len(schedule.columns))
     points = recorded_points(grid, record_every)
     rec = Recorder(len(points), len(schedule.columns))
     times = (grid.t0_ns + points * grid.h_ns) / 1e9
@@ -431,13 +454,17 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
     bar = None
     loop = py = None
     in_chunk = False
-    streamed = 0
 
-    def stream():
-        nonlocal streamed
-        if sink is not None and rec.rows > streamed:
-            sink.write(times[streamed:rec.rows], rec.data[streamed:rec.rows])
-            streamed = rec.rows
+    def stream():   # the sink counts what it holds (atomically with the write), so nothing goes twice
+        if sink is not None and rec.rows > sink.rows:
+            sink.write(times[sink.rows:rec.rows], rec.data[sink.rows:rec.rows])
+
+    def teardown():
+        if bar is not None:
+            bar.close()
+        for s in slaves:
+            s.free()
+        log.close()
 
     def partial(error):
         r = Results(times[: rec.rows], rec.data[: rec.rows], schedule.columns, schedule.column_types,
@@ -492,18 +519,17 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
             stream()
             sink.close()
     except KeyboardInterrupt as exc:
-        if in_chunk and loop is py:  # rows the Python loop wrote before the interrupt
-            rec.rows += py.rows
-        raise Interrupted(partial("interrupted"), terminated=isinstance(exc, Terminated)) from None
+        with ignored():   # a second Ctrl-C must not cut short keeping the first one's results
+            if in_chunk and loop is py:  # rows the Python loop wrote before the interrupt
+                rec.rows += py.rows
+            stopped = Interrupted(partial("interrupted"), terminated=isinstance(exc, Terminated))
+            teardown()
+        raise stopped from None
     except BaseException:
         if sink is not None:  # keep what was recorded; nothing recorded, nothing written
             sink.close() if rec.rows else sink.abandon()
         raise
     finally:
-        if bar is not None:
-            bar.close()
-        for s in slaves:
-            s.free()
-        log.close()
+        teardown()
     return Results(times, rec.data, schedule.columns, schedule.column_types,
                    timing=timing_dict(system, loop), complete=True, meta=meta)

@@ -132,8 +132,8 @@ def results_format(path) -> str:
     """
     suffix = Path(path).suffix.lower()
     if suffix not in RESULTS:
-        raise OutputPathError(f"{path}: unknown extension {suffix or '(none)'!r} for a results file; "
-                              f"use {' or '.join(RESULTS)}")
+        raise OutputPathError(f"{path}: unknown extension {suffix or '(none)'!r}; use {' or '.join(RESULTS)} "
+                              "(results)")
     return "csv" if suffix == ".csv" else "parquet"
 
 

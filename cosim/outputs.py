@@ -69,8 +69,8 @@ def check_file(path, extensions, what: str = "output", option: str = "--out") ->
     p = Path(path)
     shown = str(path)
     if p.suffix.lower() not in extensions:
-        raise OutputPathError(f"{option} {shown}: unknown extension {p.suffix or '(none)'!r} for a {what} file; "
-                              f"use {' or '.join(extensions)}")
+        raise OutputPathError(f"{option} {shown}: unknown extension {p.suffix or '(none)'!r}; use "
+                              f"{' or '.join(extensions)} ({what})")
     if p.is_dir():
         raise OutputPathError(f"{option} {shown}: is a directory; give a file name ending in "
                               f"{' or '.join(extensions)}")

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
-from .cache import display_name
+from .cache import CacheError, display_name
 from .errors import BadFileError, CosimError, MissingFileError, SystemStructureError
 from .fmu_file import ModelDescription, ScalarVariable, read_fmu
 from .ssp import Component, SystemDescription
@@ -213,12 +213,15 @@ def _open_component(desc: SystemDescription, comp: Component, problems: list[str
             made = path   # no provider installed: use what is there
         if made is None:
             problems.append(f"{desc.origin}: component {comp.name!r}: FMU {display_name(path)} "
-                            + ("not found" if not path.is_file() else "could not be brought up to date")
+                            + ("could not be brought up to date" if path.is_file() else
+                               "is a directory, not an FMU file" if path.is_dir() else "not found")
                             + (f"; {hint}" if hint else ""))
             return None
         path = made
     try:
         md, unpacked = read_fmu(path)
+    except CacheError:   # not this FMU's fault: one line about the cache, not a problem per component
+        raise
     except CosimError as exc:
         problems.append(f"{desc.origin}: component {comp.name!r}: invalid FMU: {exc}")
         return None

@@ -41,10 +41,44 @@ def _fmi_header_dir() -> Path:
     return Path(fmpy.__file__).parent / "c-code"
 
 
+class CacheError(OSError):
+    """The build cache cannot be written (``$ARMCOSIM_CACHE`` is a file, unwritable, ...)."""
+
+
 def cache_dir() -> Path:
     """Where built FMUs are cached: ``$ARMCOSIM_CACHE`` or ``~/.cache/armcosim/fmus``."""
     root = os.environ.get("ARMCOSIM_CACHE") or Path.home() / ".cache" / "armcosim"
     return Path(root) / "fmus"
+
+
+def _temporary(target: Path) -> Path:
+    """A unique empty file next to ``target`` (concurrent builds never share a temporary)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+    os.close(fd)
+    os.chmod(tmp, 0o644)
+    return Path(tmp)
+
+
+def _copy(src: Path, target: Path) -> None:
+    tmp = _temporary(target)
+    try:
+        shutil.copyfile(src, tmp)
+        tmp.replace(target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _store(target: Path, cached: Path) -> None:
+    """Keep a copy of a fresh build in the cache."""
+    where = os.environ.get("ARMCOSIM_CACHE")
+    try:
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        _copy(target, cached)
+    except OSError as exc:
+        raise CacheError(f"{'ARMCOSIM_CACHE=' + where if where else 'the build cache'}: cannot write "
+                         f"{cached.parent} ({exc.strerror or exc}); point ARMCOSIM_CACHE at a writable "
+                         "directory") from None
 
 
 def sources(block) -> tuple[dict[str, str], str]:
@@ -73,14 +107,18 @@ def sources(block) -> tuple[dict[str, str], str]:
 
 
 def _zip(files: dict[str, bytes], target: Path) -> None:
-    tmp = target.with_suffix(".fmu.part")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
-        for name in sorted(files):
-            info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            zf.writestr(info, files[name])
-    tmp.replace(target)
+    tmp = _temporary(target)
+    try:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+            for name in sorted(files):
+                info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = 0o644 << 16
+                zf.writestr(info, files[name])
+        tmp.replace(target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def build(block, out_dir: str | Path, *, use_cache: bool = True) -> BuildReport:
@@ -97,6 +135,8 @@ def build(block, out_dir: str | Path, *, use_cache: bool = True) -> BuildReport:
     Raises
     ------
     fmu.compiler.CompilerNotFoundError, fmu.compiler.CompileError
+    CacheError
+        When ``use_cache`` and the cache cannot be written.
     """
     start = time.perf_counter()
     out_dir = Path(out_dir)
@@ -110,7 +150,7 @@ def build(block, out_dir: str | Path, *, use_cache: bool = True) -> BuildReport:
     if use_cache and cached.exists():
         if not (target.exists() and target.stat().st_size == cached.stat().st_size
                 and target.read_bytes() == cached.read_bytes()):
-            shutil.copyfile(cached, target)
+            _copy(cached, target)
         return BuildReport(target, guid, True, time.perf_counter() - start)
     with tempfile.TemporaryDirectory(prefix=f"armcosim-{block.name}-") as tmp:
         src = Path(tmp) / "sources"
@@ -124,9 +164,7 @@ def build(block, out_dir: str | Path, *, use_cache: bool = True) -> BuildReport:
         files[f"binaries/{PLATFORM}/{block.name}.so"] = binary.read_bytes()
         _zip(files, target)
     if use_cache:
-        cached.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(target, cached.with_suffix(".part"))
-        cached.with_suffix(".part").replace(cached)
+        _store(target, cached)
     return BuildReport(target, guid, False, time.perf_counter() - start)
 
 

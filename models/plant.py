@@ -39,8 +39,9 @@ def positive_checks(block_name: str, parameters, p, names) -> list[Check]:
     for name in names:
         v = by_name[name]
         what = v.description.replace("%", "%%")
+        unit = "" if v.unit == "1" else f" {v.unit}"
         checks.append(Check(ca.Function(f"positive_{name}", [p], [ca.vertcat(ca.logic_not(P[name] > 0), P[name])]),
-                            f"{block_name}: {name}=%g {v.unit} must be positive ({what})"))
+                            f"{block_name}: {name}=%g{unit} must be positive ({what})"))
     return checks
 
 

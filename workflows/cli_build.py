@@ -37,7 +37,7 @@ def run_build(args) -> int:
 
 
 def _build(args) -> int:
-    from fmu.build import build
+    from fmu.build import CacheError, build
     from fmu.compiler import CompileError, CompilerNotFoundError
     from models.registry import block_names, make_block
     from workflows.paths import fmu_dir
@@ -52,6 +52,8 @@ def _build(args) -> int:
         except CompilerNotFoundError as err:
             raise UsageError(str(err)) from None
         except CompileError as err:
+            raise UsageError(f"building {name}: {err}") from None
+        except CacheError as err:
             raise UsageError(f"building {name}: {err}") from None
         size = report.path.stat().st_size / 1024
         how = "cache hit" if report.cached else "built"

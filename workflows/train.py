@@ -182,7 +182,7 @@ def _check_options(forgetting, samples, interval):
         raise TrainError(f"train: --samples {samples} is too few: five parameters need at least "
                          "three samples (two equations each)")
     steps = interval / RIG_STEP
-    if interval <= 0 or abs(steps - round(steps)) > 1e-9:
+    if not interval > 0 or abs(steps - round(steps)) > 1e-9:  # (nan is not > 0)
         raise TrainError(f"train: --interval {interval} must be a positive multiple of the rig step "
                          f"{RIG_STEP} s")
 

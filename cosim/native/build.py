@@ -46,7 +46,8 @@ def compile_core(out: Path, cc: str | None = None, extra_flags=()) -> Path:
     """
     cc = cc or os.environ.get("CC", "gcc")
     if shutil.which(cc) is None:
-        raise NativeUnavailable(f"C compiler {cc!r} not found; the native core needs one (or use native=False)")
+        raise NativeUnavailable(f"C compiler {cc!r} not found; the native core needs one (set CC, install gcc, "
+                                "or run the Python loop: armcosim run --python, simulate(native=False))")
     out = Path(out)
     with tempfile.TemporaryDirectory(prefix="armcosim-core-") as tmp:
         (Path(tmp) / "core_abi.h").write_text(abi.c_header())
