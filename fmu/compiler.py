@@ -56,20 +56,30 @@ def _run(cmd: list[str], cwd: Path) -> None:
         raise CompileError(f"{' '.join(cmd)} failed in {cwd}:\n{proc.stderr.strip()}")
 
 
-def compile_shared_library(sources_dir: Path, output: Path, cc: str | None = None) -> Path:
+def compile_shared_library(sources_dir: Path, output: Path, cc: str | None = None, extra_flags=(),
+                           generated_extra_flags=None) -> Path:
     """Compile ``fmi2Functions.c`` and ``model_functions.c`` in ``sources_dir``
-    into the shared library ``output`` (only fmi2 symbols exported)."""
+    into the shared library ``output`` (only fmi2 symbols exported).
+
+    ``extra_flags`` are added to every step (the sanitizer tests build with
+    ``-fsanitize=...``; the library is then not stripped), and
+    ``generated_extra_flags``, if given, replace them for the generated code.
+    """
     cc = cc or find_compiler()
+    extra = list(extra_flags)
+    generated = extra if generated_extra_flags is None else list(generated_extra_flags)
+    link = [f for f in LINK_FLAGS if not (extra and f == "-s")]
     build = output.parent / ".obj"
     build.mkdir(parents=True, exist_ok=True)
     for name in ("fmi2Functions.c", "model_functions.c"):
         if not (sources_dir / name).exists():
             raise CompileError(f"missing source {sources_dir / name}")
     # Relative file names keep absolute paths out of the binary (reproducibility).
-    _run([cc, *WRAPPER_FLAGS, "-I.", "-c", "fmi2Functions.c", "-o", str(build / "fmi2Functions.o")], sources_dir)
-    _run([cc, *GENERATED_FLAGS, "-I.", "-c", "model_functions.c", "-o", str(build / "model_functions.o")],
+    _run([cc, *WRAPPER_FLAGS, *extra, "-I.", "-c", "fmi2Functions.c", "-o", str(build / "fmi2Functions.o")],
          sources_dir)
-    _run([cc, *LINK_FLAGS, "-o", str(output), str(build / "fmi2Functions.o"), str(build / "model_functions.o"),
+    _run([cc, *GENERATED_FLAGS, *generated, "-I.", "-c", "model_functions.c", "-o", str(build / "model_functions.o")],
+         sources_dir)
+    _run([cc, *link, *extra, "-o", str(output), str(build / "fmi2Functions.o"), str(build / "model_functions.o"),
           "-lm"], sources_dir)
     shutil.rmtree(build, ignore_errors=True)
     return output
