@@ -269,37 +269,33 @@ def read_results(path) -> Results:
     Raises
     ------
     cosim.errors.MissingFileError, cosim.errors.BadFileError
+        A missing file; a directory, binary data, a corrupt Parquet file or a
+        table that is not numeric or has no ``time`` column, naming the file.
     """
     path = Path(path)
     try:
+        if path.is_dir():
+            raise BadFileError(f"{path}: is a directory, not a results file")
         with open(path, "rb") as f:
             magic = f.read(4)
     except FileNotFoundError:
         raise MissingFileError(f"{path}: results file not found") from None
+    except OSError as exc:
+        raise BadFileError(f"{path}: cannot read the results file ({exc.strerror or exc})") from None
     if magic == b"PAR1":
-        import pyarrow.parquet as pq
-
-        table = pq.read_table(path)
-        names = table.column_names
-        if not names or names[0] != "time":
-            raise BadFileError(f"{path}: first column is {names[:1]}, expected 'time'")
-        meta = table.schema.metadata or {}
-        cols = names[1:]
-        types = meta.get(b"armcosim.types", b"").decode().split(",") if cols else []
-        if len(types) != len(cols):
-            types = ["Real"] * len(cols)
-        data = np.column_stack([table.column(c).to_numpy().astype(np.float64) for c in cols]) if cols \
-            else np.zeros((table.num_rows, 0))
-        return Results(table.column("time").to_numpy(), data, cols, types)
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
-        try:
-            header = next(reader)
-        except StopIteration:
-            raise BadFileError(f"{path}: empty results file") from None
-        if not header or header[0] != "time":
-            raise BadFileError(f"{path}: first column is {header[:1]}, expected 'time'")
-        rows = list(reader)
+        return _read_parquet(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.reader(f)
+            try:
+                header = next(reader)
+            except StopIteration:
+                raise BadFileError(f"{path}: empty results file") from None
+            if not header or header[0] != "time":
+                raise BadFileError(f"{path}: first column is {header[:1]}, expected 'time'")
+            rows = list(reader)
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise BadFileError(f"{path}: not a CSV or Parquet results file ({exc.__class__.__name__})") from None
     try:
         arr = np.array(rows, dtype=np.float64).reshape(len(rows), len(header))
     except ValueError as exc:
@@ -310,6 +306,31 @@ def read_results(path) -> Results:
         col = [r[i + 1] for r in rows[:50]]
         types.append("Integer" if col and all(c.lstrip("-").isdigit() for c in col) else "Real")
     return Results(arr[:, 0], arr[:, 1:], cols, types)
+
+
+def _read_parquet(path: Path) -> Results:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as exc:
+        raise BadFileError(f"{path}: corrupt Parquet file ({exc})") from None
+    names = table.column_names
+    if not names or names[0] != "time":
+        raise BadFileError(f"{path}: first column is {names[:1]}, expected 'time'")
+    meta = table.schema.metadata or {}
+    cols = names[1:]
+    types = meta.get(b"armcosim.types", b"").decode(errors="replace").split(",") if cols else []
+    if len(types) != len(cols):
+        types = ["Real"] * len(cols)
+    try:
+        data = np.column_stack([table.column(c).to_numpy().astype(np.float64) for c in cols]) if cols \
+            else np.zeros((table.num_rows, 0))
+        time = table.column("time").to_numpy().astype(np.float64)
+    except (pa.ArrowException, TypeError, ValueError) as exc:
+        raise BadFileError(f"{path}: not a numeric results table ({exc})") from None
+    return Results(time, data, cols, types)
 
 
 class Progress:

@@ -992,6 +992,33 @@ def _(w, t):
         Expect(["arm2dof: m1=-1", "no rows recorded"], 1, 0, out)
 
 
+@pytest.mark.parametrize("name, content, message", [
+    ("a directory", None, "is a directory"),
+    ("binary data", bytes(range(256)) * 8, "not a CSV or Parquet results file"),
+    ("a truncated Parquet file", b"PAR1" + bytes(100), "corrupt Parquet file"),
+    ("no time column", b"t,x\n0,1\n", "expected 'time'"),
+    ("text in a number", b"time,x\n0,one\n", "not a numeric results table"),
+    ("ragged rows", b"time,x\n0,1\n1\n", "not a numeric results table"),
+    ("empty", b"", "empty results file"),
+])
+def test_reading_results_refuses_hostile_files(tmp_path, name, content, message):
+    path = tmp_path / "r.csv"
+    if content is None:
+        path.mkdir()
+    else:
+        path.write_bytes(content)
+    with pytest.raises(cosim.CosimError, match=re.escape(message)) as err:
+        cosim.read_results(path)
+    assert str(path) in str(err.value)
+
+
+def test_reading_results_reads_what_a_run_wrote(world, tmp_path):
+    for suffix in (".csv", ".parquet"):
+        out = tmp_path / f"r{suffix}"
+        assert run_cli([RUN, world.ssd, "--out", out, "--stop-time", "0.05"])[0] == 0
+        assert cosim.read_results(out)["g.y"][-1] == pytest.approx(0.1)
+
+
 def test_corpus_ids_are_unique():
     ids = [c.id for c in CASES]
     assert len(ids) == len(set(ids)), [i for i in ids if ids.count(i) > 1]
