@@ -21,6 +21,7 @@ import hashlib
 import io
 import os
 import shutil
+import tempfile
 import zipfile
 import zlib
 from pathlib import Path
@@ -169,23 +170,26 @@ def unpack_archive(path, kind: str, marker: str, what: str, not_zip: str | None 
         zf = zipfile.ZipFile(io.BytesIO(data))
     except (zipfile.BadZipFile, ValueError, EOFError):
         raise BadFileError(f"{name}: {not_zip or f'not a valid {what} (not a zip archive)'}") from None
-    tmp = out.with_name(f"{out.name}.tmp{os.getpid()}")
+    tmp = None
     try:
         with zf:
             _check_members(zf, name, marker, what)
-            shutil.rmtree(tmp, ignore_errors=True)
+            # unique per call: two threads of one process unpacking the same archive must not share it
+            tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}.", suffix=".tmp", dir=out.parent))
             _extract(zf, tmp, name, what)
         try:
             tmp.rename(out)
         except OSError:  # another process unpacked the same archive first
             shutil.rmtree(tmp, ignore_errors=True)
     except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
         if isinstance(exc, CosimError):
             raise
         raise CacheError(f"{name}: cannot unpack into {_where()} ({exc.strerror or exc})") from None
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
     _ORIGINS[os.path.abspath(out)] = name
     return out

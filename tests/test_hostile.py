@@ -1022,3 +1022,29 @@ def test_reading_results_reads_what_a_run_wrote(world, tmp_path):
 def test_corpus_ids_are_unique():
     ids = [c.id for c in CASES]
     assert len(ids) == len(set(ids)), [i for i in ids if ids.count(i) > 1]
+
+
+def test_threads_unpacking_one_archive_at_once_all_get_it_whole(world, tmp_path, monkeypatch):
+    """A temporary directory named by the process only was shared (and deleted) by a second thread."""
+    import threading
+
+    from cosim.fmu_file import read_fmu
+    monkeypatch.setenv("ARMCOSIM_CACHE", str(tmp_path / "cache"))
+    errors = []
+    for round_ in range(8):
+        fmu = rezip(world.fmus["sqrtblk"], tmp_path / f"s{round_}.fmu", add={f"resources/r{round_}": b"x"})
+        barrier = threading.Barrier(4)
+
+        def load():
+            barrier.wait()
+            try:
+                read_fmu(fmu)
+            except Exception as exc:  # noqa: BLE001 - collected for the assertion
+                errors.append(exc)
+        threads = [threading.Thread(target=load) for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    assert not errors, errors[0]
+    assert not list((tmp_path / "cache" / "fmu").glob("*.tmp"))
