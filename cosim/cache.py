@@ -85,19 +85,22 @@ def display_name(path) -> str:
     return str(path)
 
 
-def _read_archive(path: Path, what: str) -> bytes:
+def read_bounded(path: Path, what: str, limit: int) -> bytes:
+    """The bytes of ``path``; a missing, unreadable, special or larger than ``limit`` file is a
+    clear error naming it (as the user knows it, see :func:`display_name`) and ``what`` it is."""
+    name = display_name(path)
     try:
-        if path.is_dir():
-            raise BadFileError(f"{display_name(path)}: is a directory, not an {what} file")
+        if path.exists() and not path.is_file():
+            raise BadFileError(f"{name}: is {'a directory' if path.is_dir() else 'not a regular file'} "
+                               f"({what} expected)")
         size = path.stat().st_size
-        if size > MAX_ARCHIVE_BYTES:
-            raise BadFileError(f"{display_name(path)}: {size} bytes is larger than the {MAX_ARCHIVE_BYTES} bytes "
-                               f"an {what} may have")
+        if size > limit:
+            raise BadFileError(f"{name}: {size} bytes is more than a {what} may have ({limit} bytes)")
         return path.read_bytes()
     except FileNotFoundError:
-        raise MissingFileError(f"{display_name(path)}: {what} not found") from None
+        raise MissingFileError(f"{name}: {what} not found") from None
     except OSError as exc:
-        raise BadFileError(f"{display_name(path)}: cannot read the {what} ({exc.strerror or exc})") from None
+        raise BadFileError(f"{name}: cannot read the {what} ({exc.strerror or exc})") from None
 
 
 def _check_members(zf: zipfile.ZipFile, name: str, marker: str, what: str) -> None:
@@ -161,7 +164,7 @@ def unpack_archive(path, kind: str, marker: str, what: str, not_zip: str | None 
     """
     path = Path(path)
     name = display_name(path)
-    data = _read_archive(path, what)
+    data = read_bounded(path, what, MAX_ARCHIVE_BYTES)
     out = cache_dir(kind) / hashlib.sha256(data).hexdigest()[:24]
     if (out / marker).is_file():
         _ORIGINS[os.path.abspath(out)] = name

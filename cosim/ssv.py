@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .cache import display_name
-from .errors import BadFileError, MissingFileError
+from .cache import read_bounded
+from .errors import BadFileError
 from .outputs import atomic_output
 
 SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
@@ -39,21 +39,8 @@ MAX_XML_BYTES = 256 << 20
 
 
 def read_file(path: Path, what: str) -> bytes:
-    """The bytes of ``path``; a missing, unreadable, special or huge file is a clear error naming it
-    (as the user knows it, see :func:`cosim.cache.display_name`) and ``what`` it is."""
-    name = display_name(path)
-    try:
-        if path.exists() and not path.is_file():
-            raise BadFileError(f"{name}: is {'a directory' if path.is_dir() else 'not a regular file'}, "
-                               f"not a {what}")
-        if path.stat().st_size > MAX_XML_BYTES:
-            raise BadFileError(f"{name}: {path.stat().st_size} bytes is larger than a {what} may be "
-                               f"({MAX_XML_BYTES} bytes)")
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise MissingFileError(f"{name}: {what} not found") from None
-    except OSError as exc:
-        raise BadFileError(f"{name}: cannot read {what} ({exc.strerror or exc})") from None
+    """The bytes of the XML file ``path`` (at most :data:`MAX_XML_BYTES`), see :func:`cosim.cache.read_bounded`."""
+    return read_bounded(path, what, MAX_XML_BYTES)
 
 
 def xml_root(data: bytes, origin: str, tag: str, label: str, namespace: str, what: str):

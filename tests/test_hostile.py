@@ -202,6 +202,12 @@ def corrupt_member(path, member):
     return path
 
 
+def gain_with(w, inner: str) -> str:
+    """The world's .ssd text with XML ``inner`` inside the gain's ssd:Component."""
+    return w.ssd.read_text().replace(f'source="{w.fmus["gain"]}" />',
+                                     f'source="{w.fmus["gain"]}">{inner}</ssd:Component>', 1)
+
+
 def with_fmu(world, tmp, fmu_path, comp="g", key="gain"):
     """A system ramp -> gain with the gain's FMU replaced by ``fmu_path``."""
     fmus = dict(world.fmus)
@@ -483,10 +489,8 @@ cases("ssd", [
 
 def _hint(value):
     def make(w, t):
-        text = w.ssd.read_text().replace(
-            f'source="{w.fmus["gain"]}" />',
-            f'source="{w.fmus["gain"]}"><ssd:Annotations><ssc:Annotation type="com.opensimulationplatform">'
-            f'<osp:StepSizeHint value="{value}"/></ssc:Annotation></ssd:Annotations></ssd:Component>', 1)
+        text = gain_with(w, '<ssd:Annotations><ssc:Annotation type="com.opensimulationplatform">'
+                            f'<osp:StepSizeHint value="{value}"/></ssc:Annotation></ssd:Annotations>')
         return [RUN, write(t / "bad.ssd", text)], Expect(["bad.ssd", "'g'"])
     return make
 
@@ -566,22 +570,18 @@ def _(w, t):
         Expect(["bad.ssd", "algebraic loop", "BreakLoop"])
 
 
-@case("connection", "connector declared wrong kind")
-def _(w, t):
-    text = w.ssd.read_text().replace(
-        f'source="{w.fmus["gain"]}" />',
-        f'source="{w.fmus["gain"]}"><ssd:Connectors><ssd:Connector name="u" kind="output"><ssc:Real/>'
-        f'</ssd:Connector></ssd:Connectors></ssd:Component>', 1)
-    return [RUN, write(t / "bad.ssd", text)], Expect(["bad.ssd", "connector 'u' is declared output"])
+def _connector(name, kind, message):
+    def make(w, t):
+        text = gain_with(w, f'<ssd:Connectors><ssd:Connector name="{name}" kind="{kind}"><ssc:Real/>'
+                            '</ssd:Connector></ssd:Connectors>')
+        return [RUN, write(t / "bad.ssd", text)], Expect(["bad.ssd", message])
+    return make
 
 
-@case("connection", "connector not a variable")
-def _(w, t):
-    text = w.ssd.read_text().replace(
-        f'source="{w.fmus["gain"]}" />',
-        f'source="{w.fmus["gain"]}"><ssd:Connectors><ssd:Connector name="v" kind="input"><ssc:Real/>'
-        f'</ssd:Connector></ssd:Connectors></ssd:Component>', 1)
-    return [RUN, write(t / "bad.ssd", text)], Expect(["bad.ssd", "connector 'v' is not a variable"])
+cases("connection", [
+    ("connector declared wrong kind", _connector("u", "output", "connector 'u' is declared output")),
+    ("connector not a variable", _connector("v", "input", "connector 'v' is not a variable")),
+])
 
 
 # --------------------------------------------------------------------------- parameter sets (.ssv)
@@ -646,29 +646,22 @@ def _(w, t):
 
 @case("ssv", "inline parameter set bad value")
 def _(w, t):
-    text = w.ssd.read_text().replace(
-        f'source="{w.fmus["gain"]}" />',
-        f'source="{w.fmus["gain"]}"><ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>'
-        + _param("k", '<ssv:Real value="x"/>').split("?>", 1)[1]
-        + '</ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings></ssd:Component>', 1)
+    text = gain_with(w, '<ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>'
+                     + _param("k", '<ssv:Real value="x"/>').split("?>", 1)[1]
+                     + '</ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>')
     return [RUN, write(t / "sys.ssd", text)], Expect(["sys.ssd", "component g"])
 
 
 @case("ssv", "binding with prefix")
 def _(w, t):
-    text = w.ssd.read_text().replace(
-        f'source="{w.fmus["gain"]}" />',
-        f'source="{w.fmus["gain"]}"><ssd:ParameterBindings><ssd:ParameterBinding prefix="g." source="k.ssv"/>'
-        f'</ssd:ParameterBindings></ssd:Component>', 1)
+    text = gain_with(w, '<ssd:ParameterBindings><ssd:ParameterBinding prefix="g." source="k.ssv"/>'
+                        '</ssd:ParameterBindings>')
     return [RUN, write(t / "sys.ssd", text)], Expect(["sys.ssd", "prefix is not supported"])
 
 
 @case("ssv", "binding without source or values")
 def _(w, t):
-    text = w.ssd.read_text().replace(
-        f'source="{w.fmus["gain"]}" />',
-        f'source="{w.fmus["gain"]}"><ssd:ParameterBindings><ssd:ParameterBinding/>'
-        f'</ssd:ParameterBindings></ssd:Component>', 1)
+    text = gain_with(w, '<ssd:ParameterBindings><ssd:ParameterBinding/></ssd:ParameterBindings>')
     return [RUN, write(t / "sys.ssd", text)], Expect(["sys.ssd", "without source"])
 
 
