@@ -23,9 +23,31 @@ def fitted():
     return pca.fit(gaussian(200_000, seed=1) * [1, 2, 3, 4, 5, 6] + [1, -1, 0, 2, 0, 5])
 
 
-def block_outputs(block, p, Z):
-    f = block.outputs_function
-    return np.array([np.array(f(0.0, [], [], z, p)).ravel() for z in Z])
+def block_outputs(block, p, Z, ts=0.01):
+    """The block over consecutive samples, as an FMU runs it: update, then outputs."""
+    zs = np.array(block.default_vector("z"))
+    out = []
+    for k, z in enumerate(Z):
+        zs = np.array(block.update(k * ts, [], zs, z, p)).ravel()
+        out.append(np.array(block.outputs_function(k * ts, [], zs, z, p)).ravel())
+    return np.array(out)
+
+
+def with_values(block, **values):
+    """The block's default parameter vector with ``values`` (``__`` for ``.``) changed."""
+    p = np.array(block.default_vector("p"))
+    for name, v in values.items():
+        p[block.index("p", name)] = v
+    return p
+
+
+def columns(block, y, *names):
+    idx = {v.name: i for i, v in enumerate(block.outputs)}
+    return y[:, [idx[n] for n in names]]
+
+
+ZHAT = [f"zhat[{i}]" for i in range(1, 7)]
+FAULTY = [f"faulty[{i}]" for i in range(1, 7)]
 
 
 # ---------------------------------------------------------------- the fitted geometry
@@ -76,6 +98,10 @@ def test_fault_free_alarm_rate_is_alpha(alpha):
     out = pca.monitor(model, Z)
     assert binomial_ok(out["alarm"].sum(), len(Z), alpha)
     assert binomial_ok((out["Q"] > model.Q_limit).sum(), len(Z), alpha, k=8)
+    # for a given channel k, T - DF_k is chi-square(r - 1): T1 (the best channel) stays below its limit
+    # more often, so a single fault is taken for a pair in at most a share alpha of its samples
+    assert binomial_ok((out["T"] - out["DF"][:, 2] > model.T1_limit).sum(), len(Z), alpha)
+    assert (out["T1"] > model.T1_limit).mean() < alpha
 
 
 def test_fault_free_alarm_rate_of_a_fitted_model(fitted):
@@ -83,34 +109,47 @@ def test_fault_free_alarm_rate_of_a_fitted_model(fitted):
     assert binomial_ok(pca.monitor(fitted, Z)["alarm"].sum(), len(Z), 0.1)
 
 
+def test_Q_is_the_unwhitened_parity_statistic(fitted):
+    Z = gaussian(500, seed=13) * [1, 2, 3, 4, 5, 6] + [1, -1, 0, 2, 0, 5]
+    zn = (Z - fitted.mean) / fitted.scale
+    p = zn @ fitted.V
+    res = zn - zn @ fitted.P @ fitted.P.T
+    Q = pca.monitor(fitted, Z)["Q"]
+    np.testing.assert_allclose(Q, np.einsum("ij,ij->i", p, p), rtol=1e-12)
+    np.testing.assert_allclose(Q, np.einsum("ij,ij->i", res, res), rtol=1e-9)
+
+
 @pytest.mark.parametrize("channel", range(1, 7))
 def test_bias_on_one_channel_is_isolated_to_it(channel):
     model = pca.placeholder_model()
     Z = gaussian(2000, seed=10 + channel)
     Z[:, channel - 1] += 3.0                             # 3 channel std
-    out = pca.monitor(model, Z)
+    out = pca.monitor(model, Z, max_correction=np.inf)
     assert out["alarm"].mean() > 0.9
     assert (out["sensor"][out["alarm"]] == channel).mean() > 0.9
-    # reconstruction removes the bias: the isolated channel comes back to the model
-    fixed = out["zhat"][out["sensor"] == channel, channel - 1]
-    assert abs(fixed.mean()) < 0.3
+    assert np.array_equal(out["faulty"][out["alarm"] & ~(out["T1"] > model.T1_limit)],
+                          np.eye(6, dtype=bool)[out["sensor"][out["alarm"] & ~(out["T1"] > model.T1_limit)] - 1])
+    # accommodation removes the bias: the accommodated channel comes back to the model
+    acc = out["accommodated"]
+    assert acc.mean() > 0.5
+    assert abs(out["zhat"][acc, channel - 1].mean()) < 0.3
 
 
-def test_zhat_is_z_without_alarm_and_reconstruction_lowers_T_by_DF():
+def test_zhat_is_z_unless_accommodated_and_reconstruction_lowers_T_by_DF():
     model = pca.placeholder_model()
     Z = gaussian(3000, seed=5)
-    Z[::2, 2] += 2.0
-    out = pca.monitor(model, Z)
-    quiet = ~out["alarm"]
-    assert quiet.any() and out["alarm"].any()
-    assert np.array_equal(out["zhat"][quiet], Z[quiet])
-    assert np.all(out["sensor"][quiet] == 0)
-    rows = np.flatnonzero(out["alarm"])
+    Z[:, 2] += 2.0
+    out = pca.monitor(model, Z, max_correction=np.inf)
+    acc = out["accommodated"]
+    assert acc.any() and (~acc).any()
+    assert np.array_equal(out["zhat"][~acc], Z[~acc])
+    assert np.all(out["sensor"][~out["alarm"]] == 0)
+    rows = np.flatnonzero(acc)
     after = pca.monitor(model, out["zhat"][rows])
     dfk = out["DF"][rows, out["sensor"][rows] - 1]
     np.testing.assert_allclose(after["T"], out["T"][rows] - dfk, atol=1e-9)
     changed = out["zhat"][rows] != Z[rows]
-    assert np.all(changed.sum(axis=1) <= 1)
+    assert np.all(changed.sum(axis=1) == 1)
 
 
 def test_DF_is_the_glr_of_a_shift_along_the_channel():
@@ -125,35 +164,198 @@ def test_DF_is_the_glr_of_a_shift_along_the_channel():
         assert out["T"][0] - best == pytest.approx(out["DF"][0, k], abs=1e-6)
 
 
+# ---------------------------------------------------------------- safe accommodation
+def test_accommodation_waits_for_a_consistent_isolation():
+    model = pca.placeholder_model()
+    Z = gaussian(400, seed=14)
+    Z[100:, 3] += 6.0
+    out = pca.monitor(model, Z, confirm=3)
+    first = np.flatnonzero(out["accommodated"])[0]
+    assert first >= 102                                   # three samples naming channel 4 first
+    assert np.all(out["sensor"][first - 2:first + 1] == 4)
+    # every accommodated sample follows at least two more naming the same channel
+    for k in np.flatnonzero(out["accommodated"]):
+        assert out["sensor"][k - 2] == out["sensor"][k - 1] == out["sensor"][k]
+
+
+def test_a_flipping_isolation_falls_back_to_raw_z():
+    model = pca.placeholder_model()
+    Z = gaussian(300, seed=15)
+    Z[50:, 1] += np.where(np.arange(250) % 2 == 0, 6.0, 0.0)   # channel 2 on every other sample,
+    Z[50:, 4] += np.where(np.arange(250) % 2 == 1, 6.0, 0.0)   # channel 5 on the others
+    out = pca.monitor(model, Z)
+    flips = out["sensor"][50:]
+    assert set(flips[out["alarm"][50:]]) >= {2, 5}
+    assert not out["accommodated"][50:].any()
+    np.testing.assert_array_equal(out["zhat"], Z)
+
+
+def test_correction_is_bounded():
+    model = pca.placeholder_model()
+    Z = gaussian(200, seed=16)
+    Z[:, 2] += 30.0                                       # a reconstruction of about 30 stds
+    out = pca.monitor(model, Z, max_correction=2.0)
+    acc = out["accommodated"]
+    assert acc.mean() > 0.7 and np.all(out["sensor"][acc] == 3)
+    np.testing.assert_allclose(np.abs(Z[acc, 2] - out["zhat"][acc, 2]), 2.0 * model.scale[2])
+
+
+def test_a_reconstruction_the_other_channels_contradict_is_not_used():
+    model = pca.placeholder_model()
+    Z = gaussian(400, seed=17)
+    Z[:, 1] += 5.0
+    Z[:, 2] -= 5.0                                        # two faults: one reconstruction cannot explain them
+    out = pca.monitor(model, Z)
+    assert out["alarm"].mean() > 0.95
+    assert np.mean(out["T1"] > model.T1_limit) > 0.8
+    assert not out["accommodated"][out["T1"] > model.T1_limit].any()
+    assert out["accommodated"].mean() < 0.2
+
+
+def test_faulty_marks_both_channels_of_two_faults():
+    model = pca.placeholder_model()
+    Z = gaussian(400, seed=2)
+    Z[:, 1] += 5.0
+    Z[:, 2] -= 5.0
+    out = pca.monitor(model, Z)
+    both = out["faulty"][:, 1] & out["faulty"][:, 2]
+    others = np.delete(out["faulty"], [1, 2], axis=1).any(axis=1)
+    assert both.mean() > 0.85 and others.mean() < 0.05
+    assert set(out["sensor"][both]) <= {2, 3}            # sensor stays the most likely single one
+
+
+def test_holdoff_and_accommodate_false():
+    model = pca.placeholder_model()
+    Z = gaussian(300, seed=18)
+    Z[:, 0] += 5.0
+    out = pca.monitor(model, Z, holdoff=1.0, accommodate=False)
+    assert not out["alarm"][:100].any() and out["alarm"][100:].mean() > 0.9
+    assert not out["faulty"][:100].any() and np.all(out["sensor"][:100] == 0)
+    np.testing.assert_array_equal(out["zhat"], Z)
+
+
+# ---------------------------------------------------------------- dynamic PCA, empirical threshold
+def ar_runs(n_runs, n, seed, phi=0.95):
+    """Runs of a 6-channel signal: the placeholder factors, each an AR(1) process in time."""
+    rng = np.random.default_rng(seed)
+    runs = []
+    for _ in range(n_runs):
+        f = np.zeros((n, 3))
+        e = rng.normal(size=(n, 3)) * np.sqrt(1 - phi**2)
+        for k in range(1, n):
+            f[k] = phi * f[k - 1] + e[k]
+        runs.append(f @ pca.PLACEHOLDER_LOADINGS.T + rng.normal(size=(n, 6)) * np.sqrt(pca.PLACEHOLDER_NOISE))
+    return runs
+
+
+def test_lags_zero_is_the_static_fit():
+    runs = ar_runs(3, 500, seed=20)
+    a, b = pca.fit(np.vstack(runs)), pca.fit(runs, lags=0)
+    np.testing.assert_allclose(a.loadings, b.loadings, atol=1e-12)
+    assert a.to_parameters() == pytest.approx(b.to_parameters())
+    assert a.lags == 0 and a.n_aug == 6
+
+
+def test_dynamic_pca_stacks_lags_within_runs():
+    runs = ar_runs(4, 800, seed=21)
+    model = pca.fit(runs, dp=6, lags=1)
+    assert (model.n_aug, model.r, model.n_samples) == (12, 6, 4 * 799)
+    X = np.vstack([pca.stack((z - model.mean) / model.scale, 1) for z in runs])
+    np.testing.assert_allclose(model.eigenvalues, np.sort(np.linalg.eigvalsh(np.cov(X, rowvar=False)))[::-1],
+                               rtol=1e-9)
+    # the lagged copies are strongly correlated: 6 components carry almost all of the variance
+    assert model.explained > 0.95
+    test = ar_runs(1, 4000, seed=22)[0]
+    out = pca.monitor(model, test)
+    assert binomial_ok(out["alarm"][1:].sum(), len(test) - 1, 0.1, k=6)
+    with pytest.raises(ValueError, match=r"lags=3 must be an integer 0\.\.2"):
+        pca.fit(runs, lags=3)
+
+
+def test_empirical_threshold_holds_its_false_alarm_rate():
+    model = pca.placeholder_model(alpha=0.01)
+    # a heavier-tailed residual than the chi-square assumes: the nominal alpha is off, the fitted quantile is not
+    heavy = lambda n, seed: gaussian(n, seed) * np.random.default_rng(seed + 1).standard_t(4, size=(n, 1)) / np.sqrt(2)  # noqa: E731
+    nominal = pca.monitor(model, heavy(20_000, 30))["alarm"].mean()
+    assert nominal > 0.03                                  # five times the stated 1 %
+    cal = pca.calibrate(model, [heavy(20_000, 31)], far=0.01)
+    assert cal.threshold == "empirical" and cal.far == 0.01
+    out = pca.monitor(cal, heavy(20_000, 32))
+    assert binomial_ok(out["alarm"].sum(), 20_000, 0.01)
+    with pytest.raises(ValueError, match=r"50 held-out samples are too few to place a threshold at a "
+                                         r"false-alarm rate of 0\.001 \(need at least 1000\)"):
+        pca.calibrate(model, [gaussian(50, 1)], far=0.001)
+
+
 # ---------------------------------------------------------------- the CasADi block
 def test_block_equals_numpy_twin(fitted):
     block = fdi_pca_block(fitted)
     p = np.array(block.default_vector("p"))
     Z = gaussian(300, seed=7) * [1, 2, 3, 4, 5, 6] + [1, -1, 0, 2, 0, 5]
     Z[100:200, 3] += 8.0
+    Z[220:260, [1, 2]] += [10.0, -15.0]
     y = block_outputs(block, p, Z)
     ref = pca.monitor(fitted, Z)
     names = [v.name for v in block.outputs]
     assert names[:6] == ["alarm", "sensor", "T", "T_limit", "Q", "Q_limit"]
+    assert names[12:18] == ZHAT and names[18:] == FAULTY
     np.testing.assert_array_equal(y[:, 0].astype(bool), ref["alarm"])
     np.testing.assert_array_equal(y[:, 1].astype(int), ref["sensor"])
     np.testing.assert_allclose(y[:, 2], ref["T"], rtol=1e-10)
     np.testing.assert_allclose(y[:, 4], ref["Q"], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(y[:, 6:12], ref["DF"], rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(y[:, 12:], ref["zhat"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(y[:, 12:18], ref["zhat"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(y[:, 18:].astype(bool), ref["faulty"])
+    assert ref["accommodated"].any() and ref["faulty"][220:260].sum(axis=1).max() == 2
     assert np.all(y[:, 3] == fitted.T_limit) and np.all(y[:, 5] == fitted.Q_limit)
-    quiet = y[:, 0] == 0
-    assert np.array_equal(y[quiet, 12:], Z[quiet])       # bitwise: zhat == z without alarm
+    quiet = ~ref["accommodated"]
+    assert np.array_equal(y[quiet, 12:18], Z[quiet])     # bitwise: zhat == z unless accommodated
+
+
+def test_block_with_lags_and_settings_equals_numpy_twin():
+    runs = ar_runs(3, 600, seed=23)
+    model = pca.calibrate(pca.fit(runs, dp=7, lags=2), ar_runs(2, 600, seed=24), far=0.02)
+    block = fdi_pca_block(model)
+    settings = dict(holdoff=0.3, confirm=2, max_correction=1.5, min_visibility=0.5)
+    p = with_values(block, **settings)
+    Z = ar_runs(1, 300, seed=25)[0]
+    Z[150:, 4] += 3.0
+    y = block_outputs(block, p, Z)
+    ref = pca.monitor(model, Z, **settings)
+    for name, key in (("alarm", "alarm"), ("sensor", "sensor")):
+        np.testing.assert_array_equal(columns(block, y, name)[:, 0], ref[key])
+    np.testing.assert_allclose(columns(block, y, "T")[:, 0], ref["T"], rtol=1e-9)
+    np.testing.assert_allclose(columns(block, y, *ZHAT), ref["zhat"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(columns(block, y, *FAULTY).astype(bool), ref["faulty"])
+    assert not ref["alarm"][:30].any() and ref["accommodated"].any()
+
+
+def test_accommodate_false_gives_zhat_equal_to_z_exactly(fitted):
+    block = fdi_pca_block(fitted)
+    Z = gaussian(200, seed=26) * fitted.scale + fitted.mean
+    Z[50:, 3] += 6 * fitted.scale[3]
+    on = block_outputs(block, with_values(block, accommodate=1), Z)
+    off = block_outputs(block, with_values(block, accommodate=0), Z)
+    assert not np.array_equal(columns(block, on, *ZHAT), Z)
+    assert np.array_equal(columns(block, off, *ZHAT), Z)                       # bit for bit
+    np.testing.assert_array_equal(off[:, :12], on[:, :12])                     # detection unchanged
 
 
 def test_block_parameters_carry_the_model(fitted):
     block = fdi_pca_block(fitted)
     values = dict(zip((v.name for v in block.parameters), block.default_vector("p")))
-    assert values.pop("min_visibility") == 1.0      # a detector setting, not fitted
+    settings = {n: values.pop(n) for n in ("Ts", "holdoff", "accommodate", "confirm", "max_correction",
+                                            "min_visibility")}
+    assert settings == {"Ts": 0.01, "holdoff": 0.0, "accommodate": 1.0, "confirm": 3.0,
+                        "max_correction": 2.0, "min_visibility": 1.0}   # detector settings, not fitted
     assert values == fitted.to_parameters()
     assert values["V[2,3]"] == fitted.V[1, 2] and values["Sinv[3,3]"] == fitted.Sinv[2, 2]
+    assert values["V[7,1]"] == 0.0 and values["Sinv[4,4]"] == 0.0             # zero padding
     for v in block.parameters + block.outputs:
         assert v.description
+    by_name = {v.name: v for v in block.parameters}
+    assert by_name["accommodate"].type == "Boolean" and by_name["accommodate"].tunable
+    assert [v.type for v in block.outputs if v.name.startswith("faulty")] == ["Boolean"] * 6
 
 
 def test_placeholder_is_flagged():
@@ -170,20 +372,17 @@ def test_other_parameter_values_change_the_detector(fitted):
 
 def test_accommodation_is_withheld_for_a_channel_the_parity_space_barely_sees(fitted):
     block = fdi_pca_block(fitted)
-    names = [v.name for v in block.parameters]
-    p = np.array(block.default_vector("p"))
     den = np.einsum("kj,jl,kl->k", fitted.V, fitted.Sinv, fitted.V)
     Z = gaussian(200, seed=12) * fitted.scale + fitted.mean
-    Z[:, 3] += 20 * fitted.scale[3]                       # a large fault on channel 4
-    p[names.index("min_visibility")] = den[3] * 1.01       # now channel 4 counts as barely visible
-    out = block_outputs(block, p, Z)
-    sensor, zhat = out[:, 1], out[:, -6:]
+    Z[:, 3] += 1.5 * fitted.scale[3]                      # a fault on channel 4
+    out = block_outputs(block, with_values(block, min_visibility=den[3] * 1.01), Z)
+    sensor, zhat = columns(block, out, "sensor")[:, 0], columns(block, out, *ZHAT)
     assert np.mean(sensor == 4) > 0.9
     np.testing.assert_array_equal(zhat, Z)                # isolated, but not accommodated
     twin = pca.monitor(fitted, Z, min_visibility=den[3] * 1.01)
     np.testing.assert_array_equal(twin["zhat"], Z)
-    p[names.index("min_visibility")] = den[3] * 0.99
-    assert not np.allclose(block_outputs(block, p, Z)[:, -6:], Z)
+    assert not np.allclose(columns(block, block_outputs(block, with_values(block, min_visibility=den[3] * 0.99),
+                                                        Z), *ZHAT), Z)
 
 
 # ---------------------------------------------------------------- user errors
@@ -198,6 +397,7 @@ def test_constant_channel_is_refused():
     ({"dp": 6}, r"dp=6 must be between 1 and 5 \(m=6 channels\)"),
     ({"dp": 0}, r"dp=0 must be between 1 and 5"),
     ({"alpha": 1.5}, r"alpha=1\.5 must lie strictly between 0 and 1"),
+    ({"lags": -1}, r"lags=-1 must be an integer 0\.\.2"),
 ])
 def test_bad_fit_options(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -214,29 +414,28 @@ def test_too_few_samples_and_dependent_channels():
 
 
 # ---------------------------------------------------------------- the FMU
-def test_fmu_with_fitted_parameters_equals_the_block(fitted, build_block):
+def fmu_run(path, parameters, Z, names):
     from fmi_harness import harness
-    path = build_block("fdi_pca")                        # placeholder defaults inside
-    block = fdi_pca_block(fitted)
-    p = np.array(block.default_vector("p"))
-    Z = gaussian(200, seed=12) * [1, 2, 3, 4, 5, 6] + [1, -1, 0, 2, 0, 5]
-    Z[50:120, 1] += 10.0
-    ref = block_outputs(block, p, Z)
-    names = [v.name for v in block.outputs]
     with harness(path) as h:
-        h.setup(**{k.replace(".", "__"): v for k, v in fitted.to_parameters().items()})
+        h.setup(**{k.replace(".", "__"): v for k, v in parameters.items()})
         uvr = [h.vr[f"z[{i}]"] for i in range(1, 7)]
-        real = [n for n in names if n not in ("alarm", "sensor")]
-        rvr = [h.vr[n] for n in real]
         got = np.empty((len(Z), len(names)))
         for k, z in enumerate(Z):
             h.fmu.setReal(uvr, list(z))
-            values = dict(zip(real, h.fmu.getReal(rvr)))
-            values["alarm"] = h.fmu.getBoolean([h.vr["alarm"]])[0]
-            values["sensor"] = h.fmu.getInteger([h.vr["sensor"]])[0]
-            got[k] = [values[n] for n in names]
+            got[k] = [float(v) for v in h.get(*names)]
             h.fmu.doStep(k * 0.01, 0.01)
+    return got
+
+
+def test_fmu_with_fitted_parameters_equals_the_block(fitted, build_block):
+    path = build_block("fdi_pca")                        # placeholder defaults inside
+    block = fdi_pca_block(fitted)
+    Z = gaussian(200, seed=12) * [1, 2, 3, 4, 5, 6] + [1, -1, 0, 2, 0, 5]
+    Z[50:120, 1] += 10.0
+    ref = block_outputs(block, np.array(block.default_vector("p")), Z)
+    names = [v.name for v in block.outputs]
+    got = fmu_run(path, fitted.to_parameters(), Z, names)
     np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
     assert set(got[50:120, 1]) >= {2}
-    quiet = got[:, 0] == 0
-    assert np.array_equal(got[quiet, 12:], Z[quiet])
+    off = fmu_run(path, fitted.to_parameters() | {"accommodate": False}, Z, ZHAT)
+    assert np.array_equal(off, Z)                        # accommodate=false: zhat == z exactly

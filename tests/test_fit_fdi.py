@@ -50,7 +50,7 @@ def build_root(tmp_path, monkeypatch):
 def test_fit_writes_the_fitted_model_and_reports(build_root, capsys):
     result = ff.fit_fdi(runs=3, load=FakeSystem, stop_time=2.0, skip=0.0)
     assert result.path == build_root / "params" / "fdi_pca.ssv"
-    assert read_ssv(result.path) == result.model.to_parameters()
+    assert read_ssv(result.path) == result.model.to_parameters() | {"holdoff": 0.0}
     assert result.samples.shape == (3 * 200, 6)                     # sample instants in [0, 2)
     assert result.model.n_samples == 600
     out = capsys.readouterr().out
@@ -89,6 +89,72 @@ def test_out_elsewhere_leaves_no_placeholder_behind(build_root, tmp_path):
     result = ff.fit_fdi(out=target, runs=1, load=FakeSystem, stop_time=1.0, verbose=False)
     assert result.path == target and target.exists()
     assert not (build_root / "params" / "fdi_pca.ssv").exists()
+
+
+@pytest.fixture
+def calibrating(monkeypatch):
+    """models.fdi_model with a calibration hook."""
+    monkeypatch.setattr(sys.modules["models.fdi_model"], "calibrate_fdi_model",
+                        lambda records: {"scale[1]": 2.0}, raising=False)
+
+
+@pytest.mark.parametrize("out, model_out, written", [
+    ("mine.ssv", None, {"mine.ssv"}),
+    (None, "model.ssv", {"model.ssv"}),
+    ("mine.ssv", "model.ssv", {"mine.ssv", "model.ssv"}),
+])
+def test_out_writes_only_where_told(build_root, tmp_path, calibrating, capsys, out, model_out, written):
+    where = tmp_path / "here"
+    result = ff.fit_fdi(out=out and where / out, model_out=model_out and where / model_out, runs=1,
+                        load=FakeSystem, stop_time=1.0)
+    assert {p.name for p in where.iterdir()} == written
+    assert not (build_root / "params").exists() or not any((build_root / "params").iterdir())
+    assert (result.path is not None) == (out is not None)
+    assert (result.model_path is not None) == (model_out is not None)
+    text = capsys.readouterr().out
+    if model_out is None:
+        assert "fdi_model not calibrated (no --model-out given)" in text
+    if out is None:
+        assert "fdi_pca: no --out given, parameter set not written" in text
+
+
+def test_an_old_canonical_set_is_put_back_after_fitting_elsewhere(build_root, tmp_path):
+    from cosim.ssv import write_ssv
+    old = write_ssv(build_root / "params" / "fdi_pca.ssv", {"P[1,1]": 0.5}, name="fdi_pca")
+    before = old.read_bytes()
+    seen = []
+
+    class Checking(FakeSystem):
+        def __init__(self, scenario):
+            seen.append("T1_threshold" in read_ssv(old))             # a loadable stand-in while recording
+            super().__init__(scenario)
+
+    ff.fit_fdi(out=tmp_path / "new.ssv", runs=1, load=Checking, stop_time=1.0, verbose=False)
+    assert seen == [True] and old.read_bytes() == before
+
+
+def test_lags_and_holdoff_go_into_the_set(build_root):
+    result = ff.fit_fdi(runs=2, lags=1, dp=7, holdoff=0.4, load=FakeSystem, stop_time=1.0, verbose=False)
+    values = read_ssv(result.path)
+    assert values["lags"] == 1 and values["holdoff"] == 0.4
+    assert result.model.lags == 1 and result.model.n_samples == 2 * (50 - 1)   # t = 0.5 .. 0.99 s per run
+    assert values["V[12,5]"] == result.model.V[11, 4] and values["V[13,1]"] == 0.0
+
+
+def test_empirical_threshold_on_held_out_laps(build_root, capsys):
+    result = ff.fit_fdi(runs=2, alpha=0.05, threshold="empirical", holdout=3, load=FakeSystem, stop_time=2.0,
+                        skip=0.0)
+    seeds = [s.values["sensors.seed"] for s in FakeSystem.calls]
+    assert seeds == [ff.SEED_BASE + 1, ff.SEED_BASE + 2] + [ff.HOLDOUT_SEED_BASE + i for i in (1, 2, 3)]
+    held = [ff.measured_samples(s.simulate(2.0), skip=0.0, stop=2.0) for s in FakeSystem.calls[2:]]
+    m = result.model
+    assert m.threshold == "empirical" and m.far == 0.05
+    T = pca.statistics(m, (np.vstack(held) - m.mean) / m.scale)["T"]
+    assert m.T_limit == pytest.approx(np.quantile(T, 0.95))
+    assert np.mean(T > m.T_limit) == pytest.approx(0.05, abs=0.002)
+    out = capsys.readouterr().out
+    assert "limits: fitted 0.95 quantiles on held-out fault-free laps (false-alarm rate 0.05)" in out
+    assert "T exceeds its limit on" in out and "(stated: 5 %)" in out
 
 
 def test_the_scenario_finds_a_parameter_set_while_fitting(build_root):
@@ -144,6 +210,11 @@ def test_window_without_samples_is_explained(build_root):
     ({"runs": 0}, r"fit-fdi: --runs 0 must be a positive integer"),
     ({"alpha": 0.0}, r"fit-fdi: --alpha 0\.0 must lie strictly between 0 and 1"),
     ({"dp": 6}, r"fit-fdi: --dp 6 must be an integer 1\.\.5"),
+    ({"dp": 12, "lags": 1}, r"fit-fdi: --dp 12 must be an integer 1\.\.11"),
+    ({"lags": 3}, r"fit-fdi: --lags 3 must be an integer 0\.\.2"),
+    ({"threshold": "t"}, r"fit-fdi: --threshold 't': choose chi2 or empirical"),
+    ({"threshold": "empirical", "holdout": 0}, r"fit-fdi: --holdout 0 must be a positive integer"),
+    ({"holdoff": -1.0}, r"fit-fdi: --holdoff -1\.0 must be a time >= 0 s"),
 ])
 def test_bad_options(build_root, kwargs, message):
     with pytest.raises(ff.FitError, match=message):
@@ -157,6 +228,11 @@ def test_cli_options(build_root):
     assert (args.out, args.runs, args.alpha, args.dp, args.func) == ("x.ssv", 2, 0.01, 2, ff._main)
     args = parser.parse_args(["fit-fdi"])
     assert (args.out, args.runs, args.alpha, args.dp) == (None, 5, 0.1, 3)
+    assert (args.model_out, args.lags, args.threshold, args.holdout, args.holdoff) == (None, 0, "chi2", 5, 0.0)
+    args = parser.parse_args(["fit-fdi", "--lags", "2", "--threshold", "empirical", "--holdout", "8",
+                              "--holdoff", "0.5", "--model-out", "m.ssv"])
+    assert (args.model_out, args.lags, args.threshold, args.holdout, args.holdoff) == \
+        ("m.ssv", 2, "empirical", 8, 0.5)
 
 
 @pytest.mark.slow

@@ -5,16 +5,38 @@ Records ``runs`` fault-free laps of a scenario with sensors (default the
 ``sensors.fault[i].sensor = 0``), each with its own noise seed
 (:data:`SEED_BASE` + 1, + 2, ...: kept apart from the seeds scenarios and
 campaigns evaluate with), takes the six measured channels at the sensors'
-sample instants, fits the PCA parity-space model (:func:`models.pca.fit`),
-prints the eigenvalues, the share of variance kept, V and both limits, and
-writes the ``fdi_pca`` parameter set (default ``build/params/fdi_pca.ssv``).
-Samples before :data:`SKIP` (the start-up transient) are left out.
+sample instants, fits the PCA parity-space model (:func:`models.pca.fit`;
+``lags`` > 0: dynamic PCA), prints the eigenvalues, the share of variance
+kept, V and the limits, and writes the ``fdi_pca`` parameter set. Samples
+before :data:`SKIP` (the start-up transient) are left out.
+
+Thresholds: ``threshold="chi2"`` (the paper) sets the limits at level
+``alpha`` from the chi-square / Jackson-Mudholkar approximations;
+``threshold="empirical"`` records ``holdout`` more fault-free laps (seeds
+:data:`HOLDOUT_SEED_BASE` + 1, ...) and sets every limit to the ``1 - alpha``
+quantile of its statistic there (:func:`models.pca.calibrate`), so the
+false-alarm rate after start-up is ``alpha`` by construction rather than by
+assumption. ``holdoff`` (s) is written into the set as the detector's
+start-up hold-off.
 
 Hook for the model-based detector: if :mod:`models.fdi_model` provides
 ``calibrate_fdi_model(records) -> dict``, it is called with the same recorded
 results (a list of result objects, one per run; see
-:func:`calibrate_fdi_model_hook`) and its values are written to
-``build/params/fdi_model.ssv``.
+:func:`calibrate_fdi_model_hook`) and its values are written to the
+``fdi_model`` parameter set.
+
+Where it writes (the rule)
+--------------------------
+* neither ``out`` nor ``model_out`` given: the canonical sets
+  ``build/params/fdi_pca.ssv`` and ``build/params/fdi_model.ssv`` (the ones
+  the shipped scenarios bind; ``$ARMCOSIM_BUILD`` honoured);
+* otherwise exactly the files named and nothing else: ``out`` gets the
+  ``fdi_pca`` set, ``model_out`` the ``fdi_model`` set; a detector whose
+  file is not named is not written (fit-fdi says so).
+
+While recording, the scenario needs *some* ``fdi_pca`` set at the canonical
+place; if none is there (or one in an older format), a placeholder stands in
+for the duration and the previous state is restored afterwards.
 """
 from __future__ import annotations
 
@@ -31,6 +53,10 @@ from workflows.paths import params_dir
 
 #: Fitting seeds are SEED_BASE + 1 .. SEED_BASE + runs.
 SEED_BASE = 1000
+#: Held-out seeds (empirical thresholds) are HOLDOUT_SEED_BASE + 1 .. + holdout.
+HOLDOUT_SEED_BASE = 2000
+#: Threshold kinds (see the module docstring).
+THRESHOLDS = ("chi2", "empirical")
 #: Sample period of the sensors block (s).
 SAMPLE_PERIOD = 0.01
 #: One lap of the paper's path (s): 628 samples at 10 ms.
@@ -57,21 +83,24 @@ class FitResult:
     Attributes
     ----------
     model : models.pca.PCAModel
-    path : pathlib.Path
-        The written ``fdi_pca`` parameter set.
+    path : pathlib.Path or None
+        The written ``fdi_pca`` parameter set (None when not asked for).
     model_path : pathlib.Path or None
-        The ``fdi_model`` parameter set, if its calibration hook exists.
+        The ``fdi_model`` parameter set, if written.
     samples : numpy.ndarray
-        The fitted samples (n x 6).
+        The fitted samples (n x 6, every run's window stacked).
+    fit_rate : float
+        Share of the fitted samples with ``T > T_limit`` (the in-sample false-alarm rate).
     """
 
     model: pca.PCAModel
-    path: Path
+    path: Path | None
     model_path: Path | None
     samples: np.ndarray
+    fit_rate: float = float("nan")
 
     def __fspath__(self) -> str:
-        return str(self.path)
+        return str(self.path if self.path is not None else self.model_path)
 
 
 def measured_samples(result, component: str = "sensors", ts: float = SAMPLE_PERIOD,
@@ -153,45 +182,76 @@ def calibrate_fdi_model_hook(records, out) -> Path | None:
     return write_ssv(out, dict(calibrate(records)), name="fdi_model")
 
 
-def _check_options(runs, alpha, dp):
+def _check_options(runs, alpha, dp, lags, threshold, holdout, holdoff):
     if int(runs) != runs or runs < 1:
         raise FitError(f"fit-fdi: --runs {runs} must be a positive integer")
     if not 0.0 < alpha < 1.0:
         raise FitError(f"fit-fdi: --alpha {alpha} must lie strictly between 0 and 1 (paper: 0.1)")
-    if int(dp) != dp or not 1 <= dp < CHANNELS:
-        raise FitError(f"fit-fdi: --dp {dp} must be an integer 1..{CHANNELS - 1} (paper: 3)")
+    if int(lags) != lags or not 0 <= lags <= pca.LAGS_MAX:
+        raise FitError(f"fit-fdi: --lags {lags} must be an integer 0..{pca.LAGS_MAX} (0: the paper's static PCA)")
+    n = CHANNELS * (int(lags) + 1)
+    if int(dp) != dp or not 1 <= dp < n:
+        raise FitError(f"fit-fdi: --dp {dp} must be an integer 1..{n - 1} (paper: 3)")
+    if threshold not in THRESHOLDS:
+        raise FitError(f"fit-fdi: --threshold {threshold!r}: choose {' or '.join(THRESHOLDS)}")
+    if int(holdout) != holdout or holdout < (1 if threshold == "empirical" else 0):
+        raise FitError(f"fit-fdi: --holdout {holdout} must be a positive integer (held-out laps for the "
+                       "empirical threshold)")
+    if not (np.isfinite(holdoff) and holdoff >= 0):
+        raise FitError(f"fit-fdi: --holdoff {holdoff} must be a time >= 0 s")
 
 
-def report(model: pca.PCAModel, file=None) -> None:
+def report(model: pca.PCAModel, file=None, fit_rate: float = float("nan")) -> None:
     """Print the fitted model: eigenvalues, share kept, V, limits (also at alpha = 0.01)."""
     file = file or sys.stdout
     pr = lambda *a: print(*a, file=file)  # noqa: E731
-    pr(f"fitted on {model.n_samples} samples, {model.m} channels, Dp = {model.dp}")
-    pr("eigenvalues of the correlation matrix: " + " ".join(f"{v:.4g}" for v in model.eigenvalues))
+    lag = "" if model.lags == 0 else f", dynamic PCA with {model.lags} lag{'s' if model.lags > 1 else ''}"
+    pr(f"fitted on {model.n_samples} samples, {model.m} channels, Dp = {model.dp}{lag}")
+    pr(f"eigenvalues of the {'correlation' if model.lags == 0 else 'covariance'} matrix: "
+       + " ".join(f"{v:.4g}" for v in model.eigenvalues))
     pr(f"share of variance kept by {model.dp} components: {100 * model.explained:.2f} %")
-    pr(f"parity matrix V ({model.m} x {model.m - model.dp}), rows = channels z[1..{model.m}]:")
-    for i, row in enumerate(model.V, start=1):
-        pr(f"  z[{i}] " + " ".join(f"{v:+.4f}" for v in row))
-    dof = model.m - model.dp
-    pr(f"T limit (chi-square({dof}), alpha = {model.alpha:g}): {model.T_limit:.4f}")
-    pr(f"Q limit (Jackson-Mudholkar, alpha = {model.alpha:g}): {model.Q_limit:.4g}")
-    if model.alpha != 0.01:
-        pr(f"  at alpha = 0.01: T {pca.chi2_limit(dof, 0.01):.4f}, "
-           f"Q {pca.jackson_mudholkar_limit(model.eigenvalues[model.dp:], 0.01):.4g}")
+    if model.lags == 0:
+        pr(f"parity matrix V ({model.m} x {model.r}), rows = channels z[1..{model.m}]:")
+        for i, row in enumerate(model.V, start=1):
+            pr(f"  z[{i}] " + " ".join(f"{v:+.4f}" for v in row))
+    den = np.einsum("kj,jl,kl->k", model.U, model.Sinv, model.U)
+    pr("visibility u_k^T S^-1 u_k of each channel: " + " ".join(f"{v:.3g}" for v in den))
+    if model.threshold == "empirical":
+        pr(f"limits: fitted {1 - model.far:g} quantiles on held-out fault-free laps (false-alarm rate "
+           f"{model.far:g}): T {model.T_limit:.4f}, Q {model.Q_limit:.4g}, T1 {model.T1_limit:.4g}, "
+           f"T2 {model.T2_limit:.4g}")
+        pr(f"  (chi-square({model.r}) at {model.far:g} would be {pca.chi2_limit(model.r, model.far):.4f})")
+    else:
+        pr(f"T limit (chi-square({model.r}), alpha = {model.alpha:g}): {model.T_limit:.4f}")
+        pr(f"Q limit (Jackson-Mudholkar, alpha = {model.alpha:g}): {model.Q_limit:.4g}")
+        if model.alpha != 0.01:
+            pr(f"  at alpha = 0.01: T {pca.chi2_limit(model.r, 0.01):.4f}, "
+               f"Q {pca.jackson_mudholkar_limit(model.eigenvalues[model.dp:], 0.01):.4g}")
+    if np.isfinite(fit_rate):
+        pr(f"T exceeds its limit on {100 * fit_rate:.2f} % of the fitted samples (stated: "
+           f"{100 * (model.far if model.threshold == 'empirical' else model.alpha):g} %)")
+
+
+def targets(out, model_out) -> tuple[Path | None, Path | None]:
+    """Where :func:`fit_fdi` writes: ``(fdi_pca set, fdi_model set)`` (the rule of the module docstring)."""
+    if out is None and model_out is None:
+        return params_dir() / "fdi_pca.ssv", params_dir() / "fdi_model.ssv"
+    return (Path(out) if out is not None else None), (Path(model_out) if model_out is not None else None)
 
 
 def fit_fdi(out=None, runs: int = 5, alpha: float = pca.ALPHA_DEFAULT, dp: int = pca.DP_DEFAULT, *,
             scenario: str = "fdi_paper", stop_time: float = LAP, skip: float = None, seeds=None,
-            model_out=None, load=None, verbose: bool = True) -> FitResult:
+            model_out=None, load=None, verbose: bool = True, lags: int = 0, threshold: str = "chi2",
+            holdout: int = 5, holdoff: float = 0.0) -> FitResult:
     """Record fault-free runs, fit fdi_pca, write its parameter set; calibrate fdi_model.
 
     Parameters
     ----------
     out : path, optional
-        Destination of the ``fdi_pca`` set (default ``build/params/fdi_pca.ssv``,
-        ``$ARMCOSIM_BUILD`` honoured).
+        Destination of the ``fdi_pca`` set (see the module docstring for the rule).
     runs, alpha, dp :
-        Number of laps, significance level, kept components.
+        Number of laps, significance level (the target false-alarm rate of an
+        empirical threshold), kept components.
     scenario, stop_time, seeds, load :
         See :func:`record_runs`.
     skip : float, optional
@@ -199,9 +259,17 @@ def fit_fdi(out=None, runs: int = 5, alpha: float = pca.ALPHA_DEFAULT, dp: int =
         start-up transient). Samples at ``t >= stop_time`` are left out too,
         so a lap gives exactly 628 samples per run with ``skip = 0``.
     model_out : path, optional
-        Destination of the ``fdi_model`` set (default ``build/params/fdi_model.ssv``).
+        Destination of the ``fdi_model`` set (see the module docstring).
     verbose : bool
         Print the report of :func:`report`.
+    lags : int
+        Dynamic PCA lags (0: the paper).
+    threshold : {"chi2", "empirical"}
+        How the limits are set (module docstring).
+    holdout : int
+        Held-out laps for the empirical threshold.
+    holdoff : float
+        Start-up hold-off (s) written into the set.
 
     Raises
     ------
@@ -209,71 +277,120 @@ def fit_fdi(out=None, runs: int = 5, alpha: float = pca.ALPHA_DEFAULT, dp: int =
         Bad options, or results without the sensors' channels.
     """
     from cosim.ssv import write_ssv
-    _check_options(runs, alpha, dp)
+    _check_options(runs, alpha, dp, lags, threshold, holdout, holdoff)
     skip = SKIP if skip is None else float(skip)
-    out = Path(out) if out is not None else params_dir() / "fdi_pca.ssv"
-    model_out = Path(model_out) if model_out is not None else params_dir() / "fdi_model.ssv"
-    bootstrap = _bootstrap_placeholder()
+    out, model_out = targets(out, model_out)
+    restore = _stand_in_placeholder()
     written = False
     try:
         records = record_runs(scenario, runs, stop_time=stop_time, seeds=seeds, load=load)
-        samples = np.vstack([measured_samples(r, skip=skip, stop=stop_time) for r in records])
-        if samples.shape[0] <= CHANNELS:
+        windows = [measured_samples(r, skip=skip, stop=stop_time) for r in records]
+        samples = np.vstack(windows)
+        if samples.shape[0] - runs * lags <= CHANNELS * (lags + 1):
             raise FitError(f"fit-fdi: {samples.shape[0]} samples between skip={skip:g} s and "
                            f"stop_time={stop_time:g} s; lower --skip or record longer runs")
         try:
-            model = pca.fit(samples, dp=dp, alpha=alpha)
+            model = pca.fit(windows, dp=dp, alpha=alpha, lags=lags)
+            if threshold == "empirical":
+                held = record_runs(scenario, holdout, stop_time=stop_time, load=load,
+                                   seeds=[HOLDOUT_SEED_BASE + i for i in range(1, holdout + 1)])
+                model = pca.calibrate(model, [measured_samples(r, skip=skip, stop=stop_time) for r in held],
+                                      far=alpha)
         except ValueError as err:
             raise FitError(f"fit-fdi on {scenario}: {err}") from None
-        path = write_ssv(out, model.to_parameters(), name="fdi_pca")
-        written = True
+        fitted = [pca.stack((w - model.mean) / model.scale, lags) for w in windows]
+        fit_rate = float(np.mean(pca.statistics(model, np.vstack(fitted))["T"] > model.T_limit))
+        path = None
+        if out is not None:
+            path = write_ssv(out, model.to_parameters() | {"holdoff": float(holdoff)}, name="fdi_pca")
+            written = True
     finally:
-        if bootstrap is not None and not (written and bootstrap == out.resolve()):
-            bootstrap.unlink(missing_ok=True)
+        restore(keep=written and out is not None and out.resolve() == (params_dir() / "fdi_pca.ssv").resolve())
     if verbose:
-        report(model)
-        print(f"wrote {path}")
-    model_path = calibrate_fdi_model_hook(records, model_out)
-    if verbose and model_path is not None:
-        print(f"wrote {model_path}")
-    return FitResult(model=model, path=path, model_path=model_path, samples=samples)
+        report(model, fit_rate=fit_rate)
+        print(f"wrote {path}" if path is not None else "fdi_pca: no --out given, parameter set not written")
+    model_path = None
+    if model_out is not None:
+        model_path = calibrate_fdi_model_hook(records, model_out)
+        if verbose and model_path is not None:
+            print(f"wrote {model_path}")
+    elif verbose:
+        print("fdi_model not calibrated (no --model-out given)")
+    return FitResult(model=model, path=path, model_path=model_path, samples=samples, fit_rate=fit_rate)
 
 
-def _bootstrap_placeholder() -> Path | None:
-    """Write the placeholder fdi_pca set if the canonical one is missing.
+def _stand_in_placeholder():
+    """Make sure the canonical fdi_pca set exists in the current format while recording.
 
     A scenario that binds ``build/params/fdi_pca.ssv`` asks the artefact hook
     for it when it is missing, and the hook runs this fitting: without a file
-    in place, fitting on such a scenario would recurse. Returns the path
-    written (to be replaced or removed by the caller), or ``None``.
+    in place, fitting on such a scenario would recurse; a set written before
+    the block gained its current parameters (no ``T1_threshold``) would not
+    load at all. Returns ``restore(keep)``: with ``keep`` false it puts back
+    what was there before (nothing, or the old file).
     """
-    from cosim.ssv import write_ssv
+    from cosim.errors import CosimError
+    from cosim.ssv import read_ssv, write_ssv
     target = params_dir() / "fdi_pca.ssv"
-    if target.exists():
-        return None
+    try:
+        if "T1_threshold" in read_ssv(target):
+            return lambda keep: None
+        before = target.read_bytes()
+    except CosimError:
+        before = None
     write_ssv(target, pca.placeholder_model().to_parameters(), name="fdi_pca placeholder")
-    return target.resolve()
+
+    def restore(keep: bool) -> None:
+        if keep:
+            return
+        if before is None:
+            target.unlink(missing_ok=True)
+        else:
+            target.write_bytes(before)
+    return restore
 
 
 def register(subparsers) -> None:
-    """Add ``fit-fdi [--out FILE.ssv] [--runs N] [--alpha A] [--dp N]``."""
-    p = subparsers.add_parser("fit-fdi", help="fit the PCA detector (and calibrate fdi_model) on "
-                                              "fault-free runs; writes SSP parameter sets")
-    p.add_argument("--out", default=None, help="fdi_pca parameter set (default build/params/fdi_pca.ssv)")
+    """Add ``fit-fdi [--out FILE.ssv] [--model-out FILE.ssv] [--runs N] [--alpha A] [--dp N] ...``."""
+    p = subparsers.add_parser(
+        "fit-fdi", help="fit the PCA detector (and calibrate fdi_model) on fault-free runs; writes SSP "
+                        "parameter sets",
+        description="Fit fdi_pca (the paper's PCA parity space; --lags for dynamic PCA, --threshold "
+                    "empirical for limits fitted on held-out laps) and calibrate fdi_model on fault-free "
+                    "laps. Without --out and --model-out it writes build/params/fdi_pca.ssv and "
+                    "build/params/fdi_model.ssv; with either, exactly the files named.")
+    p.add_argument("--out", default=None,
+                   help="fdi_pca parameter set (default, when --model-out is not given either: "
+                        "build/params/fdi_pca.ssv)")
+    p.add_argument("--model-out", default=None,
+                   help="fdi_model parameter set (default, when --out is not given either: "
+                        "build/params/fdi_model.ssv)")
     p.add_argument("--runs", type=int, default=5, help="fault-free laps, one noise seed each (default 5)")
-    p.add_argument("--alpha", type=float, default=pca.ALPHA_DEFAULT, help="significance level (default 0.1)")
+    p.add_argument("--alpha", type=float, default=pca.ALPHA_DEFAULT,
+                   help="significance level; with --threshold empirical the target false-alarm rate "
+                        "(default 0.1)")
     p.add_argument("--dp", type=int, default=pca.DP_DEFAULT, help="kept principal components (default 3)")
+    p.add_argument("--lags", type=int, default=0,
+                   help=f"dynamic PCA lags 0..{pca.LAGS_MAX} (default 0: the paper's static PCA)")
+    p.add_argument("--threshold", choices=THRESHOLDS, default="chi2",
+                   help="chi2: limits at level alpha (the paper, default); empirical: 1 - alpha quantiles "
+                        "on held-out fault-free laps")
+    p.add_argument("--holdout", type=int, default=5,
+                   help="held-out laps for --threshold empirical (default 5; aim for holdout x 578 x "
+                        "alpha >= 20)")
+    p.add_argument("--holdoff", type=float, default=0.0,
+                   help="start-up hold-off written into the set: no alarm before this time, s (default 0)")
     p.add_argument("--scenario", default="fdi_paper", help="scenario with a sensors component (default fdi_paper)")
     p.add_argument("--skip", type=float, default=SKIP,
                    help=f"leave out the start-up transient before this time, s (default {SKIP})")
-    p.add_argument("--model-out", default=None, help="fdi_model parameter set (default build/params/fdi_model.ssv)")
     p.set_defaults(func=_main)
 
 
 def _main(args) -> int:
     try:
         fit_fdi(out=args.out, runs=args.runs, alpha=args.alpha, dp=args.dp, scenario=args.scenario,
-                skip=args.skip, model_out=args.model_out)
+                skip=args.skip, model_out=args.model_out, lags=args.lags, threshold=args.threshold,
+                holdout=args.holdout, holdoff=args.holdoff)
     except FitError as err:                     # one line, no traceback (CONVENTIONS.md)
         print(f"armcosim: error: {err}", file=sys.stderr)
         return 1
