@@ -46,16 +46,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from workflows.campaign import Grid, run_campaign  # noqa: E402
 from workflows.campaign_exec import local_cluster  # noqa: E402
 
-SIZES = (2.0, 5.0, 10.0, 20.0)
 #: A measurement is "quiet" when other jobs used less than this many cores meanwhile.
 QUIET = 0.15
-KINDS = ("bias", "drift", "stuck", "gain")
 
 
 def grid_for(seeds: int, stop_time: float) -> Grid:
-    """Both detectors x 6 sensors x 4 kinds x 4 sizes (stuck once) x ``seeds``: 156 runs per seed."""
-    return Grid(seeds=range(1, seeds + 1), sensors=range(1, 7), kinds=KINDS, sizes=SIZES,
-                detectors=("fdi_pca", "fdi_model"), stop_time=stop_time)
+    """The default campaign's grid (both detectors and masters, every channel, kind and size, the
+    pairs, both onsets) with ``seeds`` seeds: 744 runs per seed."""
+    onsets = tuple(t for t in Grid().onsets if t < stop_time)
+    return Grid(seeds=range(1, seeds + 1), stop_time=stop_time, onsets=onsets)
 
 
 _TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
@@ -90,8 +89,9 @@ def measure(grid: Grid, workers: int, out: Path, chunk=None) -> dict:
     t0 = time.perf_counter()
     with local_cluster(workers) as cluster, Client(cluster) as client:
         start_up = time.perf_counter() - t0
-        warm = Grid(seeds=range(10_001, 10_001 + workers), sensors=(2,), kinds=("bias",), sizes=(10.0,),
-                    detectors=grid.detectors, stop_time=min(grid.stop_time, 1.0), t_on=0.75)
+        warm = Grid(seeds=range(10_001, 10_001 + workers), sensors=(2,), kinds=("bias",), sizes=(10.0,), pairs=(),
+                    detectors=grid.detectors, algorithms=grid.algorithms, stop_time=min(grid.stop_time, 1.0),
+                    onsets=(0.75,))
         run_campaign(warm, out / "warm", scheduler=cluster.scheduler_address, chunk=1, figures=False,
                      verbose=False, progress=False)
         worker_pids = list(client.run(os.getpid).values())
@@ -124,7 +124,7 @@ def _line(m: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--workers", default="1,2", help="worker counts to compare (default 1,2)")
-    p.add_argument("--seeds", type=int, default=2, help="seeds of the throughput grid (156 runs each; default 2)")
+    p.add_argument("--seeds", type=int, default=1, help="seeds of the throughput grid (744 runs each; default 1)")
     p.add_argument("--stop-time", type=float, default=6.28, help="run length, s (default 6.28, one lap)")
     p.add_argument("--runs", type=int, default=None,
                    help="also run a campaign of at least this many runs and report its cost per run")
@@ -135,8 +135,7 @@ def main(argv=None) -> int:
     print(f"cores: {os.cpu_count()}; build root: {os.environ.get('ARMCOSIM_BUILD', 'build')}")
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
         grid = grid_for(args.seeds, args.stop_time)
-        print(f"throughput: {len(grid.points())} runs of {args.stop_time:g} s (both detectors, 6 sensors, "
-              f"{len(KINDS)} kinds, sizes {', '.join(f'{s:g}' for s in SIZES)} noise stds, {args.seeds} seeds)")
+        print(f"throughput: runs of {args.stop_time:g} s, {grid.count_text()}")
         by_count = {n: [] for n in counts}
         for r in range(args.repeat):
             print(f" round {r + 1}")

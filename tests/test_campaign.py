@@ -14,14 +14,17 @@ import pytest
 
 from workflows import campaign_store
 from workflows.campaign import CampaignError, Grid, run_campaign
-from workflows.campaign_grid import RunPoint, fault_size, run_key, run_sets
-from workflows.campaign_report import rates_at, sweep_thresholds, threshold_at_far
+from workflows.campaign_grid import RunPoint, fault_size, parse_pairs, run_key, run_sets
+from workflows.campaign_sweep import rates_at, sweep_thresholds, threshold_at_far
 
 METRICS = ("status", "n_samples", "n_faulty", "n_fault_free", "detection_rate", "false_alarm_rate",
            "isolation_accuracy", "detected", "delay", "isolation_delay", "T_limit", "size_abs",
            "size_signal")
-TINY = dict(seeds=(1, 2), sensors=(2, 5), kinds=("bias", "stuck"), sizes=(10,),
-            detectors=("fdi_pca", "fdi_model"), stop_time=1.5, t_on=1.0, skip=0.5)
+TINY = dict(seeds=(1, 2), sensors=(2, 5), kinds=("bias", "stuck"), sizes=(10,), pairs=(),
+            detectors=("fdi_pca", "fdi_model"), algorithms=("gauss-seidel",), stop_time=1.5, onsets=(1.0,),
+            duration=None, skip=0.5)
+#: samples of a 1.5 s run (the end point t = 1.5 s is not one)
+N_TINY = 150
 
 
 @pytest.fixture(scope="module")
@@ -105,8 +108,8 @@ def test_resume_after_a_forced_stop_recomputes_nothing_finished(env, tmp_path, m
 
     resumed = run_campaign(grid, out, serial=True, figures=True, verbose=False)
     assert (resumed.computed, resumed.reused) == (n - 5, 5)
-    for name in ("runs", "samples", "summary", "summary_md", "roc", "vs_size", "by_sensor", "by_sensor_signal",
-                 "delays"):
+    for name in ("runs", "samples", "summary", "summary_md", "summary_pairs", "roc", "vs_size", "by_sensor",
+                 "by_sensor_signal", "delays"):
         assert resumed.paths[name].is_file(), name
 
     again = run_campaign(grid, out, serial=True, figures=False, verbose=False)
@@ -139,7 +142,7 @@ def test_a_failed_run_is_reported_not_fatal(env, tmp_path):
         assert "seed=-5 must be an integer in 0..2147483647" in r["error"]
         assert r["error"].startswith("ModelError: ")
         assert math.isnan(r["detection_rate"])
-    assert all(r["status"] == "ok" and r["n_samples"] == 100 for r in result.runs if r["seed"] == 1)
+    assert all(r["status"] == "ok" and r["n_samples"] == N_TINY for r in result.runs if r["seed"] == 1)
     stored = campaign_store.read_runs(tmp_path / "f")
     assert [r["status"] for r in stored].count("failed") == 2
     # failed runs are retried by the next campaign, finished ones are not
@@ -177,37 +180,107 @@ def test_offline_sweep_at_T_limit_gives_the_recorded_rates(env, tmp_path):
     for run in result.runs:
         mine = [s for s in samples if s["key"] == run["key"]]
         T = np.array([s["T"] for s in mine])
+        t = np.array([s["t"] for s in mine])
         truth = np.array([s["truth"] for s in mine])
         assert len(mine) == run["n_samples"] and run["sweep_mismatch"] == 0
-        far, det = rates_at(T[truth == 0], T[truth > 0], [run["T_limit"]])
-        assert far[0] == pytest.approx(run["false_alarm_rate"])
+        far, det = rates_at(T[(truth == 0) & (t >= grid.skip - 1e-9)], T[truth > 0], [run["T_limit"]])
+        assert far[0] == pytest.approx(run["false_alarm_rate"])         # after start-up
         assert det[0] == pytest.approx(run["detection_rate"])
         assert set(truth) == {0, run["sensor"]}
-        assert min(s["t"] for s in mine if s["truth"]) == pytest.approx(grid.t_on)
+        assert min(s["t"] for s in mine if s["truth"]) == pytest.approx(grid.onsets[0])
+
+
+def test_pairs_start_up_faults_and_both_masters(env, tmp_path):
+    """The grid's other axes: two faults at once, an onset during start-up, the Jacobi master."""
+    grid = Grid(seeds=(1,), sensors=(4,), kinds=("bias",), sizes=(10,), pairs=((2, 4),), pair_sizes=(10,),
+                detectors=("fdi_pca",), algorithms=("gauss-seidel", "jacobi"), stop_time=2.0, onsets=(0.2, 1.0),
+                duration=0.5, skip=0.5)
+    assert grid.count_text() == ("1 detectors x 2 algorithms x 2 onsets x 2 faults (1 channels x (1 kinds x 1 "
+                                 "sizes) = 1 single faults; 1 pairs x 1 kinds x 1 sizes = 1 two-fault cases) x "
+                                 "1 seeds = 8 runs")
+    result = run_campaign(grid, tmp_path / "p", serial=True, figures=True, verbose=False)
+    assert result.failed == 0, [r["error"] for r in result.runs]
+    runs = result.runs
+    assert {(r["algorithm"], r["onset"], r["sensor2"]) for r in runs} == {
+        (a, o, s) for a in ("gauss-seidel", "jacobi") for o in ("start-up", "after start-up") for s in (0, 4)}
+    pair = [r for r in runs if r["sensor2"]]
+    assert all(r["sensor"] == 2 and r["sensor2"] == 4 and not math.isnan(r["all_named"]) for r in pair)
+    assert all(r["named_by"] == "faulty[k]" for r in runs)
+    assert all(r["n_samples"] == 200 and r["n_visible"] > 0 for r in runs)
+    late = [r for r in runs if r["onset"] == "after start-up" and not r["sensor2"]]
+    assert all(r["t_off"] == pytest.approx(1.5) and 0 <= r["false_alarm_post"] <= 1 for r in late)
+    text = (tmp_path / "p" / "summary.md").read_text()
+    for heading in ("## Single faults after start-up", "## Single faults during start-up",
+                    "## Isolation per faulty channel", "## Two faults at once", "## Detectability floor",
+                    "false alarms % post-fault", "| fdi_pca | jacobi | z[2]+z[4] | bias | 10 |",
+                    grid.count_text()):
+        assert heading in text, heading
+    import json
+    floor = json.loads((tmp_path / "p" / "floor.json").read_text())["fdi_pca"]
+    assert len(floor["bias_noise"]) == 6 and all(0 < v < 20 for v in floor["bias_noise"])
+
+
+def test_params_bind_another_parameter_set(env, tmp_path):
+    from cosim.ssv import write_ssv
+    deaf = write_ssv(tmp_path / "deaf.ssv", {"T_threshold": 1e12}, name="fdi_pca")
+    grid = Grid(**dict(TINY, seeds=(1,), kinds=("bias",), detectors=("fdi_pca",)))
+    plain = run_campaign(grid, tmp_path / "a", serial=True, figures=False, verbose=False)
+    result = run_campaign(grid, tmp_path / "b", serial=True, figures=False, verbose=False,
+                          params={"fdi_pca": deaf})
+    assert {r["key"] for r in plain.runs}.isdisjoint(r["key"] for r in result.runs)   # another system
+    assert all(r["detection_rate"] == 0 and r["false_alarm_rate"] == 0 and r["T_limit"] == 1e12
+               for r in result.runs)
 
 
 def test_sizes_in_noise_and_signal_units():
     sigma, rms, std = 0.01, 2.0, 0.5
-    assert fault_size(RunPoint("fdi_pca", 2, "bias", 10, 1), sigma, rms, std) == pytest.approx((0.1, 0.2))
-    assert fault_size(RunPoint("fdi_pca", 2, "drift", 10, 1), sigma, rms, std) == pytest.approx((0.1, 0.2))
-    assert fault_size(RunPoint("fdi_pca", 2, "gain", 10, 1), sigma, rms, std) == pytest.approx((0.05, 0.2))
-    size, signal = fault_size(RunPoint("fdi_pca", 2, "stuck", 0, 1), sigma, rms, std)
+    assert fault_size(RunPoint("fdi_pca", (2,), "bias", 10, 1), sigma, rms, std) == pytest.approx((0.1, 0.2))
+    assert fault_size(RunPoint("fdi_pca", (2,), "drift", 10, 1), sigma, rms, std) == pytest.approx((0.1, 0.2))
+    assert fault_size(RunPoint("fdi_pca", (2,), "gain", 10, 1), sigma, rms, std) == pytest.approx((0.05, 0.2))
+    size, signal = fault_size(RunPoint("fdi_pca", (2,), "stuck", 0, 1), sigma, rms, std)
     assert size == 0 and math.isnan(signal)
 
 
 def test_grid_points_and_keys():
-    grid = Grid(seeds=(1, 2), sensors=(1, 3), kinds=("bias", "stuck"), sizes=(2, 5), detectors=("fdi_pca",),
-                stop_time=2.0)
-    assert grid.t_on == 1.25                                          # middle of [skip, stop]
-    assert len(grid.points()) == 2 * 2 * 2 + 2 * 2                    # stuck once per seed and sensor
+    grid = Grid(seeds=(1, 2), sensors=(1, 3), kinds=("bias", "stuck"), sizes=(2, 5), pairs=((1, 2),),
+                pair_kinds=("bias",), pair_sizes=(10,), detectors=("fdi_pca",),
+                algorithms=("gauss-seidel", "jacobi"), onsets=(0.2, 1.25), stop_time=2.0)
+    faults = grid.faults()
+    assert len(faults) == 2 * 2 + 2 + 1                               # stuck once per sensor, one pair
+    assert len(grid.points()) == 2 * 2 * len(faults) * 2              # algorithms x onsets x faults x seeds
+    assert grid.count_text().endswith(f"= {len(grid.points())} runs")
     p = grid.points()[0]
     sets = run_sets(grid, p, 0.1)
     assert ("sensors.fault[1].sensor", p.sensor) in sets and ("sensors.seed", p.seed) in sets
-    assert ("sensors.fault[4].sensor", 0) in sets
+    assert ("sensors.fault[4].sensor", 0) in sets and ("sensors.fault[2].sensor", 0) in sets
+    assert ("sensors.fault[1].t_off", p.t_on + 1.5) in sets           # default duration
     key = run_key("abc", p, sets, grid)
     assert key == run_key("abc", p, sets, grid)
     assert key != run_key("abd", p, sets, grid)                      # another system
     assert key != run_key("abc", p, run_sets(grid, p, 0.2), grid)     # another size
+    other = RunPoint(p.detector, p.channels, p.kind, p.size, p.seed, "jacobi", p.t_on)
+    assert key != run_key("abc", other, sets, grid)                  # another master algorithm
+    pair = next(q for q in grid.points() if len(q.channels) == 2)
+    sets = dict(run_sets(grid, pair, [0.1, 0.2]))
+    assert (sets["sensors.fault[1].sensor"], sets["sensors.fault[2].sensor"]) == (1, 2)
+    assert (sets["sensors.fault[1].size"], sets["sensors.fault[2].size"]) == (0.1, 0.2)
+    assert sets["sensors.fault[3].sensor"] == 0
+    assert Grid(duration=None).t_off(1.0) == 1e30
+
+
+def test_default_grid_is_the_issue_s():
+    grid = Grid()
+    assert grid.algorithms == ("gauss-seidel", "jacobi") and len(grid.pairs) == 15
+    assert min(grid.sizes) == 3 and set(grid.kinds) == {"bias", "drift", "stuck", "gain"}
+    assert any(t < grid.skip for t in grid.onsets) and any(t > grid.skip for t in grid.onsets)
+    assert len(grid.points()) == 2 * 2 * 2 * (6 * (3 * 4 + 1) + 15) * 5
+
+
+def test_parse_pairs():
+    assert parse_pairs("all")[:2] == [(1, 2), (1, 3)] and len(parse_pairs("all")) == 15
+    assert parse_pairs("none") == [] and parse_pairs("2+4, 1+6") == [(2, 4), (1, 6)]
+    with pytest.raises(CampaignError, match=r"--pairs '2-4': expected 'all', 'none' or channel pairs"):
+        parse_pairs("2-4")
 
 
 @pytest.mark.parametrize("kwargs, message", [
@@ -215,8 +288,12 @@ def test_grid_points_and_keys():
     (dict(sensors=(7,)), "sensor 7 is not a channel; choose among 1..6"),
     (dict(detectors=("pca",)), "unknown detector 'pca'; choose among fdi_pca, fdi_model"),
     (dict(sizes=(-1,)), "fault size -1 must be a positive number of noise stds"),
-    (dict(stop_time=2.0, t_on=3.0), r"--t-on 3 must lie inside the evaluated window \(0.5, 2\) s"),
+    (dict(stop_time=2.0, onsets=(3.0,)), r"--t-on 3 must lie inside the run \[0, 2\) s"),
     (dict(seeds=()), "the grid has no seeds"),
+    (dict(algorithms=("euler",)), "unknown master algorithm 'euler'; choose among gauss-seidel, jacobi"),
+    (dict(pairs=((2, 2),)), r"pair \(2, 2\) must name two different channels"),
+    (dict(sensors=(), pairs=()), "the grid has no faults; give --sensors or --pairs"),
+    (dict(duration=-1.0), "--duration -1 must be positive"),
 ])
 def test_bad_grids(kwargs, message):
     with pytest.raises(CampaignError, match=message):
@@ -252,12 +329,18 @@ def test_sweep_helpers():
     (["--kinds", "bias,bogus"], "campaign: unknown fault kind 'bogus'; choose among bias, drift, stuck, gain"),
     (["--sizes", "2,x"], "campaign: --sizes '2,x': expected a comma-separated list of numbers"),
     (["--seeds", "0"], "campaign: --seeds 0 must be a positive integer"),
-    (["--stop-time", "2", "--t-on", "5"], "campaign: --t-on 5 must lie inside the evaluated window"),
+    (["--stop-time", "2", "--t-on", "5"], "campaign: --t-on 5 must lie inside the run [0, 2) s"),
+    (["--pairs", "1"], "campaign: --pairs '1': expected 'all', 'none' or channel pairs such as 2+4,1+6"),
+    (["--algorithms", "gs"], "campaign: unknown master algorithm 'gs'"),
     (["--set", "sensors.nothing=1", "--serial"], "component 'sensors' has no variable 'nothing'"),
     (["--workers", "0"], "campaign: --workers 0 must be a positive integer"),
     (["--set", "sensors.sigma[1]=-1", "--serial", "--detectors", "fdi_pca"],
      "campaign: the fault-free reference lap of fdi_pca (scenario fdi_paper, with the --set values) failed: "),
     (["--chunk", "0"], "campaign: --chunk 0 must be a positive integer"),
+    (["--params", "fdi_x=a.ssv", "--serial"], "campaign: --params fdi_x=...: 'fdi_x' is not one of the campaign's "
+                                              "detectors (fdi_pca, fdi_model)"),
+    (["--params", "fdi_pca"], "campaign: --params 'fdi_pca': expected DETECTOR=FILE.ssv"),
+    (["--params", "fdi_pca=/nonexistent/p.ssv", "--serial"], "/nonexistent/p.ssv: parameter set not found"),
     (["--far", "2"], "campaign: --far 2 must lie strictly between 0 and 1"),
 ])
 def test_cli_errors_are_one_line(env, tmp_path, capsys, argv, message):
@@ -270,7 +353,7 @@ def test_cli_errors_are_one_line(env, tmp_path, capsys, argv, message):
 def test_cli_bad_scheduler_address(env, tmp_path, capsys):
     from cosim.cli import main
     assert main(["campaign", "--seeds", "1", "--sensors", "2", "--kinds", "bias", "--sizes", "10",
-                 "--detectors", "fdi_pca", "--stop-time", "1.5", "--out", str(tmp_path / "c"),
+                 "--detectors", "fdi_pca", "--stop-time", "1.5", "--t-on", "1", "--out", str(tmp_path / "c"),
                  "--scheduler", "foo://nowhere"]) == 1
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("armcosim: error: campaign: cannot reach the Dask scheduler foo://nowhere: ")
@@ -294,10 +377,11 @@ def test_cli_runs_a_tiny_campaign(env, tmp_path, capsys):
     from cosim.cli import main
     out = tmp_path / "cli"
     assert main(["campaign", "--seeds", "1", "--sensors", "4", "--kinds", "bias", "--sizes", "20",
-                 "--detectors", "fdi_model", "--stop-time", "1.5", "--t-on", "1", "--serial",
+                 "--pairs", "none", "--algorithms", "gauss-seidel", "--detectors", "fdi_model",
+                 "--stop-time", "1.5", "--t-on", "1", "--duration", "0", "--serial",
                  "--out", str(out), "--no-figures"]) == 0
     text = capsys.readouterr()
-    assert "| fdi_model | bias | 20 | 1 | 0 |" in text.out
-    assert "1 runs computed" in text.err
+    assert "| fdi_model | gauss-seidel | bias | 20 | 1 | 0 |" in text.out
+    assert "1 runs computed" in text.err and "= 1 runs;" in text.err
     (row,) = campaign_store.read_runs(out)
-    assert row["status"] == "ok" and row["n_samples"] == 100 and row["sensor"] == 4
+    assert row["status"] == "ok" and row["n_samples"] == N_TINY and row["sensor"] == 4

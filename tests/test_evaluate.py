@@ -233,8 +233,12 @@ def test_two_faults_with_set_valued_isolation():
     m = compute(series(200, truth, alarm, sensor, faulty))
     assert m.named_by == "faulty[k]" and m.multi_fault_samples == 100
     assert m.isolation_accuracy == pytest.approx(50 / 100)       # named set == {2, 4}
-    assert m.all_named_multi == pytest.approx(50 / 100)
-    assert m.healthy_named == m.healthy_named_multi == pytest.approx(20 / 100)
+    assert m.healthy_named == pytest.approx(20 / 100)
+    # from 100 ms after the onset (samples 60..149): both named on 60..99, z[6] named on 100..119
+    assert m.all_named_multi == pytest.approx(40 / 90)
+    assert m.healthy_named_multi == pytest.approx(20 / 90)
+    m0 = compute(series(200, truth, alarm, sensor, faulty), rules=Rules(settle=0.0))
+    assert m0.all_named_multi == pytest.approx(50 / 100) and m0.healthy_named_multi == pytest.approx(20 / 100)
     assert m.channels[2].isolation_accuracy == pytest.approx(70 / 100)
     assert m.channels[4].isolation_accuracy == pytest.approx(80 / 100)
     assert m.false_alarm_rate == 0.0
@@ -254,7 +258,7 @@ def test_faulty_outputs_are_read_from_a_record():
     cols = (dict(zip(TRUTH, truth.T)) | {"fdi.alarm": alarm, "fdi.sensor": sensor}
             | {f"fdi.faulty[{i}]": faulty[:, i - 1] for i in range(1, 7)})
     m = evaluate(record(cols))
-    assert m.named_by == "faulty[k]" and m.all_named_multi == pytest.approx(0.5)
+    assert m.named_by == "faulty[k]" and m.all_named_multi == pytest.approx(40 / 90)
     del cols["fdi.faulty[6]"]                                  # an incomplete set: fall back to sensor
     assert evaluate(record(cols)).named_by == "sensor"
 
@@ -412,6 +416,7 @@ def test_sensor_out_of_range_is_refused():
     (dict(startup=-1), r"--startup -1 must be a time >= 0 s"),
     (dict(post_window=float("nan")), r"--post-window nan must be a time >= 0 s"),
     (dict(visible_k=0), r"--visible-k 0 must be a positive number of noise stds"),
+    (dict(settle=-0.1), r"--settle -0.1 must be a time >= 0 s"),
 ])
 def test_bad_rules(kwargs, message):
     with pytest.raises(EvaluateError, match=message):

@@ -1,10 +1,11 @@
 """``armcosim campaign``: Monte Carlo FDI evaluation on Dask.
 
-For every point of ``seeds x sensors x kinds x sizes x detectors``
-(:class:`workflows.campaign_grid.Grid`) one run of the detector's scenario
-(``fdi_pca``: ``fdi_paper``; ``fdi_model``: ``fdi_model``) with a single
-fault in slot 1 of the sensors block, evaluated by
-:func:`workflows.evaluate.evaluate` on the samples from ``skip`` on.
+For every point of ``detectors x algorithms x onsets x faults x seeds``
+(:class:`workflows.campaign_grid.Grid`: every channel x kind x size, and
+pairs of channels) one run of the detector's scenario (``fdi_pca``:
+``fdi_paper``; ``fdi_model``: ``fdi_model``) with the fault in slot 1 (and 2)
+of the sensors block, under the Gauss-Seidel or the Jacobi master, evaluated
+by :func:`workflows.evaluate.evaluate` (start-up window ``t < skip`` apart).
 
 How it goes
 -----------
@@ -13,7 +14,9 @@ How it goes
    which need no shared filesystem (:mod:`workflows.campaign_worker`).
 2. One fault-free lap per detector gives each channel's noise std, RMS and
    signal std, which turn sizes in noise-std units into fault parameters and
-   into signal-std units (:mod:`workflows.campaign_grid`).
+   into signal-std units (:mod:`workflows.campaign_grid`), and the nominal
+   trajectory of the detectability floor (:mod:`models.detectability`,
+   written to ``OUT/floor.json``).
 3. Runs whose record is already in ``OUT/runs/`` are skipped (resume); the
    others run serially or on Dask (:mod:`workflows.campaign_exec`), each
    record stored as soon as it arrives; a failed run is a record with its
@@ -35,8 +38,9 @@ from pathlib import Path
 # Only the grid at import time: ``armcosim`` registers this command on every start, and
 # the worker, store and Dask modules (numpy, pyarrow, distributed) are imported when a
 # campaign runs.
-from workflows.campaign_grid import (DETECTORS, KINDS, LAP, N_SLOTS, SKIP, CampaignError, Grid,
-                                     fault_size, parse_list, run_key, run_sets)
+from workflows.campaign_grid import (ALGORITHMS, DETECTORS, DURATION, KINDS, LAP, N_SLOTS, ONSETS, SIZES,
+                                     SKIP, CampaignError, Grid, fault_size, parse_list, parse_pairs, run_key,
+                                     run_sets)
 
 #: Default output directory.
 OUT_DEFAULT = "results/campaign"
@@ -82,10 +86,12 @@ class CampaignResult:
         return self.computed / self.seconds if self.seconds > 0 else float("nan")
 
 
-def export_systems(detectors, sets=()) -> dict:
+def export_systems(detectors, sets=(), params=None) -> dict:
     """Each detector's base system as ``.ssp`` bytes: ``detector -> (bytes, hash)``.
 
-    Every fault slot is switched off and ``sets`` applied before the export.
+    Every fault slot is switched off, ``params[detector]`` (an ``.ssv`` file:
+    another parameter set of the ``fdi`` component, e.g. an empirically
+    calibrated fdi_pca) and ``sets`` applied before the export.
 
     Raises
     ------
@@ -94,11 +100,19 @@ def export_systems(detectors, sets=()) -> dict:
         set names an unknown variable or a bad value.
     """
     import cosim
+    from cosim.ssv import read_ssv
     from workflows.campaign_worker import system_hash
+    params = dict(params or {})
+    bad = [d for d in params if d not in detectors]
+    if bad:
+        raise CampaignError(f"campaign: --params {bad[0]}=...: {bad[0]!r} is not one of the campaign's detectors "
+                            f"({', '.join(detectors)})")
     out = {}
     with tempfile.TemporaryDirectory(prefix="armcosim-campaign-") as tmp:
         for det in detectors:
             system = cosim.load(DETECTORS[det])
+            for name, value in (read_ssv(params[det]).items() if det in params else ()):
+                system.set(f"fdi.{name}", value)
             for i in range(1, N_SLOTS + 1):
                 system.set(f"sensors.fault[{i}].sensor", 0)
             for target, value in sets:
@@ -124,23 +138,38 @@ def make_specs(grid: Grid, systems: dict, references: dict) -> list[dict]:
     specs = []
     for point in grid.points():
         ref = references[point.detector]
-        k = point.sensor - 1
-        size_abs, size_signal = fault_size(point, ref["sigma"][k], ref["rms"][k], ref["std"][k])
-        sets = run_sets(grid, point, size_abs)
+        sizes = [fault_size(point, ref["sigma"][c - 1], ref["rms"][c - 1], ref["std"][c - 1])
+                 for c in point.channels]
+        sets = run_sets(grid, point, [s for s, _ in sizes])
         key = run_key(systems[point.detector][1], point, sets, grid)
+        t_off = grid.t_off(point.t_on)
         coords = {"detector": point.detector, "scenario": DETECTORS[point.detector],
-                  "sensor": point.sensor, "kind": point.kind, "size_noise": point.size,
-                  "size_signal": size_signal, "size_abs": size_abs, "seed": point.seed,
-                  "t_on": grid.t_on, "t_off": grid.t_off, "stop_time": grid.stop_time, "skip": grid.skip,
-                  "system": systems[point.detector][1]}
+                  "algorithm": point.algorithm, "sensor": point.sensor,
+                  "sensor2": point.channels[1] if len(point.channels) > 1 else 0, "kind": point.kind,
+                  "size_noise": point.size, "size_signal": sizes[0][1], "size_abs": sizes[0][0],
+                  "seed": point.seed, "t_on": point.t_on, "t_off": None if grid.duration is None else t_off,
+                  "onset": "start-up" if point.t_on < grid.skip - 1e-9 else "after start-up",
+                  "stop_time": grid.stop_time, "skip": grid.skip, "system": systems[point.detector][1]}
         specs.append({"key": key, "sets": sets, "stop_time": grid.stop_time, "skip": grid.skip,
-                      "sensor": point.sensor, "t_on": grid.t_on, "coords": coords})
+                      "algorithm": point.algorithm, "channels": list(point.channels), "t_on": point.t_on,
+                      "sigma": list(ref["sigma"]), "coords": coords})
     return specs
+
+
+def floors(references: dict) -> dict:
+    """The detectability floor of each detector's system (see :mod:`models.detectability`)."""
+    from models import detectability
+    out = {}
+    for det, ref in references.items():
+        tr = ref["trajectory"]
+        out[det] = detectability.bias_floor(tr["t"], tr["x"], tr["tau"], ref["sigma"]).to_dict()
+    return out
 
 
 def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, workers: int | None = None,
                  *, serial: bool = False, chunk: int | None = None, progress: bool | None = None,
-                 figures: bool = True, far: float = 0.01, verbose: bool = True) -> CampaignResult:
+                 figures: bool = True, far: float = 0.01, verbose: bool = True,
+                 params: dict | None = None) -> CampaignResult:
     """Run (or resume) a campaign and write its Parquet files, summary and figures.
 
     Parameters
@@ -167,6 +196,9 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
         reported (threshold set on the pooled fault-free samples).
     verbose : bool
         Print the summary table and the written paths.
+    params : dict, optional
+        ``detector -> .ssv path``: a parameter set for that detector's ``fdi``
+        component (see :func:`export_systems`).
 
     Returns
     -------
@@ -195,7 +227,7 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     if workers is not None and (int(workers) != workers or workers < 1):
         raise CampaignError(f"campaign: --workers {workers} must be a positive integer")
     out_dir = Path(out_dir)
-    systems = export_systems(grid.detectors, grid.sets)
+    systems = export_systems(grid.detectors, grid.sets, params)
     references = {det: _reference(det, data, grid) for det, (data, _) in systems.items()}
     specs = make_specs(grid, systems, references)
     keys = [s["key"] for s in specs]
@@ -206,6 +238,8 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     todo = [s for s in specs if s["key"] not in done]
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "reference.json").write_text(json.dumps(references, indent=1))
+    floor = floors(references)
+    (out_dir / "floor.json").write_text(json.dumps(floor, indent=1))
     fresh = {}
 
     def on_record(record):
@@ -215,7 +249,7 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     work = [(systems[det][0], [s for s in todo if s["coords"]["detector"] == det]) for det in grid.detectors]
     work = [(data, chunk_specs) for data, chunk_specs in work if chunk_specs]
     if verbose:
-        print(f"campaign: {len(specs)} runs, {len(done)} already stored in {out_dir / 'runs'}, "
+        print(f"campaign: {grid.count_text()}; {len(done)} already stored in {out_dir / 'runs'}, "
               f"{len(todo)} to run", file=sys.stderr)
     start = time.perf_counter()
     n_workers = 0
@@ -232,8 +266,8 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     result = CampaignResult(out_dir=out_dir, runs=runs, computed=len(todo), reused=len(done),
                             failed=sum(r["status"] != "ok" for r in runs), workers=n_workers,
                             seconds=seconds, paths={"runs": runs_path, "samples": samples_path})
-    result.paths.update(campaign_report.write_report(out_dir, runs, samples_path, far=far,
-                                                     figures=figures))
+    result.paths.update(campaign_report.write_report(out_dir, runs, samples_path, far=far, figures=figures,
+                                                     floor=floor, counts=grid.count_text()))
     if verbose:
         _print_outcome(result)
     return result
@@ -248,8 +282,9 @@ def _print_outcome(result: CampaignResult) -> None:
           f"{result.reused} reused, {result.failed} failed", file=sys.stderr)
     failed = [r for r in result.runs if r["status"] != "ok"]
     for r in failed[:5]:
-        print(f"  failed: {r['detector']} sensor {r['sensor']} {r['kind']} size {r['size_noise']:g} "
-              f"seed {r['seed']}: {r['error']}", file=sys.stderr)
+        where = f"sensors {r['sensor']}+{r['sensor2']}" if r["sensor2"] else f"sensor {r['sensor']}"
+        print(f"  failed: {r['detector']} ({r['algorithm']}) {where} {r['kind']} size {r['size_noise']:g} "
+              f"onset {r['t_on']:g} s seed {r['seed']}: {r['error']}", file=sys.stderr)
     if len(failed) > 5:
         print(f"  ... and {len(failed) - 5} more failed runs (status and error in campaign.parquet)",
               file=sys.stderr)
@@ -261,29 +296,43 @@ def _print_outcome(result: CampaignResult) -> None:
 def register(subparsers) -> None:
     """Add ``campaign`` (see the module docstring and ``armcosim campaign --help``)."""
     p = subparsers.add_parser(
-        "campaign", help="Monte Carlo FDI evaluation over seeds x faulty sensor x fault kind x size x "
-                         "detector, on Dask",
+        "campaign", help="Monte Carlo FDI evaluation over detectors x master algorithms x fault onsets x "
+                         "faults (channel x kind x size, and pairs of channels) x seeds, on Dask",
         description="One run per grid point: the detector's scenario (fdi_pca: fdi_paper, fdi_model: "
-                    "fdi_model) with one fault in slot 1 of the sensors block from --t-on on, sizes in "
-                    "units of the channel's noise std. Writes OUT/campaign.parquet (one row per run), "
-                    "OUT/samples.parquet (per-sample T for the ROC sweep), OUT/summary.{csv,md} and "
-                    "OUT/figures/*.png. Finished runs are kept in OUT/runs/: rerun the same command to "
-                    "resume an interrupted campaign.")
+                    "fdi_model) with the fault in slot 1 (and 2, for a pair) of the sensors block from "
+                    "--t-on for --duration s, sizes in units of the channel's noise std, under each master "
+                    "algorithm. Writes OUT/campaign.parquet (one row per run), OUT/samples.parquet "
+                    "(per-sample T for the ROC sweep), OUT/summary.{csv,md}, OUT/floor.json (the "
+                    "detectability floor) and OUT/figures/*.png. Finished runs are kept in OUT/runs/: rerun "
+                    "the same command to resume an interrupted campaign. Metrics: docs/FDI.md.")
     p.add_argument("--seeds", type=int, default=5, help="noise seeds 1..N per grid point (default 5)")
-    p.add_argument("--sensors", default="1,2,3,4,5,6", help="faulty channels (default 1,2,3,4,5,6)")
+    p.add_argument("--sensors", default="1,2,3,4,5,6",
+                   help="faulty channels of the single faults (default 1,2,3,4,5,6; 'none': no single faults)")
     p.add_argument("--kinds", default=",".join(KINDS), help=f"fault kinds (default {','.join(KINDS)})")
-    p.add_argument("--sizes", default="2,5,10,20",
-                   help="fault sizes in units of the channel's noise std (default 2,5,10,20)")
+    p.add_argument("--sizes", default=",".join(f"{s:g}" for s in SIZES),
+                   help="fault sizes in units of the channel's noise std (default "
+                        f"{','.join(f'{s:g}' for s in SIZES)})")
+    p.add_argument("--pairs", default="all",
+                   help="channel pairs faulty at once: 'all' (default, the 15 pairs), 'none', or e.g. 2+4,1+6")
+    p.add_argument("--pair-kinds", default="bias", help="fault kinds of the pairs (default bias)")
+    p.add_argument("--pair-sizes", default="10", help="fault sizes of the pairs, noise stds (default 10)")
     p.add_argument("--detectors", default=",".join(DETECTORS),
                    help=f"detectors (default {','.join(DETECTORS)})")
+    p.add_argument("--algorithms", default=",".join(ALGORITHMS),
+                   help=f"master algorithms (default {','.join(ALGORITHMS)})")
     p.add_argument("--stop-time", type=float, default=LAP, help=f"run length, s (default {LAP})")
-    p.add_argument("--t-on", type=float, default=None,
-                   help="fault onset, s (default the middle of the evaluated window)")
-    p.add_argument("--t-off", type=float, default=None, help="fault end, s (default: never)")
+    p.add_argument("--t-on", default=",".join(f"{t:g}" for t in ONSETS),
+                   help="fault onsets, s; one before --skip is a fault during start-up (default "
+                        f"{','.join(f'{t:g}' for t in ONSETS)})")
+    p.add_argument("--duration", type=float, default=DURATION,
+                   help=f"how long each fault lasts, s; 0: to the end of the run (default {DURATION:g})")
     p.add_argument("--skip", type=float, default=SKIP,
-                   help=f"leave samples before this time out of the metrics, s (default {SKIP})")
+                   help=f"end of the start-up window, reported apart, s (default {SKIP})")
     p.add_argument("--set", action="append", default=[], metavar="COMPONENT.VARIABLE=VALUE",
                    help="set a value in every run (repeatable)")
+    p.add_argument("--params", action="append", default=[], metavar="DETECTOR=FILE.ssv",
+                   help="another parameter set for a detector's fdi component, e.g. "
+                        "fdi_pca=build/params/fdi_pca_empirical.ssv (repeatable)")
     p.add_argument("--out", default=OUT_DEFAULT, help=f"output directory (default {OUT_DEFAULT})")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="address of an existing Dask scheduler (default: start a local cluster)")
@@ -308,18 +357,29 @@ def grid_from_args(args) -> Grid:
         if not sep or not target.strip():
             raise CampaignError(f"campaign: --set {text!r}: expected COMPONENT.VARIABLE=VALUE")
         sets.append((target.strip(), value.strip()))
-    return Grid(seeds=range(1, args.seeds + 1), sensors=parse_list(args.sensors, int, "--sensors"),
+    sensors = [] if args.sensors.strip().lower() == "none" else parse_list(args.sensors, int, "--sensors")
+    return Grid(seeds=range(1, args.seeds + 1), sensors=sensors,
                 kinds=parse_list(args.kinds, str, "--kinds"), sizes=parse_list(args.sizes, float, "--sizes"),
-                detectors=parse_list(args.detectors, str, "--detectors"), stop_time=args.stop_time,
-                t_on=args.t_on, t_off=args.t_off, skip=args.skip, sets=sets)
+                pairs=parse_pairs(args.pairs), pair_kinds=parse_list(args.pair_kinds, str, "--pair-kinds"),
+                pair_sizes=parse_list(args.pair_sizes, float, "--pair-sizes"),
+                detectors=parse_list(args.detectors, str, "--detectors"),
+                algorithms=parse_list(args.algorithms, str, "--algorithms"), stop_time=args.stop_time,
+                onsets=parse_list(args.t_on, float, "--t-on"), duration=args.duration or None,
+                skip=args.skip, sets=sets)
 
 
 def _main(args) -> int:
     from cosim.errors import CosimError
     try:
         grid = grid_from_args(args)
+        params = {}
+        for text in args.params:
+            det, sep, path = text.partition("=")
+            if not sep or not det.strip() or not path.strip():
+                raise CampaignError(f"campaign: --params {text!r}: expected DETECTOR=FILE.ssv")
+            params[det.strip()] = path.strip()
         run_campaign(grid, args.out, scheduler=args.scheduler, workers=args.workers, serial=args.serial,
-                     chunk=args.chunk, figures=not args.no_figures, far=args.far)
+                     chunk=args.chunk, figures=not args.no_figures, far=args.far, params=params)
     except (CampaignError, CosimError) as err:   # one line, no traceback (CONVENTIONS.md)
         print(f"armcosim: error: {err}", file=sys.stderr)
         return 1

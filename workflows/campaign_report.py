@@ -1,37 +1,25 @@
-"""Summary tables and figures of a campaign, from its Parquet files.
+"""Summary tables (and, through :mod:`workflows.campaign_figures`, figures) of a campaign.
 
-Threshold sweep (ROC)
----------------------
-Both detectors alarm when ``T > T_limit`` and name ``argmax_k DF_k``
-(``fdi_pca``: ``T_limit`` the chi-square quantile at ``alpha``; ``fdi_model``:
-at ``alpha / 6``), so sweeping ``alpha`` is sweeping the threshold ``c`` on
-the recorded per-sample ``T``: at threshold ``c`` a sample alarms when
-``T > c`` and names its recorded ``isolated`` channel. ``samples.parquet``
-holds ``T``, ``isolated`` and the truth of every evaluated sample, so the
-whole curve comes from one campaign, with no rerun per ``alpha``; the point
-at the detector's own ``T_limit`` is marked on it. Offline, the sweep is
-exact for ``fdi_pca`` (memoryless). ``fdi_model`` feeds its previous
-isolation back into its observers and suppresses alarms during a warm-up,
-so its curve away from the nominal point is the open-loop approximation;
-``sweep_mismatch`` in ``campaign.parquet`` counts the samples where the
-recorded alarm differs from ``T > T_limit`` (0 after the warm-up).
-
-"Detection at a fixed false-alarm rate" uses, per detector, the threshold
-at which the pooled fault-free samples of the whole campaign alarm at the
-rate ``far`` (an empirical calibration, beside the nominal ``alpha``).
+Every figure is an average over the runs of a group of the per-run metrics
+of :func:`workflows.evaluate.evaluate` (definitions: ``docs/FDI.md``):
+false alarms after start-up (nominal and post-fault windows together) and in
+the post-fault window alone, the time for the alarm to end after ``t_off``,
+detection over all and over visible faulty samples, isolation (named set =
+faulty set), the share naming a healthy channel, per-channel isolation, and
+for two faults at once the share of faulty samples with both named.
+"Detection at a fixed false-alarm rate" uses, per detector and algorithm, the
+threshold at which the pooled fault-free samples after start-up alarm at
+the rate ``far`` (:mod:`workflows.campaign_sweep`).
 
 Files
 -----
-``summary.csv`` / ``summary.md``: per detector, kind and size (noise stds),
-over sensors and seeds; ``summary_by_sensor.csv``: per sensor as well;
-``figures/roc.png``, ``figures/vs_size.png``, ``figures/by_sensor.png`` (per
-channel, noise-std units), ``figures/by_sensor_signal.png`` (the same against
-signal-std units), ``figures/delays.png``.
+``summary.md``: the tables below and the detectability floor;
+``summary.csv``: per detector, algorithm, onset, kind and size (single
+faults); ``summary_by_sensor.csv``: per channel as well; ``summary_pairs.csv``:
+the two-fault runs; figures in ``figures/`` (:mod:`workflows.campaign_figures`).
 
-A run counts as *detected* when an alarm falls inside its fault episode
-(:func:`workflows.evaluate.evaluate`), so a detector with a high false-alarm
-rate "detects" small faults by chance, early: read ``detected`` and the
-delays beside the false-alarm rate.
+A run counts as *detected* when a sustained alarm (3 consecutive alarmed
+samples) starts inside its (first) fault episode.
 """
 from __future__ import annotations
 
@@ -41,98 +29,66 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
-SUMMARY_FIELDS = ("detector", "kind", "size_noise", "runs", "failed", "detection_rate", "false_alarm_rate",
-                  "isolation_accuracy", "detected", "delay_median", "delay_p90", "detection_at_far",
-                  "isolation_at_far")
+from workflows.campaign_sweep import Samples, fixed_far_thresholds
 
-
-class Samples:
-    """The evaluated samples of a campaign, joined to their runs.
-
-    Attributes
-    ----------
-    run : numpy.ndarray
-        Index into ``runs`` of each sample's run.
-    T, isolated, truth : numpy.ndarray
-        Statistic, argmax channel, true faulty channel (0 = none).
-    """
-
-    def __init__(self, runs: list, path):
-        table = pq.read_table(path, columns=["key", "T", "isolated", "truth"])
-        index = {r["key"]: i for i, r in enumerate(runs)}
-        keys = table.column("key").to_pylist()
-        self.run = np.array([index.get(k, -1) for k in keys], dtype=int)
-        self.T = table.column("T").to_numpy()
-        self.isolated = table.column("isolated").to_numpy().astype(int)
-        self.truth = table.column("truth").to_numpy().astype(int)
-
-    def of(self, rows: set) -> np.ndarray:
-        """Mask of the samples of the runs ``rows`` (indices)."""
-        return np.isin(self.run, np.fromiter(rows, dtype=int, count=len(rows)))
+#: Per-group figures (means over the group's successful runs, unless named otherwise).
+MEANS = ("detection_rate", "detection_rate_visible", "isolation_accuracy", "healthy_named", "false_alarm_rate",
+         "false_alarm_post", "false_alarm_startup", "all_named", "healthy_named_multi", "detection_1",
+         "isolation_1", "detection_2", "isolation_2")
+SUMMARY_FIELDS = ("detector", "algorithm", "onset", "kind", "size_noise", "runs", "failed") + MEANS + (
+    "detected", "delay_median", "delay_p90", "alarm_end_median", "alarm_end_max", "detection_at_far",
+    "isolation_at_far")
 
 
-def rates_at(T_free, T_faulty, thresholds) -> tuple[np.ndarray, np.ndarray]:
-    """False-alarm and detection rate (``T > c``) for each threshold ``c``."""
-    f, d = np.sort(np.asarray(T_free)), np.sort(np.asarray(T_faulty))
-    c = np.asarray(thresholds, dtype=float)
-    far = 1 - np.searchsorted(f, c, side="right") / f.size if f.size else np.full(c.shape, np.nan)
-    det = 1 - np.searchsorted(d, c, side="right") / d.size if d.size else np.full(c.shape, np.nan)
-    return far, det
-
-
-def sweep_thresholds(T, n: int = 400) -> np.ndarray:
-    """Thresholds covering every operating point of ``T`` (quantiles, plus both ends)."""
-    T = np.asarray(T, dtype=float)
-    T = T[np.isfinite(T)]
-    if not T.size:
-        return np.array([np.inf])
-    q = np.unique(np.quantile(T, np.linspace(0, 1, n)))
-    return np.concatenate([[q[0] - 1.0], q, [np.inf]])
-
-
-def threshold_at_far(T_free, far: float) -> float:
-    """The threshold at which a share ``far`` of the fault-free samples exceed it."""
-    T_free = np.asarray(T_free, dtype=float)
-    return float(np.quantile(T_free, 1 - far)) if T_free.size else float("nan")
+def _finite(values):
+    v = np.array([x for x in values if x is not None], dtype=float)
+    return v[~np.isnan(v)]
 
 
 def _nanmean(values):
-    v = np.array([x for x in values if x is not None], dtype=float)
-    v = v[np.isfinite(v)]
+    v = _finite(values)
     return float(v.mean()) if v.size else float("nan")
 
 
 def _quantile(values, q):
-    v = np.array([x for x in values if x is not None], dtype=float)
+    v = _finite(values)
     v = v[np.isfinite(v)]
     return float(np.quantile(v, q)) if v.size else float("nan")
 
 
-def group_rows(runs: list, samples: Samples | None, by: tuple, thresholds: dict) -> list[dict]:
-    """Aggregate runs over everything not in ``by`` (see :data:`SUMMARY_FIELDS`)."""
+def _max(values):
+    v = _finite(values)
+    return float(v.max()) if v.size else float("nan")
+
+
+def _sort_key(item):
+    return tuple((0, v) if isinstance(v, (int, float)) else (1, str(v)) for v in item[0])
+
+
+def group_rows(runs: list, samples: Samples | None, by: tuple, thresholds: dict, where=None) -> list[dict]:
+    """Aggregate the runs selected by ``where(run)`` over everything not in ``by`` (:data:`SUMMARY_FIELDS`)."""
     groups = defaultdict(list)
     for i, r in enumerate(runs):
-        groups[tuple(r[k] for k in by)].append(i)
+        if where is None or where(r):
+            groups[tuple(r[k] for k in by)].append(i)
     out = []
-    for gkey, rows in sorted(groups.items(), key=lambda kv: tuple(str(v) if isinstance(v, str) else v
-                                                                  for v in kv[0])):
+    for gkey, rows in sorted(groups.items(), key=_sort_key):
         rs = [runs[i] for i in rows]
         ok = [r for r in rs if r["status"] == "ok"]
         row = dict(zip(by, gkey))
-        row.update(runs=len(rs), failed=len(rs) - len(ok),
-                   detection_rate=_nanmean(r["detection_rate"] for r in ok),
-                   false_alarm_rate=_nanmean(r["false_alarm_rate"] for r in ok),
-                   isolation_accuracy=_nanmean(r["isolation_accuracy"] for r in ok),
-                   detected=_nanmean(float(bool(r["detected"])) for r in ok),
+        row.update(runs=len(rs), failed=len(rs) - len(ok))
+        row.update({name: _nanmean(r.get(name) for r in ok) for name in MEANS})
+        row.update(detected=_nanmean(float(bool(r["detected"])) for r in ok),
                    delay_median=_quantile((r["delay"] for r in ok), 0.5),
                    delay_p90=_quantile((r["delay"] for r in ok), 0.9),
+                   alarm_end_median=_quantile((r.get("alarm_end") for r in ok), 0.5),
+                   alarm_end_max=_max(r.get("alarm_end") for r in ok),
                    detection_at_far=float("nan"), isolation_at_far=float("nan"))
         if "size_signal" not in by and "sensor" in by:
             row["size_signal"] = _nanmean(r["size_signal"] for r in rs)
         if samples is not None and ok:
-            c = thresholds.get(rs[0]["detector"], float("nan"))
+            c = thresholds.get((rs[0]["detector"], rs[0].get("algorithm", "gauss-seidel")), float("nan"))
             m = samples.of({i for i in rows if runs[i]["status"] == "ok"}) & (samples.truth > 0)
             if m.any() and math.isfinite(c):
                 hit = samples.T[m] > c
@@ -143,13 +99,9 @@ def group_rows(runs: list, samples: Samples | None, by: tuple, thresholds: dict)
     return out
 
 
-def fixed_far_thresholds(runs: list, samples: Samples, far: float) -> dict:
-    """Per detector: the threshold giving the false-alarm rate ``far`` on its pooled fault-free samples."""
-    out = {}
-    for det in sorted({r["detector"] for r in runs}):
-        m = samples.of({i for i, r in enumerate(runs) if r["detector"] == det}) & (samples.truth == 0)
-        out[det] = threshold_at_far(samples.T[m], far)
-    return out
+def single(r) -> bool:
+    """A run with one faulty channel."""
+    return not r.get("sensor2")
 
 
 def _fmt(v):
@@ -167,42 +119,123 @@ def _write_csv(path: Path, rows: list, fields) -> Path:
     return path
 
 
-def summary_markdown(rows: list, far: float) -> str:
-    """The summary as a Markdown table (rates in %, delays in ms)."""
-    pct = lambda v: "n/a" if v is None or math.isnan(v) else f"{100 * v:.1f}"  # noqa: E731
-    ms = lambda v: "n/a" if v is None or math.isnan(v) else f"{1000 * v:.0f}"  # noqa: E731
-    head = ("| detector | kind | size (noise std) | runs | failed | detection % | false alarm % | "
-            f"isolation % | detected runs % | median delay ms | detection % at FAR {100 * far:g} % | "
-            f"isolation % at FAR {100 * far:g} % |")
-    lines = [head, "|" + "---|" * (head.count("|") - 1)]
-    for r in rows:
-        size = "n/a" if r["kind"] == "stuck" else f"{r['size_noise']:g}"
-        lines.append(f"| {r['detector']} | {r['kind']} | {size} | {r['runs']} | {r['failed']} | "
-                     f"{pct(r['detection_rate'])} | {pct(r['false_alarm_rate'])} | "
-                     f"{pct(r['isolation_accuracy'])} | {pct(r['detected'])} | {ms(r['delay_median'])} | "
-                     f"{pct(r['detection_at_far'])} | {pct(r['isolation_at_far'])} |")
-    return "\n".join(lines)
+def _pct(v):
+    return "n/a" if v is None or math.isnan(v) else f"{100 * v:.1f}"
 
 
-def write_report(out_dir, runs: list, samples_path, *, far: float = 0.01, figures: bool = True) -> dict:
+def _ms(v):
+    if v is None or math.isnan(v):
+        return "n/a"
+    return "not over" if math.isinf(v) else f"{1000 * v:.0f}"
+
+
+def _size(r):
+    return "n/a" if r["kind"] == "stuck" else f"{r['size_noise']:g}"
+
+
+def _table(head: list, rows: list) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + \
+        ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+
+
+def singles_markdown(rows: list, far: float) -> list[str]:
+    """The single-fault table (rates in %, delays in ms)."""
+    head = ["detector", "algorithm", "kind", "size (noise std)", "runs", "failed", "detection %",
+            "detection % (visible)", "isolation %", "healthy named %", "false alarms % after start-up",
+            "false alarms % post-fault", "alarm over after t_off, median / worst ms", "detected runs %",
+            "median delay ms", f"detection % at FAR {100 * far:g} %"]
+    return _table(head, [[r["detector"], r["algorithm"], r["kind"], _size(r), r["runs"], r["failed"],
+                          _pct(r["detection_rate"]), _pct(r["detection_rate_visible"]),
+                          _pct(r["isolation_accuracy"]), _pct(r["healthy_named"]), _pct(r["false_alarm_rate"]),
+                          _pct(r["false_alarm_post"]),
+                          f"{_ms(r['alarm_end_median'])} / {_ms(r['alarm_end_max'])}", _pct(r["detected"]),
+                          _ms(r["delay_median"]), _pct(r["detection_at_far"])] for r in rows])
+
+
+def channels_markdown(fine: list) -> list[str]:
+    """Isolation per faulty channel: one column per channel."""
+    table = defaultdict(dict)
+    for r in fine:
+        table[(r["detector"], r["algorithm"], r["kind"], r["size_noise"])][r["sensor"]] = r["isolation_1"]
+    channels = sorted({r["sensor"] for r in fine})
+    head = ["detector", "algorithm", "kind", "size (noise std)"] + [f"z[{c}]" for c in channels]
+    rows = [[d, a, k, "n/a" if k == "stuck" else f"{s:g}"] + [_pct(v.get(c, float("nan"))) for c in channels]
+            for (d, a, k, s), v in sorted(table.items(), key=lambda kv: tuple(str(x) for x in kv[0][:3])
+                                          + (kv[0][3],))]
+    return _table(head, rows)
+
+
+def pairs_markdown(rows: list) -> list[str]:
+    """The two-fault table."""
+    head = ["detector", "algorithm", "pair", "kind", "size (noise std)", "runs", "failed",
+            "both named % (faulty samples from 100 ms)", "healthy named % (same samples)", "detection %",
+            "isolation % first / second", "false alarms % after start-up"]
+    return _table(head, [[r["detector"], r["algorithm"], f"z[{r['sensor']}]+z[{r['sensor2']}]", r["kind"],
+                          _size(r), r["runs"], r["failed"], _pct(r["all_named"]), _pct(r["healthy_named_multi"]),
+                          _pct(r["detection_rate"]), f"{_pct(r['isolation_1'])} / {_pct(r['isolation_2'])}",
+                          _pct(r["false_alarm_rate"])] for r in rows])
+
+
+def floor_markdown(floor: dict) -> list[str]:
+    """The detectability floor per detector system (noise stds)."""
+    if not floor:
+        return []
+    first = next(iter(floor.values()))
+    head = ["system of", *(f"z[{c}]" for c in range(1, len(first["bias_noise"]) + 1))]
+    rows = [[det, *(f"{m:.2f} ({lo:.2f}-{hi:.2f})" for m, lo, hi in zip(f["bias_noise"], f["low"], f["high"]))]
+            for det, f in floor.items()]
+    return ([f"## Detectability floor: smallest bias seen within {first['window']} samples "
+             f"({1000 * first['window'] * first['ts']:.0f} ms) with probability {first['power']:g} at a "
+             f"false-alarm probability {first['alpha']:g} (noise stds; median and range over onsets)", "",
+             "No detector can do better on these data (models/detectability.py; docs/FDI.md); a detection "
+             "curve far right of it is the detector's weakness, not a physical limit. Torque balance to "
+             f"{first['sigma_tau']:g} N.m, jerk std {first['sigma_jerk']:.3g} rad/s^3.", ""]
+            + _table(head, rows) + [""])
+
+
+def write_report(out_dir, runs: list, samples_path, *, far: float = 0.01, figures: bool = True,
+                 floor: dict | None = None, counts: str = "") -> dict:
     """Write the summary files (and figures); returns their paths by name."""
     out_dir = Path(out_dir)
     samples = Samples(runs, samples_path)
     thresholds = fixed_far_thresholds(runs, samples, far)
-    coarse = group_rows(runs, samples, ("detector", "kind", "size_noise"), thresholds)
-    fine = group_rows(runs, samples, ("detector", "sensor", "kind", "size_noise"), thresholds)
+    coarse = group_rows(runs, samples, ("detector", "algorithm", "onset", "kind", "size_noise"), thresholds, single)
+    fine = group_rows(runs, samples, ("detector", "algorithm", "onset", "sensor", "kind", "size_noise"),
+                      thresholds, single)
+    pairs = group_rows(runs, samples, ("detector", "algorithm", "sensor", "sensor2", "kind", "size_noise"),
+                       thresholds, lambda r: not single(r) and r["onset"] == "after start-up")
     paths = {"summary": _write_csv(out_dir / "summary.csv", coarse, SUMMARY_FIELDS),
              "summary_by_sensor": _write_csv(out_dir / "summary_by_sensor.csv", fine,
-                                             ("detector", "sensor", "kind", "size_noise", "size_signal")
-                                             + SUMMARY_FIELDS[3:])}
+                                             SUMMARY_FIELDS[:3] + ("sensor",) + SUMMARY_FIELDS[3:5]
+                                             + ("size_signal",) + SUMMARY_FIELDS[5:]),
+             "summary_pairs": _write_csv(out_dir / "summary_pairs.csv", pairs,
+                                         ("detector", "algorithm", "sensor", "sensor2") + SUMMARY_FIELDS[3:])}
+    after = [r for r in coarse if r["onset"] == "after start-up"]
+    during = [r for r in coarse if r["onset"] == "start-up"]
+    lines = ["# Campaign summary", "", counts + ".", "",
+             "Per-run metrics of `workflows.evaluate` (docs/FDI.md), averaged over seeds and channels: "
+             "false alarms after start-up = nominal and post-fault windows; post-fault = the 0.5 s after "
+             "t_off; delays to the first of 3 consecutive alarmed samples; visible = fault effect above 3 "
+             "noise std; isolation = named set equal to the faulty set.", ""]
+    if after:
+        lines += ["## Single faults after start-up", ""] + singles_markdown(after, far) + [""]
+    if during:
+        lines += ["## Single faults during start-up", ""] + singles_markdown(during, far) + [""]
+    iso = [r for r in fine if r["onset"] == "after start-up"]
+    if iso:
+        lines += ["## Isolation per faulty channel (single faults after start-up; % of its alarmed samples "
+                  "naming it)", ""] + channels_markdown(iso) + [""]
+    if pairs:
+        lines += ["## Two faults at once (after start-up)", ""] + pairs_markdown(pairs) + [""]
+    lines += floor_markdown(floor or {})
+    lines.append(f"Thresholds at a false-alarm rate of {far:g} (pooled fault-free samples after start-up): "
+                 + ", ".join(f"{d} ({a}) T > {c:.4g}" for (d, a), c in thresholds.items()))
     md = out_dir / "summary.md"
-    md.write_text(f"{summary_markdown(coarse, far)}\n\nThresholds at a false-alarm rate of {far:g} "
-                  "(pooled fault-free samples): "
-                  + ", ".join(f"{d} T > {c:.4g}" for d, c in thresholds.items()) + "\n")
+    md.write_text("\n".join(lines) + "\n")
     paths["summary_md"] = md
     if figures:
         from workflows import campaign_figures
-        paths.update(campaign_figures.draw(out_dir / "figures", runs, samples, coarse, fine, far))
+        paths.update(campaign_figures.draw(out_dir / "figures", runs, samples, coarse, fine, far, floor or {}))
     return paths
 
 

@@ -27,17 +27,24 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-#: Columns of campaign.parquet, in order (the record's other fields are left out).
-COLUMNS = ("key", "detector", "scenario", "sensor", "kind", "size_noise", "size_signal", "size_abs",
-           "seed", "t_on", "t_off", "stop_time", "skip", "status", "error", "seconds",
-           "n_samples", "n_faulty", "n_fault_free", "detection_rate", "false_alarm_rate",
-           "isolation_accuracy", "detected", "delay", "isolation_delay", "T_limit",
-           "sweep_mismatch", "system", "host", "pid")
+#: Columns of campaign.parquet, in order (the record's other fields are left out); the metrics
+#: are :func:`workflows.evaluate.evaluate`'s (``docs/FDI.md``): ``*_1`` / ``*_2`` are the figures
+#: of the first / second faulty channel, ``all_named`` / ``healthy_named_multi`` the shares of the
+#: two-fault samples (from 100 ms after onset) naming both / a healthy channel, ``alarm_end`` is
+#: inf when the alarm did not end.
+COLUMNS = ("key", "detector", "scenario", "algorithm", "sensor", "sensor2", "kind", "size_noise",
+           "size_signal", "size_abs", "seed", "t_on", "t_off", "onset", "stop_time", "skip", "status", "error",
+           "seconds", "n_samples", "n_faulty", "n_fault_free", "detection_rate", "detection_rate_visible",
+           "n_visible", "false_alarm_rate", "false_alarm_startup", "false_alarm_nominal", "false_alarm_post",
+           "isolation_accuracy", "isolation_accuracy_visible", "healthy_named", "all_named", "healthy_named_multi",
+           "detection_1",
+           "isolation_1", "detection_2", "isolation_2", "detected", "delay", "isolation_delay", "alarm_end",
+           "named_by", "T_limit", "sweep_mismatch", "system", "host", "pid")
 _TYPES = {"key": pa.string(), "system": pa.string(), "detector": pa.string(), "scenario": pa.string(),
-          "kind": pa.string(),
+          "kind": pa.string(), "algorithm": pa.string(), "onset": pa.string(), "named_by": pa.string(),
           "status": pa.string(), "error": pa.string(), "host": pa.string(), "sensor": pa.int64(),
-          "seed": pa.int64(), "n_samples": pa.int64(), "n_faulty": pa.int64(),
-          "n_fault_free": pa.int64(), "sweep_mismatch": pa.int64(), "pid": pa.int64(),
+          "sensor2": pa.int64(), "seed": pa.int64(), "n_samples": pa.int64(), "n_faulty": pa.int64(),
+          "n_fault_free": pa.int64(), "n_visible": pa.int64(), "sweep_mismatch": pa.int64(), "pid": pa.int64(),
           "detected": pa.bool_()}
 
 

@@ -7,15 +7,19 @@ local temporary directory (named by the hash, written atomically, so several
 processes on one machine share the file) and keeps the loaded system.
 
 A *spec* is a plain dict made by :mod:`workflows.campaign` (``key``,
-``sets``, ``stop_time``, ``skip``, ``sensor``, ``t_on`` and the grid
-coordinates); :func:`run_spec` returns the run's *record*: the coordinates,
-the metrics of :func:`workflows.evaluate.evaluate`, and the per-sample arrays
-needed to sweep the threshold offline. A run that raises is recorded with
-``status = "failed"`` and its error text; it never raises.
+``sets``, ``stop_time``, ``skip``, ``algorithm``, ``channels``, ``t_on``,
+``sigma`` and the grid coordinates); :func:`run_spec` returns the run's
+*record*: the coordinates, the metrics of :func:`workflows.evaluate.evaluate`
+on the whole run (start-up window ``t < skip`` apart, noise stds ``sigma``
+for the visibility rule, the sensors' recorded inputs as the fault-free
+reference), and the per-sample arrays needed to sweep the threshold offline.
+A run that raises is recorded with ``status = "failed"`` and its error text;
+it never raises.
 """
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import socket
 import tempfile
@@ -24,14 +28,24 @@ from pathlib import Path
 
 import numpy as np
 
-from workflows.evaluate import CHANNELS, SAMPLE_PERIOD, evaluate, lap_rows, sample_rows
+from workflows.evaluate import CHANNELS, SAMPLE_PERIOD, SIGNALS, Rules, evaluate, lap_rows
 
 _SYSTEMS: dict = {}
 
-#: Recorded columns of a run (everything the metrics and the offline sweep need).
+#: Recorded columns of a run (everything the metrics and the offline sweep need); the
+#: detector's ``faulty[1..6]`` are added when it has them (:func:`record_columns`).
 RECORD = ([f"sensors.fault_active[{i}]" for i in range(1, CHANNELS + 1)]
+          + [f"sensors.z[{i}]" for i in range(1, CHANNELS + 1)]
+          + [f"sensors.{s}" for s in SIGNALS]                 # the true values the sensors sampled
           + ["fdi.alarm", "fdi.sensor", "fdi.T", "fdi.T_limit"]
           + [f"fdi.DF[{i}]" for i in range(1, CHANNELS + 1)])
+FAULTY = [f"fdi.faulty[{i}]" for i in range(1, CHANNELS + 1)]
+
+
+def record_columns(system) -> list[str]:
+    """:data:`RECORD`, plus ``fdi.faulty[1..6]`` if the system's detector has them."""
+    names = set(system.variables("fdi", "output"))
+    return RECORD + (FAULTY if all(n.split(".", 1)[1] in names for n in FAULTY) else [])
 
 
 def system_hash(data: bytes) -> str:
@@ -61,55 +75,58 @@ def system_from_bytes(data: bytes):
     return _SYSTEMS[sha].copy()
 
 
-class _Window:
-    """Rows of a results object with ``time >= start`` (the interface :func:`evaluate` reads)."""
-
-    def __init__(self, results, start: float):
-        self._res = results
-        self._rows = np.flatnonzero(np.asarray(results.time) >= start - 1e-9)
-        self.time = np.asarray(results.time)[self._rows]
-        self.columns = list(results.columns)
-
-    def __getitem__(self, name):
-        return np.asarray(self._res[name])[self._rows]
-
-
-def samples_of(window) -> dict:
-    """Per-sample arrays for the offline threshold sweep.
+def samples_of(results) -> dict:
+    """Per-sample arrays for the offline threshold sweep (every sample of the run).
 
     Returns
     -------
     dict of numpy.ndarray
         ``t``; ``T`` (detector statistic); ``isolated`` (argmax of ``DF``,
         1-based: the channel the detector names whenever it alarms);
-        ``truth`` (faulty channel, 0 = none); ``alarm`` (the FMU's own alarm).
+        ``truth`` (first faulty channel, 0 = none); ``alarm`` (the FMU's own alarm).
     """
-    rows = lap_rows(window.time, SAMPLE_PERIOD)
-    col = lambda n: np.asarray(window[n], dtype=float)[rows]  # noqa: E731
+    rows = lap_rows(results.time, SAMPLE_PERIOD)
+    col = lambda n: np.asarray(results[n], dtype=float)[rows]  # noqa: E731
     df = np.column_stack([col(f"fdi.DF[{i}]") for i in range(1, CHANNELS + 1)])
     truth = np.column_stack([col(f"sensors.fault_active[{i}]") > 0.5 for i in range(1, CHANNELS + 1)])
-    return {"t": np.asarray(window.time, dtype=float)[rows], "T": col("fdi.T"),
+    return {"t": np.asarray(results.time, dtype=float)[rows], "T": col("fdi.T"),
             "isolated": (np.argmax(df, axis=1) + 1).astype(np.int8),
             "truth": np.where(truth.any(axis=1), truth.argmax(axis=1) + 1, 0).astype(np.int8),
             "alarm": (col("fdi.alarm") > 0.5).astype(np.int8)}
 
 
+def _nan(v):
+    return float("nan") if v is None else float(v)
+
+
 def _metrics(results, spec) -> dict:
-    window = _Window(results, spec["skip"])
-    m = evaluate(window, detector="fdi")
-    episode = next((e for e in m.episodes if e.channel == spec["sensor"]
+    """The run's record fields from :func:`workflows.evaluate.evaluate` (see :mod:`workflows.campaign_store`)."""
+    m = evaluate(results, detector="fdi", rules=Rules(startup=spec["skip"]), sigma=spec.get("sigma"),
+                 reference="sensors")
+    channels = spec["channels"]
+    episode = next((e for e in m.episodes if e.channel == channels[0]
                     and e.t_on >= spec["t_on"] - 1e-9), None)
-    samples = samples_of(window)
-    t_limit = np.asarray(window["fdi.T_limit"], dtype=float)
+    ch = [m.channels.get(c) for c in channels] + [None] * (2 - len(channels))
+    samples = samples_of(results)
+    t_limit = np.asarray(results["fdi.T_limit"], dtype=float)
     T, alarm = samples["T"], samples["alarm"].astype(bool)
     limit = float(t_limit[-1]) if t_limit.size else float("nan")
+    end = None if episode is None or not episode.post_samples else \
+        (math.inf if episode.alarm_end is None else episode.alarm_end)
     return {"n_samples": m.n_samples, "n_faulty": m.n_faulty, "n_fault_free": m.n_fault_free,
-            "detection_rate": m.detection_rate, "false_alarm_rate": m.false_alarm_rate,
-            "isolation_accuracy": m.isolation_accuracy,
+            "detection_rate": m.detection_rate, "detection_rate_visible": m.detection_rate_visible,
+            "n_visible": m.n_visible, "false_alarm_rate": m.false_alarm_rate,
+            "false_alarm_startup": m.false_alarm_rate_startup, "false_alarm_nominal": m.false_alarm_rate_nominal,
+            "false_alarm_post": m.false_alarm_rate_post, "isolation_accuracy": m.isolation_accuracy,
+            "isolation_accuracy_visible": m.isolation_accuracy_visible,
+            "healthy_named": m.healthy_named, "all_named": m.all_named_multi,
+            "healthy_named_multi": m.healthy_named_multi,
+            "detection_1": _nan(ch[0] and ch[0].detection_rate), "isolation_1": _nan(ch[0] and ch[0].isolation_accuracy),
+            "detection_2": _nan(ch[1] and ch[1].detection_rate), "isolation_2": _nan(ch[1] and ch[1].isolation_accuracy),
             "detected": bool(episode is not None and episode.detected),
             "delay": None if episode is None else episode.delay,
             "isolation_delay": None if episode is None else episode.isolation_delay,
-            "T_limit": limit,
+            "alarm_end": end, "named_by": m.named_by, "T_limit": limit,
             # samples where "alarm = T > T_limit" does not hold (e.g. a warm-up suppression):
             "sweep_mismatch": int(np.sum(alarm != (T > limit))),
             "samples": samples}
@@ -131,8 +148,8 @@ def run_spec(spec: dict, data: bytes) -> dict:
         system = system_from_bytes(data)
         for target, value in spec["sets"]:
             system.set(target, value)
-        results = system.simulate(stop_time=spec["stop_time"], record=RECORD, progress=False,
-                                  timing=False)
+        results = system.simulate(stop_time=spec["stop_time"], record=record_columns(system), progress=False,
+                                  timing=False, algorithm=spec.get("algorithm", "gauss-seidel"))
         record.update(_metrics(results, spec))
     except Exception as err:                     # a failed run is a record, never fatal
         text = str(err).strip().splitlines()
@@ -147,24 +164,31 @@ def run_chunk(data: bytes, specs: list) -> list:
 
 
 def reference_lap(data: bytes, stop_time: float, skip: float, seed: int = 1) -> dict:
-    """Per-channel noise std, fault-free RMS and std of the system ``data``.
+    """Per-channel noise std, fault-free RMS and std of the system ``data``, and its nominal trajectory.
 
     One fault-free lap (every slot off) with noise seed ``seed``; the
-    channels ``sensors.z[1..6]`` at the sample instants ``skip <= t <= stop_time``.
+    channels ``sensors.z[1..6]`` at the sample instants ``skip <= t < stop_time``.
 
     Returns
     -------
     dict
-        ``sigma``, ``rms``, ``std``: lists of six floats.
+        ``sigma``, ``rms``, ``std``: lists of six floats; ``trajectory``: the
+        true ``q, dq, ddq`` (the sensors' inputs) and ``controller.tau`` at
+        every sample instant (``t``, ``x`` n x 6, ``tau`` n x 2, as lists), the
+        nominal trajectory of the detectability floor.
     """
     system = system_from_bytes(data)
     for i in range(1, 5):
         system.set(f"sensors.fault[{i}].sensor", 0)
     system.set("sensors.seed", seed)
     names = [f"sensors.z[{i}]" for i in range(1, CHANNELS + 1)]
-    res = system.simulate(stop_time=stop_time, record=names, progress=False, timing=False)
-    window = _Window(res, skip)
-    rows = sample_rows(window.time, SAMPLE_PERIOD)
-    z = np.column_stack([np.asarray(window[n], dtype=float)[rows] for n in names])
+    truth = [f"sensors.{s}" for s in SIGNALS]
+    tau = ["controller.tau[1]", "controller.tau[2]"]
+    res = system.simulate(stop_time=stop_time, record=names + truth + tau, progress=False, timing=False)
+    rows = lap_rows(res.time, SAMPLE_PERIOD)
+    t = np.asarray(res.time)[rows]
+    stack = lambda cols: np.column_stack([np.asarray(res[n], dtype=float)[rows] for n in cols])  # noqa: E731
+    z = stack(names)[t >= skip - 1e-9]
     sigma = [float(system.start_value(f"sensors.sigma[{i}]")) for i in range(1, CHANNELS + 1)]
-    return {"sigma": sigma, "rms": np.sqrt(np.mean(z**2, axis=0)).tolist(), "std": z.std(axis=0).tolist()}
+    return {"sigma": sigma, "rms": np.sqrt(np.mean(z**2, axis=0)).tolist(), "std": z.std(axis=0).tolist(),
+            "trajectory": {"t": t.tolist(), "x": stack(truth).tolist(), "tau": stack(tau).tolist()}}

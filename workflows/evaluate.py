@@ -52,7 +52,9 @@ output ``sensor`` a two-fault sample is never isolated right). Reported:
 ``isolation_accuracy`` (right share of the alarmed faulty samples), per
 faulty channel the share of its alarmed samples naming it, the share of
 alarmed faulty samples naming a healthy channel, and on samples with several
-faulty channels the share in which every faulty channel is named.
+faulty channels (from ``settle``, default 0.1 s, after such a stretch
+starts) the shares in which every faulty channel is named and in which a
+healthy one is.
 
 Visible samples
 ---------------
@@ -92,6 +94,8 @@ SUSTAIN = 3
 POST_WINDOW = 0.5
 #: Default visibility threshold (noise stds).
 VISIBLE_K = 3.0
+#: Default settling time (s) before the several-faulty-channels figures count a sample.
+SETTLE = 0.1
 #: Samples of the centred moving mean that estimates a fault's effect.
 EFFECT_WINDOW = 9
 #: Largest lag (samples) of the reference signal behind the measurement that is tried.
@@ -119,6 +123,9 @@ class Rules:
         Length of the post-fault window after each ``t_off`` (s).
     visible_k : float
         Visibility threshold in noise stds.
+    settle : float
+        Samples with several faulty channels count in ``all_named_multi`` and
+        ``healthy_named_multi`` from this long after such a stretch starts (s).
     ts : float
         Sample period (s).
     """
@@ -127,6 +134,7 @@ class Rules:
     sustain: int = SUSTAIN
     post_window: float = POST_WINDOW
     visible_k: float = VISIBLE_K
+    settle: float = SETTLE
     ts: float = SAMPLE_PERIOD
 
     def __post_init__(self):
@@ -140,6 +148,8 @@ class Rules:
         if not (math.isfinite(self.visible_k) and self.visible_k > 0):
             raise EvaluateError(f"evaluate: --visible-k {self.visible_k:g} must be a positive "
                                 "number of noise stds")
+        if not (math.isfinite(self.settle) and self.settle >= 0):
+            raise EvaluateError(f"evaluate: --settle {self.settle:g} must be a time >= 0 s")
         if not self.ts > 0:
             raise EvaluateError(f"evaluate: sample period {self.ts:g} s must be positive")
 
@@ -305,8 +315,8 @@ class Metrics:
                  f"  isolation accuracy        {pct(self.isolation_accuracy)}  (named set = faulty set)",
                  f"  healthy channel named     {pct(self.healthy_named)}  (of alarmed faulty samples)"]
         if self.multi_fault_samples:
-            lines += [f"  several faulty channels: {self.multi_fault_samples} samples, all named in "
-                      f"{pct(self.all_named_multi).strip()}, a healthy one named in "
+            lines += [f"  several faulty channels: {self.multi_fault_samples} samples; from {1000 * r.settle:.0f} ms "
+                      f"on, all named in {pct(self.all_named_multi).strip()}, a healthy one named in "
                       f"{pct(self.healthy_named_multi).strip()}"]
         if self.reference:
             sig = ", ".join(f"{s:.3g}" for s in self.sigma)
@@ -507,6 +517,9 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
     right = alarmed_faulty & np.all(named == truth, axis=1)
     healthy = alarmed_faulty & np.any(named & ~truth, axis=1)
     multi = n_active >= 2
+    settled = np.zeros(len(t), bool)
+    for a, b in runs_of(multi):
+        settled[a:b] = t[a:b] >= t[a] + rules.settle - 1e-9
 
     confusion = np.zeros((CHANNELS + 1, CHANNELS + 1), dtype=int)
     single = n_active <= 1
@@ -554,8 +567,8 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         false_alarm_rate_nominal=_rate((alarm & nominal).sum(), nominal.sum()),
         false_alarm_rate_post=_rate((alarm & post).sum(), post.sum()),
         healthy_named=_rate(healthy.sum(), alarmed_faulty.sum()),
-        all_named_multi=_rate((multi & np.all(named | ~truth, axis=1) & alarm).sum(), multi.sum()),
-        healthy_named_multi=_rate((multi & healthy).sum(), multi.sum()),
+        all_named_multi=_rate((settled & np.all(named | ~truth, axis=1) & alarm).sum(), settled.sum()),
+        healthy_named_multi=_rate((settled & healthy).sum(), settled.sum()),
         n_visible=n_vis,
         detection_rate_visible=_rate((alarm & vis_any).sum(), vis_any.sum()) if visible is not None else float("nan"),
         isolation_accuracy_visible=(_rate((right & vis_any).sum(), (alarm & vis_any).sum())
@@ -736,6 +749,8 @@ def register(subparsers) -> None:
                    help=f"post-fault window after each t_off, s (default {POST_WINDOW})")
     p.add_argument("--visible-k", type=float, default=VISIBLE_K,
                    help=f"visibility threshold, noise stds (default {VISIBLE_K:g})")
+    p.add_argument("--settle", type=float, default=SETTLE,
+                   help=f"several-faulty-channel figures count from this long after onset, s (default {SETTLE:g})")
     p.add_argument("--sigma", default=None, metavar="S1,...,S6",
                    help="noise std of each channel (default: estimated from the fault-free samples)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON instead of the table")
@@ -752,7 +767,7 @@ def _main(args) -> int:
                 raise EvaluateError(f"evaluate: --sigma {args.sigma!r}: expected {CHANNELS} comma-separated "
                                     "numbers") from None
         rules = Rules(startup=args.startup, sustain=args.sustain, post_window=args.post_window,
-                      visible_k=args.visible_k)
+                      visible_k=args.visible_k, settle=args.settle)
         metrics = evaluate(args.results, args.detector, truth=args.truth, rules=rules, sigma=sigma,
                            reference=args.reference)
     except EvaluateError as err:                # one line, no traceback (CONVENTIONS.md)
