@@ -117,6 +117,15 @@ def _pct(v):
     return "n/a" if math.isnan(v) else f"{100 * v:.1f} %"
 
 
+def _ms(v):
+    return "missed" if math.isinf(v) else "n/a" if math.isnan(v) else f"{1000 * v:.0f} ms"
+
+
+def _min(d):
+    """Smallest value of a dict of figures, NaN (no sample) counting as 0."""
+    return min((0.0 if math.isnan(v) else v) for v in d.values())
+
+
 def _verdict(ok, false_alarms=0.0):
     """Met / not met; a detection figure met at a high false-alarm rate says so."""
     if not ok:
@@ -141,19 +150,19 @@ def table(records, floor, stated, algorithms):
         delays = [r["delay"] for r in mine if r["case"] == "bias 10 sigma"]
         worst = max((d if d is not None else math.inf) for d in delays) if delays else math.nan
         med = float(np.median([d if d is not None else math.inf for d in delays])) if delays else math.nan
-        lines.append(f"| {alg} | 10-sigma bias: detection >= 99 % on every channel | min {_pct(min(det.values()))} "
-                     f"({', '.join(f'z{c} {_pct(v)}' for c, v in det.items())}) | {_verdict(min(det.values()) >= 0.99, fa)} |")
-        lines.append(f"| {alg} | 10-sigma bias: isolation >= 99 % | min {_pct(min(iso.values()))} "
-                     f"({', '.join(f'z{c} {_pct(v)}' for c, v in iso.items())}) | {_verdict(min(iso.values()) >= 0.99, fa)} |")
-        lines.append(f"| {alg} | 10-sigma bias: delay <= 50 ms | median {1000 * med:.0f} ms, worst "
-                     f"{'missed' if math.isinf(worst) else f'{1000 * worst:.0f} ms'} | {_verdict(worst <= 0.05, fa)} |")
+        lines.append(f"| {alg} | 10-sigma bias: detection >= 99 % on every channel | min {_pct(_min(det))} "
+                     f"({', '.join(f'z{c} {_pct(v)}' for c, v in det.items())}) | {_verdict(_min(det) >= 0.99, fa)} |")
+        lines.append(f"| {alg} | 10-sigma bias: isolation >= 99 % | min {_pct(_min(iso))} "
+                     f"({', '.join(f'z{c} {_pct(v)}' for c, v in iso.items())}) | {_verdict(_min(iso) >= 0.99, fa)} |")
+        lines.append(f"| {alg} | 10-sigma bias: delay <= 50 ms | median {_ms(med)}, worst {_ms(worst)} | "
+                     f"{_verdict(worst <= 0.05, fa)} |")
         for case in ("stuck", "drift 10 sigma/s", "gain 1.2"):
             d = per_channel(case, "detection_rate_visible")
             i = per_channel(case, "isolation_accuracy_visible")
             lines.append(f"| {alg} | {case}: detection and isolation >= 95 % of visible samples | detection min "
-                         f"{_pct(min(d.values()))}, isolation min {_pct(min(i.values()))} "
+                         f"{_pct(_min(d))}, isolation min {_pct(_min(i))} "
                          f"({', '.join(f'z{c} {_pct(d[c])}/{_pct(i[c])}' for c in CHANNELS)}) | "
-                         f"{_verdict(min(d.values()) >= 0.95 and min(i.values()) >= 0.95, fa)} |")
+                         f"{_verdict(_min(d) >= 0.95 and _min(i) >= 0.95, fa)} |")
         d5 = per_channel("bias 5 sigma", "detection_1")
         below = [c for c in CHANNELS if floor["bias_noise"][c - 1] < 5]
         floors = ", ".join(f"z{c} {f:.2f}" for c, f in zip(CHANNELS, floor["bias_noise"]))

@@ -276,6 +276,13 @@ def test_default_grid_is_the_issue_s():
     assert len(grid.points()) == 2 * 2 * 2 * (6 * (3 * 4 + 1) + 15) * 5
 
 
+def test_readme_quotes_the_computed_count():
+    """The README's campaign size is the line the default campaign prints, not typed arithmetic."""
+    from pathlib import Path
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert Grid().count_text() + "." in readme
+
+
 def test_parse_pairs():
     assert parse_pairs("all")[:2] == [(1, 2), (1, 3)] and len(parse_pairs("all")) == 15
     assert parse_pairs("none") == [] and parse_pairs("2+4, 1+6") == [(2, 4), (1, 6)]

@@ -33,7 +33,9 @@ def _command(rep, quick: bool, stop_given: bool) -> str:
 def _metrics_section(rep) -> list[str]:
     lines = ["## Fault detection and isolation (workflows.evaluate)", "",
              "Per sample at the detector's 10 ms instants; the truth is `sensors.fault_active`. "
-             "Isolation accuracy is the share of alarmed faulty samples naming the faulty channel.", "",
+             "False alarms after the 0.5 s start-up window; isolation accuracy is the share of alarmed faulty "
+             "samples naming exactly the faulty channels; delays to the first of 3 consecutive alarmed "
+             "samples (docs/FDI.md).", "",
              "| run (detector) | detection rate | false-alarm rate | isolation accuracy | episodes: "
              "detected after / isolated after |",
              "|---|---:|---:|---:|---|"]
