@@ -275,11 +275,18 @@ static fmi2Status set_values(Instance *c, const char *function, const fmi2ValueR
     size_t i;
     const VariableInfo *v;
     int before_init = c && (c->s.state & (Instantiated | InitializationMode));
+    /* Continuous states are settable by fmi2SetReal in model exchange's event and
+     * continuous-time modes, as in FMI 3 and the Reference-FMUs (FMI 2's table is
+     * ambiguous there); CasADi's FMU import sets states this way. */
+    int states_settable = c && c->type == fmi2ModelExchange && (c->s.state & (EventMode | ContinuousTimeMode));
     GATE(function, SETTABLE);
     if (n > 0 && (!vr || !in)) return FAIL(c, "%s: NULL array for %u values", function, (unsigned)n);
     for (i = 0; i < n; i++) {
         if (!(v = lookup(c, function, vr[i], type))) return fmi2Error;
-        if (v->kind != KIND_PARAMETER && v->kind != KIND_INPUT)
+        if (v->state >= 0 && !states_settable)
+            return FAIL(c, "%s: variable %s is not an input or parameter and cannot be set (a continuous state "
+                        "is settable in model exchange's event or continuous-time mode only)", function, v->name);
+        if (v->state < 0 && v->kind != KIND_PARAMETER && v->kind != KIND_INPUT)
             return FAIL(c, "%s: variable %s is not an input or parameter and cannot be set", function, v->name);
         if (v->kind == KIND_PARAMETER && !before_init && !v->tunable)
             return FAIL(c, "%s: parameter %s is fixed; set it before fmi2ExitInitializationMode", function,
@@ -289,7 +296,8 @@ static fmi2Status set_values(Instance *c, const char *function, const fmi2ValueR
     }
     for (i = 0; i < n; i++) {
         v = &VARIABLES[vr[i]];
-        if (v->kind == KIND_PARAMETER) c->s.p[v->index] = in[i];
+        if (v->state >= 0) c->s.x[v->state] = in[i];
+        else if (v->kind == KIND_PARAMETER) c->s.p[v->index] = in[i];
         else c->s.u[v->index] = in[i];
     }
     c->valid = 0;
