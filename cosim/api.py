@@ -238,7 +238,7 @@ class System:
             # the bindings as loaded (values converted to each variable's FMI type, so other
             # tools set them with the right fmi2Set*), then this System's set() values
             values = {**lc.starts, **self._starts.get(self.loaded.index(lc.name), {})}
-            comp.bindings = [Binding(values=values, name=lc.name)] if values else []
+            comp.bindings = [Binding(values=values)] if values else []
         return write_ssp(desc, path)
 
 

@@ -49,6 +49,11 @@ for _p, _u in (("ssd", SSD_NS), ("ssc", SSC_NS), ("ssv", SSV_NS), ("osp", OSP_NS
     ET.register_namespace(_p, _u)
 
 FMU_MIME = "application/x-fmu-sharedlibrary"
+#: Name of every ``ssv:ParameterSet`` in an exported archive. Ecos groups the
+#: ``.ssv`` values of all components by set name and applies only the set named
+#: in ``init(parameter_set=...)``: one shared name makes that one call apply
+#: every component's bindings. libcosim ignores the name.
+EXPORT_PARAMETER_SET = "parameters"
 CONNECTOR_TYPES = ("Real", "Integer", "Boolean", "String")
 
 
@@ -448,7 +453,9 @@ def write_ssp(desc: SystemDescription, path) -> Path:
     Every FMU is copied to ``resources/<file name>``; every component's parameter
     bindings are merged into one ``resources/<component>.ssv`` (libcosim applies
     only the first binding of a component, so one set per component keeps the
-    archive meaning the same in both tools). The archive's members have fixed
+    archive meaning the same in both tools), every set named
+    :data:`EXPORT_PARAMETER_SET` (Ecos applies the sets of that name together:
+    ``init(parameter_set="parameters")``). The archive's members have fixed
     timestamps, so the same inputs give the same bytes.
 
     Parameters
@@ -477,10 +484,10 @@ def write_ssp(desc: SystemDescription, path) -> Path:
         bindings = []
         if merged:
             ssv_name = f"resources/{comp.name}.ssv"
-            root = _ssv_element(merged, comp.name)
+            root = _ssv_element(merged, EXPORT_PARAMETER_SET)
             ET.indent(root)
             members[ssv_name] = ET.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
-            bindings = [Binding(source=ssv_name, values=merged, name=comp.name)]
+            bindings = [Binding(source=ssv_name, values=merged, name=EXPORT_PARAMETER_SET)]
         comps.append(Component(comp.name, fmu_name, list(comp.connectors), bindings, comp.step_size))
     out = SystemDescription(
         name=desc.name, components=comps, connections=list(desc.connections),
