@@ -3,30 +3,22 @@ our Jacobi mode reproduces its results. Tolerance: exact (0.0) — both use
 integer-nanosecond time, the same call order and the same doStep arguments.
 libcosim runs in a child process (it segfaults on some inputs)."""
 
-import subprocess
-import sys
-
 import numpy as np
 
 import cosim
-from cosim.ssp import extract_ssp
+from cosim import foreign
 from tiny_systems import system_file
 
 TOLERANCE = 0.0
 
 
-def libcosim(ssp, step, n, tmp_path):
-    out = tmp_path / "lc.npz"
-    subprocess.run([sys.executable, "-m", "cosim.libcosim_run", str(extract_ssp(ssp)), str(round(step * 1e9)),
-                    str(n), str(out)], check=True, capture_output=True, timeout=300)
-    return np.load(out)
-
-
 def compare(ssp, step, n, tmp_path):
-    lc = libcosim(ssp, step, n, tmp_path)
+    lc = foreign.run("libcosim", ssp, step, n * step, timeout=300)
+    assert lc.complete, lc.error
     ours = cosim.load(ssp).simulate(stop_time=n * step, step=step, algorithm="jacobi")
-    cols = [c for c in ours.columns if c in lc.files]
+    cols = [c for c in ours.columns if c in lc.columns]
     assert cols
+    np.testing.assert_array_equal(lc.time, ours.time[1:])
     for c in cols:
         np.testing.assert_allclose(ours[c][1:], lc[c], rtol=0, atol=TOLERANCE, err_msg=c)
     return ours, lc
