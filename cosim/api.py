@@ -229,12 +229,16 @@ class System:
         desc = copy.deepcopy(self.loaded.description)
         from .ssp import Binding, Connector
 
+        connected = {(c.end_element, c.end_connector) for c in desc.connections}
         for comp, lc in zip(desc.components, self.loaded.components):
             comp.path = lc.fmu
-            # declare every port: libcosim needs a connector for each connected variable
+            # declare every output and every connected input: libcosim needs a connector for each
+            # connected variable, fmpy.ssp records outputs only through connectors, and it would
+            # set an unconnected input declared as a connector to 0 at every step (over its binding)
             comp.connectors = [Connector(v.name, v.causality, v.type, v.unit)
-                               for v in lc.md.variables if v.causality in ("input", "output")
-                               and v.type in ("Real", "Integer", "Boolean")]
+                               for v in lc.md.variables if v.type in ("Real", "Integer", "Boolean")
+                               and (v.causality == "output"
+                                    or (v.causality == "input" and (lc.name, v.name) in connected))]
             # the bindings as loaded (values converted to each variable's FMI type, so other
             # tools set them with the right fmi2Set*), then this System's set() values
             values = {**lc.starts, **self._starts.get(self.loaded.index(lc.name), {})}
