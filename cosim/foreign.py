@@ -135,3 +135,16 @@ def first_non_finite(row, columns) -> str | None:
     bad = np.flatnonzero(~np.isfinite(np.asarray(row, dtype=float)))
     return columns[bad[0]] if bad.size else None
 
+
+
+def flat_parameters(ssp) -> dict:
+    """An archive's parameter bindings as ``{"component.variable": value}``.
+
+    For tools that run our archives but do not apply their bindings (fmpy.ssp
+    takes them as ``simulate_ssp(..., parameter_set=...)``, see docs/INTEROP.md).
+    Later bindings of a component win, as in :mod:`cosim.ssp`.
+    """
+    from .ssp import read_ssp
+
+    return {f"{comp.name}.{name}": value for comp in read_ssp(ssp).components
+            for b in comp.bindings for name, value in (b.values or {}).items()}

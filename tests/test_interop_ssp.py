@@ -1,0 +1,271 @@
+"""Every shipped scenario, exported with ``armcosim export``, run to its end in libcosim and Ecos.
+
+What "reproduces ours" means per engine (docs/INTEROP.md explains the why):
+
+libcosim
+    A fixed-step Jacobi master like ours with ``algorithm="jacobi"``: every
+    output equals our Jacobi run bit for bit, so every headline figure does.
+Ecos
+    Its dynamics are Jacobi's, but after each step it sets the new inputs and
+    reads every output again, so a row at ``t`` shows a direct-feedthrough output
+    re-evaluated at ``(x(t), u(t))`` where our row shows it under the inputs
+    held over the step. Checked to ``ECOS_TOL`` on every component not fed by a
+    sampled block: outputs without feedthrough against our Jacobi row, the
+    others against the FMU re-evaluated (model exchange) at our Jacobi state
+    and inputs. Sampled blocks stepped at 10 ms see their inputs one base step
+    (1 ms) before the sample instant in Ecos, against none in our Gauss-Seidel
+    run and 10 ms under Jacobi: their detection figures are compared with our
+    Gauss-Seidel run within ``DETECTION_BOUND``.
+
+Headline figures: tracking error ``qd - q`` at the last sample and its RMS
+after the transient (:mod:`workflows.paper_table`), and detection rate,
+false-alarm rate and isolation accuracy (:mod:`workflows.evaluate`), all
+computed on the engines' rows (``t = h .. n h``) and the same rows of ours.
+"""
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+
+import cosim
+from cosim import foreign
+from cosim.errors import ModelError
+from cosim.observers import Results
+from cosim.ssp import read_ssp
+from fmi_harness import harness
+from interop_support import cell, fmt
+from workflows.evaluate import evaluate
+from workflows.paper_table import tracking_row
+
+SCENARIOS = sorted(cosim.scenarios())
+STEP = 1e-3
+#: Ecos against our Jacobi run (it sums time in floating point: t += h), scaled by 1 + |value|
+ECOS_TOL = 1e-9
+#: |detection rate|, |false-alarm rate|, |isolation accuracy| differences, Ecos against our
+#: Gauss-Seidel run. Over sensor seeds 1..10 the largest seen were 0, 0.016 and 0.0064 (fdi_paper)
+#: and 0, 0.0032, 0 (fdi_model): a 1 ms earlier position flips decisions of samples lying at the
+#: threshold, 1 sample being 0.3 % of a lap's 315 fault-free or 313 faulty samples.
+DETECTION_BOUND = 0.03
+#: Tracking errors (deg) when the controller is fed by sampled blocks (Ecos's timing differs from
+#: Jacobi's there): the larger of these, against our Jacobi run.
+TRACKING_BOUND_DEG, TRACKING_BOUND_REL = 0.02, 0.10
+#: fmpy.ssp (given the bindings) against our Jacobi run, tracking figures (deg): it starts every
+#: connector at 0 instead of exchanging initial values, a transient that decays within the lap.
+FMPY_SSP_TRACKING_DEG = 1e-3
+#: Scenarios whose loop is unstable under a Jacobi master until branch fdi-model lands.
+NEEDS_FDI_MODEL = {"fdi_closed_loop"}
+XFAIL_REASON = "needs the Jacobi-stable fdi_closed_loop from branch fdi-model"
+
+
+@pytest.fixture(scope="module")
+def build_root(tmp_path_factory):
+    """A private build root: FMUs from the shared cache, the nn training and detector fits made here."""
+    root = tmp_path_factory.mktemp("build")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("ARMCOSIM_BUILD", str(root))
+        yield root
+
+
+@dataclass
+class Scenario:
+    """One exported scenario, our two runs of it, and what the comparisons need to know."""
+
+    name: str
+    ssp: object
+    stop: float
+    gs: Results
+    jacobi: Results
+    jacobi_error: str | None
+    desc: object
+    sampled: set = field(default_factory=set)      # components stepped at their sample period
+    fed_by_sampled: set = field(default_factory=set)  # sampled ones and everything downstream
+
+    def component(self, name):
+        return self.desc.component(name)
+
+
+def _simulate(system, stop, algorithm):
+    try:
+        return system.simulate(stop_time=stop, step=STEP, algorithm=algorithm, progress=False), None
+    except ModelError as exc:
+        return exc.partial, str(exc)
+
+
+def _downstream(desc, start):
+    seen, todo = set(start), list(start)
+    while todo:
+        a = todo.pop()
+        for c in desc.connections:
+            if c.start_element == a and c.end_element not in seen:
+                seen.add(c.end_element)
+                todo.append(c.end_element)
+    return seen
+
+
+@pytest.fixture(scope="module", params=SCENARIOS)
+def scenario(request, build_root, tmp_path_factory):
+    name = request.param
+    system = cosim.load(name)
+    ssp = system.export(tmp_path_factory.mktemp("ssp") / f"{name}.ssp")
+    desc = read_ssp(ssp)
+    stop = desc.stop_time
+    gs, error = _simulate(cosim.load(ssp), stop, "gauss-seidel")
+    assert error is None, error
+    jacobi, jacobi_error = _simulate(cosim.load(ssp), stop, "jacobi")
+    sampled = {c.name for c in desc.components if read_model_description(str(c.path)).modelExchange is None}
+    return Scenario(name, ssp, stop, gs, jacobi, jacobi_error, desc, sampled, _downstream(desc, sampled))
+
+
+def engine_rows(res: Results) -> Results:
+    """Our rows at the engines' times (they have none at the start time)."""
+    return Results(res.time[1:], res.data[1:], res.columns, res.types)
+
+
+def headline(res: Results, stop: float) -> dict:
+    """The scenario's headline figures (tracking; detection where there is a detector)."""
+    row = tracking_row("run", res, stop)
+    out = {"final e1": row.final[0], "final e2": row.final[1], "rms e1": row.rms[0], "rms e2": row.rms[1]}
+    if "fdi.alarm" in res.columns:
+        m = evaluate(res)
+        out.update({"detection": m.detection_rate, "false alarms": m.false_alarm_rate,
+                    "isolation": m.isolation_accuracy})
+    return out
+
+
+def _needs_fdi_model(scn, request):
+    if scn.name in NEEDS_FDI_MODEL:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=XFAIL_REASON))
+
+
+def _run(engine, scn):
+    res = foreign.run(engine, scn.ssp, STEP, scn.stop, timeout=300)
+    assert res.complete, f"{engine} stopped early on {scn.name}: {res.error}"
+    assert len(res) == round(scn.stop / STEP)
+    return res
+
+
+def test_libcosim_reproduces_our_jacobi_run_exactly(scenario, request, record_property):
+    scn = scenario
+    cell(record_property, "libcosim", f"{scn.name}.ssp")
+    _needs_fdi_model(scn, request)
+    lc = _run("libcosim", scn)
+    assert scn.jacobi_error is None, scn.jacobi_error
+    ours = engine_rows(scn.jacobi)
+    assert lc.columns and set(lc.columns) <= set(ours.columns)
+    for c in lc.columns:
+        np.testing.assert_array_equal(lc[c], ours[c], err_msg=c)
+    figures = headline(lc, scn.stop)
+    assert figures == headline(ours, scn.stop)
+    note = "= our Jacobi run bit for bit"
+    if "detection" in figures:
+        note += (f"; detection {figures['detection']:.1%}, false alarms {figures['false alarms']:.1%}, "
+                 f"isolation {figures['isolation']:.1%}")
+    cell(record_property, "libcosim", f"{scn.name}.ssp", note)
+
+
+def ecos_reevaluation(scn, comp_name, jacobi: Results, rows):
+    """A component's feedthrough outputs as Ecos shows them, from our Jacobi run.
+
+    The FMU (model exchange) evaluated at the state and the inputs of our Jacobi
+    rows ``rows``; returns ``{column: values}``.
+    """
+    comp = scn.component(comp_name)
+    md = read_model_description(str(comp.path))
+    states = [u.variable.derivative.name for u in md.derivatives]
+    feeds = {c.end_connector: c for c in scn.desc.connections if c.end_element == comp_name}
+    params = {k: v for b in comp.bindings for k, v in (b.values or {}).items()}
+    outs = [u.variable.name for u in md.outputs if u.dependencies and any(
+        d.causality == "input" for d in u.dependencies)]
+    out = {f"{comp_name}.{o}": [] for o in outs}
+    if not outs:
+        return out
+    with harness(comp.path, kind="ME") as h:
+        h.fmu.setupExperiment(startTime=0.0)
+        h.fmu.enterInitializationMode()
+        h.set_values(params)
+        h.fmu.exitInitializationMode()
+        h.fmu.enterContinuousTimeMode()
+        for k in rows:
+            h.fmu.setTime(float(jacobi.time[k]))
+            if states:
+                x = [jacobi[f"{comp_name}.{s}"][k] for s in states]
+                h.fmu.setContinuousStates((ctypes.c_double * len(x))(*x), len(x))
+            for name, c in feeds.items():
+                value = jacobi[f"{c.start_element}.{c.start_connector}"][k]
+                value = value * (1.0 if c.factor is None else c.factor) + (c.offset or 0.0)
+                h.set_values({name: value})
+            for o, v in zip(outs, h.get(*outs)):
+                out[f"{comp_name}.{o}"].append(v)
+    return {c: np.asarray(v, float) for c, v in out.items()}
+
+
+def test_ecos_reproduces_our_runs(scenario, request, record_property):
+    scn = scenario
+    cell(record_property, "Ecos", f"{scn.name}.ssp")
+    _needs_fdi_model(scn, request)
+    ec = _run("ecos", scn)
+    assert scn.jacobi_error is None, scn.jacobi_error
+    ours = engine_rows(scn.jacobi)
+    # 1. components not fed by a sampled block: Jacobi's dynamics, feedthrough outputs re-evaluated
+    worst = 0.0
+    rows = np.arange(0, len(ec), 97)
+    for comp in scn.desc.components:
+        if comp.name in scn.fed_by_sampled:
+            continue
+        again = ecos_reevaluation(scn, comp.name, ours, rows)
+        for c in [c for c in ec.columns if c.startswith(comp.name + ".")]:
+            got, want = (ec[c][rows], again[c]) if c in again else (ec[c], ours[c])
+            got, want = np.asarray(got, float), np.asarray(want, float)
+            d = float(np.max(np.abs(got - want) / (1 + np.abs(want))))
+            assert d <= ECOS_TOL, f"{c}: Ecos differs from ours by {d:.3g}"
+            worst = max(worst, d)
+    # 2. headline figures
+    theirs, jac, gs = headline(ec, scn.stop), headline(ours, scn.stop), headline(engine_rows(scn.gs), scn.stop)
+    plant_exact = "plant" not in scn.fed_by_sampled
+    for k in ("final e1", "final e2", "rms e1", "rms e2"):
+        bound = 1e-9 if plant_exact else max(TRACKING_BOUND_DEG, TRACKING_BOUND_REL * abs(jac[k]))
+        assert abs(theirs[k] - jac[k]) <= bound, (k, theirs[k], jac[k])
+    for k in ("detection", "false alarms", "isolation"):
+        if k in theirs:
+            assert abs(theirs[k] - gs[k]) <= DETECTION_BOUND, (k, theirs[k], gs[k])
+    note = f"dynamics = our Jacobi run to {fmt(worst)}"
+    if "detection" in theirs:
+        note += (f"; detection {theirs['detection']:.1%}, false alarms {theirs['false alarms']:.1%}, "
+                 f"isolation {theirs['isolation']:.1%} (ours, Gauss-Seidel: {gs['detection']:.1%}, "
+                 f"{gs['false alarms']:.1%}, {gs['isolation']:.1%})")
+    cell(record_property, "Ecos", f"{scn.name}.ssp", note)
+
+
+def fmpy_ssp(ssp, stop, *, bindings: bool) -> Results:
+    """fmpy.ssp on the archive, as docs/INTEROP.md shows (rows relabelled to the time they hold)."""
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import Parameter, ParameterSet
+
+    ps = ParameterSet(parameters=[Parameter(name=k, value=v) for k, v in foreign.flat_parameters(ssp).items()])
+    res = simulate_ssp(str(ssp), stop_time=stop, step_size=STEP, parameter_set=ps if bindings else None)
+    cols = [c for c in res.dtype.names if c != "time"]
+    # fmpy.ssp labels each row with the step's start time but records the values after the step
+    return Results(res["time"] + STEP, np.column_stack([res[c].astype(float) for c in cols]), cols)
+
+
+def test_fmpy_ssp_needs_the_bindings_passed_and_then_tracks_like_our_jacobi_run(scenario, request,
+                                                                               record_property):
+    scn = scenario
+    cell(record_property, "fmpy.ssp", f"{scn.name}.ssp")
+    _needs_fdi_model(scn, request)
+    with_bindings = fmpy_ssp(scn.ssp, scn.stop, bindings=True)
+    assert scn.jacobi_error is None, scn.jacobi_error
+    theirs, jac = headline(with_bindings, scn.stop), headline(engine_rows(scn.jacobi), scn.stop)
+    worst = max(abs(theirs[k] - jac[k]) for k in ("final e1", "final e2", "rms e1", "rms e2"))
+    assert worst <= FMPY_SSP_TRACKING_DEG, (theirs, jac)
+    # what a user sees without them: every shipped scenario starts the plant by binding q0
+    plain = fmpy_ssp(scn.ssp, 0.2, bindings=False)
+    off = float(np.max(np.abs(plain["plant.q[1]"] - engine_rows(scn.jacobi)["plant.q[1]"][:len(plain)])))
+    assert off > 0.1, "fmpy.ssp applied the bindings by itself: update docs/INTEROP.md"
+    cell(record_property, "fmpy.ssp", f"{scn.name}.ssp",
+         f"ignores the bindings (q1 off by {off:.2f} rad); given them as parameter_set, tracking = "
+         f"our Jacobi run to {worst:.0e} deg")
