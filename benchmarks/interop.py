@@ -9,6 +9,7 @@ Usage::
     python benchmarks/interop.py                 # print the matrix (Markdown)
     python benchmarks/interop.py --fast          # without the slow tests (VDMCheck2, fmpy rebuild)
     python benchmarks/interop.py --write-readme  # also replace the matrix in README.md
+    python benchmarks/interop.py --figures       # headline figures of every scenario in every engine
 
 Exit status 1 if any cell failed.
 """
@@ -27,7 +28,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = sorted(str(p) for p in (ROOT / "tests").glob("test_interop_*.py"))
 PROPERTY = "interop_cell"
-FMU_TOOLS = ["fmpy validator", "VDMCheck2", "fmpy CS", "fmpy ME", "fmpy rebuild", "CasADi DaeBuilder", "Ecos"]
+FMU_TOOLS = ["fmpy validator", "VDMCheck2", "fmutool -check", "fmpy CS", "fmpy ME", "fmpy rebuild", "CasADi DaeBuilder", "Ecos"]
 SSP_TOOLS = ["libcosim", "Ecos", "fmpy.ssp"]
 #: worst first
 RANK = {"FAIL": 0, "xpass": 1, "xfail": 2, "skip": 3, "ok": 4}
@@ -115,11 +116,61 @@ def write_readme(text: str, readme: Path = ROOT / "README.md") -> None:
     readme.write_text(body)
 
 
+ENGINES = ("ours, Gauss-Seidel", "ours, Jacobi", "libcosim", "Ecos", "fmpy.ssp")
+
+
+def _engine_run(engine, system, ssp, step, stop):
+    """``(Results or None, why it stopped)`` of one engine on one exported scenario."""
+    from cosim import foreign
+    from cosim.errors import CosimError
+    from workflows.interop import engine_rows
+
+    try:
+        if engine.startswith("ours"):
+            alg = "jacobi" if engine.endswith("Jacobi") else "gauss-seidel"
+            return engine_rows(system.simulate(stop_time=stop, step=step, algorithm=alg, progress=False)), ""
+        if engine == "fmpy.ssp":
+            return foreign.run_fmpy_ssp(ssp, step, stop), ""
+        res = foreign.run(engine.lower(), ssp, step, stop)
+        return (res, "") if res.complete else (None, res.error)
+    except CosimError as exc:
+        return None, str(exc).splitlines()[0][:100]
+
+
+def figures(step: float = 1e-3) -> str:
+    """Headline figures of every shipped scenario in every engine, as a Markdown table."""
+    import tempfile
+
+    import cosim
+    from workflows.interop import DETECTION, TRACKING, headline
+
+    lines = ["| scenario | engine | " + " | ".join(TRACKING + DETECTION) + " |", "|" + "---|" * 9]
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in sorted(cosim.scenarios()):
+            system = cosim.load(name)
+            ssp = system.export(Path(tmp) / f"{name}.ssp")
+            stop = system.loaded.description.stop_time
+            for engine in ENGINES:
+                res, why = _engine_run(engine, cosim.load(ssp), ssp, step, stop)
+                if res is None:
+                    lines.append(f"| {name} | {engine} | stopped: {why} |" + " |" * 6)
+                    continue
+                h = headline(res, stop)
+                cells = [f"{h[k]:.4f}" for k in TRACKING] + [f"{100 * h[k]:.1f} %" if k in h else "" for k in DETECTION]
+                lines.append(f"| {name} | {engine} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--fast", action="store_true", help="skip the tests marked slow")
     ap.add_argument("--write-readme", action="store_true", help="replace the matrix in README.md")
+    ap.add_argument("--figures", action="store_true",
+                    help="print the headline figures of every scenario in every engine instead")
     args = ap.parse_args(argv)
+    if args.figures:
+        print(figures())
+        return 0
     cells = Cells()
     t0 = time.perf_counter()
     pytest_args = ["-q", "-p", "no:cacheprovider", "--rootdir", str(ROOT), *TESTS]

@@ -148,3 +148,29 @@ def flat_parameters(ssp) -> dict:
 
     return {f"{comp.name}.{name}": value for comp in read_ssp(ssp).components
             for b in comp.bindings for name, value in (b.values or {}).items()}
+
+
+def run_fmpy_ssp(ssp, step: float, stop_time: float, *, bindings: bool = True) -> Results:
+    """Run ``ssp`` with ``fmpy.ssp.simulate_ssp`` in this process, as docs/INTEROP.md shows.
+
+    fmpy.ssp applies no parameter bindings of its own; with ``bindings`` they are
+    passed as its ``parameter_set`` (:func:`flat_parameters`). Its rows are
+    labelled with each step's start time but hold the values after the step:
+    they are relabelled here to the time they hold (``t = h .. n h``, as the
+    other engines' rows).
+
+    Raises
+    ------
+    EngineError
+        If fmpy.ssp fails (it stops with an exception and keeps no rows).
+    """
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import Parameter, ParameterSet
+
+    ps = ParameterSet(parameters=[Parameter(name=k, value=v) for k, v in flat_parameters(ssp).items()])
+    try:
+        res = simulate_ssp(str(ssp), stop_time=stop_time, step_size=step, parameter_set=ps if bindings else None)
+    except Exception as exc:  # fmpy raises plain Exceptions for FMU errors
+        raise EngineError(f"fmpy.ssp failed on {ssp}: {exc}") from exc
+    cols = [c for c in res.dtype.names if c != "time"]
+    return Results(res["time"] + step, np.column_stack([res[c].astype(float) for c in cols]), cols)

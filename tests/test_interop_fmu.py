@@ -1,6 +1,8 @@
 """Every shipped FMU in the tools people use, as a user of each would try it.
 
-- fmpy's validator and VDMCheck2 (fetched from Maven Central) find nothing;
+- fmpy's validator, VDMCheck2 (fetched from Maven Central) and the FMU
+  manipulation toolbox's checker (``fmutool -check``) find nothing, and each
+  reports a deliberately broken description (negative controls);
 - fmpy co-simulation reproduces our master's run of the FMU alone;
 - fmpy model exchange (CVode) reproduces our co-simulation (RK4) within the
   integrators' difference; sampled blocks are co-simulation only;
@@ -13,6 +15,8 @@ input start values), so that the comparison means something.
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
 import zipfile
 
 import numpy as np
@@ -97,13 +101,41 @@ def test_vdmcheck2_finds_nothing(block, vdmcheck, record_property):
 @pytest.mark.slow
 def test_vdmcheck2_catches_a_broken_description(plant_fmu, vdmcheck, tmp_path):
     """The negative control: an input turned into a continuous parameter is reported."""
+    status, out = vdmcheck2(vdmcheck, _broken_plant(plant_fmu, tmp_path))
+    assert status == 1 and "<continuous>/<parameter> invalid" in out, out
+
+
+def _broken_plant(plant_fmu, tmp_path):
+    """arm2dof.fmu with an input turned into a continuous parameter (illegal in FMI 2)."""
     xml = (unzipped(plant_fmu) / "modelDescription.xml").read_text()
     broken = xml.replace('causality="input" variability="continuous"', 'causality="parameter" '
                          'variability="continuous"', 1)
     assert broken != xml
-    (tmp_path / "modelDescription.xml").write_text(broken)
-    status, out = vdmcheck2(vdmcheck, tmp_path / "modelDescription.xml")
-    assert status == 1 and "<continuous>/<parameter> invalid" in out, out
+    out = tmp_path / "broken.fmu"
+    with zipfile.ZipFile(plant_fmu) as zin, zipfile.ZipFile(out, "w") as zout:
+        for item in zin.infolist():
+            data = broken.encode() if item.filename == "modelDescription.xml" else zin.read(item)
+            zout.writestr(item, data)
+    return out
+
+
+def fmutool_check(path) -> tuple[int, str]:
+    proc = subprocess.run([sys.executable, "-m", "fmu_manipulation_toolbox.cli.fmutool", "-input", str(path),
+                           "-check"], capture_output=True, text=True, timeout=120)
+    return proc.returncode, proc.stdout + proc.stderr
+
+
+def test_fmu_manipulation_toolbox_checker_finds_nothing(block, record_property):
+    name, path = block
+    cell(record_property, "fmutool -check", f"{name}.fmu")
+    status, out = fmutool_check(path)
+    assert status == 0 and "No semantic error against the FMI-2 standard" in out, out
+    cell(record_property, "fmutool -check", f"{name}.fmu", "no errors")
+
+
+def test_fmu_manipulation_toolbox_checker_catches_a_broken_description(plant_fmu, tmp_path):
+    status, out = fmutool_check(_broken_plant(plant_fmu, tmp_path))
+    assert status != 0 and "causality='parameter' and variability='continuous' cannot be combined" in out, out
 
 
 def test_fmpy_cosimulation_reproduces_our_master(block, tmp_path, record_property):

@@ -17,10 +17,10 @@ Ecos
     run and 10 ms under Jacobi: their detection figures are compared with our
     Gauss-Seidel run within ``DETECTION_BOUND``.
 
-Headline figures: tracking error ``qd - q`` at the last sample and its RMS
-after the transient (:mod:`workflows.paper_table`), and detection rate,
-false-alarm rate and isolation accuracy (:mod:`workflows.evaluate`), all
-computed on the engines' rows (``t = h .. n h``) and the same rows of ours.
+Headline figures (:func:`workflows.interop.headline`): tracking error ``qd - q``
+at the last sample and its RMS after the transient, and detection rate,
+false-alarm rate and isolation accuracy, all computed on the engines' rows
+(``t = h .. n h``) and the same rows of ours.
 """
 from __future__ import annotations
 
@@ -38,8 +38,7 @@ from cosim.observers import Results
 from cosim.ssp import read_ssp
 from fmi_harness import harness
 from interop_support import cell, fmt
-from workflows.evaluate import evaluate
-from workflows.paper_table import tracking_row
+from workflows.interop import DETECTION, TRACKING, engine_rows, headline
 
 SCENARIOS = sorted(cosim.scenarios())
 STEP = 1e-3
@@ -118,22 +117,6 @@ def scenario(request, build_root, tmp_path_factory):
     jacobi, jacobi_error = _simulate(cosim.load(ssp), stop, "jacobi")
     sampled = {c.name for c in desc.components if read_model_description(str(c.path)).modelExchange is None}
     return Scenario(name, ssp, stop, gs, jacobi, jacobi_error, desc, sampled, _downstream(desc, sampled))
-
-
-def engine_rows(res: Results) -> Results:
-    """Our rows at the engines' times (they have none at the start time)."""
-    return Results(res.time[1:], res.data[1:], res.columns, res.types)
-
-
-def headline(res: Results, stop: float) -> dict:
-    """The scenario's headline figures (tracking; detection where there is a detector)."""
-    row = tracking_row("run", res, stop)
-    out = {"final e1": row.final[0], "final e2": row.final[1], "rms e1": row.rms[0], "rms e2": row.rms[1]}
-    if "fdi.alarm" in res.columns:
-        m = evaluate(res)
-        out.update({"detection": m.detection_rate, "false alarms": m.false_alarm_rate,
-                    "isolation": m.isolation_accuracy})
-    return out
 
 
 def _needs_fdi_model(scn, request):
@@ -226,10 +209,10 @@ def test_ecos_reproduces_our_runs(scenario, request, record_property):
     # 2. headline figures
     theirs, jac, gs = headline(ec, scn.stop), headline(ours, scn.stop), headline(engine_rows(scn.gs), scn.stop)
     plant_exact = "plant" not in scn.fed_by_sampled
-    for k in ("final e1", "final e2", "rms e1", "rms e2"):
+    for k in TRACKING:
         bound = 1e-9 if plant_exact else max(TRACKING_BOUND_DEG, TRACKING_BOUND_REL * abs(jac[k]))
         assert abs(theirs[k] - jac[k]) <= bound, (k, theirs[k], jac[k])
-    for k in ("detection", "false alarms", "isolation"):
+    for k in DETECTION:
         if k in theirs:
             assert abs(theirs[k] - gs[k]) <= DETECTION_BOUND, (k, theirs[k], gs[k])
     note = f"dynamics = our Jacobi run to {fmt(worst)}"
@@ -240,30 +223,18 @@ def test_ecos_reproduces_our_runs(scenario, request, record_property):
     cell(record_property, "Ecos", f"{scn.name}.ssp", note)
 
 
-def fmpy_ssp(ssp, stop, *, bindings: bool) -> Results:
-    """fmpy.ssp on the archive, as docs/INTEROP.md shows (rows relabelled to the time they hold)."""
-    from fmpy.ssp.simulation import simulate_ssp
-    from fmpy.ssp.ssd import Parameter, ParameterSet
-
-    ps = ParameterSet(parameters=[Parameter(name=k, value=v) for k, v in foreign.flat_parameters(ssp).items()])
-    res = simulate_ssp(str(ssp), stop_time=stop, step_size=STEP, parameter_set=ps if bindings else None)
-    cols = [c for c in res.dtype.names if c != "time"]
-    # fmpy.ssp labels each row with the step's start time but records the values after the step
-    return Results(res["time"] + STEP, np.column_stack([res[c].astype(float) for c in cols]), cols)
-
-
 def test_fmpy_ssp_needs_the_bindings_passed_and_then_tracks_like_our_jacobi_run(scenario, request,
                                                                                record_property):
     scn = scenario
     cell(record_property, "fmpy.ssp", f"{scn.name}.ssp")
     _needs_fdi_model(scn, request)
-    with_bindings = fmpy_ssp(scn.ssp, scn.stop, bindings=True)
+    with_bindings = foreign.run_fmpy_ssp(scn.ssp, STEP, scn.stop)
     assert scn.jacobi_error is None, scn.jacobi_error
     theirs, jac = headline(with_bindings, scn.stop), headline(engine_rows(scn.jacobi), scn.stop)
-    worst = max(abs(theirs[k] - jac[k]) for k in ("final e1", "final e2", "rms e1", "rms e2"))
+    worst = max(abs(theirs[k] - jac[k]) for k in TRACKING)
     assert worst <= FMPY_SSP_TRACKING_DEG, (theirs, jac)
     # what a user sees without them: every shipped scenario starts the plant by binding q0
-    plain = fmpy_ssp(scn.ssp, 0.2, bindings=False)
+    plain = foreign.run_fmpy_ssp(scn.ssp, STEP, 0.2, bindings=False)
     off = float(np.max(np.abs(plain["plant.q[1]"] - engine_rows(scn.jacobi)["plant.q[1]"][:len(plain)])))
     assert off > 0.1, "fmpy.ssp applied the bindings by itself: update docs/INTEROP.md"
     cell(record_property, "fmpy.ssp", f"{scn.name}.ssp",
