@@ -82,9 +82,9 @@ def cell_text(cells: Cells, tool: str, artefact: str) -> str:
         return ""
     text = "; ".join(cells.notes[key])
     status = cells.status[key]
-    if status == "ok" and text.startswith("n/a"):
-        return text
-    return f"{status}: {text}" if text else status
+    if status == "ok":
+        return text or "ok"
+    return f"**{status}**: {text}" if text else f"**{status}**"
 
 
 def table(cells: Cells, tools: list[str], suffix: str) -> str:

@@ -85,7 +85,7 @@ def _model_exchange_or_refused(name, path, record_property):
     if not me:
         with pytest.raises(RuntimeError, match="FMU must be of ModelExchange type"):
             casadi.DaeBuilder(name, str(unzipped(path)))
-        cell(record_property, TOOL, f"{name}.fmu", "n/a: co-simulation only (CasADi refuses it clearly)")
+        cell(record_property, TOOL, f"{name}.fmu", "n/a (CS only; refused clearly)")
     return me
 
 
@@ -142,7 +142,7 @@ def test_jacobians_match_finite_differences(block, record_property):
                     np.testing.assert_allclose(a, b, rtol=JAC_RTOL, atol=JAC_RTOL * scale, err_msg=f"jac_{o}_{k}")
                     worst = max(worst, float(np.max(np.abs(a - b), initial=0.0)) / scale)
                     checked += 1
-    what = f"Jacobians = FD to {fmt(worst)}" if checked else "no states or inputs to differentiate by"
+    what = f"Jacobians = FD to {fmt(worst)}" if checked else "no x, u to differentiate by"
     cell(record_property, TOOL, f"{name}.fmu", f"ode, y = fmpy exactly; {what}")
 
 
@@ -181,7 +181,7 @@ def test_integrator_over_the_fmu_matches_fmpy(block, record_property):
         sol = solve_ivp(lambda t, xx: ref(0.0, xx, u)[0], (0, tf), x0, method="DOP853", rtol=1e-11, atol=1e-11)
     np.testing.assert_allclose(xf, sol.y[:, -1], rtol=1e-7, atol=1e-8)
     cell(record_property, TOOL, f"{name}.fmu",
-         f"CVODES over the FMU = scipy on fmpy to {fmt(float(np.max(np.abs(xf - sol.y[:, -1]))))}")
+         f"CVODES = scipy to {fmt(float(np.max(np.abs(xf - sol.y[:, -1]))))}")
 
 
 def test_parameters_set_through_daebuilder_reach_the_fmu(plant_fmu):
@@ -193,3 +193,20 @@ def test_parameters_set_through_daebuilder_reach_the_fmu(plant_fmu):
         h.setup(m2=1.5)
         xdot, _ = Reference(h, dae, setup=False)(0.0, x, u)
     np.testing.assert_array_equal(np.array(f(x, u)).ravel(), xdot)
+
+
+def test_readme_example_runs_verbatim(plant_fmu, tmp_path, monkeypatch, capsys):
+    """The README's linearisation + LQR example, as written there, after ``armcosim build``."""
+    import re
+    import shutil
+    from pathlib import Path
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    code = re.search(r"<!-- casadi-example -->\s*```python\n(.*?)```", readme, re.S).group(1)
+    (tmp_path / "build" / "fmus").mkdir(parents=True)
+    shutil.copy(plant_fmu, tmp_path / "build" / "fmus" / "arm2dof.fmu")
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "README.md (CasADi example)", "exec"), {})
+    out = capsys.readouterr().out
+    assert "holding torque [41.948  9.147] N.m" in out, out
+    residual = float(out.rsplit(":", 1)[1])
+    assert residual < 0.01, out

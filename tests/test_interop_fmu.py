@@ -79,7 +79,7 @@ def test_fmpy_validator_finds_nothing(block, record_property):
     name, path = block
     cell(record_property, "fmpy validator", f"{name}.fmu")
     assert validate_fmu(str(path)) == []
-    cell(record_property, "fmpy validator", f"{name}.fmu", "no problems")
+    cell(record_property, "fmpy validator", f"{name}.fmu", "ok")
 
 
 @pytest.fixture(scope="session")
@@ -95,7 +95,7 @@ def test_vdmcheck2_finds_nothing(block, vdmcheck, record_property):
     cell(record_property, "VDMCheck2", f"{name}.fmu")
     status, out = vdmcheck2(vdmcheck, path)
     assert (status, out.splitlines()[-1]) == (0, "No errors found."), out
-    cell(record_property, "VDMCheck2", f"{name}.fmu", "no errors")
+    cell(record_property, "VDMCheck2", f"{name}.fmu", "ok")
 
 
 @pytest.mark.slow
@@ -130,7 +130,7 @@ def test_fmu_manipulation_toolbox_checker_finds_nothing(block, record_property):
     cell(record_property, "fmutool -check", f"{name}.fmu")
     status, out = fmutool_check(path)
     assert status == 0 and "No semantic error against the FMI-2 standard" in out, out
-    cell(record_property, "fmutool -check", f"{name}.fmu", "no errors")
+    cell(record_property, "fmutool -check", f"{name}.fmu", "ok")
 
 
 def test_fmu_manipulation_toolbox_checker_catches_a_broken_description(plant_fmu, tmp_path):
@@ -146,7 +146,7 @@ def test_fmpy_cosimulation_reproduces_our_master(block, tmp_path, record_propert
     assert len(res) == len(mine)
     d = max_diff(mine, res)
     assert d <= SAME_RUN
-    cell(record_property, "fmpy CS", f"{name}.fmu", f"= our master to {fmt(d)}")
+    cell(record_property, "fmpy CS", f"{name}.fmu", f"= ours to {fmt(d)}")
 
 
 def test_fmpy_model_exchange_reproduces_our_cosimulation(block, tmp_path, record_property):
@@ -154,7 +154,7 @@ def test_fmpy_model_exchange_reproduces_our_cosimulation(block, tmp_path, record
     cell(record_property, "fmpy ME", f"{name}.fmu")
     if read_model_description(str(path)).modelExchange is None:
         # sampled: tests/test_fmu_contract.py pins the clear refusal of fmi2ModelExchange
-        cell(record_property, "fmpy ME", f"{name}.fmu", "n/a: sampled, co-simulation only")
+        cell(record_property, "fmpy ME", f"{name}.fmu", "n/a (CS only)")
         return
     res = simulate_fmu(str(path), fmi_type="ModelExchange", start_values=inputs(path), stop_time=STOP,
                        output_interval=STEP, relative_tolerance=1e-10)
@@ -179,7 +179,7 @@ def test_rebuilt_from_sources_with_fmpy_gives_the_same_results(block, tmp_path, 
     worst = max(float(np.max(np.abs(rebuilt[c].astype(float) - shipped[c].astype(float))))
                 for c in shipped.dtype.names)
     assert worst <= SAME_RUN
-    cell(record_property, "fmpy rebuild", f"{name}.fmu", f"= shipped binary to {fmt(worst)}")
+    cell(record_property, "fmpy rebuild", f"{name}.fmu", f"= shipped to {fmt(worst)}")
 
 
 def test_ecos_runs_the_fmu_alone_like_our_master(block, tmp_path, record_property):
@@ -196,4 +196,4 @@ def test_ecos_runs_the_fmu_alone_like_our_master(block, tmp_path, record_propert
         worst = max(worst, float(np.max(np.abs(a - b) / (1 + np.abs(a)))))
     # Ecos sums its time in floating point (t += h), we count integer steps: last-bit differences
     assert worst <= SAME_RUN
-    cell(record_property, "Ecos", f"{name}.fmu", f"= our master to {fmt(worst)}")
+    cell(record_property, "Ecos", f"{name}.fmu", f"= ours to {fmt(worst)}")

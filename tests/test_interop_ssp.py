@@ -119,6 +119,10 @@ def scenario(request, build_root, tmp_path_factory):
     return Scenario(name, ssp, stop, gs, jacobi, jacobi_error, desc, sampled, _downstream(desc, sampled))
 
 
+def _rates(figures) -> str:
+    return "/".join(f"{100 * figures[k]:.0f}" for k in DETECTION) + " %"
+
+
 def _needs_fdi_model(scn, request):
     if scn.name in NEEDS_FDI_MODEL:
         request.applymarker(pytest.mark.xfail(strict=True, reason=XFAIL_REASON))
@@ -143,10 +147,9 @@ def test_libcosim_reproduces_our_jacobi_run_exactly(scenario, request, record_pr
         np.testing.assert_array_equal(lc[c], ours[c], err_msg=c)
     figures = headline(lc, scn.stop)
     assert figures == headline(ours, scn.stop)
-    note = "= our Jacobi run bit for bit"
+    note = "= our Jacobi run, bit for bit"
     if "detection" in figures:
-        note += (f"; detection {figures['detection']:.1%}, false alarms {figures['false alarms']:.1%}, "
-                 f"isolation {figures['isolation']:.1%}")
+        note += f"; det/FA/iso {_rates(figures)}"
     cell(record_property, "libcosim", f"{scn.name}.ssp", note)
 
 
@@ -215,11 +218,9 @@ def test_ecos_reproduces_our_runs(scenario, request, record_property):
     for k in DETECTION:
         if k in theirs:
             assert abs(theirs[k] - gs[k]) <= DETECTION_BOUND, (k, theirs[k], gs[k])
-    note = f"dynamics = our Jacobi run to {fmt(worst)}"
+    note = f"= our Jacobi run to {fmt(worst)}" + (" outside the sampled blocks" if scn.sampled else "")
     if "detection" in theirs:
-        note += (f"; detection {theirs['detection']:.1%}, false alarms {theirs['false alarms']:.1%}, "
-                 f"isolation {theirs['isolation']:.1%} (ours, Gauss-Seidel: {gs['detection']:.1%}, "
-                 f"{gs['false alarms']:.1%}, {gs['isolation']:.1%})")
+        note += f"; det/FA/iso {_rates(theirs)} (ours, GS: {_rates(gs)})"
     cell(record_property, "Ecos", f"{scn.name}.ssp", note)
 
 
@@ -238,5 +239,5 @@ def test_fmpy_ssp_needs_the_bindings_passed_and_then_tracks_like_our_jacobi_run(
     off = float(np.max(np.abs(plain["plant.q[1]"] - engine_rows(scn.jacobi)["plant.q[1]"][:len(plain)])))
     assert off > 0.1, "fmpy.ssp applied the bindings by itself: update docs/INTEROP.md"
     cell(record_property, "fmpy.ssp", f"{scn.name}.ssp",
-         f"ignores the bindings (q1 off by {off:.2f} rad); given them as parameter_set, tracking = "
-         f"our Jacobi run to {worst:.0e} deg")
+         f"ignores bindings (q1 {off:.2f} rad off); with them passed, tracking = our Jacobi run to "
+         f"{worst:.0e} deg")
