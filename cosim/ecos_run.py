@@ -44,10 +44,8 @@ def tbb_library() -> str | None:
                     return str(p)
     except metadata.PackageNotFoundError:
         pass
-    for candidate in (Path(sys.prefix) / "lib" / "libtbb.so.12",):
-        if candidate.is_file():
-            return str(candidate)
-    return ctypes.util.find_library("tbb")
+    candidate = Path(sys.prefix) / "lib" / "libtbb.so.12"
+    return str(candidate) if candidate.is_file() else ctypes.util.find_library("tbb")
 
 
 def load_tbb() -> None:
@@ -84,7 +82,7 @@ def recorded_outputs(ssp) -> tuple[list[str], list[str], list[str]]:
 
 
 def main(argv=None):
-    from cosim.foreign import EngineError, first_non_finite, parse_args, save_run
+    from cosim.foreign import EngineError, RowRecorder, parse_args, save_run
 
     path, h_ns, n, out, record = parse_args(sys.argv[1:] if argv is None else argv, USAGE)
     load_tbb()
@@ -93,7 +91,7 @@ def main(argv=None):
     EcosLib.set_log_level("warn")
     columns, types, ids = recorded_outputs(path) if record else ([], [], [])
     getters = {"Real": "get_real", "Integer": "get_integer", "Boolean": "get_bool"}
-    times, rows, error = [], [], ""
+    rec, error = RowRecorder(columns), ""
     with EcosSimulation(ssp_path=str(path), step_size=h_ns / 1e9) as sim:
         reads = [getattr(sim, getters[t]) for t in types]
         if not sim.init(parameter_set=PARAMETER_SET):
@@ -102,17 +100,13 @@ def main(argv=None):
         if not record:
             sim.step(n)
         for _ in range(n if record else 0):
-            t = sim.step(1)
-            row = [float(read(i)) for read, i in zip(reads, ids)]
-            times.append(t)
-            rows.append(row)
-            bad = first_non_finite(row, columns)
-            if bad:
-                error = f"{bad} is not finite at t = {t:.9g} s (Ecos does not stop at a failed fmi2DoStep)"
+            error = rec.add(sim.step(1), [float(read(i)) for read, i in zip(reads, ids)]) or ""
+            if error:
+                error += " (Ecos does not stop at a failed fmi2DoStep)"
                 break
         wall = time.perf_counter() - t0
         sim.terminate()
-    save_run(out, times, rows, columns, types, complete=not error, error=error, wall=wall)
+    save_run(out, rec.times, rec.rows, columns, types, complete=not error, error=error, wall=wall)
 
 
 if __name__ == "__main__":

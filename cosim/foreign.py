@@ -130,10 +130,20 @@ def parse_args(argv, usage: str):
     return args[0], int(args[1]), int(args[2]), args[3], "--no-record" not in argv
 
 
-def first_non_finite(row, columns) -> str | None:
-    """Name of the first non-finite value of ``row``, or None."""
-    bad = np.flatnonzero(~np.isfinite(np.asarray(row, dtype=float)))
-    return columns[bad[0]] if bad.size else None
+class RowRecorder:
+    """The rows a child records; :meth:`add` says when a row holds a non-finite value."""
+
+    def __init__(self, columns):
+        self.columns = list(columns)
+        self.times: list = []
+        self.rows: list = []
+
+    def add(self, t: float, row) -> str | None:
+        """Keep the row at ``t``; return ``"<column> is not finite at t = ..."`` if one is, else None."""
+        self.times.append(t)
+        self.rows.append(row)
+        bad = np.flatnonzero(~np.isfinite(np.asarray(row, dtype=float)))
+        return f"{self.columns[bad[0]]} is not finite at t = {t:.9g} s" if bad.size else None
 
 
 

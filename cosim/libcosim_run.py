@@ -24,7 +24,7 @@ def main(argv=None):
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
 
-    from cosim.foreign import first_non_finite, parse_args, save_run
+    from cosim.foreign import RowRecorder, parse_args, save_run
 
     path, h_ns, n, out, record = parse_args(sys.argv[1:] if argv is None else argv, USAGE)
     log_output_level(CosimLogLevel.ERROR)
@@ -45,7 +45,7 @@ def main(argv=None):
                 columns += [f"{name}.{v.name.decode()}" for v in group]
                 types += [type_name] * len(group)
                 reads.append((getter, info.index, [v.reference for v in group]))
-    times, rows, error = [], [], ""
+    rec, error = RowRecorder(columns), ""
     t0 = time.perf_counter()
     if not record:
         if not ex.step(n):
@@ -57,14 +57,11 @@ def main(argv=None):
         row = []
         for getter, index, refs in reads:
             row += [float(v) for v in getter(index, refs)]
-        times.append((k + 1) * h_ns / 1e9)
-        rows.append(row)
-        bad = first_non_finite(row, columns)
-        if bad:
-            error = f"{bad} is not finite at t = {times[-1]:.9g} s"
+        error = rec.add((k + 1) * h_ns / 1e9, row) or ""
+        if error:
             break
     wall = time.perf_counter() - t0
-    save_run(out, times, rows, columns, types, complete=not error, error=error, wall=wall)
+    save_run(out, rec.times, rec.rows, columns, types, complete=not error, error=error, wall=wall)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,9 @@ from __future__ import annotations
 
 import pytest
 
-#: the tiny test FMUs and SSP helpers of the master's tests (fixture tiny_fmus)
-pytest_plugins = ["tiny_systems"]
+#: the tiny test FMUs and SSP helpers of the master's tests (fixture tiny_fmus); the
+#: interop tests' cell naming and per-block fixture (fixture shipped_fmu)
+pytest_plugins = ["tiny_systems", "interop_support"]
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,4 @@
-"""Helpers of the interop tests (``tests/test_interop_*.py``).
+"""Helpers of the interop tests (``tests/test_interop_*.py``), loaded as a pytest plugin.
 
 Every interop test names the cell of the interop matrix it backs with
 :func:`cell`; ``python benchmarks/interop.py`` runs these tests and builds the
@@ -13,6 +13,16 @@ import subprocess
 import tempfile
 import zipfile
 from pathlib import Path
+
+import pytest
+
+from models.registry import BLOCKS
+
+@pytest.fixture(params=list(BLOCKS))
+def shipped_fmu(request, build_block):
+    """``(name, path)`` of each shipped block's FMU."""
+    return request.param, build_block(request.param)
+
 
 #: User property under which a test names its matrix cell.
 CELL_PROPERTY = "interop_cell"

@@ -21,7 +21,6 @@ import pytest
 
 from fmi_harness import harness, unzipped
 from interop_support import cell, fmt
-from models.registry import BLOCKS
 
 casadi = pytest.importorskip("casadi")
 
@@ -30,11 +29,6 @@ POINTS = 3
 #: finite-difference step (relative) and the agreement demanded of the Jacobians
 FD_STEP = 1e-6
 JAC_RTOL = 1e-6
-
-
-@pytest.fixture(params=list(BLOCKS))
-def block(request, build_block):
-    return request.param, build_block(request.param)
 
 
 def daebuilder(name, path):
@@ -89,8 +83,8 @@ def _model_exchange_or_refused(name, path, record_property):
     return me
 
 
-def test_ode_and_outputs_equal_fmpy(block, record_property):
-    name, path = block
+def test_ode_and_outputs_equal_fmpy(shipped_fmu, record_property):
+    name, path = shipped_fmu
     if not _model_exchange_or_refused(name, path, record_property):
         return
     dae = daebuilder(name, path)
@@ -116,8 +110,8 @@ def _fd_jacobian(fun, v, k):
     return np.column_stack(cols) if cols else np.zeros((len(fun(v)[k]), 0))
 
 
-def test_jacobians_match_finite_differences(block, record_property):
-    name, path = block
+def test_jacobians_match_finite_differences(shipped_fmu, record_property):
+    name, path = shipped_fmu
     if not _model_exchange_or_refused(name, path, record_property):
         return
     dae = daebuilder(name, path)
@@ -159,8 +153,8 @@ def test_time_jacobians_are_zero_in_casadi_a_known_limitation(build_block):
     assert np.all(jt == 0.0) and np.max(np.abs(fd)) > 0.1
 
 
-def test_integrator_over_the_fmu_matches_fmpy(block, record_property):
-    name, path = block
+def test_integrator_over_the_fmu_matches_fmpy(shipped_fmu, record_property):
+    name, path = shipped_fmu
     if not _model_exchange_or_refused(name, path, record_property):
         return
     from scipy.integrate import solve_ivp

@@ -27,7 +27,6 @@ import cosim
 from cosim import foreign
 from fmi_harness import unzipped
 from interop_support import cell, fmt, vdmcheck2, vdmcheck2_jar
-from models.registry import BLOCKS
 from tiny_systems import system_file
 
 STEP = 1e-3
@@ -36,11 +35,6 @@ STOP = 0.2
 SAME_RUN = 1e-12
 #: CVode (rtol 1e-10) against RK4 at 1 ms over 0.2 s
 INTEGRATORS = 1e-7
-
-
-@pytest.fixture(params=list(BLOCKS))
-def block(request, build_block):
-    return request.param, build_block(request.param)
 
 
 def inputs(path) -> dict:
@@ -74,9 +68,9 @@ def max_diff(res, other, rows=slice(None)):
     return worst
 
 
-def test_fmpy_validator_finds_nothing(block, record_property):
+def test_fmpy_validator_finds_nothing(shipped_fmu, record_property):
     from fmpy.validation import validate_fmu
-    name, path = block
+    name, path = shipped_fmu
     cell(record_property, "fmpy validator", f"{name}.fmu")
     assert validate_fmu(str(path)) == []
     cell(record_property, "fmpy validator", f"{name}.fmu", "ok")
@@ -90,8 +84,8 @@ def vdmcheck():
 
 
 @pytest.mark.slow
-def test_vdmcheck2_finds_nothing(block, vdmcheck, record_property):
-    name, path = block
+def test_vdmcheck2_finds_nothing(shipped_fmu, vdmcheck, record_property):
+    name, path = shipped_fmu
     cell(record_property, "VDMCheck2", f"{name}.fmu")
     status, out = vdmcheck2(vdmcheck, path)
     assert (status, out.splitlines()[-1]) == (0, "No errors found."), out
@@ -125,8 +119,8 @@ def fmutool_check(path) -> tuple[int, str]:
     return proc.returncode, proc.stdout + proc.stderr
 
 
-def test_fmu_manipulation_toolbox_checker_finds_nothing(block, record_property):
-    name, path = block
+def test_fmu_manipulation_toolbox_checker_finds_nothing(shipped_fmu, record_property):
+    name, path = shipped_fmu
     cell(record_property, "fmutool -check", f"{name}.fmu")
     status, out = fmutool_check(path)
     assert status == 0 and "No semantic error against the FMI-2 standard" in out, out
@@ -138,8 +132,8 @@ def test_fmu_manipulation_toolbox_checker_catches_a_broken_description(plant_fmu
     assert status != 0 and "causality='parameter' and variability='continuous' cannot be combined" in out, out
 
 
-def test_fmpy_cosimulation_reproduces_our_master(block, tmp_path, record_property):
-    name, path = block
+def test_fmpy_cosimulation_reproduces_our_master(shipped_fmu, tmp_path, record_property):
+    name, path = shipped_fmu
     cell(record_property, "fmpy CS", f"{name}.fmu")
     res = simulate_fmu(str(path), start_values=inputs(path), stop_time=STOP, output_interval=STEP)
     mine = ours(name, path, tmp_path)
@@ -149,8 +143,8 @@ def test_fmpy_cosimulation_reproduces_our_master(block, tmp_path, record_propert
     cell(record_property, "fmpy CS", f"{name}.fmu", f"= ours to {fmt(d)}")
 
 
-def test_fmpy_model_exchange_reproduces_our_cosimulation(block, tmp_path, record_property):
-    name, path = block
+def test_fmpy_model_exchange_reproduces_our_cosimulation(shipped_fmu, tmp_path, record_property):
+    name, path = shipped_fmu
     cell(record_property, "fmpy ME", f"{name}.fmu")
     if read_model_description(str(path)).modelExchange is None:
         # sampled: tests/test_fmu_contract.py pins the clear refusal of fmi2ModelExchange
@@ -165,9 +159,9 @@ def test_fmpy_model_exchange_reproduces_our_cosimulation(block, tmp_path, record
 
 
 @pytest.mark.slow
-def test_rebuilt_from_sources_with_fmpy_gives_the_same_results(block, tmp_path, record_property):
+def test_rebuilt_from_sources_with_fmpy_gives_the_same_results(shipped_fmu, tmp_path, record_property):
     from fmpy.build import build_platform_binary
-    name, path = block
+    name, path = shipped_fmu
     cell(record_property, "fmpy rebuild", f"{name}.fmu")
     src = tmp_path / "unzipped"
     with zipfile.ZipFile(path) as z:
@@ -182,8 +176,8 @@ def test_rebuilt_from_sources_with_fmpy_gives_the_same_results(block, tmp_path, 
     cell(record_property, "fmpy rebuild", f"{name}.fmu", f"= shipped to {fmt(worst)}")
 
 
-def test_ecos_runs_the_fmu_alone_like_our_master(block, tmp_path, record_property):
-    name, path = block
+def test_ecos_runs_the_fmu_alone_like_our_master(shipped_fmu, tmp_path, record_property):
+    name, path = shipped_fmu
     cell(record_property, "Ecos", f"{name}.fmu")
     system, ssp = alone(name, path, tmp_path)
     theirs = foreign.run("ecos", ssp, STEP, STOP, timeout=120)

@@ -128,20 +128,24 @@ def _needs_fdi_model(scn, request):
         request.applymarker(pytest.mark.xfail(strict=True, reason=XFAIL_REASON))
 
 
-def _run(engine, scn):
-    res = foreign.run(engine, scn.ssp, STEP, scn.stop, timeout=300)
+def _engine_and_ours(engine, scn, request, record_property):
+    """Name the cell, run the archive to its end in ``engine``: (its results, our Jacobi rows)."""
+    tool = {"libcosim": "libcosim", "ecos": "Ecos", "fmpy.ssp": "fmpy.ssp"}[engine]
+    cell(record_property, tool, f"{scn.name}.ssp")
+    _needs_fdi_model(scn, request)
+    if engine == "fmpy.ssp":
+        res = foreign.run_fmpy_ssp(scn.ssp, STEP, scn.stop)
+    else:
+        res = foreign.run(engine, scn.ssp, STEP, scn.stop, timeout=300)
     assert res.complete, f"{engine} stopped early on {scn.name}: {res.error}"
     assert len(res) == round(scn.stop / STEP)
-    return res
+    assert scn.jacobi_error is None, scn.jacobi_error
+    return res, engine_rows(scn.jacobi)
 
 
 def test_libcosim_reproduces_our_jacobi_run_exactly(scenario, request, record_property):
     scn = scenario
-    cell(record_property, "libcosim", f"{scn.name}.ssp")
-    _needs_fdi_model(scn, request)
-    lc = _run("libcosim", scn)
-    assert scn.jacobi_error is None, scn.jacobi_error
-    ours = engine_rows(scn.jacobi)
+    lc, ours = _engine_and_ours("libcosim", scn, request, record_property)
     assert lc.columns and set(lc.columns) <= set(ours.columns)
     for c in lc.columns:
         np.testing.assert_array_equal(lc[c], ours[c], err_msg=c)
@@ -191,11 +195,7 @@ def ecos_reevaluation(scn, comp_name, jacobi: Results, rows):
 
 def test_ecos_reproduces_our_runs(scenario, request, record_property):
     scn = scenario
-    cell(record_property, "Ecos", f"{scn.name}.ssp")
-    _needs_fdi_model(scn, request)
-    ec = _run("ecos", scn)
-    assert scn.jacobi_error is None, scn.jacobi_error
-    ours = engine_rows(scn.jacobi)
+    ec, ours = _engine_and_ours("ecos", scn, request, record_property)
     # 1. components not fed by a sampled block: Jacobi's dynamics, feedthrough outputs re-evaluated
     worst = 0.0
     rows = np.arange(0, len(ec), 97)
@@ -227,11 +227,8 @@ def test_ecos_reproduces_our_runs(scenario, request, record_property):
 def test_fmpy_ssp_needs_the_bindings_passed_and_then_tracks_like_our_jacobi_run(scenario, request,
                                                                                record_property):
     scn = scenario
-    cell(record_property, "fmpy.ssp", f"{scn.name}.ssp")
-    _needs_fdi_model(scn, request)
-    with_bindings = foreign.run_fmpy_ssp(scn.ssp, STEP, scn.stop)
-    assert scn.jacobi_error is None, scn.jacobi_error
-    theirs, jac = headline(with_bindings, scn.stop), headline(engine_rows(scn.jacobi), scn.stop)
+    with_bindings, ours = _engine_and_ours("fmpy.ssp", scn, request, record_property)
+    theirs, jac = headline(with_bindings, scn.stop), headline(ours, scn.stop)
     worst = max(abs(theirs[k] - jac[k]) for k in TRACKING)
     assert worst <= FMPY_SSP_TRACKING_DEG, (theirs, jac)
     # what a user sees without them: every shipped scenario starts the plant by binding q0
