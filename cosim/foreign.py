@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CosimError
+from .errors import CosimError, MissingFileError
 from .observers import Results
 
 #: Engine name -> module whose ``main`` runs an SSP in it (as a child process).
@@ -71,9 +71,13 @@ def run(engine: str, ssp, step: float, stop_time: float, *, timeout: float = 600
     ------
     EngineError
         Unknown engine, engine not installed, child crashed or timed out.
+    MissingFileError
+        No such archive.
     """
     if engine not in ENGINES:
         raise EngineError(f"unknown engine {engine!r}; known: {', '.join(ENGINES)}")
+    if not Path(ssp).exists():
+        raise MissingFileError(f"{ssp}: SSP archive not found")
     h_ns = round(step * 1e9)
     n = round(stop_time / step)
     with tempfile.TemporaryDirectory(prefix=f"armcosim-{engine}-") as tmp:
