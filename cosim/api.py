@@ -81,7 +81,21 @@ def load(name_or_path) -> "System":
     cosim.errors.SystemStructureError
         Listing every problem of the system at once.
     """
-    return System(load_system(describe(name_or_path)))
+    desc = describe(name_or_path)
+    return System(load_system(desc, slots=shipped_slots(desc)))
+
+
+def shipped_slots(desc: SystemDescription) -> dict:
+    """Component name -> slot for a shipped scenario (its components are held to the slot contracts)."""
+    from .contracts import SLOT_NAMES
+
+    if Path(desc.origin).parent.resolve() != SCENARIO_DIR.resolve():
+        return {}
+    return {c.name: c.name for c in desc.components if c.name in SLOT_NAMES}
+
+
+class SwapWarning(UserWarning):
+    """Something :meth:`System.use` could not carry over to the new FMU (one per parameter)."""
 
 
 class System:
@@ -148,6 +162,51 @@ class System:
         where = f"{self.loaded.origin}: override {target}"
         value = parse_value(var, value, where) if isinstance(value, str) else coerce(var, value, where)
         self._overrides.append((float(t), target, value))
+        return self
+
+    def use(self, component: str, fmu) -> "System":
+        """Run ``component`` with another FMU (see :mod:`cosim.swap`).
+
+        The system's parameter bindings for the component are re-bound where
+        the new FMU has the variable; each one it does not have (and each
+        optional connection dropped) is reported as a :class:`SwapWarning`,
+        one per parameter. ``set`` values and overrides the new FMU cannot
+        take are dropped the same way.
+
+        Parameters
+        ----------
+        component : str
+            Component name, e.g. ``"controller"`` or ``"fdi"``.
+        fmu : str or os.PathLike
+            An FMI 2.0 co-simulation FMU.
+
+        Raises
+        ------
+        cosim.errors.SystemStructureError
+            The FMU cannot take the component's place (every problem listed).
+        """
+        import warnings
+
+        from .swap import swap_component
+
+        loaded, notes = swap_component(self.loaded, component, fmu)
+        ci = loaded.index(component)
+        md = loaded.components[ci].md
+        for var in list(self._starts.get(ci, {})):
+            if var not in md.by_name:
+                del self._starts[ci][var]
+                notes.append(f"{component}: set({component}.{var}) dropped: {Path(fmu).name} has no {var!r}")
+        keep = []
+        for t, target, value in self._overrides:
+            comp, _, var = target.partition(".")
+            if comp == component and var not in md.by_name:
+                notes.append(f"{component}: override of {target} at t={t:g} dropped: {Path(fmu).name} has no {var!r}")
+                continue
+            keep.append((t, target, value))
+        self._overrides = keep
+        self.loaded = loaded
+        for note in notes:
+            warnings.warn(note, SwapWarning, stacklevel=2)
         return self
 
     def reset(self) -> "System":
@@ -242,4 +301,4 @@ class System:
         return write_ssp(desc, path)
 
 
-__all__ = ["load", "System", "scenarios", "read_results", "Results", "describe"]
+__all__ = ["load", "System", "scenarios", "read_results", "Results", "describe", "SwapWarning"]

@@ -120,6 +120,8 @@ class LoadedSystem:
     description: SystemDescription
     components: list[LoadedComponent]
     connections: list[LoadedConnection]
+    #: component name -> slot whose contract it was checked against (cosim.contracts)
+    slots: dict = field(default_factory=dict)
 
     @property
     def origin(self) -> str:
@@ -254,8 +256,15 @@ def _bind(desc, comp: Component, lc: LoadedComponent, problems):
                 problems.append(str(exc))
 
 
-def load_system(desc: SystemDescription) -> LoadedSystem:
+def load_system(desc: SystemDescription, slots: dict | None = None) -> LoadedSystem:
     """Open every FMU of ``desc`` and check the whole system.
+
+    Parameters
+    ----------
+    desc : cosim.ssp.SystemDescription
+    slots : dict, optional
+        Component name -> slot name: those components are also checked against
+        the slot's contract (:func:`cosim.contracts.port_problems`).
 
     Raises
     ------
@@ -278,6 +287,11 @@ def load_system(desc: SystemDescription) -> LoadedSystem:
         if lc is None:
             _bind(desc, comp, None, problems)  # still report missing or bad parameter sets
             continue
+        if slots and comp.name in slots:
+            from .contracts import port_problems, slot
+
+            problems += port_problems(slot(slots[comp.name]), lc.md,
+                                      f"{desc.origin}: component {comp.name!r} ({lc.fmu.name})")
         for cn in comp.connectors:
             var = lc.md.by_name.get(cn.name)
             if var is None:
@@ -345,7 +359,7 @@ def load_system(desc: SystemDescription) -> LoadedSystem:
         n = len(problems)
         raise SystemStructureError(
             f"{desc.origin}: {n} problem{'s' if n > 1 else ''}:\n  " + "\n  ".join(problems))
-    return LoadedSystem(desc, comps, conns)  # type: ignore[arg-type]
+    return LoadedSystem(desc, comps, conns, dict(slots or {}))  # type: ignore[arg-type]
 
 
 __all__ = ["LoadedSystem", "LoadedComponent", "LoadedConnection", "load_system", "build_root",
