@@ -242,7 +242,15 @@ def fdi(fmu, contract) -> Outcome:
 
 
 def _notes(notes) -> str:
-    return f" [swap notes: {' | '.join(notes)}]" if notes else ""
+    """The swap notes in a few words: which bindings were not applied, which connections dropped."""
+    import re
+
+    unbound = [m.group(1) for n in notes for m in [re.search(r"has no parameter (\S+):", n)] if m]
+    dropped = [m.group(1) for n in notes for m in [re.search(r"connection (\S+ -> \S+) dropped", n)] if m]
+    other = [n for n in notes if "has no parameter" not in n and " dropped" not in n]
+    parts = ([f"scenario bindings the FMU lacks, not applied: {', '.join(unbound)}"] if unbound else []) + \
+            ([f"connections dropped: {', '.join(dropped)}"] if dropped else []) + other
+    return f" ({'; '.join(parts)})" if parts else ""
 
 
 CHECKS = {"controller": controller, "plant": plant, "trajectory": trajectory, "sensors": sensors, "fdi": fdi}

@@ -56,6 +56,10 @@ CHECKS = STATIC + DYNAMIC
 CHECK_TIMEOUT = 120.0
 
 
+class ContractError(CosimError, AssertionError):
+    """An FMU failed a required check of its slot's contract (:meth:`Report.check`)."""
+
+
 @dataclass
 class CheckResult:
     name: str
@@ -76,6 +80,14 @@ class Report:
     def ok(self) -> bool:
         """True if no check failed (warnings and skips do not fail the contract)."""
         return not any(r.status == "fail" for r in self.results)
+
+    def check(self) -> "Report":
+        """Raise :class:`ContractError` listing every failed check (returns the report if none failed)."""
+        failed = [r for r in self.results if r.status == "fail"]
+        if failed:
+            raise ContractError(f"{self.fmu} does not fill the {self.slot} slot: "
+                                + "; ".join(f"{r.name}: {r.message}" for r in failed))
+        return self
 
     def result(self, name: str) -> CheckResult:
         return next(r for r in self.results if r.name == name)
@@ -326,4 +338,4 @@ def register(sub) -> None:
     p.set_defaults(func=cli)
 
 
-__all__ = ["check_block", "Report", "CheckResult", "CHECKS", "register"]
+__all__ = ["check_block", "Report", "CheckResult", "CHECKS", "ContractError", "register"]

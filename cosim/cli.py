@@ -1,6 +1,7 @@
 """``armcosim`` command line (also ``python -m cosim``): a thin layer over :mod:`cosim.api`.
 
-Own subcommands: ``scenarios``, ``run``, ``export``. Others are discovered
+Own subcommands: ``scenarios``, ``run`` (``--use C=FILE.fmu`` swaps a
+component), ``export``, ``check-block`` (:mod:`cosim.check_block`). Others are discovered
 from the entry-point group ``armcosim.commands``: each entry point is a
 ``register(subparsers)`` function; one that fails to import is skipped with a
 warning on stderr, so a broken workflow never breaks ``run``.
@@ -41,6 +42,8 @@ def _cmd_run(args) -> int:
     from .observers import timing_table
 
     system = api.load(args.system)
+    for text in args.use or []:
+        _use(system, text)
     for text in args.set or []:
         target, value = _parse_set(system, text)
         system.set(target, value)
@@ -68,6 +71,23 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _use(system, text: str):
+    """``--use COMPONENT=FILE.fmu``: swap the FMU; one stderr line per binding it cannot take."""
+    import warnings
+
+    from .api import SwapWarning
+
+    component, sep, path = text.partition("=")
+    if not sep or not component.strip() or not path.strip():
+        raise CosimError(f"--use {text!r}: expected COMPONENT=FILE.fmu")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", SwapWarning)
+        system.use(component.strip(), path.strip())
+    print(f"armcosim: {component.strip()} runs {path.strip()}", file=sys.stderr)
+    for w in caught:
+        print(f"armcosim: note: {w.message}", file=sys.stderr)
+
+
 def _cmd_export(args) -> int:
     from . import api
 
@@ -92,6 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-time", type=float, help="stop time in s (default: the system's)")
     p.add_argument("--step", type=float, help="base step in s (default: the system's)")
     p.add_argument("--set", action="append", metavar="C.V=VALUE", help="set a parameter or input start value")
+    p.add_argument("--use", action="append", metavar="COMPONENT=FILE.fmu",
+                   help="run COMPONENT with another FMU (repeatable); bindings it lacks are listed")
     p.add_argument("--out", help="results file (.csv, or .parquet)")
     p.add_argument("--algorithm", choices=["gauss-seidel", "jacobi"], default="gauss-seidel")
     p.add_argument("--plot", nargs="+", metavar="VAR", help="plot these recorded variables")
@@ -105,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="FILE.ssp")
     p.add_argument("--set", action="append", metavar="C.V=VALUE", help="bake a value into the archive")
     p.set_defaults(func=_cmd_export)
+    from .check_block import register as register_check_block
+
+    register_check_block(sub)
     for ep in metadata.entry_points(group="armcosim.commands"):
         try:
             ep.load()(sub)

@@ -201,7 +201,8 @@ _PLANT = Slot(
                                         "open-loop arm (a double pendulum) does not amplify rounding"),
          Tolerance("q", 1e-3, "rad",
                    "max |q - q_ours|: two correct integrators of the same equations agree far closer (our RK4 at "
-                   "1 ms against 0.1 ms differs by about 1e-9 rad); a 1 % error in a mass already exceeds it"),
+                   "1 ms against 0.1 ms: 5e-13 rad), while m2 off by 1 % gives 0.036 rad and g = 9.80665 "
+                   "instead of the spec's 9.81 already 1.2e-3 rad (measured)"),
          Tolerance("dq", 1e-2, "rad/s", "max |dq - dq_ours|, the same argument one derivative up"))),
 )
 
@@ -343,27 +344,32 @@ def port_problems(contract: Slot, md, where: str) -> list[str]:
 
 
 def fold_names(names) -> list[str]:
-    """``["mean[1]", ..., "mean[6]", "alpha"]`` -> ``["mean[1..6]", "alpha"]`` (arrays on one line each)."""
+    """Fold indexed names into one entry per array, in first-seen order.
+
+    ``["mean[1]", ..., "mean[6]", "P[1,1]", ..., "P[6,3]", "alpha"]`` ->
+    ``["mean[1..6]", "P[1..6,1..3]", "alpha"]``; an array with holes is listed
+    element by element.
+    """
+    import itertools
     import re
 
     groups: dict[str, list] = {}
-    order = []
     for n in names:
-        m = re.fullmatch(r"(.*)\[(\d+)\]", n)
-        key, idx = (m.group(1), int(m.group(2))) if m else (n, None)
-        if key not in groups:
-            groups[key] = []
-            order.append(key)
-        groups[key].append(idx)
+        m = re.fullmatch(r"(.*)\[(\d+(?:,\d+)*)\]", n)
+        key, idx = (m.group(1), tuple(int(i) for i in m.group(2).split(","))) if m else (n, None)
+        groups.setdefault(key, []).append(idx)
     out = []
-    for key in order:
-        idx = groups[key]
+    for key, idx in groups.items():
         if idx == [None]:
             out.append(key)
-        elif None not in idx and idx == list(range(min(idx), max(idx) + 1)) and len(idx) > 1:
-            out.append(f"{key}[{min(idx)}..{max(idx)}]")
-        else:
-            out += [key if i is None else f"{key}[{i}]" for i in idx]
+            continue
+        dims = {len(i) for i in idx if i is not None}
+        if None not in idx and len(dims) == 1 and len(idx) > 1:
+            ranges = [range(min(i[d] for i in idx), max(i[d] for i in idx) + 1) for d in range(dims.pop())]
+            if sorted(idx) == list(itertools.product(*ranges)):
+                out.append(f"{key}[{','.join(f'{r.start}..{r.stop - 1}' for r in ranges)}]")
+                continue
+        out += [key if i is None else f"{key}[{','.join(map(str, i))}]" for i in idx]
     return out
 
 

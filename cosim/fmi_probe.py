@@ -142,7 +142,7 @@ def _read(b: Binary, vals: Values, inst, name, t) -> list:
         _ok(b, b.call(getter[t_], inst, vrs, len(vs), buf), getter[t_], name, t)
         for v, x in zip(vs, buf):
             if t_ == "Real" and not math.isfinite(x):
-                raise ProbeError(f"output {v.name!r} is {x} at t={t:.6g} (fmi2GetReal after fmi2DoStep)")
+                raise ProbeError(f"output {v.name!r} is {x} at t={t:.6g} (read with fmi2GetReal)")
             out.append(x)
     return out
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 #: the tiny test FMUs and SSP helpers of the master's tests (fixture tiny_fmus)
-pytest_plugins = ["tiny_systems"]
+pytest_plugins = ["tiny_systems", "foreign_fmus"]
 
 
 @pytest.fixture(scope="session")
