@@ -62,7 +62,7 @@ def build_cpd(out_dir, variant: str = "ok") -> Path:
                     f"-I{_fmi_headers()}", "-o", str(work / "binaries" / "linux64" / "cpd.so"),
                     str(work / "sources" / "model.c"), str(work / "sources" / "fmi2Functions.c"), "-lm"],
                    check=True, capture_output=True, text=True)
-    fmu = out_dir / f"cpd_{variant}.fmu"
+    fmu = out_dir / ("cpd.fmu" if variant == "ok" else f"cpd_{variant}.fmu")
     with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
         for p in sorted(work.rglob("*")):
             if p.is_file():
