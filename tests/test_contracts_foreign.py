@@ -111,7 +111,8 @@ def test_foreign_detector_runs_in_fdi_paper_via_use(contract_build, foreign_fmus
     assert f"armcosim: fdi runs {foreign_fmus['pythreshold']}" in proc.stderr.splitlines()
     r = cosim.read_results(out)
     active = r["sensors.fault_active[4]"] > 0
-    assert np.mean(r["fdi.alarm"][active] > 0) > 0.9 and set(np.unique(r["fdi.sensor"][active])) <= {0, 4}
+    alarmed = active & (r["fdi.alarm"] > 0)
+    assert np.mean(alarmed[active]) > 0.9 and np.mean(r["fdi.sensor"][alarmed] == 4) > 0.85
 
 
 def test_pytest_plugin_runs_the_same_checks_as_items(contract_build, foreign_fmus, tmp_path):  # noqa: F811
