@@ -321,6 +321,8 @@ def _signal_name(sig: int) -> str:
 # ---------------------------------------------------------------- CLI
 def cli(args) -> int:
     """``armcosim check-block``: print the report, exit 0 only if every required check passes."""
+    if not args.timeout > 0:
+        raise CosimError(f"--timeout {args.timeout:g}: must be a positive number of seconds")
     report = check_block(args.slot, args.fmu, timeout=args.timeout)
     print(report.format())
     return 0 if report.ok else 1
