@@ -295,7 +295,8 @@ def read_results(path) -> Results:
                 raise BadFileError(f"{path}: first column is {header[:1]}, expected 'time'")
             rows = list(reader)
     except (UnicodeDecodeError, csv.Error) as exc:
-        raise BadFileError(f"{path}: not a CSV or Parquet results file ({exc.__class__.__name__})") from None
+        raise BadFileError(f"{path}: binary data, neither a results CSV nor Parquet; give the file written by "
+                           "armcosim run --out") from None
     try:
         arr = np.array(rows, dtype=np.float64).reshape(len(rows), len(header))
     except ValueError as exc:
@@ -315,7 +316,8 @@ def _read_parquet(path: Path) -> Results:
     try:
         table = pq.read_table(path)
     except (pa.ArrowException, OSError) as exc:
-        raise BadFileError(f"{path}: corrupt Parquet file ({exc})") from None
+        text = str(exc).strip().splitlines()
+        raise BadFileError(f"{path}: unreadable results file (corrupt Parquet: {text[0] if text else exc})") from None
     names = table.column_names
     if not names or names[0] != "time":
         raise BadFileError(f"{path}: first column is {names[:1]}, expected 'time'")

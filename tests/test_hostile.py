@@ -915,6 +915,37 @@ cases("command", [
     ("campaign seeds zero", _cmd("campaign", "--seeds", "0", names=["seeds"])),
     ("campaign unknown detector", _cmd("campaign", "--detectors", "fdi_x", names=["fdi_x"])),
     ("evaluate missing file", _cmd("evaluate", "none.csv", names=["none.csv"])),
+    ("check-block unknown slot", _cmd("check-block", "actuator", "x.fmu", names=["SLOT", "'actuator'"], code=2)),
+    ("check-block missing FMU", _cmd("check-block", "controller", "none.fmu", names=["none.fmu", "not found"])),
+])
+
+
+def _evaluate(make_file, names):
+    def make(w, t):
+        return ["evaluate", make_file(w, t)], Expect(names)
+    return make
+
+
+def _our_parquet(w, t):
+    res = cosim.load(w.ssd).simulate(stop_time=0.05, progress=False)
+    return res.to_parquet(t / "r.parquet")
+
+
+cases("command", [
+    ("evaluate a directory", _evaluate(lambda w, t: _dir(t, "r.csv"), ["r.csv", "is a directory"])),
+    ("evaluate binary data", _evaluate(lambda w, t: w.fmus["gain"], ["gain.fmu", "binary data"])),
+    ("evaluate a truncated Parquet file", _evaluate(lambda w, t: write(t / "r.parquet", _our_parquet(w, t)
+                                                                      .read_bytes()[:300]),
+                                                    ["r.parquet", "unreadable results file"])),
+    ("evaluate our Parquet without a detector", _evaluate(_our_parquet, ["r.parquet", "no column",
+                                                                         "sensors.fault_active[1]"])),
+    ("run --use without =", _cmd("run", "pd", "--use", "controller", names=["--use 'controller'",
+                                                                            "COMPONENT=FILE.fmu"])),
+    ("run --use unknown component", lambda w, t: ([RUN, w.ssd, "--use", f"gg={w.fmus['gain']}"],
+                                                  Expect(["no component 'gg'", "closest: g"]))),
+    ("run --use missing FMU", lambda w, t: ([RUN, w.ssd, "--use", "g=none.fmu"], Expect(["none.fmu", "not found"]))),
+    ("run --use an FMU without the ports", lambda w, t: ([RUN, w.ssd, "--use", f"g={w.fmus['ramp']}"],
+                                                         Expect(["component 'g' has no variable 'u'"]))),
 ])
 
 
@@ -987,8 +1018,8 @@ def _(w, t):
 
 @pytest.mark.parametrize("name, content, message", [
     ("a directory", None, "is a directory"),
-    ("binary data", bytes(range(256)) * 8, "not a CSV or Parquet results file"),
-    ("a truncated Parquet file", b"PAR1" + bytes(100), "corrupt Parquet file"),
+    ("binary data", bytes(range(256)) * 8, "binary data, neither a results CSV nor Parquet"),
+    ("a truncated Parquet file", b"PAR1" + bytes(100), "unreadable results file (corrupt Parquet"),
     ("no time column", b"t,x\n0,1\n", "expected 'time'"),
     ("text in a number", b"time,x\n0,one\n", "not a numeric results table"),
     ("ragged rows", b"time,x\n0,1\n1\n", "not a numeric results table"),
