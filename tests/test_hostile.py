@@ -315,6 +315,8 @@ cases("cli", [
     ("set Integer not whole", _set_fdi("sensors.seed=1.5", ["'1.5' is not a valid Integer for 'seed'"])),
     ("set Integer hex", _set_fdi("sensors.seed=0x10", ["'0x10' is not a valid Integer"])),
     ("set Integer out of range by checks", _set_fdi("sensors.seed=-1", ["sensors: seed=-1", "sensors"])),
+    ("set Boolean maybe", _set_fdi("fdi.accommodate=maybe", ["'maybe' is not a valid Boolean for 'accommodate'"])),
+    ("set Boolean number", _set_fdi("fdi.accommodate=2", ["'2' is not a valid Boolean"])),
     ("set Integer fault kind", _set_fdi("sensors.fault[1].kind=9", ["fault[1].kind=9"])),
     ("set sample period zero", _set_fdi("sensors.Ts=0", ["Ts"])),
 ])
