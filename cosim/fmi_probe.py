@@ -28,7 +28,7 @@ import ctypes as C
 import math
 
 from .fmu_file import binary_path
-from .slave import CallbackFunctions, _CALLOC, _FREE, _logger_address, recent_messages
+from .slave import CallbackFunctions, _CALLOC, _FREE, RunLog
 
 STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 _dbl, _ptr, _i32, _szt = C.c_double, C.c_void_p, C.c_int, C.c_size_t
@@ -74,13 +74,16 @@ class Binary:
             self.f[name] = fn
         if missing:
             raise ProbeError(f"{path.name} does not export {', '.join(missing)}")
-        logger, _ = _logger_address()
-        self.callbacks = CallbackFunctions(logger, _CALLOC, _FREE, None, None)
+        self.log = RunLog()   # this binary's own log (the logger's componentEnvironment)
+        self.callbacks = CallbackFunctions(self.log.logger, _CALLOC, _FREE, None, self.log.env)
         self.instances = 0
 
     def call(self, name, *args, what=None):
         self.mark(what or name)
         return self.f[name](*args)
+
+    def last_message(self, instance) -> str:
+        return "; ".join(self.log.recent(instance, 1)) or "no message logged"
 
     def instantiate(self):
         self.instances += 1
@@ -88,12 +91,10 @@ class Binary:
         inst = self.call("fmi2Instantiate", inst_name.encode(), 1, self.md.guid.encode(), self.resources,
                          C.addressof(self.callbacks), 0, 0)
         if not inst:
-            raise ProbeError(f"fmi2Instantiate returned NULL ({last_message(inst_name)})")
+            raise ProbeError(f"fmi2Instantiate returned NULL ({self.last_message(inst_name)})")
         return inst, inst_name
 
 
-def last_message(instance) -> str:
-    return "; ".join(recent_messages(instance, 1)) or "no message logged"
 
 
 class Values:
@@ -121,7 +122,7 @@ def _ok(b: Binary, status, function, instance, t=None):
         return
     at = f" at t={t:.6g}" if t is not None else ""
     label = STATUS[status] if 0 <= status < len(STATUS) else f"status {status} (not an fmi2Status)"
-    raise ProbeError(f"{function} returned {label}{at} ({last_message(instance)})")
+    raise ProbeError(f"{function} returned {label}{at} ({b.last_message(instance)})")
 
 
 def _init(b: Binary, vals: Values):

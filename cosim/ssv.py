@@ -17,7 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import BadFileError, MissingFileError
+from .cache import read_bounded
+from .errors import BadFileError
+from .outputs import atomic_output
 
 SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -32,14 +34,13 @@ def _q(tag: str) -> str:
     return f"{{{SSV_NS}}}{tag}"
 
 
+#: Largest XML file (.ssd, .ssv) read, bytes.
+MAX_XML_BYTES = 256 << 20
+
+
 def read_file(path: Path, what: str) -> bytes:
-    """The bytes of ``path``; a missing or unreadable file is a clear error naming it and ``what`` it is."""
-    try:
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise MissingFileError(f"{path}: {what} not found") from None
-    except OSError as exc:
-        raise BadFileError(f"{path}: cannot read {what} ({exc.strerror})") from None
+    """The bytes of the XML file ``path`` (at most :data:`MAX_XML_BYTES`), see :func:`cosim.cache.read_bounded`."""
+    return read_bounded(path, what, MAX_XML_BYTES)
 
 
 def xml_root(data: bytes, origin: str, tag: str, label: str, namespace: str, what: str):
@@ -101,9 +102,9 @@ def write_ssv(path, values: dict, name: str = "parameters") -> Path:
         p = ET.SubElement(params, _q("Parameter"), {"name": str(pname)})
         ET.SubElement(p, _q(tag), {"value": text})
     ET.indent(root)
-    path.parent.mkdir(parents=True, exist_ok=True)
     data = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
-    path.write_bytes(data + b"\n")
+    with atomic_output(path) as tmp:   # a unique temporary name, renamed: readers never see half a file
+        tmp.write_bytes(data + b"\n")
     return path
 
 

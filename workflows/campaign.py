@@ -38,6 +38,7 @@ from pathlib import Path
 # Only the grid at import time: ``armcosim`` registers this command on every start, and
 # the worker, store and Dask modules (numpy, pyarrow, distributed) are imported when a
 # campaign runs.
+from cosim.outputs import OutputDir, ensure_dir
 from workflows.campaign_grid import (ALGORITHMS, DETECTORS, DURATION, KINDS, LAP, N_SLOTS, ONSETS, SIZES,
                                      SKIP, CampaignError, Grid, fault_size, parse_list, parse_pairs, run_key,
                                      run_sets)
@@ -236,7 +237,7 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
                             "sizes or detectors); list each value once")
     done = campaign_store.finished(out_dir, keys)
     todo = [s for s in specs if s["key"] not in done]
-    out_dir.mkdir(parents=True, exist_ok=True)
+    ensure_dir(out_dir)
     (out_dir / "reference.json").write_text(json.dumps(references, indent=1))
     floor = floors(references)
     (out_dir / "floor.json").write_text(json.dumps(floor, indent=1))
@@ -333,7 +334,7 @@ def register(subparsers) -> None:
     p.add_argument("--params", action="append", default=[], metavar="DETECTOR=FILE.ssv",
                    help="another parameter set for a detector's fdi component, e.g. "
                         "fdi_pca=build/params/fdi_pca_empirical.ssv (repeatable)")
-    p.add_argument("--out", default=OUT_DEFAULT, help=f"output directory (default {OUT_DEFAULT})")
+    p.add_argument("--out", default=OUT_DEFAULT, type=OutputDir(), help=f"output directory (default {OUT_DEFAULT})")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="address of an existing Dask scheduler (default: start a local cluster)")
     p.add_argument("--workers", type=int, default=None,

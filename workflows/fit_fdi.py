@@ -47,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.outputs import SSV, OutputFile
 from models import pca
 from workflows.evaluate import STARTUP, sample_rows
 from workflows.paths import params_dir
@@ -359,10 +360,10 @@ def register(subparsers) -> None:
                     "empirical for limits fitted on held-out laps) and calibrate fdi_model on fault-free "
                     "laps. Without --out and --model-out it writes build/params/fdi_pca.ssv and "
                     "build/params/fdi_model.ssv; with either, exactly the files named.")
-    p.add_argument("--out", default=None,
+    p.add_argument("--out", default=None, type=OutputFile(*SSV, what="parameter set"),
                    help="fdi_pca parameter set (default, when --model-out is not given either: "
                         "build/params/fdi_pca.ssv)")
-    p.add_argument("--model-out", default=None,
+    p.add_argument("--model-out", default=None, type=OutputFile(*SSV, what="parameter set"),
                    help="fdi_model parameter set (default, when --out is not given either: "
                         "build/params/fdi_model.ssv)")
     p.add_argument("--runs", type=int, default=5, help="fault-free laps, one noise seed each (default 5)")
