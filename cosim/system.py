@@ -253,6 +253,15 @@ def _bind(desc, comp: Component, lc: LoadedComponent, problems):
             where = f"{display_name(b.path)} (bound to component {comp.name!r})"
         if lc is None:
             continue
+        unknown = [name for name in values if name not in lc.md.by_name]
+        key = _artifact_key(b.path) if b.path is not None else None
+        if unknown and key is not None and key.startswith("params:"):
+            # a parameter set the tools made under the build root for an older version of the FMU
+            shown = ", ".join(unknown[:3]) + (", ..." if len(unknown) > 3 else "")
+            problems.append(f"{where}: made for another version of {lc.fmu.name}: {len(unknown)} of its "
+                            f"names are not variables of the FMU ({shown}); remake it with "
+                            f"`{_maker_command(key)}`")
+            continue
         for name, value in values.items():
             var = lc.md.by_name.get(name)
             if var is None:

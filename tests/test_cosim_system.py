@@ -220,3 +220,18 @@ def test_unit_mismatch(tmp_path):
                           [Connection("a", "y", "b", "u")], stop_time=1.0, step_size=0.1)
     with pytest.raises(SystemStructureError, match=r"connection a\.y -> b\.u: unit mismatch \(m -> s\)"):
         cosim.load(write_ssd(d, tmp_path / "u.ssd"))
+
+
+def test_stale_managed_parameter_set_names_the_command(tmp_path, monkeypatch):
+    """A parameter set under the build root fitted for an older FMU (names the FMU no longer
+    has) is one problem naming the command that remakes it, not one line per name."""
+    from tiny_systems import standin_build
+
+    root = standin_build(tmp_path / "build")
+    write_ssv(root / "params" / "fdi_pca.ssv", {f"P[{i},{j}]": 0.1 for i in range(1, 7) for j in (1, 2, 3)}
+              | {"T_threshold": 6.25})
+    monkeypatch.setenv("ARMCOSIM_BUILD", str(root))
+    with pytest.raises(SystemStructureError, match=r"1 problem:\n.*fdi_pca\.ssv \(bound to component 'fdi'\): "
+                       r"made for another version of fdi_pca\.fmu: 18 of its names are not variables of the "
+                       r"FMU \(P\[1,1\], P\[1,2\], P\[1,3\], \.\.\.\); remake it with `armcosim fit-fdi`"):
+        cosim.load("fdi_paper")
