@@ -20,15 +20,17 @@ no provider installed the error says which command makes the file.
 from __future__ import annotations
 
 import difflib
+import math
 import os
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
-from .errors import BadFileError, CosimError, SystemStructureError
+from .cache import CacheError, display_name
+from .errors import BadFileError, CosimError, MissingFileError, SystemStructureError
 from .fmu_file import ModelDescription, ScalarVariable, read_fmu
 from .ssp import Component, SystemDescription
-from .ssv import parse_ssv_bytes
+from .ssv import parse_ssv_bytes, read_file
 
 _SETTABLE = ("parameter", "input")
 
@@ -120,6 +122,8 @@ class LoadedSystem:
     description: SystemDescription
     components: list[LoadedComponent]
     connections: list[LoadedConnection]
+    #: component name -> slot whose contract it was checked against (cosim.contracts)
+    slots: dict = field(default_factory=dict)
 
     @property
     def origin(self) -> str:
@@ -159,13 +163,17 @@ def coerce(var: ScalarVariable, value, where: str):
     """Check and convert ``value`` for ``var``'s type (raises ValueError-based error)."""
     if var.type == "Real":
         if isinstance(value, (int, float)) and not isinstance(value, bool) or hasattr(value, "dtype"):
+            if not math.isfinite(float(value)):  # the FMU would refuse it at instantiation
+                raise SystemStructureError(f"{where}: {float(value)} is not a finite number for {var.name!r}")
             return float(value)
     elif var.type == "Integer":
         if isinstance(value, bool):
             pass
-        elif isinstance(value, int) or (hasattr(value, "dtype") and float(value).is_integer()):
-            return int(value)
-        elif isinstance(value, float) and value.is_integer():
+        elif (isinstance(value, int) or (hasattr(value, "dtype") and float(value).is_integer())
+              or (isinstance(value, float) and value.is_integer())):
+            if not -2**31 <= int(value) <= 2**31 - 1:  # an fmi2Integer is a C int
+                raise SystemStructureError(f"{where}: {int(value)} is outside the range of an FMI Integer "
+                                           f"(-2147483648..2147483647) for {var.name!r}")
             return int(value)
     elif var.type == "Boolean":
         if isinstance(value, bool) or (isinstance(value, int) and value in (0, 1)):
@@ -179,9 +187,9 @@ def parse_value(var: ScalarVariable, text: str, where: str):
     t = text.strip()
     try:
         if var.type == "Real":
-            return float(t)
+            return coerce(var, float(t), where)
         if var.type == "Integer":
-            return int(t)
+            return coerce(var, int(t), where)
         if var.type == "Boolean":
             low = t.lower()
             if low in ("true", "1", "yes", "on"):
@@ -189,6 +197,8 @@ def parse_value(var: ScalarVariable, text: str, where: str):
             if low in ("false", "0", "no", "off"):
                 return False
             raise ValueError(t)
+    except SystemStructureError:
+        raise
     except ValueError:
         pass
     raise SystemStructureError(f"{where}: {text!r} is not a valid {var.type} for {var.name!r}")
@@ -204,13 +214,16 @@ def _open_component(desc: SystemDescription, comp: Component, problems: list[str
         if made is None and path.is_file() and hint and hint.startswith("make it with"):
             made = path   # no provider installed: use what is there
         if made is None:
-            problems.append(f"{desc.origin}: component {comp.name!r}: FMU {path} "
-                            + ("not found" if not path.is_file() else "could not be brought up to date")
+            problems.append(f"{desc.origin}: component {comp.name!r}: FMU {display_name(path)} "
+                            + ("could not be brought up to date" if path.is_file() else
+                               "is a directory, not an FMU file" if path.is_dir() else "not found")
                             + (f"; {hint}" if hint else ""))
             return None
         path = made
     try:
         md, unpacked = read_fmu(path)
+    except CacheError:   # not this FMU's fault: one line about the cache, not a problem per component
+        raise
     except CosimError as exc:
         problems.append(f"{desc.origin}: component {comp.name!r}: invalid FMU: {exc}")
         return None
@@ -225,19 +238,29 @@ def _bind(desc, comp: Component, lc: LoadedComponent, problems):
             if not path.is_file():
                 made, hint = ensure_artifact(path)
                 if made is None:
-                    problems.append(f"{where}: parameter set {path} not found" + (f"; {hint}" if hint else ""))
+                    problems.append(f"{where}: parameter set {display_name(path)} not found"
+                                    + (f"; {hint}" if hint else ""))
                     continue
                 path = made
             try:
-                values = parse_ssv_bytes(path.read_bytes(), str(path))
-            except BadFileError as exc:
+                values = parse_ssv_bytes(read_file(path, "parameter set"), display_name(path))
+            except (BadFileError, MissingFileError) as exc:
                 problems.append(f"{where}: {exc}")
                 continue
             b.values, b.path = values, path
-            where = f"{path} (bound to component {comp.name!r})"
+            where = f"{display_name(path)} (bound to component {comp.name!r})"
         elif b.path is not None:
-            where = f"{b.path} (bound to component {comp.name!r})"
+            where = f"{display_name(b.path)} (bound to component {comp.name!r})"
         if lc is None:
+            continue
+        unknown = [name for name in values if name not in lc.md.by_name]
+        key = _artifact_key(b.path) if b.path is not None else None
+        if unknown and key is not None and key.startswith("params:"):
+            # a parameter set the tools made under the build root for an older version of the FMU
+            shown = ", ".join(unknown[:3]) + (", ..." if len(unknown) > 3 else "")
+            problems.append(f"{where}: made for another version of {lc.fmu.name}: {len(unknown)} of its "
+                            f"names are not variables of the FMU ({shown}); remake it with "
+                            f"`{_maker_command(key)}`")
             continue
         for name, value in values.items():
             var = lc.md.by_name.get(name)
@@ -254,8 +277,15 @@ def _bind(desc, comp: Component, lc: LoadedComponent, problems):
                 problems.append(str(exc))
 
 
-def load_system(desc: SystemDescription) -> LoadedSystem:
+def load_system(desc: SystemDescription, slots: dict | None = None) -> LoadedSystem:
     """Open every FMU of ``desc`` and check the whole system.
+
+    Parameters
+    ----------
+    desc : cosim.ssp.SystemDescription
+    slots : dict, optional
+        Component name -> slot name: those components are also checked against
+        the slot's contract (:func:`cosim.contracts.port_problems`).
 
     Raises
     ------
@@ -278,6 +308,11 @@ def load_system(desc: SystemDescription) -> LoadedSystem:
         if lc is None:
             _bind(desc, comp, None, problems)  # still report missing or bad parameter sets
             continue
+        if slots and comp.name in slots:
+            from .contracts import port_problems, slot
+
+            problems += port_problems(slot(slots[comp.name]), lc.md,
+                                      f"{desc.origin}: component {comp.name!r} ({lc.fmu.name})")
         for cn in comp.connectors:
             var = lc.md.by_name.get(cn.name)
             if var is None:
@@ -345,7 +380,7 @@ def load_system(desc: SystemDescription) -> LoadedSystem:
         n = len(problems)
         raise SystemStructureError(
             f"{desc.origin}: {n} problem{'s' if n > 1 else ''}:\n  " + "\n  ".join(problems))
-    return LoadedSystem(desc, comps, conns)  # type: ignore[arg-type]
+    return LoadedSystem(desc, comps, conns, dict(slots or {}))  # type: ignore[arg-type]
 
 
 __all__ = ["LoadedSystem", "LoadedComponent", "LoadedConnection", "load_system", "build_root",
