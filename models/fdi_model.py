@@ -157,7 +157,7 @@ UNITS = ("rad", "rad", "rad/s", "rad/s", "rad/s2", "rad/s2")
 #: Default noise standard deviations of the six channels (SYSTEM.md, sensors).
 SIGMA_DEFAULT = (1e-3, 1e-3, 5e-3, 5e-3, 5e-2, 5e-2)
 NZ = observer.NZ
-NX = observer.NX
+NX = observer.NX_LAG
 
 
 class CalibrationError(ValueError):

@@ -1,9 +1,10 @@
 """An extended Kalman filter on the CasADi arm model, written symbolically.
 
-The state of one observer is ``x = [q(2), q'(2), a(2), d(2), delta]``: joint
-angles, velocities, accelerations, the (unknown, slowly varying) disturbance
-torque of ``M(q) q'' + C(q, q') q' + G(q) = tau + d``, and the lag ``delta``
-(in samples) of the torque input behind the measurements.
+The state of one observer is ``x = [q(2), q'(2), a(2), d(2)]`` (``NX``): joint
+angles, velocities, accelerations and the (unknown, slowly varying)
+disturbance torque of ``M(q) q'' + C(q, q') q' + G(q) = tau + d``; optionally
+followed by the lag ``delta`` (in samples) of the torque input behind the
+measurements (``NX_LAG`` states; every function takes either size).
 
 Process model (over one sampling interval ``Ts``)
     *constant jerk* for the joints: ``j ~ N(0, sigma_jerk^2)`` on each joint,
@@ -38,8 +39,10 @@ import casadi as ca
 
 from models import arm
 
-#: Number of observer states: q, q', a, d (two each) and the torque lag delta.
-NX = 9
+#: Number of observer states without the lag: q, q', a, d (two each).
+NX = 8
+#: ... and with the torque lag delta (the state fdi_model's observers carry).
+NX_LAG = 9
 #: Number of sensor channels (the first NZ states are measured directly).
 NZ = 6
 #: Index of the disturbance states and of the torque lag in the state vector.
@@ -47,15 +50,18 @@ D_INDEX = (6, 7)
 DELAY_INDEX = 8
 
 
-def transition_matrix(Ts):
-    """Constant-jerk transition ``F`` (9x9) and jerk input ``Gj`` (9x2)."""
-    I2, Z2, z21, z12 = ca.SX.eye(2), ca.SX.zeros(2, 2), ca.SX.zeros(2, 1), ca.SX.zeros(1, 2)
-    F = ca.blockcat([[I2, Ts * I2, Ts**2 / 2 * I2, Z2, z21],
-                     [Z2, I2, Ts * I2, Z2, z21],
-                     [Z2, Z2, I2, Z2, z21],
-                     [Z2, Z2, Z2, I2, z21],
-                     [z12, z12, z12, z12, ca.SX.ones(1, 1)]])
-    Gj = ca.vertcat(Ts**3 / 6 * I2, Ts**2 / 2 * I2, Ts * I2, Z2, z12)
+def transition_matrix(Ts, lag=False):
+    """Constant-jerk transition ``F`` and jerk input ``Gj`` (8x8 and 8x2; 9x9 and 9x2 with
+    the torque lag, a constant)."""
+    I2, Z2 = ca.SX.eye(2), ca.SX.zeros(2, 2)
+    F = ca.blockcat([[I2, Ts * I2, Ts**2 / 2 * I2, Z2],
+                     [Z2, I2, Ts * I2, Z2],
+                     [Z2, Z2, I2, Z2],
+                     [Z2, Z2, Z2, I2]])
+    Gj = ca.vertcat(Ts**3 / 6 * I2, Ts**2 / 2 * I2, Ts * I2, Z2)
+    if lag:
+        F = ca.diagcat(F, ca.SX.ones(1, 1))
+        Gj = ca.vertcat(Gj, ca.SX.zeros(1, 2))
     return F, Gj
 
 
@@ -69,13 +75,15 @@ def predict(x, P, Ts, sigma_jerk, sigma_d, sigma_jump=0, sigma_delay=0):
     one measured at the instant (which the plant delivered with the torque
     before the step). ``sigma_delay``: random walk of the torque lag per sample.
     """
+    lag = x.shape[0] == NX_LAG
     jump = sigma_jump * ca.DM.ones(2) if not hasattr(sigma_jump, "shape") else sigma_jump
-    P = P + ca.diag(ca.vertcat(0, 0, 0, 0, jump[0] ** 2, jump[1] ** 2, 0, 0, 0))
-    F, Gj = transition_matrix(Ts)
+    P = P + ca.diag(ca.vertcat(0, 0, 0, 0, jump[0] ** 2, jump[1] ** 2, 0, 0, *([0] if lag else [])))
+    F, Gj = transition_matrix(Ts, lag)
     Q = sigma_jerk**2 * (Gj @ Gj.T)
     for i in D_INDEX:
         Q[i, i] += sigma_d**2
-    Q[DELAY_INDEX, DELAY_INDEX] += sigma_delay**2
+    if lag:
+        Q[DELAY_INDEX, DELAY_INDEX] += sigma_delay**2
     return F @ x, F @ P @ F.T + Q
 
 
@@ -118,10 +126,12 @@ def scalar_update(x, P, innovation, h, r, w):
     return x, P
 
 
-def torque_balance(x, dtau, m1, m2, l1, l2, g):
-    """Model of the sampled torque, ``M(q) a + C(q, q') q' + G(q) - d + delta dtau`` (2)."""
+def torque_balance(x, m1, m2, l1, l2, g, dtau=None):
+    """Model of the sampled torque, ``M(q) a + C(q, q') q' + G(q) - d`` (2), plus
+    ``delta dtau`` for a state with the torque lag."""
     q, dq, a, d = x[0:2], x[2:4], x[4:6], x[6:8]
-    return arm.inverse_dynamics(q, dq, a, m1, m2, l1, l2, g) - d + x[DELAY_INDEX] * dtau
+    h = arm.inverse_dynamics(q, dq, a, m1, m2, l1, l2, g) - d
+    return h + x[DELAY_INDEX] * dtau if dtau is not None and x.shape[0] == NX_LAG else h
 
 
 def torque_update(x, P, tau, dtau, sigma_tau, model, variance=None, w=1, learn_delay=1):
@@ -137,17 +147,20 @@ def torque_update(x, P, tau, dtau, sigma_tau, model, variance=None, w=1, learn_d
     instead (used while the torque changes too violently to tell a lag from
     the model's other errors).
     """
-    xs, ds = ca.SX.sym("xs", NX), ca.SX.sym("ds", 2)
-    h = torque_balance(xs, ds, *model)
+    n = x.shape[0]
+    lag = n == NX_LAG
+    xs, ds = ca.SX.sym("xs", n), ca.SX.sym("ds", 2)
+    h = torque_balance(xs, *model, dtau=ds)
     H = ca.jacobian(h, xs)
     for i in range(2):
         hx, Hx = ca.substitute([h, H], [xs, ds], [x, dtau])
         H_i = ca.SX(Hx[i, :])
-        H_i[DELAY_INDEX] = learn_delay * H_i[DELAY_INDEX]
-        nu = tau[i] - hx[i]
         r = (sigma_tau[i] if hasattr(sigma_tau, "shape") and sigma_tau.shape[0] == 2
              else sigma_tau) ** 2
-        r = r + (1 - learn_delay) * P[DELAY_INDEX, DELAY_INDEX] * dtau[i] ** 2
+        if lag:
+            H_i[DELAY_INDEX] = learn_delay * H_i[DELAY_INDEX]
+            r = r + (1 - learn_delay) * P[DELAY_INDEX, DELAY_INDEX] * dtau[i] ** 2
+        nu = tau[i] - hx[i]
         if variance is not None:
             r = variance(nu, ca.mtimes(H_i, P @ H_i.T), r)
         x, P = scalar_update(x, P, nu, H_i, r, w)

@@ -55,9 +55,13 @@ TRACKING_BOUND_DEG, TRACKING_BOUND_REL = 0.02, 0.10
 #: fmpy.ssp (given the bindings) against our Jacobi run, tracking figures (deg): it starts every
 #: connector at 0 instead of exchanging initial values, a transient that decays within the lap.
 FMPY_SSP_TRACKING_DEG = 1e-3
-#: Scenarios whose loop is unstable under a Jacobi master until branch fdi-model lands.
-NEEDS_FDI_MODEL = {"fdi_closed_loop"}
-XFAIL_REASON = "needs the Jacobi-stable fdi_closed_loop from branch fdi-model"
+#: (scenario, engine) cells not met yet. fdi_closed_loop runs to its end in libcosim since branch
+#: fdi-model made its sampled blocks exchange every 1 ms (libcosim equals our Jacobi run); Ecos
+#: (its own sampled-block timing) ends 0.035 deg off on the final e2, above the bound, and fmpy.ssp
+#: (every connector starting at 0) diverges at t = 0.085 s.
+NEEDS_FDI_MODEL = {("fdi_closed_loop", "ecos"), ("fdi_closed_loop", "fmpy.ssp")}
+XFAIL_REASON = ("fdi_closed_loop under Ecos's sampled-block timing and fmpy.ssp's zero start: "
+                "not matched yet (libcosim is)")
 
 
 @pytest.fixture(scope="module")
@@ -123,8 +127,8 @@ def _rates(figures) -> str:
     return "/".join(f"{100 * figures[k]:.0f}" for k in DETECTION) + " %"
 
 
-def _needs_fdi_model(scn, request):
-    if scn.name in NEEDS_FDI_MODEL:
+def _needs_fdi_model(scn, request, engine):
+    if (scn.name, engine) in NEEDS_FDI_MODEL:
         request.applymarker(pytest.mark.xfail(strict=True, reason=XFAIL_REASON))
 
 
@@ -132,7 +136,7 @@ def _engine_and_ours(engine, scn, request, record_property):
     """Name the cell, run the archive to its end in ``engine``: (its results, our Jacobi rows)."""
     tool = {"libcosim": "libcosim", "ecos": "Ecos", "fmpy.ssp": "fmpy.ssp"}[engine]
     cell(record_property, tool, f"{scn.name}.ssp")
-    _needs_fdi_model(scn, request)
+    _needs_fdi_model(scn, request, engine)
     if engine == "fmpy.ssp":
         res = foreign.run_fmpy_ssp(scn.ssp, STEP, scn.stop)
     else:
