@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from cosim.observers import Results
-from workflows.evaluate import (EvaluateError, Rules, Series, compute, evaluate, lap_rows, register,
-                                sustained_start)
+from workflows.evaluate import (EvaluateError, Rules, Series, compute, evaluate, held_rows, lap_rows,
+                                register, series_of, sustained_start)
 
 N = 628
 BOUNDS = [round(k * N / 6) for k in range(7)]         # 0 105 209 314 419 523 628
@@ -83,6 +83,55 @@ def test_a_lap_is_628_samples_and_the_end_point_is_not_one():
 def test_fine_grid_counts_each_sample_once():
     a, b = evaluate(paper_pattern()), evaluate(paper_pattern(rows_per_sample=10))
     assert same(a, b)
+
+
+# ---------------------------------------------------------------- the verdict held over a sample
+def test_held_rows_are_the_last_row_before_the_next_instant():
+    fine = np.arange(6281) * 0.001                          # 1 ms record of a 10 ms detector
+    rows = lap_rows(fine)
+    held = held_rows(fine, rows)
+    np.testing.assert_array_equal(held, rows + 9)           # t_k + 9 ms
+    coarse = np.arange(629) * 0.01                          # a record at the sample rate
+    np.testing.assert_array_equal(held_rows(coarse, lap_rows(coarse)), lap_rows(coarse))
+    # a record with an extra row at an instant (a repeated time) and nothing in between keeps t_k
+    repeated = np.array([0.0, 0.0, 0.01, 0.02, 0.03])
+    rows = lap_rows(repeated)
+    np.testing.assert_array_equal(rows, [0, 2, 3])
+    np.testing.assert_array_equal(held_rows(repeated, rows), rows)
+    # the last sample of a record ending between instants holds until the record ends
+    np.testing.assert_array_equal(held_rows(np.arange(26) * 0.001, [0, 10, 20]), [9, 19, 25])
+
+
+def jacobi_like(res):
+    """A 1 ms record in which the detector's outputs at each sample instant t_k still hold the
+    verdict of the previous sample (an update evaluated before a Jacobi master set the inputs
+    of t_k), and from t_k + 1 ms the verdict of sample k: the value held over the interval."""
+    out = {c: np.array(res[c], float) for c in res.columns}
+    for name in ("fdi.alarm", "fdi.sensor"):
+        v = out[name].copy()
+        at = np.arange(10, len(v) - 1, 10)                # t_k rows of samples k >= 1
+        v[at] = out[name][at - 10]
+        out[name] = v
+    return Results(res.time, np.column_stack(list(out.values())), list(out))
+
+
+def test_a_verdict_is_read_from_the_value_held_over_its_interval():
+    gauss_seidel = paper_pattern(rows_per_sample=10)
+    stale = jacobi_like(gauss_seidel)
+    rows = lap_rows(stale.time)
+    at_tk = lambda r: np.asarray(r["fdi.alarm"])[rows]  # noqa: E731
+    assert (at_tk(stale) != at_tk(gauss_seidel)).sum() > 50    # the t_k rows differ ...
+    assert same(evaluate(stale), evaluate(gauss_seidel))       # ... the held verdict does not
+
+
+def test_held_values_leave_gauss_seidel_figures_unchanged():
+    """Values held between instants: the series read with the held rule equals the one read at
+    the sample instants, sample for sample (so every Gauss-Seidel figure is as before)."""
+    res = paper_pattern(rows_per_sample=10)
+    series, _ = series_of(res)
+    rows = lap_rows(res.time)
+    np.testing.assert_array_equal(series.alarm, np.asarray(res["fdi.alarm"])[rows] > 0.5)
+    np.testing.assert_array_equal(series.sensor, np.rint(np.asarray(res["fdi.sensor"])[rows]))
 
 
 # ---------------------------------------------------------------- rates and windows

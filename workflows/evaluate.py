@@ -15,6 +15,20 @@ end point of the last sample interval, which is the first sample of the next
 lap, not one of this run's. One lap (6.28 s at 10 ms) is therefore 628
 samples, ``k = 0..627``, as in the paper (and as ``fit-fdi`` fits).
 
+The detector's verdict on sample k (``alarm``, ``sensor``, ``faulty[1..6]``)
+is the value it *holds over the sample interval*: the last row before
+``t_{k+1}`` when the record is finer than ``Ts``, else the row at ``t_k``
+(:func:`held_rows`). A sampled block holds its outputs between sample
+instants, so under Gauss-Seidel both rows are the same. Under a Jacobi
+master that exchanges faster than the detector samples (``fdi_closed_loop``:
+1 ms), the row at ``t_k`` holds outputs the wrapper evaluated *before* the
+master set that instant's inputs (the previous sample seen again); from
+``t_k + h`` on the row holds the committed verdict of sample k. At an exchange
+of ``Ts`` itself there is no row in between, and the row at ``t_k`` holds the
+verdict of sample k-1: that one-sample latency is the master's and is
+measured as such. The truth, the measurements and the reference are read at
+``t_k``.
+
 Windows
 -------
 Every fault-free sample falls in exactly one of
@@ -161,6 +175,22 @@ def sample_rows(time, ts: float = SAMPLE_PERIOD) -> np.ndarray:
     idx = np.flatnonzero(np.abs(time - k * ts) <= 1e-6 * ts)
     _, first = np.unique(k[idx], return_index=True)
     return idx[first]
+
+
+def held_rows(time, rows, ts: float = SAMPLE_PERIOD) -> np.ndarray:
+    """For each sample row ``rows[k]`` (at ``t_k``), the row holding the value over its interval.
+
+    The last row strictly before ``t_k + ts`` when the record has rows between the
+    two instants, else ``rows[k]`` itself (see the module docstring).
+    """
+    time = np.asarray(time, dtype=float)
+    rows = np.asarray(rows, dtype=int)
+    if rows.size == 0:
+        return rows
+    t_k = time[rows]
+    last = np.searchsorted(time, t_k + ts - 1e-6 * ts, side="left") - 1
+    inside = time[np.maximum(last, 0)] > t_k + 1e-6 * ts
+    return np.where(inside & (last > rows), last, rows)
 
 
 def lap_rows(time, ts: float = SAMPLE_PERIOD) -> np.ndarray:
@@ -655,9 +685,11 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
     rows = lap_rows(results.time, ts)
     if rows.size == 0:
         raise EvaluateError(f"{origin}: no rows at the sample instants k * {ts:g} s before the end of the record")
+    held = held_rows(results.time, rows, ts)
     col = lambda n: np.asarray(results[n], dtype=float)[rows]  # noqa: E731
+    verdict = lambda n: np.asarray(results[n], dtype=float)[held]  # noqa: E731
     t = np.asarray(results.time, dtype=float)[rows]
-    sensor = np.rint(col(f"{detector}.sensor")).astype(int)
+    sensor = np.rint(verdict(f"{detector}.sensor")).astype(int)
     bad = np.flatnonzero((sensor < 0) | (sensor > CHANNELS))
     if bad.size:
         raise EvaluateError(f"{origin}: {detector}.sensor = {sensor[bad[0]]} at t = {t[bad[0]]:g} s "
@@ -671,8 +703,9 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
                             f"{reference}.q[1..2], dq[1..2], ddq[1..2]")
     ref = reference_columns(cols, truth, reference) if all(n in cols for n in z_names) else None
     series = Series(t=t, truth=stack([f"{truth}.fault_active[{i}]" for i in range(1, CHANNELS + 1)]) > 0.5,
-                    alarm=col(f"{detector}.alarm") > 0.5, sensor=sensor,
-                    faulty=stack(faulty_names) > 0.5 if all(n in cols for n in faulty_names) else None,
+                    alarm=verdict(f"{detector}.alarm") > 0.5, sensor=sensor,
+                    faulty=(np.column_stack([verdict(n) for n in faulty_names]) > 0.5
+                            if all(n in cols for n in faulty_names) else None),
                     z=stack(z_names) if ref else None,
                     reference=stack([f"{ref}.{s}" for s in SIGNALS]) if ref else None)
     return series, ref or ""
