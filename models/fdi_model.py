@@ -157,7 +157,9 @@ UNITS = ("rad", "rad", "rad/s", "rad/s", "rad/s2", "rad/s2")
 #: Default noise standard deviations of the six channels (SYSTEM.md, sensors).
 SIGMA_DEFAULT = (1e-3, 1e-3, 5e-3, 5e-3, 5e-2, 5e-2)
 NZ = observer.NZ
-NX = observer.NX_LAG
+NX = observer.NX_FULL
+#: Innovations whose averages tell an observer's consistency: two torque balances, six channels.
+NG = 2 + NZ
 
 
 class CalibrationError(ValueError):
@@ -213,6 +215,11 @@ def _parameters():
                Variable("sigma_d", "process noise: disturbance random walk per sample", "N.m",
                         1e-3, tunable=True),
                Variable("d_std0", "prior std of the unknown disturbance torque", "N.m", 5.0),
+               Variable("b_std0", "prior std of the unknown viscous torque coefficient of each joint "
+                        "(friction, or the torque read a few ms after the acceleration was sampled "
+                        "while a controller on held measurements ramps it)", "N.m.s/rad", 2.0),
+               Variable("sigma_b", "process noise: viscous coefficient random walk per sample",
+                        "N.m.s/rad", 1e-3, tunable=True),
                Variable("d_release", "std added to the disturbance estimates when the set of "
                         "excluded channels changes", "N.m", 0.0, tunable=True),
                Variable("init_factor", "prior std of channel j's initial value in observer j, "
@@ -221,6 +228,9 @@ def _parameters():
                         "the faulty set, with its noise variance divided by this (0: never, the "
                         "plain generalized observer scheme; 1: as any other channel)", "1", 0.1,
                         tunable=True),
+               Variable("anchor_gate", "observer j uses its own channel (own_weight) only at samples "
+                        "whose normalised residual nu_j is within this many std", "1", 3.0,
+                        tunable=True),
                Variable("anchor_start", "samples before observer j starts using its own "
                         "channel (own_weight): until then it is found from the model alone",
                         "1", 50, "Integer", tunable=True),
@@ -228,7 +238,7 @@ def _parameters():
                         "observer's prediction is down-weighted to this distance", "1", 4.0,
                         tunable=True),
                Variable("alpha", "nominal false-alarm probability per sample of the detection test "
-                        "(for white Gaussian residuals)", "1", 3e-3, tunable=True),
+                        "(for white Gaussian residuals)", "1", 2e-4, tunable=True),
                Variable("lambda", "EWMA weight of the newest normalised residual (1: none)",
                         "1", 0.3, tunable=True),
                Variable("clip", "normalised residuals enter the EWMA clipped to this many std "
@@ -241,11 +251,34 @@ def _parameters():
                         "re-tested: its observer restarts from its measurement (a constant fault "
                         "longer than this is forgotten; an exclusion that outlived its cause ends)",
                         "1", 150, "Integer", tunable=True),
+               Variable("retest", "as max_exclusion, for a channel whose residual has not been "
+                        "beyond twice the limit (in std) since it entered the set", "1", 150,
+                        "Integer", tunable=True),
                Variable("lambda_c", "EWMA weight of the newest sample in the observers' "
                         "consistency C", "1", 0.2, tunable=True),
                Variable("C_limit", "an observer with consistency C above this does not vouch "
                         "for its channel: it is not isolated on its own evidence, and its "
                         "reconstruction is not used", "1", 3.0, tunable=True),
+               Variable("lambda_g", "EWMA weight of the newest sample in the averages of each "
+                        "observer's normalised innovations (K_limit, K_adopt)", "1", 0.1,
+                        tunable=True),
+               Variable("K_limit", "an observer whose EWMA of the normalised innovations of "
+                        "one of its channels (weight lambda_c), squared and divided by its variance, "
+                        "exceeds this does not vouch for its channel (a slow fault on a channel it uses)",
+                        "1", 9.0, tunable=True),
+               Variable("T_candidate", "a channel whose decision function exceeds this may be named "
+                        "the most likely faulty one (when there is an alarm)", "1", 4.0, tunable=True),
+               Variable("stay_ratio", "a channel in the faulty set stays while its decision "
+                        "function exceeds this share of T_limit", "1", 0.3, tunable=True),
+               Variable("K_adopt", "a channel entering the faulty set hands its observer's state to "
+                        "the others only if each of them has an innovation average (as for K_limit) "
+                        "larger than its own by at least this: they all show its fault", "1", 2.0, tunable=True),
+               Variable("K_trust", "a trusted reconstruction is dropped (zhat falls back to z) "
+                        "when its observer's innovation average K exceeds this (it no longer agrees "
+                        "with the other channels)", "1", 25.0, tunable=True),
+               Variable("reconstruction_sd_max", "a channel is replaced only while its "
+                        "reconstruction's std is within this many noise stds of the channel", "1",
+                        5.0, tunable=True),
                Variable("C_trust", "a trusted reconstruction is dropped (zhat falls back to z) "
                         "when its observer's consistency C exceeds this", "1", 10.0, tunable=True),
                Variable("n_warmup", "samples at the start with alarms suppressed", "1", 10,
@@ -256,8 +289,9 @@ def _parameters():
                Variable("n_confirm", "a channel is replaced in zhat only after this many "
                         "consecutive samples in the faulty set, with the set unchanged as long",
                         "1", 3, "Integer", tunable=True),
-               Variable("correction_max", "bound of the accommodation correction "
-                        "|zhat_j - z_j|, in noise stds of channel j", "1", 500.0, tunable=True),
+               Variable("correction_max", "optional bound of the accommodation correction "
+                        "|zhat_j - z_j|, in noise stds of channel j (not the safety rule: see "
+                        "reconstruction_sd_max, K_trust, C_trust)", "1", 1e4, tunable=True),
                Variable("correction_min", "smallest accommodation correction applied, in noise "
                         "stds of the channel (a smaller fault is left in zhat: it costs the "
                         "controller little, a wrong reconstruction much); kept down to half of it "
@@ -267,6 +301,9 @@ def _parameters():
                         "ramp, not a step; it is dropped at once)", "1", 20.0, tunable=True)]
             + [Variable(f"scale[{i + 1}]", f"calibrated std of the normalised residual of "
                         f"channel {i + 1} on fault-free data", "1", 1.0, tunable=True)
+               for i in range(NZ)]
+            + [Variable(f"scale_e[{i + 1}]", f"calibrated std of the normalised EWMA of channel "
+                        f"{i + 1}'s residual on fault-free data", "1", 1.0, tunable=True)
                for i in range(NZ)])
 
 
@@ -275,11 +312,18 @@ def _discrete_states():
     states += vector_variables("z_last", NZ, "channel {i} of the last processed sample")
     for j in range(1, NZ + 1):
         states += vector_variables(f"obs[{j}].x", NX, f"observer {j} (without channel {j}): "
-                                   "state {i} of [q, dq, ddq, d, delay]")
+                                   "state {i} of [q, dq, ddq, d, delay, b]")
         states += [Variable(f"obs[{j}].P[{r},{c}]", f"observer {j}: covariance entry ({r},{c})")
                    for c in range(1, NX + 1) for r in range(1, NX + 1)]
     states += vector_variables("e", NZ, "EWMA of the normalised residual of channel {i}")
+    states += vector_variables("r", NZ, "residual of channel {i} in its noise stds")
     states += vector_variables("nu", NZ, "normalised residual of channel {i} (not clipped)")
+    states += vector_variables("ze", NZ, "normalised EWMA of the residual of channel {i}")
+    states += [Variable(f"g[{j},{i}]", f"observer {j}: EWMA of the normalised innovation of "
+                        + (f"torque balance {i}" if i <= 2 else f"channel {i - 2}"))
+               for j in range(1, NZ + 1) for i in range(1, NG + 1)]
+    states += vector_variables("correction_prev", NZ, "accommodation correction of channel {i} "
+                               "decided one sample before", "1")
     states += vector_variables("correction", NZ, "accommodation correction applied to channel {i}",
                                "1")
     states += vector_variables("zest", NZ, "channel {i} estimated by the observer without it")
@@ -295,6 +339,8 @@ def _discrete_states():
     states += vector_variables("faulty", NZ, "channel {i} is in the faulty set")
     states += vector_variables("run", NZ, "consecutive samples channel {i} has been in the "
                                "faulty set")
+    states += vector_variables("peak", NZ, "largest |normalised residual| of channel {i} since "
+                               "it entered the faulty set")
     states += vector_variables("trusted", NZ, "observer {i}'s reconstruction may replace channel "
                                "{i} (before the accommodate switch and the bound)")
     states += [Variable("stable", "samples since the faulty set last changed"),
@@ -388,61 +434,76 @@ def _prior(j, x, P, first, zin, jump, par):
 
     ``jump`` (2): std of the acceleration step at the last sample instant.
     """
-    x0 = ca.vertcat(zin, 0, 0, par["delay0"])
+    x0 = ca.vertcat(zin, 0, 0, par["delay0"], 0, 0)
     # observer j starts from z_j too, but does not trust it: z_j may already be faulty
     p0 = [par["sigma"][c] * (par["init_factor"] if c == j else 1) for c in range(NZ)]
     P0 = ca.diag(ca.vertcat(*[v**2 for v in p0], par["d_std0"] ** 2, par["d_std0"] ** 2,
-                            par["delay_std0"] ** 2))
+                            par["delay_std0"] ** 2, par["b_std0"] ** 2, par["b_std0"] ** 2))
     xp, Pp = observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"], jump,
-                              par["sigma_delay"])
+                              par["sigma_delay"], par["sigma_b"])
     return _select(first, x0, xp), _select(first, P0, Pp)
 
 
-def _posterior(j, x, P, first, zin, tau, dtau, excluded, replacement, anchor, par):
-    """Measurement updates of observer ``j`` (0-based) at this sample.
+def _innovations(j, x, P, zin, tau, dtau, excluded, par):
+    """Torque balance of observer ``j`` (0-based) and its view of this sample's channels.
 
-    The torque balance; then the residual of channel ``j`` against this
-    estimate, before any channel of this sample is used (so that a fault
-    appearing now on another channel cannot disturb it); then every channel
-    but ``j``, those in the faulty set ``excluded`` (0/1 per channel, from the
-    last sample) replaced by ``replacement[c] = (value, variance)``, the prior
-    of channel c's own observer (which does not use it); then channel ``j``
-    itself with its variance inflated by ``1 / anchor`` (0: not used), unless
-    it is in the faulty set.
-
-    Returns the posterior (the torque lag clipped to its bounds), the residual
-    ``z_j - zest_j`` with its variance ``P_jj``, and the mean normalised
-    innovation square of the sample over the measurements used (the
-    observer's consistency: about 1 when its model and its channels agree).
+    The torque-balance update; then, against that estimate and before any
+    channel of this sample is used, the residual of channel ``j`` with its
+    variance ``P_jj`` and the mean normalised innovation square over the
+    torque balance and the channels the observer uses (every one but ``j``
+    and those in the faulty set ``excluded`` of the last sample): the
+    observer's consistency, about 1 when its model and its channels agree, and
+    large for every observer that uses a channel whose fault appears now.
+    Returns ``(x, P, residual, variance, nis, innovations)``, the last the
+    normalised innovations of the two torque balances and of each channel (0
+    where not used).
     """
-    nis = []
+    nis, used, innov = [], [], []
 
     def robust(nu, pv, r):
         nis.append(nu**2 / (pv + r))
+        used.append(1)
+        innov.append(nu / ca.sqrt(pv + r))
         return _robust_variance(nu, pv, r, par["gate"])
-
-    def channel(x, P, c, y, r0, w, count):
-        innovation = y - x[c]
-        h = ca.SX.zeros(1, NX)
-        h[c] = 1
-        r = robust(innovation, P[c, c], r0) if count else \
-            _robust_variance(innovation, P[c, c], r0, par["gate"])
-        return observer.scalar_update(x, P, innovation, h, r, w)
 
     x, P = observer.torque_update(x, P, tau, dtau, par["sigma_tau_eff"], par["model"], robust,
                                   learn_delay=par["learn_delay"])
-    residual, variance = zin[j] - x[j], P[j, j]
+    for c in range(NZ):
+        w = 0 if c == j else 1 - excluded[c]
+        v = w * (zin[c] - x[c]) / ca.sqrt(P[c, c] + par["sigma"][c] ** 2)
+        innov.append(v)
+        if c != j:
+            nis.append(v**2)
+            used.append(w)
+    return x, P, zin[j] - x[j], P[j, j], sum(nis) / sum(used), innov
+
+
+def _channel_updates(j, x, P, first, zin, excluded, anchor, par):
+    """Measurement updates of observer ``j`` (0-based) with this sample's channels.
+
+    Every channel but ``j`` and those in the faulty set ``excluded`` (0/1 per
+    channel, decided on this sample's residuals, so a channel found faulty
+    now is not used now): an observer uses no channel currently judged faulty,
+    and with two faulty channels none is fed either; then channel ``j``
+    itself with its variance inflated by ``1 / anchor`` (0: not used), unless
+    it is in the faulty set. Returns the posterior, the torque lag clipped to
+    its bounds.
+    """
+    def channel(x, P, c, r0, w):
+        innovation = zin[c] - x[c]
+        h = ca.SX.zeros(1, NX)
+        h[c] = 1
+        r = _robust_variance(innovation, P[c, c], r0, par["gate"])
+        return observer.scalar_update(x, P, innovation, h, r, w)
+
     for c in range(NZ):
         if c != j:
-            out = excluded[c] > 0.5
-            y = _select(out, replacement[c][0], zin[c])
-            r0 = _select(out, replacement[c][1], par["sigma"][c] ** 2)
-            x, P = channel(x, P, c, y, r0, 1 - first, True)
-    x, P = channel(x, P, j, zin[j], par["sigma"][j] ** 2 / ca.fmax(anchor, 1e-12),
-                   (1 - excluded[j]) * (1 - first) * (anchor > 0), False)
+            x, P = channel(x, P, c, par["sigma"][c] ** 2, (1 - excluded[c]) * (1 - first))
+    x, P = channel(x, P, j, par["sigma"][j] ** 2 / ca.fmax(anchor, 1e-12),
+                   (1 - excluded[j]) * (1 - first) * (anchor > 0))
     i = observer.DELAY_INDEX
     x[i] = ca.fmin(ca.fmax(x[i], par["delay_min"]), par["delay_max"])
-    return x, P, residual, variance, sum(nis) / len(nis)
+    return x, P
 
 
 def _restart_channel(j, x, P, zj, r, when):
@@ -482,31 +543,28 @@ def _hand_over(post, priors, entered):
     return out
 
 
-def _take_over(post, entered):
-    """Observers' estimates of a channel that has just entered the faulty set.
+def _adopt(post, entered):
+    """Every observer adopts the state of the observer of a channel that has just entered
+    the faulty set with a consistent observer.
 
-    Until now every observer but the channel's own used its (possibly already
-    faulty) values: their estimate of that state is replaced by the one of the
-    observer that never used the channel, with its variance, and its
-    correlations with their other states dropped.
+    Until now every observer but the channel's own used its values: a slow fault
+    (a drift) has been integrated into their estimates of the channel *and* of
+    what follows from it (a velocity drift into the angle), and only the
+    observer that never used the channel is clean. Its state and covariance
+    replace every other observer's (their own channels' histories, which it
+    used, are still trusted). With several entering at once the last one wins.
     """
     out = []
     for j, (xj, Pj) in enumerate(post):
-        xj, Pj = ca.SX(xj), ca.SX(Pj)
         for c in range(NZ):
-            if c == j:
-                continue
-            xc, Pc = post[c]
-            xj[c] = _select(entered[c], xc[c], xj[c])
-            for i in range(NX):
-                v = _select(entered[c], Pc[c, c] if i == c else 0, Pj[c, i])
-                Pj[c, i] = v
-                Pj[i, c] = v
+            if c != j:
+                xj = _select(entered[c], post[c][0], xj)
+                Pj = _select(entered[c], post[c][1], Pj)
         out.append((xj, Pj))
     return out
 
 
-def _restart_inconsistent(post, C, consistent, alarm, sensor):
+def _restart_inconsistent(post, consistent, calm, alarm, sensor):
     """Restart inconsistent observers from the isolated channel's (consistent) observer.
 
     While the alarm names a channel whose observer is consistent, that
@@ -516,19 +574,19 @@ def _restart_inconsistent(post, C, consistent, alarm, sensor):
     model can correct, went astray) restarts from it, state and covariance.
     With two faults at once no observer is consistent until the first is
     excluded, so a second fault's observer is never overwritten by one that
-    used it. Returns the observers and their consistencies.
+    used it. Returns the observers and which of them restarted.
     """
     src_x, src_P = post[0]
     for c in range(1, NZ):
         src_x = _select(sensor == c + 1, post[c][0], src_x)
         src_P = _select(sensor == c + 1, post[c][1], src_P)
     source_ok = sum((sensor == c + 1) * consistent[c] for c in range(NZ))
-    new_obs, C_next = [], []
+    new_obs, resets = [], []
     for j in range(NZ):
-        reset = alarm * (sensor != j + 1) * (1 - consistent[j]) * source_ok
+        reset = alarm * (sensor != j + 1) * (1 - calm[j]) * source_ok
         new_obs.append((_select(reset, src_x, post[j][0]), _select(reset, src_P, post[j][1])))
-        C_next.append(_select(reset, 1, C[j]))
-    return new_obs, C_next
+        resets.append(reset)
+    return new_obs, resets
 
 
 def _argmax(values):
@@ -540,27 +598,41 @@ def _argmax(values):
     return best
 
 
-def _isolate(DF, consistent, excluded, T_limit, alarm):
+def _isolate(DF, consistent, J, excluded, strong, T_limit, T_candidate, T_stay, alarm):
     """The faulty set and the most likely channel.
 
-    A channel enters the faulty set when its decision function exceeds the
-    limit and the observer without it vouches for that (is itself
-    consistent); it stays in while its decision function exceeds the limit.
-    The most likely channel (largest DF among consistent observers above the
-    limit, else the largest DF overall) is always in the set when there is an
-    alarm, so a fault that corrupts every observer but one still gets
-    isolated; with two faults at once each observer is corrupted by the other
-    one, so they enter one after the other: the first as the most likely, the
-    second once the first is excluded everywhere and its observer is
-    consistent again.
+    The most likely channel is the hypothesis that explains the data best:
+    among the candidates (``DF_j`` above ``T_candidate``: the data speak
+    against the channel at all), the one whose observer's innovations on the
+    channels it uses are the most consistent (smallest ``J_j``, the sum of
+    their squared averages). Under a fault on channel c every observer but c's
+    is fed it; the residual of another channel may even exceed c's own (a
+    velocity drift integrated into the angle by the observer without the
+    angle), but only the observer without c sees its other channels agree.
+    Without a candidate, the largest DF. When there is an alarm the most
+    likely channel is always in the set. It enters alone; a further channel
+    enters (above the limit, with a consistent observer) only once the most
+    likely one is out of every observer: with two faults at once each observer
+    is corrupted by the other one, so they enter one after the other. A channel
+    in the set stays while its decision function exceeds the limit, or, once
+    its residual has been clearly beyond it (``strong``), ``T_stay`` (below
+    the limit: with the channel out of every observer its true value is known
+    less well, e.g. an angle whose velocity is out too only through the
+    dynamics, and a clear fault is kept on weaker evidence than it took to
+    raise it; it ends with the step back, see "Recovery"); while one does,
+    the most likely channel is chosen among those.
     """
-    score = [ca.if_else(consistent[j], DF[j], -1) for j in range(NZ)]
-    use_score = ca.mmax(ca.vertcat(*score)) > T_limit
-    best = alarm * _argmax([ca.if_else(use_score, score[j], DF[j]) for j in range(NZ)])
-    faulty = [alarm * ca.logic_or(ca.logic_and(DF[j] > T_limit,
-                                               ca.logic_or(consistent[j], excluded[j] > 0.5)),
-                                  best == j + 1)
-              for j in range(NZ)]
+    above = [DF[j] > T_limit for j in range(NZ)]
+    kept = [excluded[j] * (DF[j] > ca.if_else(strong[j], T_stay, T_limit)) for j in range(NZ)]
+    # (while a channel of the set is kept, the most likely one is one of them)
+    held = sum(kept) > 0
+    cost = [ca.if_else(ca.if_else(held, kept[j], DF[j] > T_candidate), J[j], 1e30)
+            for j in range(NZ)]
+    any_candidate = ca.mmin(ca.vertcat(*cost)) < 1e29
+    best = alarm * _argmax([ca.if_else(any_candidate, -cost[j], DF[j]) for j in range(NZ)])
+    best_in = sum((best == j + 1) * excluded[j] for j in range(NZ))
+    faulty = [alarm * ca.logic_or(ca.logic_or(best == j + 1, kept[j]),
+                                  above[j] * consistent[j] * best_in) for j in range(NZ)]
     return faulty, best
 
 
@@ -581,8 +653,8 @@ def _unpack(zs):
         x = take(NX)
         obs.append((x, ca.reshape(take(NX * NX), NX, NX)))
     out = {"k": k, "z_last": z_last, "obs": obs}
-    for name, n in (("e", NZ), ("nu", NZ), ("correction", NZ), ("zest", NZ), ("DF", NZ), ("C", NZ), ("tau1", 2), ("tau2", 2),
-                    ("rough", 2), ("faulty", NZ), ("run", NZ), ("trusted", NZ), ("stable", 1),
+    for name, n in (("e", NZ), ("r", NZ), ("nu", NZ), ("ze", NZ), ("g", NZ * NG), ("correction_prev", NZ), ("correction", NZ), ("zest", NZ), ("DF", NZ), ("C", NZ), ("tau1", 2), ("tau2", 2),
+                    ("rough", 2), ("faulty", NZ), ("run", NZ), ("peak", NZ), ("trusted", NZ), ("stable", 1),
                     ("T", 1), ("Q", 1), ("alarm", 1), ("sensor", 1)):
         out[name] = take(n)
     assert i == zs.numel()
@@ -629,10 +701,11 @@ def fdi_model_block() -> Block:
     P_, U = Named(parameters, p), Named(inputs, u)
     par = {n: P_[n] for n in ("Ts", "sigma_tau", "sigma_jerk", "sigma_d", "d_std0", "gate",
                               "init_factor", "own_weight", "delay0", "delay_std0", "sigma_delay", "delay_min",
-                              "delay_max")}
+                              "delay_max", "b_std0", "sigma_b")}
     par["sigma"] = P_.vector("sigma", NZ)
     par["model"] = tuple(P_[n] for n in ("m1", "m2", "l1", "l2", "g"))
     scale, lam, alpha = P_.vector("scale", NZ), P_["lambda"], P_["alpha"]
+    scale_e = P_.vector("scale_e", NZ)
     zin, tau = U.vector("z", NZ), U.vector("tau", 2)
 
     st = _unpack(zs)
@@ -666,82 +739,151 @@ def fdi_model_block() -> Block:
     # acceleration was not sampled at the instant the torque was (a master that delivers
     # either a communication step late): a share tau_timing of the torque's roughness
     par["sigma_tau_eff"] = ca.sqrt(par["sigma_tau"] ** 2 + P_["tau_timing"] ** 2 * rough)
+    # the torque's rate per sample for the lag model, over the last two intervals: a controller
+    # fed sampled measurements steps its torque early in each interval, and the step is on both
+    # sides of the lag (the acceleration sampled a few ms before the torque is read is after the
+    # step too); averaged over two intervals the random steps weigh half
+    rate = ca.if_else(k < 1.5, dtau, (tau - st["tau2"]) / 2)
     T_limit, _ = limits(alpha)
-    post, e_new, nu_new, zest, DF, C = [], [], [], [], [], []
     # the lag is learnt once the start-up transient is over: the torque then changes slowly
     # enough for a lag to be told from the model's other errors (before, its uncertainty
     # counts as torque noise)
     par["learn_delay"] = k + 1 > P_["delay_start"]
     priors = [_prior(j, *st["obs"][j], first, zin, jump, par) for j in range(NZ)]
-    replacement = [(priors[c][0][c], priors[c][1][c, c]) for c in range(NZ)]
     # the anchor on the own channel starts after the start-up: a channel faulty from the
     # start must first be found from the model alone
     anchor = ca.if_else(k + 1 > P_["anchor_start"], P_["own_weight"], 0)
+    # 1. every observer's torque balance, and its residual and consistency on this sample
+    #    before any channel of it is used
+    mid, e_new, r_new, DF, C, ended, g_new, K, J, persistent, nu_new, ze_new = ([] for _ in range(12))
     for j in range(NZ):
-        xj, Pj, residual, variance, nis = _posterior(j, *priors[j], first, zin, tau, dtau,
-                                                    excluded, replacement, anchor, par)
+        xj, Pj, residual, variance, nis, innov = _innovations(j, *priors[j], zin, tau, rate,
+                                                              excluded, par)
+        # the signed innovations' EWMA: a slow fault on a channel the observer uses shows as a
+        # persistent offset of its innovations long before it raises their mean square
+        lc = P_["lambda_g"]
+        # (an excluded channel's average starts afresh when it is used again)
+        use = [1, 1] + [1 - excluded[c] for c in range(NZ)]
+        g_j = [ca.if_else(first, 0, use[i] * ((1 - lc) * st["g"][NG * j + i] + lc * innov[i]))
+               for i in range(NG)]
+        g_new += g_j
+        K.append(ca.mmax(ca.vertcat(*[g**2 for g in g_j])) * (2 - lc) / lc)
+        J.append(sum(g**2 for g in g_j) * (2 - lc) / lc)
+        mid.append((xj, Pj))
         noise, sd2 = par["sigma"][j] ** 2, par["sigma"][j] ** 2 + variance
         nu_raw = residual / (scale[j] * ca.sqrt(sd2))
         nu = ca.fmin(ca.fmax(nu_raw, -P_["clip"]), P_["clip"])
         # variance of the EWMA of nu: the noise part is averaged, the estimation error (slowly
         # varying) is not
         v_e = (noise * lam / (2 - lam) + variance) / sd2
-        # the end of a fault on a channel judged faulty: its residual, above twice the limit (in
-        # std) at the last sample, falls at once to a fraction of it (a fault switching off is a step back,
-        # whatever the observer's own error): the EWMA restarts from this sample, and the
-        # observer restarts its channel from the measurement (its model-only estimate may
-        # carry an error the fault hid)
-        nu_prev = st["nu"][j]
-        ended = (excluded[j] * (nu_prev**2 > 4 * T_limit)
-                 * (nu_raw * ca.sign(nu_prev) < P_["end_ratio"] * ca.fabs(nu_prev)))
+        # the end of a fault on a channel judged faulty is a step back of its residual: the
+        # residual (in noise stds, whatever the observer's own uncertainty, which grows while
+        # the channel is out) was above twice the limit at the last sample and falls at once to
+        # a fraction of it. The EWMA restarts from this sample, and the observer restarts its
+        # channel from the measurement (its model-only estimate may carry an error the fault
+        # hid)
+        r_raw = residual / par["sigma"][j]
+        r_prev = st["r"][j]
+        end = (excluded[j] * (r_prev**2 > 4 * T_limit)
+               * (r_raw * ca.sign(r_prev) < P_["end_ratio"] * ca.fabs(r_prev)))
         # an exclusion is re-tested after max_exclusion samples: the observer trusts the
         # measurement again. A constant fault that long is then forgotten (its alarm ends);
         # an observer that drifted while the channel was out (its own estimate carries a
         # fault of another channel, which has ended) stops latching the channel
-        ended = ca.logic_or(ended, excluded[j] * (st["run"][j] >= P_["max_exclusion"]))
-        xj, Pj = _restart_channel(j, xj, Pj, zin[j], noise, ended)
-        post.append((xj, Pj))
-        nu_new.append(ca.if_else(first, 0, nu_raw))
-        ej = ca.if_else(first, 0, ca.if_else(ended, lam * nu, (1 - lam) * st["e"][j] + lam * nu))
+        # (an exclusion that never saw a clear fault, strong, after retest samples)
+        longest = ca.if_else(st["peak"][j] ** 2 > 4 * T_limit, P_["max_exclusion"], P_["retest"])
+        end = ca.logic_or(end, excluded[j] * (st["run"][j] >= longest))
+        ended.append(end)
+        r_new.append(ca.if_else(first, 0, r_raw))
+        ej = ca.if_else(first, 0, ca.if_else(end, lam * nu, (1 - lam) * st["e"][j] + lam * nu))
         e_new.append(ej)
-        zest.append(xj[j])
         # the sample alone or the EWMA, whichever says more (T_limit is Bonferroni over both)
-        DF.append(ca.fmax(nu**2, ej**2 / v_e))
+        ze = ej / (scale_e[j] * ca.sqrt(v_e))
+        nu_new.append(ca.if_else(first, 0, nu_raw))
+        ze_new.append(ze)
+        DF.append(ca.fmax(nu**2, ze**2))
+        persistent.append(ze**2 > T_limit)
         C.append(ca.if_else(first, 1, (1 - P_["lambda_c"]) * st["C"][j] + P_["lambda_c"] * nis))
+    # 2. the verdict on this sample
     T = ca.mmax(ca.vertcat(*DF))
-    alarm = (k + 1 > P_["n_warmup"]) * (T > T_limit)
-    consistent = [C[j] <= P_["C_limit"] for j in range(NZ)]
-    faulty, sensor = _isolate(DF, consistent, excluded, T_limit, alarm)
+    # (an alarm also lasts while a channel of the set is kept, see _isolate)
+    T_stay = P_["stay_ratio"] * T_limit
+    # a channel of the set is a clear fault once its residual has been beyond twice the limit
+    # (in std) since it entered
+    strong = [st["peak"][j] ** 2 > 4 * T_limit for j in range(NZ)]
+    alarm = (k + 1 > P_["n_warmup"]) * ca.logic_or(
+        T > T_limit, sum(excluded[j] * strong[j] * (DF[j] > T_stay) for j in range(NZ)) > 0)
+    consistent = [ca.logic_and(C[j] <= P_["C_limit"], K[j] <= P_["K_limit"]) for j in range(NZ)]
+    faulty, sensor = _isolate(DF, consistent, J, excluded, strong, T_limit, P_["T_candidate"],
+                              T_stay, alarm)
+    # 3. the channels, without those judged faulty now (a fault found on this sample does not
+    #    enter any observer)
+    post = []
+    for j in range(NZ):
+        # the anchor skips a sample whose residual is off (the first samples of a fault, before
+        # it is isolated, would otherwise be absorbed by it: a stuck angle's first 30 ms)
+        held = ca.fabs(nu_new[j]) < P_["anchor_gate"]
+        xj, Pj = _channel_updates(j, *mid[j], first, zin, faulty, anchor * held, par)
+        post.append(_restart_channel(j, xj, Pj, zin[j], par["sigma"][j] ** 2, ended[j]))
     # a channel entering the faulty set: if its own observer is consistent it is the one to
     # believe (the others used the channel, and may have followed a slow fault or one present
-    # from the start): the others take over its estimate; if it is not, after the start-up (a
-    # transient threw it off), it restarts from the others' last estimate (during the start-up
-    # an inconsistent own observer may still be converging away from a fault present from the
-    # start, which the others followed)
+    # from the start): the others adopt its state; if it is not, after the start-up (a
+    # transient threw it off), it restarts its channel from the others' last estimate (during
+    # the start-up an inconsistent own observer may still be converging away from a fault
+    # present from the start, which the others followed)
     entered = [faulty[c] * (1 - excluded[c]) for c in range(NZ)]
     changed = sum(ca.fabs(faulty[c] - excluded[c]) for c in range(NZ)) > 0
     started = k + 1 > P_["anchor_start"]
-    post = _take_over(post, [entered[c] * consistent[c] for c in range(NZ)])
+    # (only when every other observer shows the fault in its innovations clearly more than
+    # this one: an entry on ambiguous evidence, e.g. an angle drifting or its velocity biased,
+    # or a slow fault on another channel integrated into this one, must not spread)
+    # (and only on persistent evidence: the EWMA above the limit, the innovation averages as
+    # they were before this sample, not one wild sample)
+    K_prev = [ca.mmax(ca.vertcat(*[st["g"][NG * j + i] ** 2 for i in range(NG)]))
+              * (2 - P_["lambda_g"]) / P_["lambda_g"] for j in range(NZ)]
+    source = [faulty[c] * (st["run"][c] < P_["n_confirm"]) * consistent[c] * persistent[c]
+              * (ca.mmin(ca.vertcat(*[K_prev[j] for j in range(NZ) if j != c])) - K_prev[c]
+                 >= P_["K_adopt"])
+              for c in range(NZ)]
+    post = _adopt(post, source)
     post = _hand_over(post, priors, [entered[c] * (1 - consistent[c]) * started
                                      for c in range(NZ)])
     # the observers' disturbance estimates may have absorbed part of a fault before it was
     # isolated (or part of the reconstruction error after): let them settle again
     free_d = changed * P_["d_release"] ** 2
-    release = ca.diag(ca.vertcat(*([0] * 6), free_d, free_d, 0))
+    release = ca.diag(ca.vertcat(*([0] * 6), free_d, free_d, *([0] * (NX - 8))))
     post = [(xj, Pj + release) for xj, Pj in post]
-    post, C = _restart_inconsistent(post, C, consistent, alarm, sensor)
+    # (an observer restarts only when grossly inconsistent, C above its limit: an innovation
+    # average off, K, is what every observer fed a slow fault shows, handled by the adoption)
+    post, resets = _restart_inconsistent(post, consistent, [C[j] <= P_["C_limit"] for j in range(NZ)],
+                                         alarm, sensor)
+    # an observer that took another's state starts its consistency afresh
+    for j in range(NZ):
+        fresh_j = ca.logic_or(resets[j], sum(source[c] for c in range(NZ) if c != j) > 0)
+        C[j] = _select(fresh_j, 1, C[j])
+        for i in range(NG):
+            g_new[NG * j + i] = _select(fresh_j, 0, g_new[NG * j + i])
+    zest = [post[j][0][j] for j in range(NZ)]
     run = [faulty[c] * (st["run"][c] + 1) for c in range(NZ)]
+    peak = [faulty[c] * ca.fmax(st["peak"][c], ca.fabs(nu_new[c])) * (1 - ended[c]) for c in range(NZ)]
     stable = ca.if_else(changed, 0, st["stable"] + 1)
     # accommodation: a channel's reconstruction is trusted after a confirmed, unchanged
-    # isolation with a consistent observer, and stays trusted while the channel is in the
-    # faulty set and its observer is not grossly inconsistent (the correction's own torque step
-    # disturbs every observer for a few samples)
-    # ... and only while at most two channels are judged faulty (beyond that the detector is
-    # outside what it can tell apart: raw z is the safer guess)
+    # isolation with a consistent observer (its innovations on every other channel and on the
+    # torque balance agree with it: C and K), and stays trusted while the channel is in the
+    # faulty set and its observer keeps agreeing with the other channels (C <= C_trust,
+    # K <= K_trust: the correction's own torque step disturbs every observer for a few
+    # samples). Always only while the reconstruction itself is precise (its own std within
+    # reconstruction_sd_max noise stds: a channel whose value only a long integration knows
+    # is not replaced) and at most two channels are judged faulty (beyond that the detector is
+    # outside what it can tell apart: raw z is the safer guess). The size of the correction is
+    # no safety rule (a stuck angle's error grows without bound as the arm moves): its
+    # agreement with the other channels and the model is
     few = sum(faulty) <= 2
-    trusted = [few * faulty[c] * ca.logic_or(
+    recon_sd = [ca.sqrt(post[c][1][c, c]) for c in range(NZ)]
+    precise = [recon_sd[c] <= P_["reconstruction_sd_max"] * par["sigma"][c] for c in range(NZ)]
+    trusted = [few * faulty[c] * precise[c] * ca.logic_or(
         (run[c] >= P_["n_confirm"]) * (stable >= P_["n_confirm"]) * consistent[c],
-        st["trusted"][c] * (C[c] <= P_["C_trust"])) for c in range(NZ)]
+        st["trusted"][c] * (C[c] <= P_["C_trust"]) * (K[c] <= P_["K_trust"])) for c in range(NZ)]
     # the correction: bounded, grown at a bounded rate, dropped at once when not trusted
     bound = P_["correction_max"] * par["sigma"]
     rate = P_["correction_rate"] * par["sigma"]
@@ -758,15 +900,24 @@ def fdi_model_block() -> Block:
         corr.append(ca.if_else(shrink, target,
                                prev + ca.fmin(ca.fmax(target - prev, -rate[c]), rate[c])))
     z_next = ca.vertcat(k + 1, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
-                        *e_new, *nu_new, *corr, *zest, *DF, *C, tau, st["tau1"], rough, *faulty, *run, *trusted,
+                        *e_new, *r_new, *nu_new, *ze_new, *g_new, st["correction"], *corr, *zest, *DF, *C, tau, st["tau1"], rough, *faulty, *run, *peak, *trusted,
                         stable, T, sum(DF), alarm, sensor)
     z_next = _select(fresh, z_next, zs)
 
     # outputs read the (updated) discrete state; zhat needs the current input
     st = _unpack(zs)
     T_lim, Q_lim = limits(alpha)
-    zhat = [ca.if_else(P_["accommodate"] > 0.5, zin[j] + st["correction"][j], zin[j])
-            for j in range(NZ)]
+    # the correction applied: this sample's; when it has just been dropped, the last one once
+    # more if it still brings the measurement closer to the estimate (not when the fault has
+    # ended: the measurement agrees with the estimate again). An update that loses the trust on
+    # one wild sample then shows no jump back to raw z: a master that reads the outputs before
+    # it sets the inputs (a Jacobi master exchanging faster than Ts) evaluates the update at
+    # the instant on a stale sample, and the controller would see that for one exchange step
+    c0, c1, zest_k = st["correction"], st["correction_prev"], st["zest"]
+    applied = [ca.if_else(c0[j] != 0, c0[j], ca.if_else(
+        ca.fabs(zin[j] + c1[j] - zest_k[j]) < ca.fabs(zin[j] - zest_k[j]), c1[j], 0))
+        for j in range(NZ)]
+    zhat = [ca.if_else(P_["accommodate"] > 0.5, zin[j] + applied[j], zin[j]) for j in range(NZ)]
     y = ca.vertcat(st["alarm"], st["sensor"], st["T"], T_lim, st["Q"], Q_lim, st["DF"], *zhat,
                    st["faulty"])
 
@@ -818,7 +969,7 @@ def parameter_vector(block, params=None):
     return p
 
 
-def run(block, Z, TAU, params=None, Ts=0.01, timing="gauss-seidel"):
+def run(block, Z, TAU, params=None, Ts=0.01, timing="gauss-seidel", states=()):
     """Evaluate the detector block over ``R`` sampled runs at once (numpy in, numpy out).
 
     The discrete update and the outputs are called as the FMU wrapper calls
@@ -844,13 +995,17 @@ def run(block, Z, TAU, params=None, Ts=0.01, timing="gauss-seidel"):
         Parameter overrides ``{name: value}``.
     Ts : float
     timing : {"gauss-seidel", "jacobi"}
+    states : sequence of str
+        Discrete states to return as well (their names, e.g. ``"nu[1]"``): the
+        committed state after each sample, under ``"states"``.
 
     Returns
     -------
     dict
         ``alarm`` (bool), ``sensor`` (int), ``T``, ``Q`` of shape (R, n);
         ``DF``, ``zhat`` of shape (R, n, 6), ``faulty`` (bool, R x n x 6) if the
-        block has it; ``T_limit``, ``Q_limit`` (floats).
+        block has it; ``T_limit``, ``Q_limit`` (floats); ``states``
+        ``{name: (R, n)}`` if asked for.
     """
     if timing not in ("gauss-seidel", "jacobi"):
         raise ValueError(f"timing must be 'gauss-seidel' or 'jacobi', not {timing!r}")
@@ -864,12 +1019,17 @@ def run(block, Z, TAU, params=None, Ts=0.01, timing="gauss-seidel"):
     ys = np.empty((n, len(block.outputs), R))
     empty = ca.DM(0, R)
     u_prev = None
+    names = [v.name for v in block.discrete_states]
+    rows = [names.index(name) for name in states]
+    kept = np.empty((n, len(rows), R))
     for k in range(n):
         u = np.vstack([Z[:, k, :].T, TAU[:, k, :].T])
         u_read = u if timing == "gauss-seidel" or u_prev is None else u_prev
         z_read = upd(k * Ts, empty, zs, u_read, p)
         ys[k] = np.array(outf(k * Ts, empty, z_read, u_read, p))
         zs = z_read if u_read is u else upd(k * Ts, empty, zs, u, p)
+        if rows:
+            kept[k] = np.array(zs)[rows]
         u_prev = u
     ys = ys.transpose(2, 0, 1)
     col = {v.name: i for i, v in enumerate(block.outputs)}
@@ -881,6 +1041,8 @@ def run(block, Z, TAU, params=None, Ts=0.01, timing="gauss-seidel"):
            "zhat": ys[:, :, col["zhat[1]"]:col["zhat[1]"] + NZ]}
     if "faulty[1]" in col:
         out["faulty"] = ys[:, :, col["faulty[1]"]:col["faulty[1]"] + NZ] > 0.5
+    if rows:
+        out["states"] = {name: kept[:, i, :].T for i, name in enumerate(states)}
     return out
 
 
@@ -919,13 +1081,16 @@ CALIBRATION_SKIP = 0.5
 def calibrate_fdi_model(records, base=None, skip=CALIBRATION_SKIP) -> dict:
     """Calibrate the residual scales of fdi_model on fault-free records.
 
-    Runs the detector (with ``base`` parameters and unit scales) over each
-    record and sets ``scale[j]`` to the RMS of the decision-function root of
-    channel ``j`` over the samples at ``t >= skip``, so that ``DF_j`` has unit
-    mean in nominal operation and the chi-square limit at ``alpha`` holds as
-    stated (the observers' covariances do not know the unmodelled effects:
-    the residuals' correlation in time, which the EWMA sums, the torque
-    sampled at 10 ms, the plant's own transients).
+    Runs the detector (with ``base`` parameters) over each record, first with
+    unit scales, and sets ``scale[j]`` to the RMS of channel ``j``'s
+    normalised residual ``nu_j`` over the samples at ``t >= skip``; then, with
+    those scales, ``scale_e[j]`` to the RMS of its normalised EWMA. Both
+    tests of the decision function then have unit variance in nominal
+    operation, and the chi-square limit at ``alpha`` holds as stated for
+    Gaussian residuals (the observers' covariances do not know the
+    unmodelled effects: the torque sampled at 10 ms, the plant's own
+    transients, and the estimation error's correlation in time, which the
+    EWMA's variance treats as not averaged at all).
 
     Parameters
     ----------
@@ -941,7 +1106,8 @@ def calibrate_fdi_model(records, base=None, skip=CALIBRATION_SKIP) -> dict:
     Returns
     -------
     dict
-        ``{"scale[j]": value}`` for j = 1..6, ready for an .ssv parameter set.
+        ``{"scale[j]": value, "scale_e[j]": value}`` for j = 1..6, ready for an
+        .ssv parameter set.
 
     Raises
     ------
@@ -955,8 +1121,7 @@ def calibrate_fdi_model(records, base=None, skip=CALIBRATION_SKIP) -> dict:
     n_skip = max(int(p[block.index("p", "n_warmup")]), int(math.ceil(skip / Ts - 1e-9)))
     if not records:
         raise CalibrationError("fdi_model calibration: no records given; pass fault-free runs")
-    base.update({f"scale[{j}]": 1.0 for j in range(1, NZ + 1)})
-    sums, count = np.zeros(NZ), 0
+    data = []
     for i, record in enumerate(records):
         z, tau = _sampled(record, i, Ts)
         if len(z) <= n_skip:
@@ -964,7 +1129,20 @@ def calibrate_fdi_model(records, base=None, skip=CALIBRATION_SKIP) -> dict:
                 f"fdi_model calibration: record {i} has {len(z)} samples, needs more than "
                 f"{n_skip} (the start-up window skip = {skip:g} s is left out); record longer "
                 "fault-free runs")
-        DF = run(block, z[None], tau[None], base, Ts)["DF"][0, n_skip:]
-        sums += DF.sum(axis=0)
-        count += len(DF)
-    return {f"scale[{j + 1}]": float(np.sqrt(sums[j] / count)) for j in range(NZ)}
+        data.append((z, tau))
+
+    def rms(name, params):
+        names = [f"{name}[{j}]" for j in range(1, NZ + 1)]
+        sums, count = np.zeros(NZ), 0
+        for z, tau in data:
+            st = run(block, z[None], tau[None], params, Ts, states=names)["states"]
+            sums += [np.sum(st[n][0, n_skip:] ** 2) for n in names]
+            count += len(z) - n_skip
+        return np.sqrt(sums / count)
+
+    unit = {**base, **{f"{k}[{j}]": 1.0 for k in ("scale", "scale_e") for j in range(1, NZ + 1)}}
+    scale = rms("nu", unit)
+    scaled = {**unit, **{f"scale[{j + 1}]": float(scale[j]) for j in range(NZ)}}
+    scale_e = rms("ze", scaled)
+    return {**{f"scale[{j + 1}]": float(scale[j]) for j in range(NZ)},
+            **{f"scale_e[{j + 1}]": float(scale_e[j]) for j in range(NZ)}}
