@@ -157,7 +157,7 @@ UNITS = ("rad", "rad", "rad/s", "rad/s", "rad/s2", "rad/s2")
 #: Default noise standard deviations of the six channels (SYSTEM.md, sensors).
 SIGMA_DEFAULT = (1e-3, 1e-3, 5e-3, 5e-3, 5e-2, 5e-2)
 NZ = observer.NZ
-NX = observer.NX_FULL
+NX = observer.NX_LAG
 #: Innovations whose averages tell an observer's consistency: two torque balances, six channels.
 NG = 2 + NZ
 
@@ -215,11 +215,6 @@ def _parameters():
                Variable("sigma_d", "process noise: disturbance random walk per sample", "N.m",
                         1e-3, tunable=True),
                Variable("d_std0", "prior std of the unknown disturbance torque", "N.m", 5.0),
-               Variable("b_std0", "prior std of the unknown viscous torque coefficient of each joint "
-                        "(friction, or the torque read a few ms after the acceleration was sampled "
-                        "while a controller on held measurements ramps it)", "N.m.s/rad", 2.0),
-               Variable("sigma_b", "process noise: viscous coefficient random walk per sample",
-                        "N.m.s/rad", 1e-3, tunable=True),
                Variable("d_release", "std added to the disturbance estimates when the set of "
                         "excluded channels changes", "N.m", 0.0, tunable=True),
                Variable("init_factor", "prior std of channel j's initial value in observer j, "
@@ -259,6 +254,9 @@ def _parameters():
                Variable("C_limit", "an observer with consistency C above this does not vouch "
                         "for its channel: it is not isolated on its own evidence, and its "
                         "reconstruction is not used", "1", 3.0, tunable=True),
+               Variable("C_reopen", "an observer with consistency C above this that no consistent "
+                        "observer restarts has its disturbance torques reopened "
+                        "(their prior uncertainty added)", "1", 100.0, tunable=True),
                Variable("lambda_g", "EWMA weight of the newest sample in the averages of each "
                         "observer's normalised innovations (K_limit, K_adopt)", "1", 0.1,
                         tunable=True),
@@ -279,6 +277,8 @@ def _parameters():
                Variable("reconstruction_sd_max", "a channel is replaced only while its "
                         "reconstruction's std is within this many noise stds of the channel", "1",
                         5.0, tunable=True),
+               Variable("precision_ratio", "... or, for an angle channel, while its std is within "
+                        "this share of the correction", "1", 0.2, tunable=True),
                Variable("C_trust", "a trusted reconstruction is dropped (zhat falls back to z) "
                         "when its observer's consistency C exceeds this", "1", 10.0, tunable=True),
                Variable("n_warmup", "samples at the start with alarms suppressed", "1", 10,
@@ -289,6 +289,9 @@ def _parameters():
                Variable("n_confirm", "a channel is replaced in zhat only after this many "
                         "consecutive samples in the faulty set, with the set unchanged as long",
                         "1", 3, "Integer", tunable=True),
+               Variable("confirm_now", "a channel whose normalised residual is beyond this many std "
+                        "is replaced from its first sample in the faulty set (n_confirm waived)",
+                        "1", 30.0, tunable=True),
                Variable("correction_max", "optional bound of the accommodation correction "
                         "|zhat_j - z_j|, in noise stds of channel j (not the safety rule: see "
                         "reconstruction_sd_max, K_trust, C_trust)", "1", 1e4, tunable=True),
@@ -297,8 +300,8 @@ def _parameters():
                         "controller little, a wrong reconstruction much); kept down to half of it "
                         "once applied", "1", 50.0, tunable=True),
                Variable("correction_rate", "largest growth of the accommodation correction per "
-                        "sample, in noise stds of the channel (a large correction is applied as a "
-                        "ramp, not a step; it is dropped at once)", "1", 20.0, tunable=True)]
+                        "sample, in noise stds of the channel (a clamp on its growth; it is dropped "
+                        "at once)", "1", 1000.0, tunable=True)]
             + [Variable(f"scale[{i + 1}]", f"calibrated std of the normalised residual of "
                         f"channel {i + 1} on fault-free data", "1", 1.0, tunable=True)
                for i in range(NZ)]
@@ -312,7 +315,7 @@ def _discrete_states():
     states += vector_variables("z_last", NZ, "channel {i} of the last processed sample")
     for j in range(1, NZ + 1):
         states += vector_variables(f"obs[{j}].x", NX, f"observer {j} (without channel {j}): "
-                                   "state {i} of [q, dq, ddq, d, delay, b]")
+                                   "state {i} of [q, dq, ddq, d, delay]")
         states += [Variable(f"obs[{j}].P[{r},{c}]", f"observer {j}: covariance entry ({r},{c})")
                    for c in range(1, NX + 1) for r in range(1, NX + 1)]
     states += vector_variables("e", NZ, "EWMA of the normalised residual of channel {i}")
@@ -434,13 +437,13 @@ def _prior(j, x, P, first, zin, jump, par):
 
     ``jump`` (2): std of the acceleration step at the last sample instant.
     """
-    x0 = ca.vertcat(zin, 0, 0, par["delay0"], 0, 0)
+    x0 = ca.vertcat(zin, 0, 0, par["delay0"])
     # observer j starts from z_j too, but does not trust it: z_j may already be faulty
     p0 = [par["sigma"][c] * (par["init_factor"] if c == j else 1) for c in range(NZ)]
     P0 = ca.diag(ca.vertcat(*[v**2 for v in p0], par["d_std0"] ** 2, par["d_std0"] ** 2,
-                            par["delay_std0"] ** 2, par["b_std0"] ** 2, par["b_std0"] ** 2))
+                            par["delay_std0"] ** 2))
     xp, Pp = observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"], jump,
-                              par["sigma_delay"], par["sigma_b"])
+                              par["sigma_delay"])
     return _select(first, x0, xp), _select(first, P0, Pp)
 
 
@@ -589,6 +592,15 @@ def _restart_inconsistent(post, consistent, calm, alarm, sensor):
     return new_obs, resets
 
 
+def _reopen(P_, when):
+    """Covariance added to an observer's disturbance torques ``d`` (their prior variance)
+    when ``when``."""
+    add = [0] * NX
+    for i in observer.D_INDEX:
+        add[i] = when * P_["d_std0"] ** 2
+    return ca.diag(ca.vertcat(*add))
+
+
 def _argmax(values):
     """1-based index of the largest of ``values`` (first on ties)."""
     best, top = ca.SX(1), values[0]
@@ -701,7 +713,7 @@ def fdi_model_block() -> Block:
     P_, U = Named(parameters, p), Named(inputs, u)
     par = {n: P_[n] for n in ("Ts", "sigma_tau", "sigma_jerk", "sigma_d", "d_std0", "gate",
                               "init_factor", "own_weight", "delay0", "delay_std0", "sigma_delay", "delay_min",
-                              "delay_max", "b_std0", "sigma_b")}
+                              "delay_max")}
     par["sigma"] = P_.vector("sigma", NZ)
     par["model"] = tuple(P_[n] for n in ("m1", "m2", "l1", "l2", "g"))
     scale, lam, alpha = P_.vector("scale", NZ), P_["lambda"], P_["alpha"]
@@ -857,10 +869,18 @@ def fdi_model_block() -> Block:
     # average off, K, is what every observer fed a slow fault shows, handled by the adoption)
     post, resets = _restart_inconsistent(post, consistent, [C[j] <= P_["C_limit"] for j in range(NZ)],
                                          alarm, sensor)
+    # an observer grossly inconsistent that no consistent one restarts (no alarm, or the alarm
+    # names its own channel) has model unknowns that absorbed an error (e.g. an angle known from
+    # the dynamics only while excluded) and, its innovations gated, cannot unlearn it: its
+    # disturbance torques are reopened to their prior uncertainty
+    post = [(xj, Pj + _reopen(P_, (C[j] > P_["C_reopen"]) * (1 - resets[j])))
+            for j, (xj, Pj) in enumerate(post)]
     # an observer that took another's state starts its consistency afresh
     for j in range(NZ):
         fresh_j = ca.logic_or(resets[j], sum(source[c] for c in range(NZ) if c != j) > 0)
         C[j] = _select(fresh_j, 1, C[j])
+        # (and the EWMA of its channel's residual: that history is of the state it dropped)
+        e_new[j] = _select(fresh_j, 0, e_new[j])
         for i in range(NG):
             g_new[NG * j + i] = _select(fresh_j, 0, g_new[NG * j + i])
     zest = [post[j][0][j] for j in range(NZ)]
@@ -880,9 +900,20 @@ def fdi_model_block() -> Block:
     # agreement with the other channels and the model is
     few = sum(faulty) <= 2
     recon_sd = [ca.sqrt(post[c][1][c, c]) for c in range(NZ)]
-    precise = [recon_sd[c] <= P_["reconstruction_sd_max"] * par["sigma"][c] for c in range(NZ)]
+    # (precise: its std within reconstruction_sd_max noise stds, or within precision_ratio of the
+    # correction it implies: a large fault present from the start is replaced by an estimate
+    # far better than the measurement, though not yet within a few noise stds)
+    # (angles only: a rate channel's reconstruction is pinned by the angle it integrates to, and
+    # one that is not yet within a few noise stds is a transient's, e.g. the start-up's)
+    precise = [recon_sd[c] <= ca.fmax(P_["reconstruction_sd_max"] * par["sigma"][c],
+                                      (c < 2) * P_["precision_ratio"] * ca.fabs(zest[c] - zin[c]))
+               for c in range(NZ)]
+    # (a fault far beyond the limit, e.g. a gain fault on an angle far from zero, is a step the
+    # controller feels at once: it is confirmed by its first sample)
+    clear = [ca.fabs(nu_new[c]) >= P_["confirm_now"] for c in range(NZ)]
     trusted = [few * faulty[c] * precise[c] * ca.logic_or(
-        (run[c] >= P_["n_confirm"]) * (stable >= P_["n_confirm"]) * consistent[c],
+        ca.logic_or((run[c] >= P_["n_confirm"]) * (stable >= P_["n_confirm"]), clear[c])
+        * consistent[c],
         st["trusted"][c] * (C[c] <= P_["C_trust"]) * (K[c] <= P_["K_trust"])) for c in range(NZ)]
     # the correction: bounded, grown at a bounded rate, dropped at once when not trusted
     bound = P_["correction_max"] * par["sigma"]

@@ -209,7 +209,7 @@ def test_zhat_equals_z_without_alarm(large):
 def two_faults(request, block, lap, harness):
     pair = request.param
     faults = [(c, 10 * SIGMA[c], ON, OFF) for c in pair]
-    Z = np.stack([_noisy(lap, harness, 400 + s, faults)[0] for s in range(2)])
+    Z = np.stack([_noisy(lap, harness, 400 + s, faults)[0] for s in range(10)])
     return pair, run(block, Z, lap["tau"])
 
 
@@ -227,7 +227,8 @@ def test_two_faults_that_clear_leave_no_alarm_200_ms_later(two_faults, request):
     if pair == (1, 3):
         request.applymarker(pytest.mark.xfail(strict=True, reason=(
             "known limit, see the module docstring: with q2 and q2' out at once the observer "
-            "without q2 integrates q2'' for the whole fault, and its alarm outlasts the fault")))
+            "without q2 integrates q2'' for the whole fault, and its alarm may outlast the fault "
+            "(1 of these 10 seeds, 408)")))
     for r in range(res["alarm"].shape[0]):
         assert _no_latched_alarm(res["alarm"][r, OFF + RECOVERY:])
 
@@ -385,7 +386,8 @@ def test_every_unit_is_si(block):
 def test_calibration_gives_unit_scales_near_one(lap, harness):
     Z = [_noisy(lap, harness, 200 + s)[0] for s in range(3)]
     cal = calibrate_fdi_model(harness.records_from(lap, Z))
-    assert sorted(cal) == [f"scale[{j}]" for j in range(1, 7)]
+    assert sorted(cal) == sorted([f"scale[{j}]" for j in range(1, 7)]
+                                 + [f"scale_e[{j}]" for j in range(1, 7)])
     assert all(0.5 < v < 1.5 for v in cal.values())
 
 
