@@ -55,12 +55,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from models.channels import LAP, N_CHANNELS  # noqa: E402
 from workflows.campaign import export_systems  # noqa: E402
 from workflows.campaign_grid import DETECTORS, KINDS, Grid, RunPoint, run_key, run_sets  # noqa: E402
 from workflows.campaign_worker import reference_lap  # noqa: E402
 
-T_ON, DURATION, STOP, SKIP = 2.5, 1.5, 6.28, 0.5
-CHANNELS = range(1, 7)
+T_ON, DURATION, STOP, SKIP = 2.5, 1.5, LAP, 0.5
+#: Channel numbers 1..6 (z[k]).
+CHANNEL_NUMBERS = range(1, N_CHANNELS + 1)
 #: case -> (kind, size, size unit): "noise" sizes are in noise stds, "relative" ones the gain - 1.
 CASES = {"bias 10 sigma": ("bias", 10.0, "noise"), "bias 5 sigma": ("bias", 5.0, "noise"),
          "stuck": ("stuck", 0.0, "noise"), "drift 10 sigma/s": ("drift", 10.0, "noise"),
@@ -75,9 +77,9 @@ def make_specs(detector, data, sha, ref, algorithms, seeds):
     """Specs (for :func:`workflows.campaign_worker.run_spec`) of every case; ``case`` in the coords."""
     grid = Grid(seeds=seeds, detectors=(detector,), algorithms=algorithms, onsets=(T_ON,), duration=DURATION,
                 stop_time=STOP, skip=SKIP, sensors=(1,), pairs=())
-    cases = [(name, (c,), kind, size, unit) for name, (kind, size, unit) in CASES.items() for c in CHANNELS]
+    cases = [(name, (c,), kind, size, unit) for name, (kind, size, unit) in CASES.items() for c in CHANNEL_NUMBERS]
     cases += [("two faults", pair, "bias", 10.0, "noise") for pair in
-              [(a, b) for a in CHANNELS for b in CHANNELS if a < b]]
+              [(a, b) for a in CHANNEL_NUMBERS for b in CHANNEL_NUMBERS if a < b]]
     cases.append(("fault-free", (), "bias", 0.0, "noise"))
     specs = []
     for alg in algorithms:
@@ -142,7 +144,7 @@ def table(records, floor, stated, algorithms):
         mine = [r for r in ok if r["algorithm"] == alg]
 
         def per_channel(case, field):
-            return {c: _mean(r[field] for r in mine if r["case"] == case and r["channels"] == [c]) for c in CHANNELS}
+            return {c: _mean(r[field] for r in mine if r["case"] == case and r["channels"] == [c]) for c in CHANNEL_NUMBERS}
 
         fa = _mean(r["false_alarm_rate"] for r in mine)
 
@@ -161,13 +163,13 @@ def table(records, floor, stated, algorithms):
             i = per_channel(case, "isolation_accuracy_visible")
             lines.append(f"| {alg} | {case}: detection and isolation >= 95 % of visible samples | detection min "
                          f"{_pct(_min(d))}, isolation min {_pct(_min(i))} "
-                         f"({', '.join(f'z{c} {_pct(d[c])}/{_pct(i[c])}' for c in CHANNELS)}) | "
+                         f"({', '.join(f'z{c} {_pct(d[c])}/{_pct(i[c])}' for c in CHANNEL_NUMBERS)}) | "
                          f"{_verdict(_min(d) >= 0.95 and _min(i) >= 0.95, fa)} |")
         d5 = per_channel("bias 5 sigma", "detection_1")
-        below = [c for c in CHANNELS if floor["bias_noise"][c - 1] < 5]
-        floors = ", ".join(f"z{c} {f:.2f}" for c, f in zip(CHANNELS, floor["bias_noise"]))
+        below = [c for c in CHANNEL_NUMBERS if floor["bias_noise"][c - 1] < 5]
+        floors = ", ".join(f"z{c} {f:.2f}" for c, f in zip(CHANNEL_NUMBERS, floor["bias_noise"]))
         lines.append(f"| {alg} | 5-sigma bias: >= 90 % where the floor is below 5 sigma (floor: {floors}) | "
-                     f"{', '.join(f'z{c} {_pct(d5[c])}' for c in CHANNELS)} | "
+                     f"{', '.join(f'z{c} {_pct(d5[c])}' for c in CHANNEL_NUMBERS)} | "
                      f"{_verdict(all(d5[c] >= 0.9 for c in below), fa)} |")
         post = _mean(r["false_alarm_post"] for r in mine if r["case"] != "fault-free")
         ends = [r["alarm_end"] for r in mine if r["case"] != "fault-free" and r["alarm_end"] is not None]

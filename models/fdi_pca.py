@@ -55,7 +55,8 @@ import casadi as ca
 
 from models import pca
 from models.block import Block, Check, Named, Variable, make_functions, symbols, vector_variables
-from models.sensors import CHANNELS, TIME_TOLERANCE, UNITS
+from models.channels import CHANNELS, SAMPLE_PERIOD, UNITS
+from models.sensors import TIME_TOLERANCE
 
 _M = len(CHANNELS)
 _N, _C = pca.padded_size(_M)            # rows of V (stacked entries), columns (parity dimensions)
@@ -89,7 +90,7 @@ def _parameters(model: pca.PCAModel):
                                  "the alarm (negative: pairs not identifiable)", "1", values["T2_threshold"]),
         Variable("lags", f"dynamic PCA lags of the fitted model, 0..{_LAGS} (0: the paper)", "1",
                  values["lags"], "Integer"),
-        Variable("Ts", "sample period of the detector", "s", 0.01),
+        Variable("Ts", "sample period of the detector", "s", SAMPLE_PERIOD),
         Variable("holdoff", "start-up hold-off: no alarm at samples before this time", "s", 0.0,
                  tunable=True),
         Variable("accommodate", "replace the isolated channel by its reconstruction in zhat when it is "

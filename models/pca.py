@@ -63,6 +63,8 @@ from itertools import combinations
 import numpy as np
 from scipy import stats
 
+from models.channels import SAMPLE_PERIOD
+
 #: The paper's number of kept principal components and significance level.
 DP_DEFAULT = 3
 ALPHA_DEFAULT = 0.1
@@ -466,7 +468,7 @@ def calibrate(model: PCAModel, runs, far: float, skip_rows: int = 0) -> PCAModel
                    threshold="empirical", far=float(far))
 
 
-def monitor(model: PCAModel, Z, *, ts: float = 0.01, holdoff: float = 0.0, accommodate: bool = True,
+def monitor(model: PCAModel, Z, *, ts: float = SAMPLE_PERIOD, holdoff: float = 0.0, accommodate: bool = True,
             confirm: int = CONFIRM_DEFAULT, max_correction: float = MAX_CORRECTION_DEFAULT,
             min_visibility: float = MIN_VISIBILITY_DEFAULT) -> dict:
     """Run the online detector over one run's samples (numpy twin of the ``fdi_pca`` block).

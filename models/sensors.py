@@ -1,6 +1,6 @@
 """The sensors block: sample-and-hold, deterministic Gaussian noise, fault injection.
 
-SYSTEM.md, *sensors*. Inputs are the true ``q, q', q''``; outputs the six
+docs/blocks.md, *sensors*. Inputs are the true ``q, q', q''``; outputs the six
 measured channels ``z = [q1, q2, q1', q2', q1'', q2'']`` and the ground truth
 ``fault_active[1..6]``.
 
@@ -60,13 +60,8 @@ import math
 import casadi as ca
 
 from models.block import Block, Check, Named, Variable, make_functions, symbols, vector_variables
+from models.channels import CHANNELS, SAMPLE_PERIOD, SIGMA_DEFAULT, UNITS  # noqa: F401  (re-exported)
 
-#: Measured channels, in output order (names of the true inputs).
-CHANNELS = ("q[1]", "q[2]", "dq[1]", "dq[2]", "ddq[1]", "ddq[2]")
-#: Unit of each channel.
-UNITS = ("rad", "rad", "rad/s", "rad/s", "rad/s2", "rad/s2")
-#: Default noise standard deviations (SYSTEM.md).
-SIGMA_DEFAULT = (1e-3, 1e-3, 5e-3, 5e-3, 5e-2, 5e-2)
 #: Number of fault slots.
 N_SLOTS = 4
 #: Fault kinds.
@@ -155,7 +150,7 @@ def normals(s1, s2, n: int = _N):
 
 # --------------------------------------------------------------------------- block
 def _parameters():
-    pars = [Variable("Ts", "sample period", "s", 0.01)]
+    pars = [Variable("Ts", "sample period", "s", SAMPLE_PERIOD)]
     pars += [Variable(f"sigma[{i}]", f"noise standard deviation of channel {i} ({CHANNELS[i - 1]})",
                       UNITS[i - 1], SIGMA_DEFAULT[i - 1]) for i in range(1, _N + 1)]
     pars.append(Variable("seed", "noise stream, 0 <= seed < 2^31 (same seed, same numbers)",

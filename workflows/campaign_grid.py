@@ -59,7 +59,10 @@ from itertools import combinations
 from workflows.evaluate import POST_WINDOW, SETTLE, SUSTAIN, VISIBLE_K
 # One lap, the start-up cut, the sensors' channels and fault slots: the same as the
 # detector fitting uses, so campaign metrics and fitted limits see the same window.
-from workflows.fit_fdi import CHANNELS, LAP, N_SLOTS, SKIP  # noqa: F401  (re-exported)
+from models.channels import LAP, N_CHANNELS as CHANNELS  # noqa: F401  (re-exported; a count here)
+from models.sensors import N_SLOTS  # noqa: F401  (re-exported)
+from workflows.errors import CampaignError
+from workflows.fit_fdi import SKIP
 
 #: Fault kind names -> the sensors block's ``fault[i].kind``.
 KINDS = {"bias": 1, "drift": 2, "stuck": 3, "gain": 4}
@@ -79,8 +82,6 @@ ALL_PAIRS = tuple(combinations(range(1, CHANNELS + 1), 2))
 RECORD_VERSION = 2
 
 
-class CampaignError(ValueError):
-    """A user mistake in a campaign's grid or options; the message says which and how to fix it."""
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from workflows.evaluate import CHANNELS, SAMPLE_PERIOD, SIGNALS, Rules, evaluate, lap_rows
+from models.channels import CHANNELS as SIGNALS, N_CHANNELS as CHANNELS, SAMPLE_PERIOD  # (to rename after #14's move)
+from workflows.evaluate import Rules, evaluate, lap_rows
 
 _SYSTEMS: dict = {}
 

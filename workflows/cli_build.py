@@ -5,10 +5,7 @@ import sys
 from pathlib import Path
 
 from cosim.outputs import OutputDir, ensure_dir
-
-
-class UsageError(ValueError):
-    """A user mistake on the command line; the CLI prints it and exits 1."""
+from workflows.errors import BuildError
 
 
 def register_build(subparsers) -> None:
@@ -28,15 +25,7 @@ def register_validate(subparsers) -> None:
 
 
 def run_build(args) -> int:
-    """Build the named blocks; a user mistake is one line on stderr and exit 1."""
-    try:
-        return _build(args)
-    except UsageError as err:
-        print(f"armcosim: error: {err}", file=sys.stderr)
-        return 1
-
-
-def _build(args) -> int:
+    """Build the named blocks (a :class:`workflows.errors.BuildError` for a user mistake)."""
     from fmu.build import CacheError, build
     from fmu.compiler import CompileError, CompilerNotFoundError
     from models.registry import block_names, make_block
@@ -44,17 +33,15 @@ def _build(args) -> int:
     names = args.blocks or block_names()
     unknown = [n for n in names if n not in block_names()]
     if unknown:
-        raise UsageError(f"unknown block {', '.join(unknown)}; known blocks: {', '.join(block_names())}")
+        raise BuildError(f"unknown block {', '.join(unknown)}; known blocks: {', '.join(block_names())}")
     out = ensure_dir(Path(args.out) if args.out else fmu_dir())
     for name in names:
         try:
             report = build(make_block(name), out, use_cache=not args.no_cache)
         except CompilerNotFoundError as err:
-            raise UsageError(str(err)) from None
-        except CompileError as err:
-            raise UsageError(f"building {name}: {err}") from None
-        except CacheError as err:
-            raise UsageError(f"building {name}: {err}") from None
+            raise BuildError(str(err)) from None
+        except (CompileError, CacheError) as err:
+            raise BuildError(f"building {name}: {err}") from None
         size = report.path.stat().st_size / 1024
         how = "cache hit" if report.cached else "built"
         print(f"{report.path}  {size:.0f} KiB  {how} in {report.seconds:.2f} s  guid {report.guid}")

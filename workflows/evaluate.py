@@ -77,15 +77,14 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-#: Sample period of the sensors and detectors (s).
-SAMPLE_PERIOD = 0.01
-CHANNELS = 6
+from models.channels import CHANNELS, N_CHANNELS, SAMPLE_PERIOD
+from workflows.errors import EvaluateError
+
 #: Default start-up window (s): the nn scenario's transient (fit-fdi leaves it out too).
 STARTUP = 0.5
 #: Default number of consecutive alarmed samples that make an alarm sustained.
@@ -100,12 +99,8 @@ SETTLE = 0.1
 EFFECT_WINDOW = 9
 #: Largest lag (samples) of the reference signal behind the measurement that is tried.
 MAX_LAG = 2
-#: Channel names of the sensors block's inputs / the plant's outputs, in z order.
-SIGNALS = ("q[1]", "q[2]", "dq[1]", "dq[2]", "ddq[1]", "ddq[2]")
 
 
-class EvaluateError(ValueError):
-    """The results cannot be evaluated (missing file or columns); the message says why."""
 
 
 # ---------------------------------------------------------------- rules and samples
@@ -279,7 +274,7 @@ class Metrics:
     @property
     def labels(self) -> list[str]:
         """Row and column labels of :attr:`confusion`."""
-        return ["none"] + [f"z[{i}]" for i in range(1, CHANNELS + 1)]
+        return ["none"] + [f"z[{i}]" for i in range(1, N_CHANNELS + 1)]
 
     @property
     def worst_alarm_end(self) -> float | None:
@@ -412,7 +407,7 @@ def named_channels(series: Series) -> np.ndarray:
     n = len(series.t)
     if series.faulty is not None:
         return np.asarray(series.faulty, bool) & series.alarm[:, None]
-    named = np.zeros((n, CHANNELS), bool)
+    named = np.zeros((n, N_CHANNELS), bool)
     rows = np.flatnonzero(series.alarm & (series.sensor > 0))
     named[rows, series.sensor[rows] - 1] = True
     return named
@@ -468,7 +463,7 @@ def effects(res, truth, width: int = EFFECT_WINDOW) -> np.ndarray:
 def _episodes(series, alarm, named, spans, visible, rules):
     t, truth, ts = series.t, series.truth, rules.ts
     out = []
-    for c in range(CHANNELS):
+    for c in range(N_CHANNELS):
         for a, b in runs_of(truth[:, c]):
             hit = sustained_start(alarm[a:b], rules.sustain)
             iso = sustained_start(alarm[a:b] & named[a:b, c], rules.sustain)
@@ -521,7 +516,7 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
     for a, b in runs_of(multi):
         settled[a:b] = t[a:b] >= t[a] + rules.settle - 1e-9
 
-    confusion = np.zeros((CHANNELS + 1, CHANNELS + 1), dtype=int)
+    confusion = np.zeros((N_CHANNELS + 1, N_CHANNELS + 1), dtype=int)
     single = n_active <= 1
     true_label = np.where(faulty, truth.argmax(axis=1) + 1, 0)
     np.add.at(confusion, (true_label[single], np.where(alarm, sensor, 0)[single]), 1)
@@ -531,7 +526,7 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         calm = free_after if free_after.sum() >= 10 else ~faulty
         res, lags = residuals(series, calm)
         sig = ([float(s) for s in sigma] if sigma is not None else
-               [_mad_std(res[calm, c]) for c in range(CHANNELS)])
+               [_mad_std(res[calm, c]) for c in range(N_CHANNELS)])
         source = "given" if sigma is not None else "estimated from the fault-free samples"
         eff = effects(res, truth)
         with np.errstate(invalid="ignore"):
@@ -539,7 +534,7 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         n_vis = int(visible.any(axis=1).sum())
 
     channels = {}
-    for c in range(CHANNELS):
+    for c in range(N_CHANNELS):
         on = truth[:, c]
         if not on.any():
             continue
@@ -625,7 +620,7 @@ def _check_columns(results, detector, truth, origin):
     if problems:
         raise EvaluateError(f"{origin}: " + "; ".join(problems) + f"; components in the file: "
                             f"{_components(results.columns)}")
-    more = [f"{truth}.fault_active[{i}]" for i in range(2, CHANNELS + 1)
+    more = [f"{truth}.fault_active[{i}]" for i in range(2, N_CHANNELS + 1)
             if f"{truth}.fault_active[{i}]" not in cols]
     if more:
         raise EvaluateError(f"{origin}: no column {more[0]!r}; record all six fault_active[1..6] of {truth!r}")
@@ -635,7 +630,7 @@ def reference_columns(columns, truth: str = "sensors", reference: str | None = N
     """The component whose ``q[1..2], dq[1..2], ddq[1..2]`` the record holds (see the module docstring)."""
     cols = set(columns)
     for comp in ([reference] if reference else [truth, "plant"]):
-        if all(f"{comp}.{s}" in cols for s in SIGNALS):
+        if all(f"{comp}.{s}" in cols for s in CHANNELS):
             return comp
     return None
 
@@ -658,23 +653,23 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
     col = lambda n: np.asarray(results[n], dtype=float)[rows]  # noqa: E731
     t = np.asarray(results.time, dtype=float)[rows]
     sensor = np.rint(col(f"{detector}.sensor")).astype(int)
-    bad = np.flatnonzero((sensor < 0) | (sensor > CHANNELS))
+    bad = np.flatnonzero((sensor < 0) | (sensor > N_CHANNELS))
     if bad.size:
         raise EvaluateError(f"{origin}: {detector}.sensor = {sensor[bad[0]]} at t = {t[bad[0]]:g} s "
-                            f"is not a channel 0..{CHANNELS}")
+                            f"is not a channel 0..{N_CHANNELS}")
     cols = set(results.columns)
     stack = lambda names: np.column_stack([col(n) for n in names])  # noqa: E731
-    faulty_names = [f"{detector}.faulty[{i}]" for i in range(1, CHANNELS + 1)]
-    z_names = [f"{truth}.z[{i}]" for i in range(1, CHANNELS + 1)]
+    faulty_names = [f"{detector}.faulty[{i}]" for i in range(1, N_CHANNELS + 1)]
+    z_names = [f"{truth}.z[{i}]" for i in range(1, N_CHANNELS + 1)]
     if reference and not reference_columns(cols, truth, reference):
         raise EvaluateError(f"{origin}: --reference {reference}: the record has no columns "
                             f"{reference}.q[1..2], dq[1..2], ddq[1..2]")
     ref = reference_columns(cols, truth, reference) if all(n in cols for n in z_names) else None
-    series = Series(t=t, truth=stack([f"{truth}.fault_active[{i}]" for i in range(1, CHANNELS + 1)]) > 0.5,
+    series = Series(t=t, truth=stack([f"{truth}.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]) > 0.5,
                     alarm=col(f"{detector}.alarm") > 0.5, sensor=sensor,
                     faulty=stack(faulty_names) > 0.5 if all(n in cols for n in faulty_names) else None,
                     z=stack(z_names) if ref else None,
-                    reference=stack([f"{ref}.{s}" for s in SIGNALS]) if ref else None)
+                    reference=stack([f"{ref}.{s}" for s in CHANNELS]) if ref else None)
     return series, ref or ""
 
 
@@ -720,8 +715,8 @@ def evaluate(results, detector: str = "fdi", *, truth: str = "sensors", ts: floa
         rules = Rules(**dict(asdict(rules), ts=ts))
     if sigma is not None:
         sigma = [float(s) for s in sigma]
-        if len(sigma) != CHANNELS or not all(math.isfinite(s) and s > 0 for s in sigma):
-            raise EvaluateError(f"evaluate: --sigma needs {CHANNELS} positive noise stds, got {sigma}")
+        if len(sigma) != N_CHANNELS or not all(math.isfinite(s) and s > 0 for s in sigma):
+            raise EvaluateError(f"evaluate: --sigma needs {N_CHANNELS} positive noise stds, got {sigma}")
     series, ref = series_of(results, detector, truth, rules.ts, reference)
     return compute(series, detector, rules, sigma=sigma, reference=ref)
 
@@ -758,20 +753,16 @@ def register(subparsers) -> None:
 
 
 def _main(args) -> int:
-    try:
-        sigma = None
-        if args.sigma is not None:
-            try:
-                sigma = [float(s) for s in args.sigma.split(",")]
-            except ValueError:
-                raise EvaluateError(f"evaluate: --sigma {args.sigma!r}: expected {CHANNELS} comma-separated "
-                                    "numbers") from None
-        rules = Rules(startup=args.startup, sustain=args.sustain, post_window=args.post_window,
-                      visible_k=args.visible_k, settle=args.settle)
-        metrics = evaluate(args.results, args.detector, truth=args.truth, rules=rules, sigma=sigma,
-                           reference=args.reference)
-    except EvaluateError as err:                # one line, no traceback (CONVENTIONS.md)
-        print(f"armcosim: error: {err}", file=sys.stderr)
-        return 1
+    sigma = None
+    if args.sigma is not None:
+        try:
+            sigma = [float(s) for s in args.sigma.split(",")]
+        except ValueError:
+            raise EvaluateError(f"evaluate: --sigma {args.sigma!r}: expected {N_CHANNELS} comma-separated "
+                                "numbers") from None
+    rules = Rules(startup=args.startup, sustain=args.sustain, post_window=args.post_window,
+                  visible_k=args.visible_k, settle=args.settle)
+    metrics = evaluate(args.results, args.detector, truth=args.truth, rules=rules, sigma=sigma,
+                       reference=args.reference)
     print(json.dumps(metrics.to_dict(), indent=1) if args.json else metrics.table())
     return 0

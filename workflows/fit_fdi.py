@@ -49,6 +49,9 @@ import numpy as np
 
 from cosim.outputs import SSV, OutputFile
 from models import pca
+from models.channels import LAP, N_CHANNELS, SAMPLE_PERIOD
+from models.sensors import N_SLOTS
+from workflows.errors import FitError
 from workflows.evaluate import STARTUP, sample_rows
 from workflows.paths import params_dir
 
@@ -58,23 +61,15 @@ SEED_BASE = 1000
 HOLDOUT_SEED_BASE = 2000
 #: Threshold kinds (see the module docstring).
 THRESHOLDS = ("chi2", "empirical")
-#: Sample period of the sensors block (s).
-SAMPLE_PERIOD = 0.01
-#: One lap of the paper's path (s): 628 samples at 10 ms.
-LAP = 6.28
 #: Default start of the fitted window (s): the end of evaluate's start-up window. The
 #: nn scenario starts at 95 % of the desired state: the first samples (q1'' about
 #: -20 rad/s^2 against -0.6 desired) would dominate the 4th eigenvalue (0.5 instead of
 #: 0.05); the tracking error is below 0.05 deg after 0.5 s. Fitting from there
-#: reproduces the paper's eigenvalues (FIELD-NOTES) and the near-zero row of q1 in V.
+#: reproduces the paper's eigenvalues (docs/NOTES.md, "The paper's data") and the near-zero
+#: row of q1 in V.
 SKIP = STARTUP
-#: Fault slots of the sensors block.
-N_SLOTS = 4
-CHANNELS = 6
 
 
-class FitError(ValueError):
-    """A user mistake in the fitting options or data; the message says which and how to fix it."""
 
 
 @dataclass(frozen=True)
@@ -113,7 +108,7 @@ def measured_samples(result, component: str = "sensors", ts: float = SAMPLE_PERI
     FitError
         If the result does not hold ``<component>.z[1..6]``.
     """
-    names = [f"{component}.z[{i}]" for i in range(1, CHANNELS + 1)]
+    names = [f"{component}.z[{i}]" for i in range(1, N_CHANNELS + 1)]
     missing = [n for n in names if n not in list(result.columns)]
     if missing:
         raise FitError(f"the recorded results have no column {missing[0]}; record the outputs of "
@@ -180,7 +175,11 @@ def calibrate_fdi_model_hook(records, out) -> Path | None:
               file=sys.stderr)
         return None
     from cosim.ssv import write_ssv
-    return write_ssv(out, dict(calibrate(records)), name="fdi_model")
+    try:
+        values = dict(calibrate(records))
+    except ValueError as err:       # models.fdi_model.CalibrationError: models/ knows nothing of cosim
+        raise FitError(f"fit-fdi: calibrating fdi_model: {str(err).splitlines()[0]}") from None
+    return write_ssv(out, values, name="fdi_model")
 
 
 def _check_options(runs, alpha, dp, lags, threshold, holdout, holdoff):
@@ -190,7 +189,7 @@ def _check_options(runs, alpha, dp, lags, threshold, holdout, holdoff):
         raise FitError(f"fit-fdi: --alpha {alpha} must lie strictly between 0 and 1 (paper: 0.1)")
     if int(lags) != lags or not 0 <= lags <= pca.LAGS_MAX:
         raise FitError(f"fit-fdi: --lags {lags} must be an integer 0..{pca.LAGS_MAX} (0: the paper's static PCA)")
-    n = CHANNELS * (int(lags) + 1)
+    n = N_CHANNELS * (int(lags) + 1)
     if int(dp) != dp or not 1 <= dp < n:
         raise FitError(f"fit-fdi: --dp {dp} must be an integer 1..{n - 1} (paper: 3)")
     if threshold not in THRESHOLDS:
@@ -287,7 +286,7 @@ def fit_fdi(out=None, runs: int = 5, alpha: float = pca.ALPHA_DEFAULT, dp: int =
         records = record_runs(scenario, runs, stop_time=stop_time, seeds=seeds, load=load)
         windows = [measured_samples(r, skip=skip, stop=stop_time) for r in records]
         samples = np.vstack(windows)
-        if samples.shape[0] - runs * lags <= CHANNELS * (lags + 1):
+        if samples.shape[0] - runs * lags <= N_CHANNELS * (lags + 1):
             raise FitError(f"fit-fdi: {samples.shape[0]} samples between skip={skip:g} s and "
                            f"stop_time={stop_time:g} s; lower --skip or record longer runs")
         try:
@@ -388,11 +387,7 @@ def register(subparsers) -> None:
 
 
 def _main(args) -> int:
-    try:
-        fit_fdi(out=args.out, runs=args.runs, alpha=args.alpha, dp=args.dp, scenario=args.scenario,
-                skip=args.skip, model_out=args.model_out, lags=args.lags, threshold=args.threshold,
-                holdout=args.holdout, holdoff=args.holdoff)
-    except FitError as err:                     # one line, no traceback (CONVENTIONS.md)
-        print(f"armcosim: error: {err}", file=sys.stderr)
-        return 1
+    fit_fdi(out=args.out, runs=args.runs, alpha=args.alpha, dp=args.dp, scenario=args.scenario,
+            skip=args.skip, model_out=args.model_out, lags=args.lags, threshold=args.threshold,
+            holdout=args.holdout, holdoff=args.holdoff)
     return 0

@@ -76,7 +76,7 @@ def _settings_section(rep) -> list[str]:
 
 def _commands_section(rep, cmd: str) -> list[str]:
     stop = rep.stop_time
-    st = "" if abs(stop - 6.28) < 1e-12 else f" --stop-time {stop:g}"
+    st = "" if abs(stop - paper_table.LAP) < 1e-12 else f" --stop-time {stop:g}"
     lines = ["## Commands", "", "Everything above:", "", "```", cmd, "```", "",
              "One scenario at a time (after `armcosim train` and `armcosim fit-fdi`):", "", "```"]
     for name in ("pd", "ct_exact", "ct_mismatch", "adaptive", "nn", "fdi_paper", "fdi_model",
@@ -102,7 +102,7 @@ def _commands_section(rep, cmd: str) -> list[str]:
 def write_report(rep, path, *, quick: bool = False, stop_given: bool = False) -> Path:
     """Write ``report.md`` for a :class:`workflows.reproduce.Reproduction`."""
     cmd = _command(rep, quick, stop_given)
-    lap = abs(rep.stop_time - 6.28) < 1e-12
+    lap = abs(rep.stop_time - paper_table.LAP) < 1e-12
     last = paper_table.last_sample_time(rep.stop_time)
     cut = paper_table.transient_cut(rep.stop_time)
     lines = ["# Reproduction of Gu, Meng & Cook (2000): motion control under sensor failure", "",

@@ -32,12 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
+from models.channels import LAP, SAMPLE_PERIOD  # noqa: F401  (LAP re-exported for the report)
 from workflows.evaluate import sample_rows
 
-#: Sample period of the paper's data (s): 628 samples per lap.
-SAMPLE_PERIOD = 0.01
-#: Samples in one lap of the paper's path (2 pi s at 10 ms).
-LAP_SAMPLES = 628
 #: End of the initial transient left out of RMS and max |e| (s).
 TRANSIENT = 1.0
 #: Agreement required for "match" (deg per joint); SYSTEM.md requires it of the PD row.

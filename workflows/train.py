@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.errors import CosimError
 from cosim.outputs import FIGURES, SSV, OutputFile, atomic_output
 from models import arm, rls
+from workflows.errors import TrainError
 
 #: Communication step of the test rig (s): the torque is held over it.
 RIG_STEP = 0.01
@@ -42,8 +42,6 @@ THETA_START_RANGE = (0.0, 5.0)
 THETA_NAMES = [f"theta0[{i}]" for i in range(1, 6)]
 
 
-class TrainError(CosimError, ValueError):
-    """A bad training option; the CLI prints it on one line and exits 1."""
 
 
 @dataclass
