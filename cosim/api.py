@@ -13,7 +13,7 @@ Scenario names
 see :func:`scenarios`), or a path to an ``.ssd`` or ``.ssp`` file. The
 relative ``source`` URIs of a *shipped* scenario (``fmus/arm2dof.fmu``,
 ``params/nn_theta.ssv``) resolve against the build root
-(``$ARMCOSIM_BUILD``, default ``./build``), as if the scenario file lived
+(:func:`cosim.locations.build_root`), as if the scenario file lived
 there; those of any other ``.ssd`` resolve against the file's own directory
 (the SSP rule), and those of an ``.ssp`` against the archive's root.
 """

@@ -11,7 +11,8 @@ instantiated here.
 Missing artefacts
 -----------------
 A missing FMU or parameter set that lives under the build root
-(``$ARMCOSIM_BUILD``, default ``./build``) as ``fmus/<name>.fmu`` or
+(:func:`cosim.locations.build_root`: ``$ARMCOSIM_BUILD``, else the checkout's
+``build/``, else the per-user data directory's) as ``fmus/<name>.fmu`` or
 ``params/<name>.ssv`` is requested from the entry point ``ensure`` of group
 ``armcosim.artifacts`` with key ``"fmu:<name>"`` / ``"params:<name>"``. With
 no provider installed the error says which command makes the file.
@@ -29,15 +30,11 @@ from pathlib import Path
 from .cache import CacheError, display_name
 from .errors import BadFileError, CosimError, MissingFileError, SystemStructureError
 from .fmu_file import ModelDescription, ScalarVariable, read_fmu
+from .locations import build_root
 from .ssp import Component, SystemDescription
 from .ssv import parse_ssv_bytes, read_file
 
 _SETTABLE = ("parameter", "input")
-
-
-def build_root() -> Path:
-    """Root of built artefacts: ``$ARMCOSIM_BUILD`` or ``./build``."""
-    return Path(os.environ.get("ARMCOSIM_BUILD", "build"))
 
 
 def closest(name: str, candidates, n: int = 3) -> str:

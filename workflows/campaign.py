@@ -38,13 +38,11 @@ from pathlib import Path
 # Only the grid at import time: ``armcosim`` registers this command on every start, and
 # the worker, store and Dask modules (numpy, pyarrow, distributed) are imported when a
 # campaign runs.
+from cosim.locations import results_dir
 from cosim.outputs import OutputDir, ensure_dir
 from workflows.campaign_grid import (ALGORITHMS, DETECTORS, DURATION, KINDS, LAP, N_SLOTS, ONSETS, SIZES,
                                      SKIP, CampaignError, Grid, fault_size, parse_list, parse_pairs, run_key,
                                      run_sets)
-
-#: Default output directory.
-OUT_DEFAULT = "results/campaign"
 
 __all__ = ["Grid", "CampaignError", "CampaignResult", "run_campaign", "register"]
 
@@ -167,7 +165,7 @@ def floors(references: dict) -> dict:
     return out
 
 
-def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, workers: int | None = None,
+def run_campaign(grid: Grid, out_dir=None, scheduler: str | None = None, workers: int | None = None,
                  *, serial: bool = False, chunk: int | None = None, progress: bool | None = None,
                  figures: bool = True, far: float = 0.01, verbose: bool = True,
                  params: dict | None = None) -> CampaignResult:
@@ -177,8 +175,9 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     ----------
     grid : Grid
         The runs (see :class:`workflows.campaign_grid.Grid`).
-    out_dir : path
-        Output directory (default ``results/campaign``); records of finished
+    out_dir : path, optional
+        Output directory (default ``results/campaign`` of the checkout or the per-user data
+        directory, :func:`cosim.locations.results_dir`); records of finished
         runs in ``OUT/runs/`` are reused.
     scheduler : str, optional
         Address of an existing Dask scheduler (``tcp://HOST:PORT``).
@@ -227,7 +226,7 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
         raise CampaignError(f"campaign: --chunk {chunk} must be a positive integer")
     if workers is not None and (int(workers) != workers or workers < 1):
         raise CampaignError(f"campaign: --workers {workers} must be a positive integer")
-    out_dir = Path(out_dir)
+    out_dir = Path(out_dir) if out_dir is not None else results_dir("campaign")
     systems = export_systems(grid.detectors, grid.sets, params)
     references = {det: _reference(det, data, grid) for det, (data, _) in systems.items()}
     specs = make_specs(grid, systems, references)
@@ -334,7 +333,8 @@ def register(subparsers) -> None:
     p.add_argument("--params", action="append", default=[], metavar="DETECTOR=FILE.ssv",
                    help="another parameter set for a detector's fdi component, e.g. "
                         "fdi_pca=build/params/fdi_pca_empirical.ssv (repeatable)")
-    p.add_argument("--out", default=OUT_DEFAULT, type=OutputDir(), help=f"output directory (default {OUT_DEFAULT})")
+    p.add_argument("--out", default=str(results_dir("campaign")), type=OutputDir(),
+                   help="output directory (default: %(default)s; see armcosim where)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="address of an existing Dask scheduler (default: start a local cluster)")
     p.add_argument("--workers", type=int, default=None,
@@ -370,20 +370,16 @@ def grid_from_args(args) -> Grid:
 
 
 def _main(args) -> int:
-    from cosim.errors import CosimError
+    grid = grid_from_args(args)
+    params = {}
+    for text in args.params:
+        det, sep, path = text.partition("=")
+        if not sep or not det.strip() or not path.strip():
+            raise CampaignError(f"campaign: --params {text!r}: expected DETECTOR=FILE.ssv")
+        params[det.strip()] = path.strip()
     try:
-        grid = grid_from_args(args)
-        params = {}
-        for text in args.params:
-            det, sep, path = text.partition("=")
-            if not sep or not det.strip() or not path.strip():
-                raise CampaignError(f"campaign: --params {text!r}: expected DETECTOR=FILE.ssv")
-            params[det.strip()] = path.strip()
         run_campaign(grid, args.out, scheduler=args.scheduler, workers=args.workers, serial=args.serial,
                      chunk=args.chunk, figures=not args.no_figures, far=args.far, params=params)
-    except (CampaignError, CosimError) as err:   # one line, no traceback (CONVENTIONS.md)
-        print(f"armcosim: error: {err}", file=sys.stderr)
-        return 1
     except KeyboardInterrupt:
         print(f"armcosim: campaign interrupted; finished runs are stored in {Path(args.out) / 'runs'}: "
               "run the same command again to continue", file=sys.stderr)

@@ -1,18 +1,16 @@
-"""Where built artefacts live (see docs/CONVENTIONS.md)."""
+"""Where built artefacts live: the build root of :mod:`cosim.locations` (the one rule, in the README)."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
-
-def build_root() -> Path:
-    """``$ARMCOSIM_BUILD`` or ``build`` (relative to the current directory)."""
-    return Path(os.environ.get("ARMCOSIM_BUILD", "build"))
+from cosim.locations import build_root, results_dir  # noqa: F401  (re-exported)
 
 
 def fmu_dir() -> Path:
+    """``<build root>/fmus``: the FMUs the shipped scenarios run."""
     return build_root() / "fmus"
 
 
 def params_dir() -> Path:
+    """``<build root>/params``: the fitted parameter sets the shipped scenarios bind."""
     return build_root() / "params"

@@ -27,13 +27,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cosim.outputs import OutputDir, ensure_dir
+from models.channels import LAP
+from workflows.errors import EvaluateError, ReproduceError
 from workflows import figures, paper_table
-from workflows.paths import params_dir
+from workflows.paths import params_dir, results_dir
 
-#: Default output directory (relative to the current directory).
-DEFAULT_OUT = "results/paper"
-#: One lap (s): 628 samples at 10 ms.
-LAP = 6.28
+#: Name of the default output directory under the results root (:func:`cosim.locations.results_dir`).
+DEFAULT_OUT = "paper"
 #: Stop time of a ``--quick`` run (s).
 QUICK_STOP = 2.0
 #: Controller scenarios, in the paper's order.
@@ -61,10 +61,6 @@ DIAGNOSTICS = {
 }
 #: Significance levels the PCA detector is evaluated at (paper: 0.1).
 ALPHAS = (0.1, 0.01)
-
-
-class ReproduceError(ValueError):
-    """A user mistake (bad option, unusable output directory); the message says how to fix it."""
 
 
 @dataclass
@@ -207,7 +203,7 @@ def _alpha_sets(fit, alpha: float) -> dict:
 
 def _metrics(run: Run):
     """FDI metrics of a run's ``fdi`` component, or None if the run failed."""
-    from workflows.evaluate import EvaluateError, evaluate
+    from workflows.evaluate import evaluate
     if run.results is None or run.error:
         return None
     try:
@@ -255,14 +251,15 @@ def _build_root(root: Path | None):
             os.environ["ARMCOSIM_BUILD"] = before
 
 
-def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool = False, *,
+def reproduce(out_dir=None, stop_time: float | None = None, quick: bool = False, *,
               train: bool = True, fit: bool = True, build: bool = True) -> Reproduction:
     """Reproduce the paper: build, train, fit, run every scenario, write table, figures, report.
 
     Parameters
     ----------
-    out_dir : path
-        Output directory (created).
+    out_dir : path, optional
+        Output directory (created); default ``results/paper`` of the checkout or the per-user
+        data directory (:func:`cosim.locations.results_dir`).
     stop_time : float, optional
         Run length (s); default one lap (6.28 s), or :data:`QUICK_STOP` with ``quick``.
     quick : bool
@@ -288,7 +285,7 @@ def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool =
     if not stop > paper_table.SAMPLE_PERIOD:
         raise ReproduceError(f"reproduce: --stop-time {stop:g} must exceed one sample "
                              f"({paper_table.SAMPLE_PERIOD:g} s); one lap is {LAP} s")
-    out = Path(out_dir)
+    out = Path(out_dir) if out_dir is not None else results_dir(DEFAULT_OUT)
     if out.exists() and not out.is_dir():
         raise ReproduceError(f"reproduce: --out {out} is a file; give a directory")
     ensure_dir(out)
@@ -429,8 +426,8 @@ def register(subparsers) -> None:
     """Add ``reproduce [--out DIR] [--quick] [--stop-time T]``."""
     p = subparsers.add_parser("reproduce", help="reproduce the paper: train, fit, run every scenario; "
                                                 "table beside the paper's numbers, figures, report")
-    p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", type=OutputDir(),
-                   help=f"output directory (default {DEFAULT_OUT})")
+    p.add_argument("--out", default=str(results_dir(DEFAULT_OUT)), metavar="DIR", type=OutputDir(),
+                   help="output directory (default: %(default)s; see armcosim where)")
     p.add_argument("--quick", action="store_true",
                    help=f"shortened run for tests and CI (stop at {QUICK_STOP:g} s, fit on one short run; "
                         "its parameter sets go to DIR/build, the real ones stay)")
@@ -442,11 +439,6 @@ def register(subparsers) -> None:
 
 
 def _main(args) -> int:
-    from workflows.fit_fdi import FitError
-    try:
-        reproduce(args.out, stop_time=args.stop_time, quick=args.quick, train=not args.no_train,
-                  fit=not args.no_fit)
-    except (ReproduceError, FitError) as err:     # one line, no traceback (CONVENTIONS.md)
-        print(f"armcosim: error: {err}", file=sys.stderr)
-        return 1
+    reproduce(args.out, stop_time=args.stop_time, quick=args.quick, train=not args.no_train,
+              fit=not args.no_fit)
     return 0
