@@ -1,13 +1,16 @@
 """``armcosim`` command line (also ``python -m cosim``): a thin layer over :mod:`cosim.api`.
 
-Own subcommands: ``scenarios``, ``run`` (``--use C=FILE.fmu`` swaps a
+Own subcommands: ``scenarios``, ``where``, ``run`` (``--use C=FILE.fmu`` swaps a
 component), ``export``, ``check-block`` (:mod:`cosim.check_block`). Others are discovered
 from the entry-point group ``armcosim.commands``: each entry point is a
 ``register(subparsers)`` function; one that fails to import is skipped with a
 warning on stderr, so a broken workflow never breaks ``run``.
 
-User errors (:class:`cosim.errors.CosimError`) print one line on stderr and
-exit 1; a bad command line (unknown option, bad value) one line and exit 2.
+User errors (:class:`cosim.errors.CosimError`, which every workflow error
+subclasses: :mod:`workflows.errors`) print one line on stderr and exit 1, from
+the one handler in :func:`main`; a bad command line (unknown option, bad value)
+one line and exit 2. Output cut short by a closed pipe (``armcosim evaluate r.csv
+| head``) ends quietly with exit 141, as a program killed by SIGPIPE would.
 Output paths are checked before any work (:mod:`cosim.outputs`): an unknown
 extension, a directory where a file goes or a file where a directory goes is
 refused, and a directory that has to be created is announced. Ctrl-C keeps
@@ -19,12 +22,15 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+import re
 import signal
 import sys
 import threading
 from importlib import metadata
 
 from .errors import CosimError
+from .observers import PROGRESS_DELAY
 from .outputs import FIGURES, RESULTS, SSP, OutputDir, OutputFile
 from .signals import terminate_like_interrupt
 
@@ -59,16 +65,65 @@ def _parse_set(system, text: str):
     return target.strip(), value
 
 
+def _cmd_where(args) -> int:
+    from .locations import describe
+
+    print(describe())
+    return 0
+
+
+#: A comma that separates ``--plot`` names (not one inside an index such as ``fdi.V[1,2]``).
+_PLOT_SEPARATOR = re.compile(r",(?![^\[]*\])")
+
+
+def plot_names(values) -> list[str]:
+    """The variables of repeated ``--plot`` options, each a name or a comma-separated list.
+
+    >>> plot_names(["plant.q[1],trajectory.qd[1]", "fdi.V[1,2]"])
+    ['plant.q[1]', 'trajectory.qd[1]', 'fdi.V[1,2]']
+    """
+    return [n.strip() for v in values or [] for n in _PLOT_SEPARATOR.split(v) if n.strip()]
+
+
 def _plot_record(system, names):
-    """The variables to record so that every ``--plot`` name can be drawn (None: the default, outputs)."""
-    extra = []
-    for name in names or []:
-        ci, var = system.loaded.resolve(name)   # an unknown name fails here, before the run
+    """Check the ``--plot`` names against the system (before the run) and say what to record.
+
+    Returns
+    -------
+    (record, units)
+        The variables to record (None: the default, every output) and each name's unit.
+
+    Raises
+    ------
+    cosim.errors.SystemStructureError
+        For an unknown component or variable, with the closest names.
+    """
+    from .errors import SystemStructureError
+
+    extra, units = [], {}
+    for name in names:
+        try:
+            _, var = system.loaded.resolve(name)
+        except SystemStructureError as exc:
+            raise SystemStructureError(f"--plot {name}: {_one_line(str(exc))}") from None
+        units[name] = var.unit or ""
         if var.causality != "output":
             extra.append(name)
     if not extra:
-        return None
-    return [f"{c.name}.{v.name}" for c in system.loaded.components for v in c.md.outputs] + extra
+        return None, units
+    return [f"{c.name}.{v.name}" for c in system.loaded.components for v in c.md.outputs] + extra, units
+
+
+def _plot_target(args):
+    """Where the plot goes: ``--plot-out``, else ``<results>/plots/<system>.png`` (checked now)."""
+    from .locations import results_dir
+    from .outputs import check_file
+
+    if args.plot_out:
+        return args.plot_out
+    target = results_dir("plots") / f"{os.path.splitext(os.path.basename(args.system))[0]}.png"
+    check_file(target, FIGURES, "figure", "--plot-out")
+    return str(target)
 
 
 def _kept(partial, out) -> str:
@@ -91,7 +146,9 @@ def _cmd_run(args) -> int:
     for text in args.set or []:
         target, value = _parse_set(system, text)
         system.set(target, value)
-    record = _plot_record(system, args.plot)
+    names = plot_names(args.plot)
+    record, units = _plot_record(system, names)
+    plot_out = _plot_target(args) if names else None
     print(f"{args.system}: running ({args.algorithm}"
           f"{', python loop' if args.python else ''})", file=sys.stderr, flush=True)
     try:
@@ -113,14 +170,22 @@ def _cmd_run(args) -> int:
           f"{res.time[-1]:g} s ({res.meta['algorithm']})" + (f" -> {args.out}" if args.out else ""),
           file=sys.stderr)
     if args.timing:
+        print(TIMING_NOTE, file=sys.stderr)
         print(timing_table(res.timing), file=sys.stderr)
-    if args.plot:
+    if names:
         from .plot import plot_results
 
-        out = args.plot_out or "plot.png"
-        plot_results(res, args.plot, out)
-        print(f"plot -> {out}", file=sys.stderr)
+        settings = "; ".join(args.set or [])
+        title = f"{args.system}" + (f" ({settings})" if settings else "") + f", {res.meta['algorithm']}"
+        plot_results(res, names, plot_out, units=units, title=title)
+        print(f"plot -> {plot_out}", file=sys.stderr)
     return 0
+
+
+#: What ``run --timing`` measures (printed above the table).
+TIMING_NOTE = ("doStep timing: wall time of each fmi2DoStep call as the master sees it, including the "
+               "FMU's internal RK4 substeps and sample updates; not included: outputs the FMU computes "
+               "when they are read (fmi2GetReal), setting inputs, the exchange between FMUs")
 
 
 def _use(system, text: str):
@@ -153,34 +218,63 @@ def _cmd_export(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser with cosim's subcommands and every registered workflow command."""
-    parser = Parser(prog="armcosim", description="Robot motion control under sensor "
-                    "failure, co-simulated as FMI components.")
+    parser = Parser(prog="armcosim", description="Robot motion control under sensor failure, co-simulated "
+                    "as FMI components. Build products and fitted parameter sets go to the build root, "
+                    "results to results/ (of the checkout you are in, else of the per-user data "
+                    "directory): `armcosim where` shows both.",
+                    epilog="`armcosim COMMAND --help` describes each command; the README has a walk-through.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    p = sub.add_parser("scenarios", help="list the shipped scenarios")
+    p = sub.add_parser("scenarios", help="list the shipped scenarios, one line each",
+                       description="List the shipped scenarios (cosim/scenarios/*.ssd) with what each sets; "
+                                   "docs/blocks.md has every value.")
     p.set_defaults(func=_cmd_scenarios)
-    p = sub.add_parser("run", help="simulate a scenario or an SSP system")
-    p.add_argument("system", metavar="SCENARIO|FILE.ssd|FILE.ssp")
-    p.add_argument("--stop-time", type=float, help="stop time in s (default: the system's)")
-    p.add_argument("--step", type=float, help="base step in s (default: the system's)")
-    p.add_argument("--set", action="append", metavar="C.V=VALUE", help="set a parameter or input start value")
+    p = sub.add_parser("where", help="show where build products, parameter sets and results go",
+                       description="Print the build root (FMUs, fitted parameter sets), the results directory "
+                                   "and the build cache, and why (ARMCOSIM_BUILD, the checkout you are in, or "
+                                   "the per-user data directory).")
+    p.set_defaults(func=_cmd_where)
+    p = sub.add_parser("run", help="simulate a scenario or an SSP system",
+                       description="Simulate a shipped scenario or an .ssd/.ssp system with the co-simulation "
+                                   "master. Missing FMUs and parameter sets are made first. Results: CSV or "
+                                   "Parquet, column time, then one column per <component>.<variable>.")
+    p.add_argument("system", metavar="SCENARIO|FILE.ssd|FILE.ssp",
+                   help="a shipped scenario (armcosim scenarios) or a system file")
+    p.add_argument("--stop-time", type=float, metavar="T", help="stop time in s (default: the system's)")
+    p.add_argument("--step", type=float, metavar="H", help="base step in s (default: the system's)")
+    p.add_argument("--set", action="append", metavar="C.V=VALUE",
+                   help="set a parameter or input start value before the run (repeatable)")
     p.add_argument("--use", action="append", metavar="COMPONENT=FILE.fmu",
                    help="run COMPONENT with another FMU (repeatable); bindings it lacks are listed")
-    p.add_argument("--out", type=OutputFile(*RESULTS, what="results"), help="results file (.csv, or .parquet)")
-    p.add_argument("--algorithm", choices=["gauss-seidel", "jacobi"], default="gauss-seidel")
-    p.add_argument("--plot", nargs="+", metavar="VAR", help="plot these recorded variables")
+    p.add_argument("--out", type=OutputFile(*RESULTS, what="results"), metavar="FILE",
+                   help="results file, .csv or .parquet (written while the run goes; kept if it fails)")
+    p.add_argument("--algorithm", choices=["gauss-seidel", "jacobi"], default="gauss-seidel",
+                   help="master algorithm: gauss-seidel (default; outputs read in feedthrough order) or "
+                        "jacobi (every connection one step late, as libcosim)")
+    p.add_argument("--plot", action="append", metavar="VAR[,VAR...]",
+                   help="plot these variables after the run (repeatable or comma-separated; checked before "
+                        "the run); variables of one unit share a panel")
     p.add_argument("--plot-out", metavar="FILE.png", type=OutputFile(*FIGURES, what="figure"),
-                   help="where to save the plot (.png, .pdf or .svg; default plot.png)")
-    p.add_argument("--timing", action="store_true", help="print per-component doStep timing")
+                   help="where to save the plot (.png, .pdf or .svg; default results/plots/<system>.png)")
+    p.add_argument("--timing", action="store_true",
+                   help="print the wall time of each component's fmi2DoStep calls (what it includes is printed "
+                        "with it)")
     p.add_argument("--record-every", type=int, default=1, metavar="K",
                    help="record every K-th communication point and the last (default 1: all)")
-    p.add_argument("--python", action="store_true", help="use the pure-Python step loop")
-    p.add_argument("--progress", action="store_true", default=None, help="show a progress bar")
+    p.add_argument("--python", action="store_true",
+                   help="step in Python instead of the compiled native loop (same results, slower; no compiler "
+                        "needed)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: shown on a terminal once a run takes more than "
+                        f"{PROGRESS_DELAY:g} s, never when stderr is a pipe or file)")
     p.set_defaults(func=_cmd_run)
-    p = sub.add_parser("export", help="write a scenario as a self-contained .ssp archive")
-    p.add_argument("scenario")
-    p.add_argument("--out", required=True, metavar="FILE.ssp", type=OutputFile(*SSP, what="SSP archive"))
-    p.add_argument("--set", action="append", metavar="C.V=VALUE", help="bake a value into the archive")
+    p = sub.add_parser("export", help="write a scenario as a self-contained .ssp archive",
+                       description="Write a scenario or system as an SSP archive with its FMUs inside and its "
+                                   "parameter sets bound, for libcosim, Ecos, fmpy.ssp or any SSP tool.")
+    p.add_argument("scenario", metavar="SCENARIO|FILE.ssd", help="a shipped scenario or an .ssd file")
+    p.add_argument("--out", required=True, metavar="FILE.ssp", type=OutputFile(*SSP, what="SSP archive"),
+                   help="the archive to write (.ssp)")
+    p.add_argument("--set", action="append", metavar="C.V=VALUE", help="bake a value into the archive (repeatable)")
     p.set_defaults(func=_cmd_export)
     from .check_block import register as register_check_block
 
@@ -235,6 +329,17 @@ def main(argv=None) -> int:
     return code
 
 
+def _drop_stdout() -> None:
+    """The reader of stdout went away (``| head``): send what is still buffered to /dev/null,
+    so neither this command nor the interpreter's final flush prints a BrokenPipeError."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):   # stdout is not a real file (e.g. captured)
+        pass
+
+
 def _main(argv) -> int:
     announce = _Announce(logging.INFO)
     logger = logging.getLogger("armcosim")
@@ -253,6 +358,9 @@ def _main(argv) -> int:
     except CosimError as exc:
         print(f"armcosim: error: {_one_line(str(exc))}", file=sys.stderr)
         return getattr(exc, "exit_code", 1)
+    except BrokenPipeError:
+        _drop_stdout()
+        return 141
     except KeyboardInterrupt as exc:
         from .signals import Terminated
 

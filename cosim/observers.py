@@ -1,6 +1,6 @@
 """Observers: recorded results (CSV, Parquet), progress bar, doStep timing.
 
-Results format (SYSTEM.md section 4): first column ``time``, then one column
+Results format (docs/blocks.md, *Results*): first column ``time``, then one column
 per recorded variable named ``<component>.<variable>``, one row per
 communication point, the row at ``t`` holding the values at ``t``. Reals are
 written in shortest round-trip form (``repr``), so a CSV read back is bit-for-
@@ -335,17 +335,29 @@ def _read_parquet(path: Path) -> Results:
     return Results(time, data, cols, types)
 
 
+#: A run shows its progress bar (by default) once it has taken this long (s).
+PROGRESS_DELAY = 2.0
+
+
 class Progress:
-    """A tqdm progress bar over communication points (no-op when disabled)."""
+    """A tqdm progress bar over communication points on stderr (no-op when disabled).
+
+    ``enabled=None`` (the default of ``simulate`` and ``armcosim run``) shows the
+    bar only when stderr is a terminal, and only once the run has taken
+    :data:`PROGRESS_DELAY` s: short runs stay quiet, pipes and log files never
+    get one. ``True`` shows it from the start, ``False`` never.
+    """
 
     def __init__(self, total: int, enabled: bool | None, desc: str = "cosim"):
+        delay = 0.0
         if enabled is None:
-            enabled = total >= 200_000 and sys.stderr.isatty()
+            enabled, delay = _stderr_is_terminal(), PROGRESS_DELAY
         self.bar = None
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, desc=desc, unit="step", unit_scale=True, leave=False)
+            self.bar = tqdm(total=total, desc=desc, unit="step", unit_scale=True, leave=False, delay=delay,
+                            file=sys.stderr)
 
     def update(self, n: int):
         if self.bar is not None:
@@ -354,6 +366,13 @@ class Progress:
     def close(self):
         if self.bar is not None:
             self.bar.close()
+
+
+def _stderr_is_terminal() -> bool:
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):   # replaced or closed stderr
+        return False
 
 
 def timing_table(timing: dict) -> str:
