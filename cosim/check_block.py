@@ -334,7 +334,7 @@ def register(sub) -> None:
                        description="Run the contract of SLOT on FILE.fmu and print a report; exit 0 only if "
                                    "every required check passes (warnings do not fail).")
     p.add_argument("slot", choices=SLOT_NAMES, metavar="SLOT", help=f"one of {', '.join(SLOT_NAMES)}")
-    p.add_argument("fmu", metavar="FILE.fmu")
+    p.add_argument("fmu", metavar="FILE.fmu", help="the FMI 2.0 co-simulation FMU to check")
     p.add_argument("--timeout", type=float, default=CHECK_TIMEOUT,
                    help=f"seconds one check may take before the FMU is called hung (default {CHECK_TIMEOUT:g})")
     p.set_defaults(func=cli)

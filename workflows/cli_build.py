@@ -10,17 +10,29 @@ from workflows.errors import BuildError
 
 def register_build(subparsers) -> None:
     """Add ``build [--out DIR] [BLOCK ...]``."""
-    p = subparsers.add_parser("build", help="generate, compile and package FMUs (default: all blocks)")
-    p.add_argument("blocks", nargs="*", metavar="BLOCK", help="block names (default: all)")
-    p.add_argument("--out", default=None, type=OutputDir(), help="output directory (default build/fmus)")
+    from models.registry import block_names
+    p = subparsers.add_parser(
+        "build", help="generate, compile and package FMUs (default: all blocks)",
+        description="Generate each block's C code from its CasADi model, compile it with the system C compiler "
+                    "and package the FMU (FMI 2.0, co-simulation and, for continuous blocks, model exchange). "
+                    "Builds are reproducible and cached by content ($ARMCOSIM_CACHE): an unchanged block is a "
+                    "cache hit. Default output: the build root's fmus/ (armcosim where).")
+    p.add_argument("blocks", nargs="*", metavar="BLOCK",
+                   help=f"block names (default: all of {', '.join(block_names())})")
+    p.add_argument("--out", default=None, type=OutputDir(), metavar="DIR",
+                   help="output directory (default: the build root's fmus/, see armcosim where)")
     p.add_argument("--no-cache", action="store_true", help="rebuild even if an identical build is cached")
     p.set_defaults(func=run_build)
 
 
 def register_validate(subparsers) -> None:
     """Add ``validate FMU ...``."""
-    p = subparsers.add_parser("validate", help="check FMUs (fmpy validator, archive, binary); exit 1 on problems")
-    p.add_argument("fmus", nargs="+", metavar="FMU")
+    p = subparsers.add_parser(
+        "validate", help="check FMUs (fmpy validator, archive, binary); exit 1 on problems",
+        description="Check each FMU: archive layout and sizes, modelDescription.xml with fmpy's validator, "
+                    "and the binary of every declared interface (ELF headers, the fmi2 functions). Prints "
+                    "'ok' per clean FMU and every problem otherwise; exit 1 if any FMU has a problem.")
+    p.add_argument("fmus", nargs="+", metavar="FMU", help="the .fmu files to check (any FMI 2.0 FMU)")
     p.set_defaults(func=run_validate)
 
 

@@ -731,7 +731,8 @@ def register(subparsers) -> None:
                     "in the start-up, nominal and post-fault windows, detection and isolation per faulty "
                     "channel and over visible samples, delays to a sustained alarm. Definitions: "
                     "docs/FDI.md.")
-    p.add_argument("results", metavar="RESULTS.csv|RESULTS.parquet")
+    p.add_argument("results", metavar="RESULTS.csv|RESULTS.parquet",
+                   help="a record of an FDI run: armcosim run SCENARIO --out FILE (CSV or Parquet)")
     p.add_argument("--detector", default="fdi", help="detector component (default fdi)")
     p.add_argument("--truth", default="sensors", help="sensors component carrying fault_active (default sensors)")
     p.add_argument("--reference", default=None, metavar="COMPONENT",

@@ -357,14 +357,15 @@ def register(subparsers) -> None:
                         "parameter sets",
         description="Fit fdi_pca (the paper's PCA parity space; --lags for dynamic PCA, --threshold "
                     "empirical for limits fitted on held-out laps) and calibrate fdi_model on fault-free "
-                    "laps. Without --out and --model-out it writes build/params/fdi_pca.ssv and "
-                    "build/params/fdi_model.ssv; with either, exactly the files named.")
-    p.add_argument("--out", default=None, type=OutputFile(*SSV, what="parameter set"),
+                    "laps. Without --out and --model-out it writes params/fdi_pca.ssv and params/fdi_model.ssv "
+                    "of the build root (armcosim where), the sets the shipped scenarios bind; with either, "
+                    "exactly the files named.")
+    p.add_argument("--out", default=None, type=OutputFile(*SSV, what="parameter set"), metavar="FILE.ssv",
                    help="fdi_pca parameter set (default, when --model-out is not given either: "
-                        "build/params/fdi_pca.ssv)")
-    p.add_argument("--model-out", default=None, type=OutputFile(*SSV, what="parameter set"),
+                        "params/fdi_pca.ssv of the build root)")
+    p.add_argument("--model-out", default=None, type=OutputFile(*SSV, what="parameter set"), metavar="FILE.ssv",
                    help="fdi_model parameter set (default, when --out is not given either: "
-                        "build/params/fdi_model.ssv)")
+                        "params/fdi_model.ssv of the build root)")
     p.add_argument("--runs", type=int, default=5, help="fault-free laps, one noise seed each (default 5)")
     p.add_argument("--alpha", type=float, default=pca.ALPHA_DEFAULT,
                    help="significance level; with --threshold empirical the target false-alarm rate "

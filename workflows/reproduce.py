@@ -424,8 +424,15 @@ def _figures(out: Path, runs: dict, trained) -> dict:
 # ------------------------------------------------------------------ CLI
 def register(subparsers) -> None:
     """Add ``reproduce [--out DIR] [--quick] [--stop-time T]``."""
-    p = subparsers.add_parser("reproduce", help="reproduce the paper: train, fit, run every scenario; "
-                                                "table beside the paper's numbers, figures, report")
+    p = subparsers.add_parser(
+        "reproduce", help="reproduce the paper: train, fit, run every scenario; table beside the paper's "
+                          "numbers, figures, report",
+        description="Build the FMUs that are missing, train the nn controller (offline RLS), fit both detectors "
+                    "on fault-free laps, run every paper scenario and the diagnostic variants, and write "
+                    "table.md/.csv (with the paper's claims checked, yes or no), sensitivity.csv, the paper's "
+                    "figures 2-10 and report.md to DIR. The trained and fitted parameter sets go to the build "
+                    "root, where the shipped scenarios read them (except with --quick). "
+                    "docs/REPRODUCTION.md explains every number.")
     p.add_argument("--out", default=str(results_dir(DEFAULT_OUT)), metavar="DIR", type=OutputDir(),
                    help="output directory (default: %(default)s; see armcosim where)")
     p.add_argument("--quick", action="store_true",
@@ -433,7 +440,7 @@ def register(subparsers) -> None:
                         "its parameter sets go to DIR/build, the real ones stay)")
     p.add_argument("--stop-time", type=float, default=None, metavar="T",
                    help=f"run length in s (default one lap, {LAP} s)")
-    p.add_argument("--no-train", action="store_true", help="use the existing build/params/nn_theta.ssv")
+    p.add_argument("--no-train", action="store_true", help="use the existing params/nn_theta.ssv of the build root")
     p.add_argument("--no-fit", action="store_true", help="use the existing fitted detector parameter sets")
     p.set_defaults(func=_main)
 
