@@ -1,7 +1,7 @@
 """The 2-DOF planar arm, written once in CasADi.
 
 Revolute joints, point masses at the link tips, gravity along -y; ``q1`` from
-the x-axis, ``q2`` relative to link 1 (SYSTEM.md, arm2dof)::
+the x-axis, ``q2`` relative to link 1 (docs/blocks.md, *arm2dof*)::
 
     M(q) q'' + C(q, q') q' + G(q) = tau + d
 

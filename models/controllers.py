@@ -1,11 +1,11 @@
-"""The controller blocks: pd, computed_torque, adaptive (SYSTEM.md section 1).
+"""The controller blocks: pd, computed_torque, adaptive (docs/blocks.md, *Blocks*).
 
 Common interface
 ----------------
 inputs   ``qd[1..2]``, ``dqd[1..2]``, ``ddqd[1..2]`` (desired, from the trajectory)
          and ``q[1..2]``, ``dq[1..2]`` (measured);
 outputs  ``tau[1..2]`` (joint torque command) and ``e[1..2] = qd - q``, the
-         tracking error in the sign SYSTEM.md reports (extra output, recorded
+         tracking error in the sign docs/blocks.md fixes (extra output, recorded
          by default so every run carries its own error).
 
 Every block takes all five inputs even when its law ignores some (pd ignores

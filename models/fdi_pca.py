@@ -1,7 +1,7 @@
 """The fdi_pca block: the paper's PCA parity-space detector, online part.
 
 A sampled block (discrete state, sample period ``Ts``; see :mod:`models.block`)
-of the measurement ``z[1..6]`` and the fitted model (SYSTEM.md, *fdi_pca*; the
+of the measurement ``z[1..6]`` and the fitted model (docs/blocks.md, *fdi_pca*; the
 maths is in :mod:`models.pca`, whose :func:`models.pca.monitor` is this
 block's numpy twin). At each sample instant::
 
@@ -42,7 +42,7 @@ Parameters
 The fitted model enters as parameters ``mean[i]``, ``scale[i]``, ``V[i,j]``
 (18 x 17: ``m (LAGS_MAX + 1)`` rows, zero-padded), ``Sinv[i,j]`` (17 x 17,
 zero-padded), ``T_threshold``, ``Q_threshold`` (echoed by the outputs
-``T_limit``, ``Q_limit``, whose names SYSTEM.md fixes; a block may not use one
+``T_limit``, ``Q_limit``, whose names the interface fixes; a block may not use one
 name twice), ``T1_threshold``, ``T2_threshold`` and ``lags``, so one FMU
 serves every fitted model (any ``dp``, lags 0..2); ``armcosim fit-fdi``
 writes them to ``build/params/fdi_pca.ssv``. The defaults are a placeholder

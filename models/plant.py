@@ -1,4 +1,4 @@
-"""The arm2dof plant block (SYSTEM.md section 1)."""
+"""The arm2dof plant block (docs/blocks.md, *arm2dof*)."""
 from __future__ import annotations
 
 import casadi as ca

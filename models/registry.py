@@ -1,4 +1,4 @@
-"""Every shipped block, by the FMU name SYSTEM.md gives it."""
+"""Every shipped block, by its FMU name (docs/blocks.md)."""
 from __future__ import annotations
 
 from importlib import import_module
@@ -17,7 +17,7 @@ BLOCKS = {
 
 
 def block_names() -> list[str]:
-    """Names of all shipped blocks, in SYSTEM.md order."""
+    """Names of all shipped blocks, plant first, detectors last (the order of docs/blocks.md)."""
     return list(BLOCKS)
 
 

@@ -1,4 +1,4 @@
-"""The trajectory block: an ellipse in Cartesian space, in joint space (SYSTEM.md).
+"""The trajectory block: an ellipse in Cartesian space, in joint space (docs/blocks.md, *trajectory*).
 
 Path (phase chosen so the lap starts on the positive x semi-axis and runs
 counter-clockwise for ``omega > 0``)::

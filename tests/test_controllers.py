@@ -12,7 +12,7 @@ PD, CT, AD = pd_block(), computed_torque_block(), adaptive_block()
 SIGNALS = ("qd", "dqd", "ddqd", "q", "dq")
 
 
-# --- independent reference (numpy, written from SYSTEM.md, not from models.arm) ---
+# --- independent reference (numpy, written from docs/blocks.md's equations, not from models.arm) ---
 def M_ref(q, m1, m2, l1, l2):
     c2 = np.cos(q[1])
     m11 = (m1 + m2) * l1**2 + m2 * l2**2 + 2 * m2 * l1 * l2 * c2

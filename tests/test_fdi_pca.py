@@ -82,7 +82,7 @@ def test_chi2_limit_matches_tables():
 @pytest.mark.parametrize("alpha, rel", [(0.1, 0.02), (0.01, 0.08)])
 def test_jackson_mudholkar_limit_against_monte_carlo(alpha, rel):
     # the approximation is conservative in the far tail when one eigenvalue dominates
-    lam = np.array([0.045, 0.010, 0.003])                # FIELD-NOTES residual eigenvalues
+    lam = np.array([0.045, 0.010, 0.003])                # the paper's residual eigenvalues (docs/NOTES.md)
     q = (np.random.default_rng(0).normal(size=(1_000_000, 3)) ** 2) @ lam
     exact = np.quantile(q, 1 - alpha)
     limit = pca.jackson_mudholkar_limit(lam, alpha)

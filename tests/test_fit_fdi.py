@@ -241,7 +241,7 @@ def test_fit_on_the_real_closed_loop(tmp_path, monkeypatch):
     result = ff.fit_fdi(runs=1, verbose=False, model_out=tmp_path / "fdi_model.ssv")
     lam = result.model.eigenvalues
     assert result.samples.shape == (628 - 50, 6)
-    assert result.model.explained > 0.95                            # FIELD-NOTES: about 99 %
+    assert result.model.explained > 0.95                            # docs/NOTES.md: about 99 %
     assert lam[0] == pytest.approx(2.97, rel=0.15)
 
 

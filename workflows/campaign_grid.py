@@ -32,7 +32,7 @@ stuck        the size has no effect: one run per (seed, channel, onset, ...), si
 ===========  ==================================================================
 
 The same size is also reported in units of the channel's *signal* std
-(``std[k]`` of the channel on a fault-free lap; SYSTEM.md section 3): the
+(``std[k]`` of the channel on a fault-free lap; docs/FDI.md): the
 added deviation (for a drift: after 1 s) over ``std[k]``. ``rms[k]`` and
 ``std[k]`` come from one fault-free lap (6.28 s, or the run length if
 longer) of the detector's system with noise seed 1, sampled from ``skip``

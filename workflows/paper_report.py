@@ -56,7 +56,7 @@ def _metrics_section(rep) -> list[str]:
                   f"of the variance; T limit (chi-square({m.m - m.dp}), alpha {m.alpha:g}) "
                   f"{m.T_limit:.4g}, Q limit {m.Q_limit:.4g}. The nominal alpha is the false-alarm rate "
                   "the chi-square test promises for white Gaussian residuals; the parity residual here "
-                  "is the path's curvature (SYSTEM.md section 3), so the measured false-alarm rate "
+                  "is the path's curvature (docs/FDI.md), so the measured false-alarm rate "
                   "above is the one to quote.", ""]
     for label, m in rep.metrics.items():
         if m is not None:

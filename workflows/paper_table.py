@@ -37,10 +37,10 @@ from workflows.evaluate import sample_rows
 
 #: End of the initial transient left out of RMS and max |e| (s).
 TRANSIENT = 1.0
-#: Agreement required for "match" (deg per joint); SYSTEM.md requires it of the PD row.
+#: Agreement required for "match" (deg per joint); the PD row must meet it (docs/REPRODUCTION.md).
 MATCH_TOL = 0.05
 
-#: The paper's steady-state errors ``qd - q`` (deg) per scenario (SYSTEM.md section 2,
+#: The paper's steady-state errors ``qd - q`` (deg) per scenario (docs/blocks.md, *Scenarios*;
 #: paper section V). Reference values only.
 PAPER = {
     "pd": (7.5256, 2.7662),
