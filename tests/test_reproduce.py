@@ -1,4 +1,4 @@
-"""``armcosim reproduce``: artefacts of a shortened run, the PD row and the paper's ranking on a full lap."""
+"""``armcosim reproduce``: artefacts of a shortened run, the PD row and the paper's claims on a full lap."""
 from __future__ import annotations
 
 import csv
@@ -55,14 +55,24 @@ def test_verdict(final, expected):
     assert paper_table.verdict(row) == expected
 
 
-def test_ranking_checks_flag_a_pd_row_that_is_not_worst():
+def test_claims_flag_a_pd_row_that_is_not_worst():
     rows = {n: paper_table.Row(n, final=(v, v), rms=(v, v))
             for n, v in (("pd", 1.0), ("ct_exact", 0.01), ("ct_mismatch", 0.5), ("adaptive", 0.05),
                          ("nn", 0.05))}
-    checks = {c.name: c for c in paper_table.ranking_checks(rows)}
-    assert not checks["PD worst by >= 10x"].passed
-    assert checks["ct_mismatch worse than ct_exact"].passed
-    assert not checks["adaptive better than ct_exact"].required
+    claims = {c.key: c for c in paper_table.paper_claims(rows)}
+    assert set(claims) == {c.key for c in paper_table.CLAIMS}
+    assert claims["pd_worst"].holds is False and "2 x the next worst (ct_mismatch" in claims["pd_worst"].detail
+    assert claims["mismatch_worse"].holds is True
+    assert claims["adaptive_beats_ct_exact"].holds is False and claims["adaptive_as_good_as_nn"].holds is True
+    summary = paper_table.claims_summary(list(claims.values()))
+    assert summary.startswith(f"{sum(c.holds for c in claims.values())} of 8 of the paper's claims hold; not: ")
+
+
+def test_a_claim_without_its_rows_is_not_decided():
+    rows = {"pd": paper_table.Row("pd", final=(1.0, 1.0), rms=(1.0, 1.0))}
+    claims = {c.key: c for c in paper_table.paper_claims(rows)}
+    assert claims["ct_exact_beats_pd"].holds is None and "no result for ct_exact" in claims["ct_exact_beats_pd"].detail
+    assert "yes" not in paper_table.claims_markdown([claims["ct_exact_beats_pd"]]).split("\n", 2)[2]
 
 
 # ------------------------------------------------------------ a shortened run
@@ -81,6 +91,25 @@ def test_quick_run_writes_every_artefact(quick):
     assert float(rows["pd"]["t_last_s"]) == pytest.approx(1.99)
     assert float(rows["pd"]["paper_e1_deg"]) == paper_table.PAPER["pd"][0]   # reference column
     assert rows["pd"]["final_e1_deg"] != rows["pd"]["paper_e1_deg"]          # ours is measured
+
+
+def test_quick_run_figures_open_and_are_not_blank(quick):
+    from PIL import Image
+    for name in FIGURES:
+        with Image.open(quick.out_dir / name) as im:
+            assert im.format == "PNG" and im.size[0] >= 500 and im.size[1] >= 300, (name, im.size)
+            colors = im.convert("L").getcolors(maxcolors=1 << 16)
+            assert colors is not None and len(colors) > 20, f"{name} looks blank"
+
+
+def test_quick_run_report_states_the_claims_and_what_the_figures_show(quick):
+    report = (quick.out_dir / "report.md").read_text()
+    assert "### The paper's claims about its controllers" in report
+    assert paper_table.claims_summary(quick.claims) in report
+    for claim in paper_table.CLAIMS:
+        assert f"| {claim.text} |" in report
+    assert "ranking ok" not in report and "informative" not in report
+    assert "## What the figures show" in report and "fig. 8, fdi_paper without faults" in report
 
 
 def test_quick_run_reports_fdi_metrics_and_training(quick):
@@ -116,15 +145,17 @@ def test_pd_row_matches_the_paper_on_the_full_lap(build_root, quick):
         assert abs(ours - paper) <= paper_table.MATCH_TOL, (row.final, paper_table.PAPER["pd"])
 
 
-def test_ranking_holds_on_the_full_lap(build_root, quick):
+def test_the_claims_we_explain_hold_on_the_full_lap(build_root, quick):
+    """docs/REPRODUCTION.md: every claim holds except the two that rank adaptation above the exact
+    computed-torque controller (zero error when nothing disturbs it)."""
     rows = {n: _lap(n) for n in paper_table.RANKED}          # nn uses the set trained by `quick`
-    checks = paper_table.ranking_checks(rows)
-    assert len([c for c in checks if c.required]) == 4
-    failed = [f"{c.name}: {c.detail}" for c in checks if c.required and not c.passed]
-    assert not failed
+    claims = {c.key: c for c in paper_table.paper_claims(rows)}
     assert all(math.isfinite(r.rms_norm) for r in rows.values())
-    # the same ranking on the final errors, the paper's own measure
-    assert all(c.passed for c in paper_table.ranking_checks(rows, "final_norm") if c.required)
+    for key in ("pd_worst", "ct_exact_beats_pd", "mismatch_worse", "adaptive_beats_pd", "adaptive_beats_ct_mismatch"):
+        assert claims[key].holds and claims[key].holds_final, (key, claims[key].detail, claims[key].detail_final)
+    assert claims["adaptive_as_good_as_nn"].holds, claims["adaptive_as_good_as_nn"].detail
+    for key in ("nn_beats_ct_exact", "adaptive_beats_ct_exact"):
+        assert claims[key].holds is False, (key, claims[key].detail)
 
 
 def test_quick_run_keeps_its_short_fit_out_of_the_build_root(build_root, quick):

@@ -22,7 +22,11 @@ def _fmt(v) -> str:
 
 
 def _command(rep, quick: bool, stop_given: bool) -> str:
-    cmd = f"armcosim reproduce --out {rep.out_dir}"
+    from workflows.paths import results_dir
+    from workflows.reproduce import DEFAULT_OUT
+
+    default = Path(rep.out_dir).resolve() == results_dir(DEFAULT_OUT).resolve()
+    cmd = "armcosim reproduce" + ("" if default else f" --out {rep.out_dir}")
     if quick:
         cmd += " --quick"
     if stop_given:
@@ -81,15 +85,15 @@ def _commands_section(rep, cmd: str) -> list[str]:
              "One scenario at a time (after `armcosim train` and `armcosim fit-fdi`):", "", "```"]
     for name in ("pd", "ct_exact", "ct_mismatch", "adaptive", "nn", "fdi_paper", "fdi_model",
                  "fdi_closed_loop"):
-        lines.append(f"armcosim run {name}{st} --out {name}.csv")
-    lines.append(f"armcosim run pd{st} --set plant.d[1]=1 --set plant.d[2]=1 --out pd+d.csv   "
+        lines.append(f"armcosim run {name}{st} --out results/runs/{name}.csv")
+    lines.append(f"armcosim run pd{st} --set plant.d[1]=1 --set plant.d[2]=1 --out results/runs/pd+d.csv   "
                  "# sensitivity rows")
     alpha_run = rep.runs.get("fdi_paper/alpha_0.01")
     if alpha_run is not None:
         sets = " ".join(f"--set {s.replace(' = ', '=')}" for s in alpha_run.sets if s.startswith("fdi.")
                         and "=" in s)
-        lines.append(f"armcosim run fdi_paper{st} {sets} --out fdi_paper_alpha001.csv")
-    lines.append("armcosim evaluate fdi_paper.csv")
+        lines.append(f"armcosim run fdi_paper{st} {sets} --out results/runs/fdi_paper_alpha001.csv")
+    lines.append("armcosim evaluate results/runs/fdi_paper.csv")
     lines += ["```", "",
               f"The closed loop without accommodation ({'fdi_closed_loop/raw_z'}) rewires the scenario "
               "through the API:", "", "```python",
@@ -97,6 +101,43 @@ def _commands_section(rep, cmd: str) -> list[str]:
               "system, changed = without_accommodation('fdi_closed_loop')",
               f"results = system.simulate(stop_time={stop:g})", "```", ""]
     return lines
+
+
+def _figure_notes(rep) -> list[str]:
+    """What the figures show that a reader would stop at (:mod:`workflows.figure_notes`), per figure."""
+    from workflows import figure_notes as notes
+    from workflows.errors import EvaluateError
+    from workflows.reproduce import RAW
+
+    def res(name):
+        run = rep.runs.get(name)
+        return run.results if run is not None and run.results is not None and not run.error else None
+
+    wanted = [(notes.transient, f"fig. {fig}, {name}", (name,), {})
+              for fig, name in (("4", "nn"), ("5", "pd"), ("6", "ct_exact"), ("6", "ct_mismatch"), ("7", "adaptive"))]
+    wanted.append((notes.startup_alarms, "fig. 8, fdi_paper without faults (fdi_pca)", ("fdi_paper/fault_free",),
+                   {"faulted": res("fdi_paper")}))
+    wanted += [(notes.isolations, f"fig. 9, {label}", (name,), {}) for label, name in (
+        ("fdi_paper (fdi_pca, alpha 0.1)", "fdi_paper"), ("fdi_paper (fdi_pca, alpha 0.01)", "fdi_paper/alpha_0.01"),
+        ("fdi_model", "fdi_model"))]
+    for name, label in (("fdi_closed_loop", "controller fed by zhat"), (RAW, "controller fed by raw z")):
+        wanted += [(notes.closed_loop, f"fig. 10, {name} ({label})", (name,), {}),
+                   (notes.isolations, f"fig. 10, {name}: the detector", (name,), {})]
+    lines = []
+    for fn, label, names, kw in wanted:
+        runs = [res(n) for n in names]
+        if any(r is None for r in runs):
+            continue
+        try:
+            text = fn(label, *runs, **kw)
+        except EvaluateError:            # a run without the columns the note needs
+            continue
+        if text:
+            lines.append(f"- {text}")
+    if not lines:
+        return []
+    return ["## What the figures show", "", "Computed from the runs above (`workflows/figure_notes.py`): what a "
+            "reader of each figure would stop at, in numbers.", ""] + lines + [""]
 
 
 def write_report(rep, path, *, quick: bool = False, stop_given: bool = False) -> Path:
@@ -115,10 +156,14 @@ def write_report(rep, path, *, quick: bool = False, stop_given: bool = False) ->
               f"n = 628 samples end at k = 627, t = 6.27 s); RMS and max |e| over the 10 ms samples "
               f"with {cut:g} s < t <= {last:.2f} s (after the transient). The paper columns are its "
               "published numbers (reference only). Verdict: `match` = within "
-              f"{paper_table.MATCH_TOL} deg on both joints, `within 2x`, or `differs >2x`; then whether "
-              "the row keeps the paper's ranking (checked on the RMS after the transient, below). "
+              f"{paper_table.MATCH_TOL} deg on both joints, `within 2x`, or `differs >2x`. "
               "docs/REPRODUCTION.md explains every row more than 2x off.", "",
-              paper_table.markdown(rep.rows, rep.checks), ""]
+              paper_table.markdown(rep.rows).rstrip(), "",
+              "### The paper's claims about its controllers", "",
+              "Each claim the paper makes about its controllers, checked on our rows: on the RMS of the "
+              "error after the transient (norm over both joints, deg) and on the final sample (largest joint "
+              f"error, deg). {paper_table.claims_summary(rep.claims)}", "",
+              paper_table.claims_markdown(rep.claims).rstrip(), ""]
     if rep.pd_at_stop is not None and rep.pd_at_stop.ok:
         r = rep.pd_at_stop
         lines += [f"The other reading of the last sample, the row at the stop time t = {r.t_last:.2f} s "
@@ -128,7 +173,9 @@ def write_report(rep, path, *, quick: bool = False, stop_given: bool = False) ->
               "The paper applied the disturbance only in the nn run as far as its text says; these "
               "runs show what the other rows would be if it had applied it to all of them "
               "(`sensitivity.csv`).", "",
-              paper_table.markdown(rep.sensitivity, rep.sensitivity_checks), "",
+              paper_table.markdown(rep.sensitivity).rstrip(), "",
+              f"The claims on these runs: {paper_table.claims_summary(rep.sensitivity_claims)}", "",
+              paper_table.claims_markdown(rep.sensitivity_claims).rstrip(), "",
               "### Diagnostic runs (they test the explanations in docs/REPRODUCTION.md)", "",
               paper_table.markdown(rep.diagnostics), ""]
     lines += ["## Offline RLS training of the nn controller", ""]
@@ -141,6 +188,7 @@ def write_report(rep, path, *, quick: bool = False, stop_given: bool = False) ->
             lines += [f"**{caption}**", "", f"![{caption}]({fname})", ""]
         else:
             lines += [f"**{caption}**: not drawn (a run it needs failed, see below).", ""]
+    lines += _figure_notes(rep)
     failed = [r for r in rep.runs.values() if r.error]
     if failed:
         lines += ["## Failed runs", ""] + [f"- {r.name}: {r.error}" for r in failed] + [""]

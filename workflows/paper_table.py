@@ -16,9 +16,11 @@ Definitions (also in ``docs/REPRODUCTION.md``)
   :data:`MATCH_TOL` (0.05 deg) of the paper, ``differs >2x`` when either
   joint's magnitude is more than twice or less than half the paper's,
   ``within 2x`` otherwise; ``; sign differs`` is appended when a joint's sign
-  is opposite; then the ranking checks the row takes part in
-  (:func:`ranking_checks`): ``ranking ok`` or ``ranking differs`` (required
-  checks), and the name of any failing informative check.
+  is opposite.
+* The paper's claims about its controllers (:data:`CLAIMS`, :func:`paper_claims`):
+  each checked on our rows, yes or no with the numbers, on the RMS after the
+  transient and on the final sample. No claim is "informative" or optional:
+  the report and the README print every one.
 
 The paper's numbers (:data:`PAPER`) are reference columns only; they never
 enter the measured columns.
@@ -180,77 +182,119 @@ def verdict(row: Row) -> str:
     return out
 
 
+@dataclass(frozen=True)
+class Claim:
+    """One of the paper's claims about its controllers, as a rule on our rows.
+
+    ``rule(value) -> (holds, numbers)`` takes a function giving a scenario's error
+    measure (deg) and returns whether the claim holds and the numbers it compared.
+    """
+
+    key: str
+    text: str
+    source: str
+    rows: tuple
+    rule: object = field(repr=False, compare=False)
+
+
+def _lt(a, b):
+    return lambda v: (v(a) < v(b), f"{a} {v(a):.4g} vs {b} {v(b):.4g}")
+
+
+def _gt(a, b):
+    return lambda v: (v(a) > v(b), f"{a} {v(a):.4g} vs {b} {v(b):.4g}")
+
+
+def _pd_worst(v):
+    others = {n: v(n) for n in RANKED[1:]}
+    worst = max(others, key=others.get)
+    ratio = v("pd") / others[worst] if others[worst] > 0 else math.inf
+    return ratio >= 10.0, f"pd {v('pd'):.4g} = {ratio:.3g} x the next worst ({worst} {others[worst]:.4g})"
+
+
+def _as_good(a, b, factor=2.0):
+    def rule(v):
+        hi, lo = max(v(a), v(b)), min(v(a), v(b))
+        ratio = hi / lo if lo > 0 else math.inf
+        return ratio <= factor, f"{a} {v(a):.4g} vs {b} {v(b):.4g} ({ratio:.3g} x)"
+    return rule
+
+
+#: The paper's claims about its controllers (section V.C, and the order its own numbers show),
+#: in the paper's order. ``source`` says where each comes from.
+CLAIMS = (
+    Claim("pd_worst", "PD is worst, by an order of magnitude (>= 10x every other controller)",
+          f"its numbers: PD {max(map(abs, PAPER['pd'])):g} deg, every other row <= "
+          f"{max(abs(x) for n in RANKED[1:] for x in PAPER[n]):g} deg", RANKED, _pd_worst),
+    Claim("ct_exact_beats_pd", "computed torque with the exact model is better than PD",
+          "V.C: \"better than that using a PD controller\"", ("ct_exact", "pd"), _lt("ct_exact", "pd")),
+    Claim("nn_beats_ct_exact", "the proposed model (nn) is better than computed torque with the exact model",
+          "V.C: \"but is not as good as the proposed model\"", ("nn", "ct_exact"), _lt("nn", "ct_exact")),
+    Claim("mismatch_worse", "computed torque with the mismatched model (M x 0.4) is worse than with the exact one",
+          "V.C / I: \"needs the exact model to have good performance\"", ("ct_mismatch", "ct_exact"),
+          _gt("ct_mismatch", "ct_exact")),
+    Claim("adaptive_beats_pd", "adaptive is better than PD", "V.C: \"better than the PD controller\"",
+          ("adaptive", "pd"), _lt("adaptive", "pd")),
+    Claim("adaptive_beats_ct_mismatch", "adaptive is better than computed torque with the mismatched model",
+          "V.C: \"and computed torque model\"", ("adaptive", "ct_mismatch"), _lt("adaptive", "ct_mismatch")),
+    Claim("adaptive_beats_ct_exact", "adaptive is better than computed torque with the exact model",
+          "V.C: \"and computed torque model\"", ("adaptive", "ct_exact"), _lt("adaptive", "ct_exact")),
+    Claim("adaptive_as_good_as_nn", "adaptive is as good as the proposed model (nn): within 2x of it",
+          "V.C: \"as good as the proposed model\"", ("adaptive", "nn"), _as_good("adaptive", "nn")),
+)
+
+
 @dataclass
-class Check:
-    """One ranking rule: its name, whether it holds, the numbers it compared, the rows involved."""
+class ClaimResult:
+    """A claim checked on our rows: on the RMS after the transient and on the final sample.
 
-    name: str
-    passed: bool
+    ``holds`` / ``holds_final`` are None when a row it needs is missing or failed.
+    """
+
+    claim: Claim
+    holds: bool | None
     detail: str
-    rows: tuple = field(default_factory=tuple)
-    required: bool = True
+    holds_final: bool | None
+    detail_final: str
+
+    @property
+    def key(self) -> str:
+        return self.claim.key
 
 
-def ranking_checks(rows: dict, measure: str = "rms_norm") -> list[Check]:
-    """The paper's ranking as checks on ``measure`` (``rms_norm`` or ``final_norm``).
+def paper_claims(rows: dict) -> list[ClaimResult]:
+    """Every claim of :data:`CLAIMS` on ``rows`` (scenario -> :class:`Row`).
 
-    1. PD worst by an order of magnitude: PD >= 10 x every other controller.
-    2. Model mismatch worse than the exact model: ct_mismatch > ct_exact.
-    3. Adaptive and nn better than the controllers without an exact model (pd, ct_mismatch).
-    4. Adaptive and nn better than ct_exact too (the paper's order; an exact
-       computed-torque controller has zero error unless disturbed, so this one
-       is reported, not required).
-
-    Rows missing from ``rows`` or failed leave their checks out.
+    Each is decided on the RMS of the error vector after the transient
+    (:attr:`Row.rms_norm`, what one final sample estimates badly) and, as the
+    paper measured, on the final sample (:attr:`Row.final_norm`).
     """
-    def val(name):
-        r = rows.get(name)
-        return getattr(r, measure) if r is not None and r.ok else None
-
-    checks = []
-    pd = val("pd")
-    others = {n: val(n) for n in RANKED[1:] if val(n) is not None}
-    if pd is not None and others:
-        worst = max(others, key=others.get)
-        ratio = pd / others[worst] if others[worst] > 0 else math.inf
-        checks.append(Check("PD worst by >= 10x", ratio >= 10.0,
-                            f"pd {pd:.4g} deg = {ratio:.3g} x the next worst ({worst} {others[worst]:.4g})",
-                            ("pd",) + tuple(others)))
-    if val("ct_exact") is not None and val("ct_mismatch") is not None:
-        checks.append(Check("ct_mismatch worse than ct_exact", val("ct_mismatch") > val("ct_exact"),
-                            f"ct_mismatch {val('ct_mismatch'):.4g} vs ct_exact {val('ct_exact'):.4g}",
-                            ("ct_exact", "ct_mismatch")))
-    for best in ("adaptive", "nn"):
-        if val(best) is None:
-            continue
-        rivals = [n for n in ("pd", "ct_mismatch") if val(n) is not None]
-        if rivals:
-            checks.append(Check(f"{best} better than {' and '.join(rivals)}",
-                                all(val(best) < val(n) for n in rivals),
-                                f"{best} {val(best):.4g} vs " + ", ".join(f"{n} {val(n):.4g}" for n in rivals),
-                                (best,) + tuple(rivals)))
-        if val("ct_exact") is not None:
-            checks.append(Check(f"{best} better than ct_exact", val(best) < val("ct_exact"),
-                                f"{best} {val(best):.4g} vs ct_exact {val('ct_exact'):.4g}",
-                                (best, "ct_exact"), required=False))
-    return checks
+    out = []
+    for claim in CLAIMS:
+        results = []
+        for measure in ("rms_norm", "final_norm"):
+            if all(rows.get(n) is not None and rows[n].ok for n in claim.rows):
+                holds, detail = claim.rule(lambda n, m=measure: getattr(rows[n], m))
+                results.append((bool(holds), detail))
+            else:
+                missing = [n for n in claim.rows if rows.get(n) is None or not rows[n].ok]
+                results.append((None, f"no result for {', '.join(missing)}"))
+        out.append(ClaimResult(claim, results[0][0], results[0][1], results[1][0], results[1][1]))
+    return out
 
 
-def apply_verdicts(rows: dict, checks: list[Check]) -> None:
-    """Fill each row's ``verdict``: :func:`verdict` plus ``ranking ok`` / ``ranking differs``.
+def claims_summary(claims: list[ClaimResult]) -> str:
+    """One sentence: how many of the claims hold, and which do not (on the RMS after the transient)."""
+    decided = [c for c in claims if c.holds is not None]
+    failing = [c.claim.text for c in decided if not c.holds]
+    head = f"{sum(c.holds for c in decided)} of {len(decided)} of the paper's claims hold"
+    return head + (f"; not: {'; '.join(failing)}" if failing else "") + "."
 
-    Only required checks decide ``ranking ok``; a failing informative check
-    (adaptive/nn vs ct_exact) is named after it.
-    """
-    for name, row in rows.items():
-        v = verdict(row)
-        required = [c for c in checks if name in c.rows and c.required]
-        informative = [c.name for c in checks if name in c.rows and not c.required and not c.passed]
-        if required and row.ok:
-            v += "; ranking ok" if all(c.passed for c in required) else "; ranking differs"
-        if informative and row.ok:
-            v += " (informative check fails: " + ", ".join(informative) + ")"
-        row.verdict = v
+
+def apply_verdicts(rows: dict) -> None:
+    """Fill each row's ``verdict`` (:func:`verdict`); the claims are reported on their own."""
+    for row in rows.values():
+        row.verdict = verdict(row)
 
 
 # ------------------------------------------------------------------ output
@@ -280,8 +324,8 @@ def _f(v, digits=4):
     return "" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
 
 
-def markdown(rows, checks=None) -> str:
-    """The table (and the ranking checks) as Markdown."""
+def markdown(rows, claims=None) -> str:
+    """The table (and the paper's claims, :func:`claims_markdown`) as Markdown."""
     lines = ["| scenario | final e1 (deg) | final e2 (deg) | paper e1 | paper e2 | RMS e1 | RMS e2 "
              "| max e1 | max e2 | verdict |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
@@ -291,15 +335,25 @@ def markdown(rows, checks=None) -> str:
         lines.append(f"| {r.scenario} | {_f(r.final[0])} | {_f(r.final[1])} | {_f(paper[0])} | "
                      f"{_f(paper[1])} | {_f(r.rms[0])} | {_f(r.rms[1])} | {_f(r.max_abs[0])} | "
                      f"{_f(r.max_abs[1])} | {verdict_text} |")
-    if checks:
-        lines += ["", "| ranking check | holds | numbers |", "|---|---|---|"]
-        for c in checks:
-            tag = ("yes" if c.passed else "NO") + ("" if c.required else " (informative)")
-            lines.append(f"| {c.name} | {tag} | {c.detail} |")
+    if claims:
+        lines += ["", claims_markdown(claims).rstrip("\n")]
     return "\n".join(lines) + "\n"
 
 
-def text(rows, checks=None) -> str:
+def claims_markdown(claims) -> str:
+    """The claims as a Markdown table: the claim, yes/no on the RMS after the transient and on the
+    final sample, with the numbers compared (deg)."""
+    def yes(v):
+        return "n/a" if v is None else ("yes" if v else "**NO**")
+    lines = ["| the paper's claim | holds (RMS after the transient) | holds (final sample) | where the paper "
+             "says it |", "|---|---|---|---|"]
+    for c in claims:
+        lines.append(f"| {c.claim.text} | {yes(c.holds)}: {c.detail} | {yes(c.holds_final)}: {c.detail_final} "
+                     f"| {c.claim.source} |")
+    return "\n".join(lines) + "\n"
+
+
+def text(rows, claims=None) -> str:
     """The table as fixed-width text for the terminal."""
     head = (f"{'scenario':<22}{'final e1':>9}{'e2':>9}  {'paper e1':>9}{'e2':>9}  {'RMS e1':>8}{'e2':>8}"
             f"  {'max e1':>8}{'e2':>8}  verdict")
@@ -309,7 +363,9 @@ def text(rows, checks=None) -> str:
         out.append(f"{r.scenario:<22}{_f(r.final[0]):>9}{_f(r.final[1]):>9}  {_f(paper[0]):>9}"
                    f"{_f(paper[1]):>9}  {_f(r.rms[0]):>8}{_f(r.rms[1]):>8}  {_f(r.max_abs[0]):>8}"
                    f"{_f(r.max_abs[1]):>8}  {r.verdict}{' (' + r.note + ')' if r.note else ''}")
-    for c in checks or []:
-        out.append(f"  ranking: {c.name}: {'yes' if c.passed else 'NO'}"
-                   f"{'' if c.required else ' (informative)'} -- {c.detail}")
+    for c in claims or []:
+        yn = {None: "n/a", True: "yes", False: "NO"}
+        out.append(f"  claim: {c.claim.text}: {yn[c.holds]} (RMS: {c.detail}); {yn[c.holds_final]} (final)")
+    if claims:
+        out.append(f"  {claims_summary(claims)}")
     return "\n".join(out)

@@ -7,7 +7,8 @@ through :mod:`cosim` and writes to the output directory:
 
 * ``table.md``, ``table.csv``: per scenario the final error ``qd - q`` (deg)
   at the last sample of the lap, RMS and max ``|e|`` after the transient,
-  beside the paper's numbers, with a verdict (definitions in
+  beside the paper's numbers, with a verdict, and the paper's claims about
+  its controllers, each yes or no with the numbers (definitions in
   :mod:`workflows.paper_table`); ``sensitivity.csv``: the same controllers
   with the nn scenario's disturbance ``d = [1, 1]`` N.m;
 * the figures of :data:`workflows.figures.FIGURES`;
@@ -221,9 +222,9 @@ class Reproduction:
     out_dir: Path
     stop_time: float
     rows: list
-    checks: list
+    claims: list
     sensitivity: list
-    sensitivity_checks: list
+    sensitivity_claims: list
     diagnostics: list
     pd_at_stop: object
     runs: dict
@@ -331,12 +332,12 @@ def _run_all(out: Path, stop: float, quick: bool, t_start: float, *, train: bool
         runs[label] = simulate(scenario, stop, sets=values, label=label, algorithm=algorithm)
 
     rows = {n: _row(runs[n], stop, paper_key=n) for n in CONTROLLERS + FDI + (RAW,)}
-    checks = paper_table.ranking_checks({n: rows[n] for n in CONTROLLERS})
-    paper_table.apply_verdicts(rows, checks)
+    claims = paper_table.paper_claims({n: rows[n] for n in CONTROLLERS})
+    paper_table.apply_verdicts(rows)
     sens = {n: _row(r, stop, paper_key=n) for n, r in sens_runs.items()}
     sens["nn"] = copy.copy(rows["nn"])            # nn already runs with d = [1, 1]
-    sens_checks = paper_table.ranking_checks(sens)
-    paper_table.apply_verdicts(sens, sens_checks)
+    sens_claims = paper_table.paper_claims(sens)
+    paper_table.apply_verdicts(sens)
 
     # the other reading of "the last sample": the row at the stop time (the next lap's first sample)
     pd_at_stop = None
@@ -346,19 +347,19 @@ def _run_all(out: Path, stop: float, quick: bool, t_start: float, *, train: bool
         pd_at_stop.verdict = paper_table.verdict(pd_at_stop)
     row_list = list(rows.values())
     paper_table.write_csv(row_list, out / "table.csv")
-    (out / "table.md").write_text(paper_table.markdown(row_list, checks))
+    (out / "table.md").write_text(paper_table.markdown(row_list, claims))
     diagnostics = [_row(runs[label], stop, paper_key=scenario)
                    for label, (scenario, _, _) in DIAGNOSTICS.items()]
     for row, (_, _, what) in zip(diagnostics, DIAGNOSTICS.values()):
         row.verdict = paper_table.verdict(row)
         row.note = row.note or what
     paper_table.write_csv(list(sens.values()) + diagnostics, out / "sensitivity.csv")
-    print(paper_table.text(row_list, checks))
+    print(paper_table.text(row_list, claims))
 
     _say("drawing figures")
     figs = _figures(out, runs, trained)
-    rep = Reproduction(out_dir=out, stop_time=stop, rows=row_list, checks=checks,
-                       sensitivity=list(sens.values()), sensitivity_checks=sens_checks,
+    rep = Reproduction(out_dir=out, stop_time=stop, rows=row_list, claims=claims,
+                       sensitivity=list(sens.values()), sensitivity_claims=sens_claims,
                        diagnostics=diagnostics, pd_at_stop=pd_at_stop, runs=runs,
                        metrics=metrics, training=training, fit=fit_result, figures=figs)
     rep.seconds = time.perf_counter() - t_start
