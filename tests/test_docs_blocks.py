@@ -125,7 +125,7 @@ def test_no_file_points_outside_the_repository():
     bad = []
     for path in _tracked():
         rel = path.relative_to(ROOT).as_posix()
-        if rel in PENDING or not path.is_file() or path.suffix in (".png", ".fmu", ".so"):
+        if rel in PENDING or path == Path(__file__) or not path.is_file() or path.suffix in (".png", ".fmu", ".so"):
             continue
         try:
             text = path.read_text()
