@@ -19,6 +19,7 @@ the current directory). The content-addressed build cache is separate:
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 from pathlib import Path
@@ -57,6 +58,23 @@ def build_root() -> Path:
     return Path(env) if env else home() / "build"
 
 
+@contextlib.contextmanager
+def using_build_root(root):
+    """Inside the block, ``root`` is the build root (``$ARMCOSIM_BUILD``); ``None`` leaves it alone."""
+    if root is None:
+        yield
+        return
+    before = os.environ.get("ARMCOSIM_BUILD")
+    os.environ["ARMCOSIM_BUILD"] = str(root)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("ARMCOSIM_BUILD", None)
+        else:
+            os.environ["ARMCOSIM_BUILD"] = before
+
+
 def results_dir(name: str) -> Path:
     """Default output directory of a command's results: ``home() / "results" / name``."""
     return home() / "results" / name
@@ -78,4 +96,4 @@ def describe() -> str:
                       f"cache       {cache_root()}   ($ARMCOSIM_CACHE; content-addressed, shared)"])
 
 
-__all__ = ["project_root", "user_data_dir", "home", "build_root", "results_dir", "describe"]
+__all__ = ["project_root", "user_data_dir", "home", "build_root", "using_build_root", "results_dir", "describe"]

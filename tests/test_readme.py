@@ -34,9 +34,9 @@ blank where the rule says; ``export`` an SSP archive with its FMUs; ``build`` th
 ``check-block`` PASS lines; ``scenarios`` every shipped scenario; ``where`` the build root in the
 copy; ``train``/``fit-fdi`` the parameter set; ``pythonfmu build`` the FMU. After all blocks,
 ``git status --porcelain`` of the copy is empty: the commands leave the clone clean. No number a
-command prints is asserted (numbers change with the models); the README's campaign count must
-equal the count the grid computes, and after the full reproduction the README's claim table
-must say yes/no exactly as the report does.
+command prints is asserted (numbers change with the models); after the full reproduction the
+README's claim table must say yes/no exactly as the report does (and tests/test_campaign.py
+holds the README's campaign count to the one the grid computes).
 """
 from __future__ import annotations
 
@@ -306,11 +306,6 @@ def test_substitutions_only_touch_the_two_commands():
     assert substitute("python -m pytest -q") == "python -m pytest -q --collect-only"
     kept = "python -m pytest -q --armcosim-block controller=x.fmu build/foreign"
     assert substitute(kept) == kept
-
-
-def test_the_readme_states_the_campaign_count_the_grid_computes():
-    from workflows.campaign_grid import Grid
-    assert Grid().count_text() in (ROOT / "README.md").read_text()
 
 
 def test_readme_and_docs_run_in_order_from_a_fresh_copy(tmp_path):

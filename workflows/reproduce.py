@@ -15,18 +15,17 @@ through :mod:`cosim` and writes to the output directory:
 * ``report.md`` tying them together (:mod:`workflows.paper_report`).
 
 The fitted parameter sets go where the shipped scenarios read them
-(``$ARMCOSIM_BUILD/params``), so ``armcosim run nn`` afterwards uses them.
+(the build root's ``params/``, :mod:`cosim.locations`), so ``armcosim run nn`` afterwards uses them.
 """
 from __future__ import annotations
 
-import contextlib
 import copy
-import os
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cosim.locations import using_build_root
 from cosim.outputs import OutputDir, ensure_dir
 from models.channels import LAP
 from workflows.errors import EvaluateError, ReproduceError
@@ -235,23 +234,6 @@ class Reproduction:
     seconds: float = 0.0
 
 
-@contextlib.contextmanager
-def _build_root(root: Path | None):
-    """Use ``root`` as ``ARMCOSIM_BUILD`` inside the block (``None``: leave it)."""
-    if root is None:
-        yield
-        return
-    before = os.environ.get("ARMCOSIM_BUILD")
-    os.environ["ARMCOSIM_BUILD"] = str(root)
-    try:
-        yield
-    finally:
-        if before is None:
-            os.environ.pop("ARMCOSIM_BUILD", None)
-        else:
-            os.environ["ARMCOSIM_BUILD"] = before
-
-
 def reproduce(out_dir=None, stop_time: float | None = None, quick: bool = False, *,
               train: bool = True, fit: bool = True, build: bool = True) -> Reproduction:
     """Reproduce the paper: build, train, fit, run every scenario, write table, figures, report.
@@ -290,7 +272,7 @@ def reproduce(out_dir=None, stop_time: float | None = None, quick: bool = False,
     if out.exists() and not out.is_dir():
         raise ReproduceError(f"reproduce: --out {out} is a file; give a directory")
     ensure_dir(out)
-    with _build_root(out / "build" if quick else None):
+    with using_build_root(out / "build" if quick else None):
         return _run_all(out, stop, quick, t_start, train=train, fit=fit, build=build,
                         stop_given=stop_time is not None)
 

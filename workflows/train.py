@@ -83,7 +83,7 @@ class TrainResult:
 
 
 def default_out() -> Path:
-    """``$ARMCOSIM_BUILD/params/nn_theta.ssv`` (default ``build/params/nn_theta.ssv``)."""
+    """``params/nn_theta.ssv`` of the build root (:func:`cosim.locations.build_root`)."""
     from workflows.paths import params_dir
     return params_dir() / "nn_theta.ssv"
 
@@ -405,7 +405,7 @@ def register(subparsers) -> None:
                     "recursive least squares from a random theta and write theta0[1..5] as an "
                     "SSP parameter set for the adaptive block.")
     p.add_argument("--out", metavar="FILE.ssv", default=None, type=OutputFile(*SSV, what="parameter set"),
-                   help="parameter set to write (default $ARMCOSIM_BUILD/params/nn_theta.ssv)")
+                   help="parameter set to write (default: params/nn_theta.ssv of the build root, see armcosim where)")
     p.add_argument("--noise", metavar="SIGMA", type=float, nargs="+", default=[0.0],
                    help="std of Gaussian noise added to the recorded q, dq, ddq: one value for all "
                         "three or three values (default 0)")
