@@ -9,10 +9,11 @@ Marking convention (also in docs/CONVENTIONS.md)
   usage synopses with ``[OPTIONS]`` and for output.
 * An HTML comment on the line right before the fence marks the block:
 
-  - ``<!-- readme-test: slow -->``: a long command (the full reproduction, the default
-    campaign). The slow test runs it, in a fresh copy of its own; the ordered run skips it.
+  - ``<!-- readme-test: slow -->``: a long command (the full reproduction). The slow test runs
+    it, in a fresh copy of its own; the ordered run skips it.
   - ``<!-- readme-test: skip: REASON -->``: not run (benchmarks that take minutes, a command
-    that needs a cluster). Still checked: every ``armcosim`` command is parsed by armcosim's
+    that needs a cluster, the default campaign grid when the README also shows a shortened
+    form that runs). Still checked: every ``armcosim`` command is parsed by armcosim's
     own parser (the subcommand and options must exist), every ``python SCRIPT`` names a script
     that exists and answers ``--help``.
 
