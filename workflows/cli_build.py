@@ -5,38 +5,39 @@ import sys
 from pathlib import Path
 
 from cosim.outputs import OutputDir, ensure_dir
-
-
-class UsageError(ValueError):
-    """A user mistake on the command line; the CLI prints it and exits 1."""
+from workflows.errors import BuildError
 
 
 def register_build(subparsers) -> None:
     """Add ``build [--out DIR] [BLOCK ...]``."""
-    p = subparsers.add_parser("build", help="generate, compile and package FMUs (default: all blocks)")
-    p.add_argument("blocks", nargs="*", metavar="BLOCK", help="block names (default: all)")
-    p.add_argument("--out", default=None, type=OutputDir(), help="output directory (default build/fmus)")
+    from models.registry import block_names
+    p = subparsers.add_parser(
+        "build", help="generate, compile and package FMUs (default: all blocks)",
+        description="Generate each block's C code from its CasADi model, compile it with the system C compiler "
+                    "and package the FMU (FMI 2.0, co-simulation and, for continuous blocks, model exchange). "
+                    "Builds are reproducible and cached by content ($ARMCOSIM_CACHE): an unchanged block is a "
+                    "cache hit. Default output: the build root's fmus/ (armcosim where).")
+    p.add_argument("blocks", nargs="*", metavar="BLOCK",
+                   help=f"block names (default: all of {', '.join(block_names())})")
+    p.add_argument("--out", default=None, type=OutputDir(), metavar="DIR",
+                   help="output directory (default: the build root's fmus/, see armcosim where)")
     p.add_argument("--no-cache", action="store_true", help="rebuild even if an identical build is cached")
     p.set_defaults(func=run_build)
 
 
 def register_validate(subparsers) -> None:
     """Add ``validate FMU ...``."""
-    p = subparsers.add_parser("validate", help="check FMUs (fmpy validator, archive, binary); exit 1 on problems")
-    p.add_argument("fmus", nargs="+", metavar="FMU")
+    p = subparsers.add_parser(
+        "validate", help="check FMUs (fmpy validator, archive, binary); exit 1 on problems",
+        description="Check each FMU: archive layout and sizes, modelDescription.xml with fmpy's validator, "
+                    "and the binary of every declared interface (ELF headers, the fmi2 functions). Prints "
+                    "'ok' per clean FMU and every problem otherwise; exit 1 if any FMU has a problem.")
+    p.add_argument("fmus", nargs="+", metavar="FMU", help="the .fmu files to check (any FMI 2.0 FMU)")
     p.set_defaults(func=run_validate)
 
 
 def run_build(args) -> int:
-    """Build the named blocks; a user mistake is one line on stderr and exit 1."""
-    try:
-        return _build(args)
-    except UsageError as err:
-        print(f"armcosim: error: {err}", file=sys.stderr)
-        return 1
-
-
-def _build(args) -> int:
+    """Build the named blocks (a :class:`workflows.errors.BuildError` for a user mistake)."""
     from fmu.build import CacheError, build
     from fmu.compiler import CompileError, CompilerNotFoundError
     from models.registry import block_names, make_block
@@ -44,17 +45,15 @@ def _build(args) -> int:
     names = args.blocks or block_names()
     unknown = [n for n in names if n not in block_names()]
     if unknown:
-        raise UsageError(f"unknown block {', '.join(unknown)}; known blocks: {', '.join(block_names())}")
+        raise BuildError(f"unknown block {', '.join(unknown)}; known blocks: {', '.join(block_names())}")
     out = ensure_dir(Path(args.out) if args.out else fmu_dir())
     for name in names:
         try:
             report = build(make_block(name), out, use_cache=not args.no_cache)
         except CompilerNotFoundError as err:
-            raise UsageError(str(err)) from None
-        except CompileError as err:
-            raise UsageError(f"building {name}: {err}") from None
-        except CacheError as err:
-            raise UsageError(f"building {name}: {err}") from None
+            raise BuildError(str(err)) from None
+        except (CompileError, CacheError) as err:
+            raise BuildError(f"building {name}: {err}") from None
         size = report.path.stat().st_size / 1024
         how = "cache hit" if report.cached else "built"
         print(f"{report.path}  {size:.0f} KiB  {how} in {report.seconds:.2f} s  guid {report.guid}")

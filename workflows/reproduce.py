@@ -7,33 +7,33 @@ through :mod:`cosim` and writes to the output directory:
 
 * ``table.md``, ``table.csv``: per scenario the final error ``qd - q`` (deg)
   at the last sample of the lap, RMS and max ``|e|`` after the transient,
-  beside the paper's numbers, with a verdict (definitions in
+  beside the paper's numbers, with a verdict, and the paper's claims about
+  its controllers, each yes or no with the numbers (definitions in
   :mod:`workflows.paper_table`); ``sensitivity.csv``: the same controllers
   with the nn scenario's disturbance ``d = [1, 1]`` N.m;
 * the figures of :data:`workflows.figures.FIGURES`;
 * ``report.md`` tying them together (:mod:`workflows.paper_report`).
 
 The fitted parameter sets go where the shipped scenarios read them
-(``$ARMCOSIM_BUILD/params``), so ``armcosim run nn`` afterwards uses them.
+(the build root's ``params/``, :mod:`cosim.locations`), so ``armcosim run nn`` afterwards uses them.
 """
 from __future__ import annotations
 
-import contextlib
 import copy
-import os
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cosim.locations import using_build_root
 from cosim.outputs import OutputDir, ensure_dir
+from models.channels import LAP
+from workflows.errors import EvaluateError, ReproduceError
 from workflows import figures, paper_table
-from workflows.paths import params_dir
+from workflows.paths import params_dir, results_dir
 
-#: Default output directory (relative to the current directory).
-DEFAULT_OUT = "results/paper"
-#: One lap (s): 628 samples at 10 ms.
-LAP = 6.28
+#: Name of the default output directory under the results root (:func:`cosim.locations.results_dir`).
+DEFAULT_OUT = "paper"
 #: Stop time of a ``--quick`` run (s).
 QUICK_STOP = 2.0
 #: Controller scenarios, in the paper's order.
@@ -61,10 +61,6 @@ DIAGNOSTICS = {
 }
 #: Significance levels the PCA detector is evaluated at (paper: 0.1).
 ALPHAS = (0.1, 0.01)
-
-
-class ReproduceError(ValueError):
-    """A user mistake (bad option, unusable output directory); the message says how to fix it."""
 
 
 @dataclass
@@ -171,7 +167,7 @@ def _alpha_sets(fit, alpha: float) -> dict:
 
 def _metrics(run: Run):
     """FDI metrics of a run's ``fdi`` component, or None if the run failed."""
-    from workflows.evaluate import EvaluateError, evaluate
+    from workflows.evaluate import evaluate
     if run.results is None or run.error:
         return None
     try:
@@ -189,9 +185,9 @@ class Reproduction:
     out_dir: Path
     stop_time: float
     rows: list
-    checks: list
+    claims: list
     sensitivity: list
-    sensitivity_checks: list
+    sensitivity_claims: list
     diagnostics: list
     pd_at_stop: object
     runs: dict
@@ -202,31 +198,15 @@ class Reproduction:
     seconds: float = 0.0
 
 
-@contextlib.contextmanager
-def _build_root(root: Path | None):
-    """Use ``root`` as ``ARMCOSIM_BUILD`` inside the block (``None``: leave it)."""
-    if root is None:
-        yield
-        return
-    before = os.environ.get("ARMCOSIM_BUILD")
-    os.environ["ARMCOSIM_BUILD"] = str(root)
-    try:
-        yield
-    finally:
-        if before is None:
-            os.environ.pop("ARMCOSIM_BUILD", None)
-        else:
-            os.environ["ARMCOSIM_BUILD"] = before
-
-
-def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool = False, *,
+def reproduce(out_dir=None, stop_time: float | None = None, quick: bool = False, *,
               train: bool = True, fit: bool = True, build: bool = True) -> Reproduction:
     """Reproduce the paper: build, train, fit, run every scenario, write table, figures, report.
 
     Parameters
     ----------
-    out_dir : path
-        Output directory (created).
+    out_dir : path, optional
+        Output directory (created); default ``results/paper`` of the checkout or the per-user
+        data directory (:func:`cosim.locations.results_dir`).
     stop_time : float, optional
         Run length (s); default one lap (6.28 s), or :data:`QUICK_STOP` with ``quick``.
     quick : bool
@@ -252,11 +232,11 @@ def reproduce(out_dir=DEFAULT_OUT, stop_time: float | None = None, quick: bool =
     if not stop > paper_table.SAMPLE_PERIOD:
         raise ReproduceError(f"reproduce: --stop-time {stop:g} must exceed one sample "
                              f"({paper_table.SAMPLE_PERIOD:g} s); one lap is {LAP} s")
-    out = Path(out_dir)
+    out = Path(out_dir) if out_dir is not None else results_dir(DEFAULT_OUT)
     if out.exists() and not out.is_dir():
         raise ReproduceError(f"reproduce: --out {out} is a file; give a directory")
     ensure_dir(out)
-    with _build_root(out / "build" if quick else None):
+    with using_build_root(out / "build" if quick else None):
         return _run_all(out, stop, quick, t_start, train=train, fit=fit, build=build,
                         stop_given=stop_time is not None)
 
@@ -295,12 +275,12 @@ def _run_all(out: Path, stop: float, quick: bool, t_start: float, *, train: bool
         runs[label] = simulate(scenario, stop, sets=values, label=label, algorithm=algorithm)
 
     rows = {n: _row(runs[n], stop, paper_key=n) for n in CONTROLLERS + FDI + (RAW,)}
-    checks = paper_table.ranking_checks({n: rows[n] for n in CONTROLLERS})
-    paper_table.apply_verdicts(rows, checks)
+    claims = paper_table.paper_claims({n: rows[n] for n in CONTROLLERS})
+    paper_table.apply_verdicts(rows)
     sens = {n: _row(r, stop, paper_key=n) for n, r in sens_runs.items()}
     sens["nn"] = copy.copy(rows["nn"])            # nn already runs with d = [1, 1]
-    sens_checks = paper_table.ranking_checks(sens)
-    paper_table.apply_verdicts(sens, sens_checks)
+    sens_claims = paper_table.paper_claims(sens)
+    paper_table.apply_verdicts(sens)
 
     # the other reading of "the last sample": the row at the stop time (the next lap's first sample)
     pd_at_stop = None
@@ -310,19 +290,19 @@ def _run_all(out: Path, stop: float, quick: bool, t_start: float, *, train: bool
         pd_at_stop.verdict = paper_table.verdict(pd_at_stop)
     row_list = list(rows.values())
     paper_table.write_csv(row_list, out / "table.csv")
-    (out / "table.md").write_text(paper_table.markdown(row_list, checks))
+    (out / "table.md").write_text(paper_table.markdown(row_list, claims))
     diagnostics = [_row(runs[label], stop, paper_key=scenario)
                    for label, (scenario, _, _) in DIAGNOSTICS.items()]
     for row, (_, _, what) in zip(diagnostics, DIAGNOSTICS.values()):
         row.verdict = paper_table.verdict(row)
         row.note = row.note or what
     paper_table.write_csv(list(sens.values()) + diagnostics, out / "sensitivity.csv")
-    print(paper_table.text(row_list, checks))
+    print(paper_table.text(row_list, claims))
 
     _say("drawing figures")
     figs = _figures(out, runs, trained)
-    rep = Reproduction(out_dir=out, stop_time=stop, rows=row_list, checks=checks,
-                       sensitivity=list(sens.values()), sensitivity_checks=sens_checks,
+    rep = Reproduction(out_dir=out, stop_time=stop, rows=row_list, claims=claims,
+                       sensitivity=list(sens.values()), sensitivity_claims=sens_claims,
                        diagnostics=diagnostics, pd_at_stop=pd_at_stop, runs=runs,
                        metrics=metrics, training=training, fit=fit_result, figures=figs)
     rep.seconds = time.perf_counter() - t_start
@@ -388,26 +368,28 @@ def _figures(out: Path, runs: dict, trained) -> dict:
 # ------------------------------------------------------------------ CLI
 def register(subparsers) -> None:
     """Add ``reproduce [--out DIR] [--quick] [--stop-time T]``."""
-    p = subparsers.add_parser("reproduce", help="reproduce the paper: train, fit, run every scenario; "
-                                                "table beside the paper's numbers, figures, report")
-    p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", type=OutputDir(),
-                   help=f"output directory (default {DEFAULT_OUT})")
+    p = subparsers.add_parser(
+        "reproduce", help="reproduce the paper: train, fit, run every scenario; table beside the paper's "
+                          "numbers, figures, report",
+        description="Build the FMUs that are missing, train the nn controller (offline RLS), fit both detectors "
+                    "on fault-free laps, run every paper scenario and the diagnostic variants, and write "
+                    "table.md/.csv (with the paper's claims checked, yes or no), sensitivity.csv, the paper's "
+                    "figures 2-10 and report.md to DIR. The trained and fitted parameter sets go to the build "
+                    "root, where the shipped scenarios read them (except with --quick). "
+                    "docs/REPRODUCTION.md explains every number.")
+    p.add_argument("--out", default=str(results_dir(DEFAULT_OUT)), metavar="DIR", type=OutputDir(),
+                   help="output directory (default: %(default)s; see armcosim where)")
     p.add_argument("--quick", action="store_true",
                    help=f"shortened run for tests and CI (stop at {QUICK_STOP:g} s, fit on one short run; "
                         "its parameter sets go to DIR/build, the real ones stay)")
     p.add_argument("--stop-time", type=float, default=None, metavar="T",
                    help=f"run length in s (default one lap, {LAP} s)")
-    p.add_argument("--no-train", action="store_true", help="use the existing build/params/nn_theta.ssv")
+    p.add_argument("--no-train", action="store_true", help="use the existing params/nn_theta.ssv of the build root")
     p.add_argument("--no-fit", action="store_true", help="use the existing fitted detector parameter sets")
     p.set_defaults(func=_main)
 
 
 def _main(args) -> int:
-    from workflows.fit_fdi import FitError
-    try:
-        reproduce(args.out, stop_time=args.stop_time, quick=args.quick, train=not args.no_train,
-                  fit=not args.no_fit)
-    except (ReproduceError, FitError) as err:     # one line, no traceback (CONVENTIONS.md)
-        print(f"armcosim: error: {err}", file=sys.stderr)
-        return 1
+    reproduce(args.out, stop_time=args.stop_time, quick=args.quick, train=not args.no_train,
+              fit=not args.no_fit)
     return 0
