@@ -57,11 +57,9 @@ TRACKING_BOUND_DEG, TRACKING_BOUND_REL = 0.02, 0.10
 FMPY_SSP_TRACKING_DEG = 1e-3
 #: (scenario, engine) cells not met yet. fdi_closed_loop runs to its end in libcosim since branch
 #: fdi-model made its sampled blocks exchange every 1 ms (libcosim equals our Jacobi run); Ecos
-#: (its own sampled-block timing) ends 0.035 deg off on the final e2, above the bound, and fmpy.ssp
-#: (every connector starting at 0) diverges at t = 0.085 s.
-NEEDS_FDI_MODEL = {("fdi_closed_loop", "ecos"), ("fdi_closed_loop", "fmpy.ssp")}
-XFAIL_REASON = ("fdi_closed_loop under Ecos's sampled-block timing and fmpy.ssp's zero start: "
-                "not matched yet (libcosim is)")
+#: (its own sampled-block timing) ends 0.035 deg off on the final e2, above the bound.
+NEEDS_FDI_MODEL = {("fdi_closed_loop", "ecos")}
+XFAIL_REASON = "fdi_closed_loop under Ecos's sampled-block timing: not matched yet (libcosim is)"
 
 
 @pytest.fixture(scope="module")
@@ -228,9 +226,15 @@ def test_ecos_reproduces_our_runs(scenario, request, record_property):
     cell(record_property, "Ecos", f"{scn.name}.ssp", note)
 
 
+def _controller_fed_by_sampled(scn) -> bool:
+    return "controller" in scn.fed_by_sampled
+
+
 def test_fmpy_ssp_needs_the_bindings_passed_and_then_tracks_like_our_jacobi_run(scenario, request,
                                                                                record_property):
     scn = scenario
+    if _controller_fed_by_sampled(scn):
+        pytest.skip("the controller is fed by a sampled block: see test_fmpy_ssp_zero_start_reaches_a_sampled_loop")
     with_bindings, ours = _engine_and_ours("fmpy.ssp", scn, request, record_property)
     theirs, jac = headline(with_bindings, scn.stop), headline(ours, scn.stop)
     worst = max(abs(theirs[k] - jac[k]) for k in TRACKING)
@@ -242,3 +246,36 @@ def test_fmpy_ssp_needs_the_bindings_passed_and_then_tracks_like_our_jacobi_run(
     cell(record_property, "fmpy.ssp", f"{scn.name}.ssp",
          f"ignores bindings (q1 {off:.2f} rad off); with them passed, tracking = our Jacobi run to "
          f"{worst:.0e} deg")
+
+
+def test_fmpy_ssp_zero_start_reaches_a_sampled_loop(scenario, record_property):
+    """fmpy.ssp starts every connector at 0: a sampled sensor's first sample holds q = 0.
+
+    A documented limitation (docs/INTEROP.md): in a loop closed through a sampled
+    block, that sample is what the controller sees for the first sample period,
+    a 0.7 rad step the shipped controllers do not survive. Checked here: the cause
+    (the first sample is the zero start, ours is the plant's position), and that the
+    run then ends or stops with the plant's NaN state reported as a Discard, never
+    another failure.
+    """
+    scn = scenario
+    if not _controller_fed_by_sampled(scn):
+        pytest.skip("no sampled block feeds the controller")
+    cell(record_property, "fmpy.ssp", f"{scn.name}.ssp")
+    first = foreign.run_fmpy_ssp(scn.ssp, STEP, 2 * STEP)
+    ours = engine_rows(scn.jacobi)
+    zero, real = abs(first["sensors.z[1]"][0]), abs(ours["sensors.z[1]"][0])
+    assert zero < 0.05 < real, (zero, real)
+    try:
+        res = foreign.run_fmpy_ssp(scn.ssp, STEP, scn.stop)
+    except foreign.EngineError as exc:
+        assert "discard" in str(exc), str(exc)
+        outcome = "then a state becomes NaN and the step returns fmi2Discard"
+    else:
+        theirs, jac = headline(res, scn.stop), headline(ours, scn.stop)
+        outcome = "runs to the end; RMS e1/e2 {:.2f}/{:.2f} deg (ours, Jacobi {:.2f}/{:.2f})".format(
+            theirs["rms e1"], theirs["rms e2"], jac["rms e1"], jac["rms e2"])
+    cell(record_property, "fmpy.ssp", f"{scn.name}.ssp",
+         f"limitation: every connector starts at 0, the sensors' first sample holds z1 = {zero:.3f} rad "
+         f"(ours {real:.3f}); {outcome}")
+
