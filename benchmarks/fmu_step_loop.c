@@ -1,57 +1,103 @@
-/* C loops for benchmarks/bench_fmu.py: the plant FMU's fmi2DoStep through
- * its shared library, against the same RK4 over the generated model
- * functions called directly (the floor: no FMI layer at all). */
-#include <dlfcn.h>
+/* C loops for benchmarks/bench_fmu.py (the per-FMU cost breakdown).
+ *
+ * replay():        one FMU driven as the master drives it: at every one of
+ *                  its communication points the master's get/set ops for it,
+ *                  in the master's order, with the input values recorded in a
+ *                  real run, then fmi2DoStep. Nothing else is in the loop.
+ * time_function(): one CasADi-generated function called directly (no FMI
+ *                  layer) with fixed arguments, the floor of what the FMU
+ *                  must compute.
+ * Both return nanoseconds per call, measured over the whole loop with one
+ * clock reading at each end. */
 #include <stddef.h>
-#include <string.h>
 #include <time.h>
 
 typedef int (*doStep_t)(void *, double, double, int);
+typedef int (*setReal_t)(void *, const unsigned *, size_t, const double *);
+typedef int (*getReal_t)(void *, const unsigned *, size_t, double *);
+typedef int (*setInt_t)(void *, const unsigned *, size_t, const int *);
+typedef int (*getInt_t)(void *, const unsigned *, size_t, int *);
 typedef int (*casadi_fn)(const double **, double **, long long *, double *, int);
 
-static double now(void) {
+typedef struct {
+    doStep_t doStep;
+    setReal_t setReal;
+    getReal_t getReal;
+    setInt_t setInteger;
+    getInt_t getInteger;
+    setInt_t setBoolean;
+    getInt_t getBoolean;
+} Fmi;
+
+/* One master op on this FMU: set (from trace columns col..col+n-1) or get. */
+typedef struct {
+    int set;
+    int type;           /* 0 Real, 1 Integer, 2 Boolean */
+    int n;
+    const unsigned *vrs;
+    int col;            /* set: first trace column; get: first column of the row written to got */
+} BenchOp;
+
+#define WIDTH 512
+
+static double now_ns(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+    return 1e9 * (double)ts.tv_sec + (double)ts.tv_nsec;
 }
 
-/* ns per fmi2DoStep of h on an initialized instance; -1 if a step fails. */
-double fmi_loop(const char *lib, void *instance, long n, double h) {
-    void *handle = dlopen(lib, RTLD_NOW | RTLD_LOCAL);
-    doStep_t step = handle ? (doStep_t)dlsym(handle, "fmi2DoStep") : NULL;
-    double t0, t1;
-    long k;
-    if (!step) return -2;
-    t0 = now();
-    for (k = 0; k < n; k++)
-        if (step(instance, (double)k * h, h, 1) != 0) return -1;
-    t1 = now();
-    return (t1 - t0) / (double)n * 1e9;
-}
+/* Not inlined: the callgrind run of bench_fmu.py collects the costs inside
+ * run_op and step_fmu only, i.e. exactly the calls into the FMU. */
+#if defined(__GNUC__)
+#define NOINLINE __attribute__((noinline))
+#else
+#define NOINLINE
+#endif
 
-/* ns per RK4 step over a generated `derivatives(t, x, z, u, p)` function. */
-double direct_loop(casadi_fn f, long n, double h, const double *p) {
-    double x[4] = {0.3, 0.2, 0.0, 0.0}, xs[4], k1[4], k2[4], k3[4], k4[4], u[4] = {1, 0, 0, 0}, t = 0, z = 0;
-    const double *arg[8];
-    double *res[4];
-    long long iw[8];
-    double w[64];
-    double t0, t1;
-    long k;
-    int i;
-    arg[2] = &z; arg[3] = u; arg[4] = p;
-    t0 = now();
-    for (k = 0; k < n; k++) {
-        arg[0] = &t; arg[1] = x; res[0] = k1; f(arg, res, iw, w, 0);
-        for (i = 0; i < 4; i++) xs[i] = x[i] + 0.5 * h * k1[i];
-        arg[1] = xs; res[0] = k2; f(arg, res, iw, w, 0);
-        for (i = 0; i < 4; i++) xs[i] = x[i] + 0.5 * h * k2[i];
-        res[0] = k3; f(arg, res, iw, w, 0);
-        for (i = 0; i < 4; i++) xs[i] = x[i] + h * k3[i];
-        res[0] = k4; f(arg, res, iw, w, 0);
-        for (i = 0; i < 4; i++) x[i] += h / 6.0 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
-        t += h;
+NOINLINE int step_fmu(const Fmi *f, void *inst, double t, double h) { return f->doStep(inst, t, h, 1); }
+
+NOINLINE int run_op(const Fmi *f, void *inst, const BenchOp *o, const double *in, double *out) {
+    double r[WIDTH];
+    int iv[WIDTH], i, st;
+    if (o->n > WIDTH) return 3;
+    if (o->set) {
+        if (o->type == 0) return f->setReal(inst, o->vrs, (size_t)o->n, in + o->col);
+        for (i = 0; i < o->n; i++) iv[i] = o->type == 2 ? in[o->col + i] != 0.0 : (int)in[o->col + i];
+        return (o->type == 1 ? f->setInteger : f->setBoolean)(inst, o->vrs, (size_t)o->n, iv);
     }
-    t1 = now();
-    return x[0] != x[0] ? -1 : (t1 - t0) / (double)n * 1e9;
+    if (o->type == 0) {
+        st = f->getReal(inst, o->vrs, (size_t)o->n, r);
+        for (i = 0; i < o->n; i++) out[o->col + i] = r[i];
+        return st;
+    }
+    st = (o->type == 1 ? f->getInteger : f->getBoolean)(inst, o->vrs, (size_t)o->n, iv);
+    for (i = 0; i < o->n; i++) out[o->col + i] = (double)iv[i];
+    return st;
+}
+
+/* Points 0 .. n_points-1 at times[j] (n_points + 1 times: the last is the end
+ * of the last step). trace: n_points rows of trace_len; got: n_points rows of
+ * got_len. Returns ns per point, or -1 - j if a call failed at point j. */
+double replay(const Fmi *f, void *inst, const BenchOp *ops, int n_ops, const double *trace, int trace_len,
+              const double *times, long n_points, double *got, int got_len) {
+    double t0 = now_ns();
+    long j;
+    int i;
+    for (j = 0; j < n_points; j++) {
+        const double *in = trace + (size_t)j * (size_t)trace_len;
+        double *out = got + (size_t)j * (size_t)got_len;
+        for (i = 0; i < n_ops; i++)
+            if (run_op(f, inst, &ops[i], in, out) > 1) return -1.0 - (double)j;
+        if (step_fmu(f, inst, times[j], times[j + 1] - times[j]) > 1) return -1.0 - (double)j;
+    }
+    return (now_ns() - t0) / (double)n_points;
+}
+
+/* ns per call of a generated function with fixed arguments. */
+double time_function(casadi_fn fn, const double **arg, double **res, long long *iw, double *w, long n) {
+    double t0 = now_ns();
+    long k;
+    for (k = 0; k < n; k++)
+        if (fn(arg, res, iw, w, 0)) return -1.0;
+    return (now_ns() - t0) / (double)n;
 }
