@@ -84,16 +84,15 @@ def _store(target: Path, cached: Path) -> None:
 def sources(block) -> tuple[dict[str, str], str]:
     """All text files of the FMU (``sources/*`` and modelDescription.xml) and its GUID."""
     table = VariableTable(block)
-    functions = codegen.model_functions(block)
-    c_source, c_header = codegen.generate_c(functions)
+    code = codegen.model_code(block)
+    c_source, c_header = codegen.generate_c(code.functions)
     files = {f"sources/{h}": (_fmi_header_dir() / h).read_text() for h in FMI_HEADERS}
     files["sources/model.h"] = (C_DIR / "model.h").read_text()
     files["sources/fmi2Functions.c"] = (C_DIR / "fmi2Functions.c").read_text()
     files["sources/model_functions.c"] = c_source
     files["sources/model_functions.h"] = c_header
     # generated once with a placeholder GUID, hashed, then the GUID put in its place
-    files["sources/config.h"] = codegen.config_header(block, table, _GUID_PLACEHOLDER,
-                                                      codegen.work_sizes(functions))
+    files["sources/config.h"] = codegen.config_header(block, table, _GUID_PLACEHOLDER, code)
     files["modelDescription.xml"] = model_description(block, table, _GUID_PLACEHOLDER,
                                                       codegen.dependencies(block, table))
     digest = hashlib.sha256()

@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
 
+from fmu.graph import Graph
 from fmu.variables import VariableTable
 
 FUNCTION_PREFIX = "mdl_"
@@ -18,24 +20,107 @@ def _as_sx(f: ca.Function) -> ca.Function:
     return f.expand() if f.is_a("MXFunction") else f
 
 
-def _renamed(name: str, f: ca.Function) -> ca.Function:
-    """``f`` under the wrapper's fixed name, with dense outputs (the C layer
-    reads every entry, so structural zeros must be written too)."""
-    f = _as_sx(f)
-    args = f.sx_in()
-    outs = [ca.densify(o) for o in f.call(args)]
-    return ca.Function(FUNCTION_PREFIX + name, args, outs, f.name_in(), f.name_out())
+#: Arguments of most generated functions, in order (config.h's wrapper passes them so).
+ARGS = ["t", "x", "z", "u", "p", "w"]
+
+
+@dataclass(frozen=True)
+class ModelCode:
+    """Everything the C wrapper calls for one block, and how its outputs are stored.
+
+    Attributes
+    ----------
+    functions : list of casadi.Function
+        Under their C names (``mdl_*``, see :func:`model_code`).
+    n_derived : int
+        Size of ``w``, the parameter-only values computed once per parameter change.
+    output_order : list of int
+        Output stored at each position of the wrapper's ``y`` (index into ``block.outputs``):
+        first the outputs that do not depend on the inputs, then those that do.
+    n_y0 : int
+        How many outputs do not depend on the inputs.
+    """
+
+    functions: list
+    n_derived: int
+    output_order: list
+    n_y0: int
+
+
+def _rk4(g: Graph, f: ca.Function, t, h, x, z, u, p, k1):
+    """Nodes of one classical RK4 step of ``f`` from ``(t, x)`` with ``k1 = f(t, x, ...)`` given,
+    written operation for operation as ``x + h/6 (k1 + 2 k2 + 2 k3 + k4)``."""
+    mul, add = (lambda a, b: g.op(ca.OP_MUL, a, b)), (lambda a, b: g.op(ca.OP_ADD, a, b))
+    half = mul(g.const(0.5), h)
+    t_mid, t_end = add(t, half), add(t, h)
+    k2 = g.call(f, [[t_mid], [add(xi, mul(half, ki)) for xi, ki in zip(x, k1)], z, u, p])[0]
+    k3 = g.call(f, [[t_mid], [add(xi, mul(half, ki)) for xi, ki in zip(x, k2)], z, u, p])[0]
+    k4 = g.call(f, [[t_end], [add(xi, mul(h, ki)) for xi, ki in zip(x, k3)], z, u, p])[0]
+    sixth, two = g.op(ca.OP_DIV, h, g.const(6.0)), g.const(2.0)
+    return [add(xi, mul(sixth, add(add(add(a, mul(two, b)), mul(two, c)), d)))
+            for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]
+
+
+def model_code(block, hoist: bool = True) -> ModelCode:
+    """The functions the C wrapper calls, generated from one :class:`fmu.graph.Graph` of the block.
+
+    ``mdl_derived(p) -> w``: the parameter-only values (``hoist``); then, taking ``t, x, z, u, p, w``
+    unless noted, ``mdl_out0 -> y0`` (outputs without direct feedthrough, when there are any),
+    ``mdl_out1 -> (y1, xdot)`` (the others, with the derivatives they share work with),
+    ``mdl_derivatives -> xdot`` and ``mdl_step(t, h, x, z, u, p, w, k1) -> x_next`` (one RK4 step
+    given its first stage) for continuous states, ``mdl_update -> z_next`` and
+    ``mdl_sample(t, tk, x, z, u, p, w) -> (z_next, y)`` (the update at the sample instant ``tk`` and
+    every output with it) for discrete states, ``mdl_initial -> (x0, z0)``, ``mdl_jvp(..., dx, du) ->
+    (dxdot, dy)`` (:func:`has_jvp`) and ``mdl_checks(p)`` (:func:`checks_function`). ``y`` is stored
+    in :attr:`ModelCode.output_order`. Every value equals, bit for bit, the block's own functions' value
+    (see :mod:`fmu.graph`).
+    """
+    g = Graph()
+    nx, nz = len(block.states), len(block.discrete_states)
+    t, tk, h = g.vector("t", 1), g.vector("tk", 1), g.vector("h", 1)
+    x, z, u = g.vector("x", nx), g.vector("z", nz), g.vector("u", len(block.inputs))
+    p = g.vector("p", len(block.parameters), parameter=True)
+    args = [t, x, z, u, p]
+    y = g.call(block.outputs_function, args)[0]
+    feedthrough = g.depends(y, "u")
+    specs = []
+    if nz:
+        z_sample = g.call(block.update, [tk, x, z, u, p])[0]
+        y_sample = g.call(block.outputs_function, [t, x, z_sample, u, p])[0]
+        feedthrough = [a or b for a, b in zip(feedthrough, g.depends(y_sample, "u"))]
+    order = [i for i, f in enumerate(feedthrough) if not f] + [i for i, f in enumerate(feedthrough) if f]
+    n_y0 = feedthrough.count(False)
+    xdot = g.call(block.derivatives, args)[0] if nx else []
+    if n_y0:
+        specs.append(("mdl_out0", ARGS, [("y0", [y[i] for i in order[:n_y0]])], None))
+    if n_y0 < len(y) or nx:
+        specs.append(("mdl_out1", ARGS, [("y1", [y[i] for i in order[n_y0:]])] + ([("xdot", xdot)] if nx else []),
+                      None))
+    if nx:
+        specs.append(("mdl_derivatives", ARGS, [("xdot", xdot)], None))
+        g.vector("k1", nx)        # the step's input: the nodes of xdot are replaced by it
+        x_next = _rk4(g, block.derivatives, t[0], h[0], x, z, u, p, xdot)
+        specs.append(("mdl_step", ["t", "h", "x", "z", "u", "p", "w", "k1"], [("x_next", x_next)],
+                      {n: ("k1", i) for i, n in enumerate(xdot)}))
+    if nz:
+        specs.append(("mdl_update", ARGS, [("z_next", g.call(block.update, args)[0])], None))
+        specs.append(("mdl_sample", ["t", "tk", "x", "z", "u", "p", "w"],
+                      [("z_next", z_sample), ("y", [y_sample[i] for i in order])], None))
+    x0, z0 = g.call(block.initial, args)
+    specs.append(("mdl_initial", ARGS, [("x0", x0), ("z0", z0)], None))
+    if has_jvp(block):
+        dx, du = g.vector("dx", nx), g.vector("du", len(block.inputs))
+        dxdot, dy = g.call(jvp_function(block), args + [dx, du])
+        specs.append(("mdl_jvp", ARGS + ["dx", "du"], [("dxdot", dxdot), ("dy", [dy[i] for i in order])], None))
+    functions, n_w = g.functions(specs, derived_name="mdl_derived", hoist=hoist)
+    if block.checks:
+        functions.append(checks_function(block))
+    return ModelCode(functions, n_w, order, n_y0)
 
 
 def model_functions(block) -> list[ca.Function]:
-    """Every function the C wrapper calls, under its C name."""
-    fns = [_renamed("derivatives", block.derivatives), _renamed("outputs", block.outputs_function),
-           _renamed("update", block.update), _renamed("initial", block.initial)]
-    if has_jvp(block):
-        fns.append(jvp_function(block))
-    if block.checks:
-        fns.append(checks_function(block))
-    return fns
+    """Every function the C wrapper calls, under its C name (see :func:`model_code`)."""
+    return model_code(block).functions
 
 
 def has_jvp(block) -> bool:
@@ -49,7 +134,8 @@ def model_exchange(block) -> bool:
 
 
 def jvp_function(block) -> ca.Function:
-    """``(t, x, z, u, p, dx, du) -> (dxdot, dy)``: forward-mode AD of derivatives and outputs."""
+    """``(t, x, z, u, p, dx, du) -> (dxdot, dy)``: forward-mode AD of derivatives and outputs
+    (``dy`` in the block's output order)."""
     f, g = _as_sx(block.derivatives), _as_sx(block.outputs_function)
     t, x, z, u, p = f.sx_in()
     dx, du = ca.SX.sym("dx", x.numel()), ca.SX.sym("du", u.numel())
@@ -170,9 +256,12 @@ def _c_double(v: float) -> str:
     return repr(float(v)) if v == v else "0.0"
 
 
-def config_header(block, table: VariableTable, token: str, sizes: dict[str, int]) -> str:
-    """config.h: sizes (from :func:`work_sizes`), capabilities, the value-reference
-    table and start values."""
+def config_header(block, table: VariableTable, token: str, code: ModelCode) -> str:
+    """config.h: sizes (work sizes from :func:`work_sizes`), capabilities, the value-reference
+    table (an output's index is its position in the stored ``y``, see :class:`ModelCode`) and start
+    values."""
+    sizes = work_sizes(code.functions)
+    position = {out: pos for pos, out in enumerate(code.output_order)}
     lines = [
         "/* Generated by armcosim fmu/codegen.py from block '%s'. Do not edit. */" % block.name,
         "#ifndef ARMCOSIM_CONFIG_H", "#define ARMCOSIM_CONFIG_H", "",
@@ -183,6 +272,7 @@ def config_header(block, table: VariableTable, token: str, sizes: dict[str, int]
         f"#define NU {len(block.inputs)}", f"#define NY {len(block.outputs)}",
         f"#define NP {table.n_parameters}", f"#define NVR {len(table.rows)}",
         f"#define NCHECKS {len(block.checks)}",
+        f"#define NW {code.n_derived}", f"#define NY0 {code.n_y0}",
         f"#define HAS_MODEL_EXCHANGE {int(model_exchange(block))}",
         f"#define HAS_JVP {int(has_jvp(block))}",
         f"#define SAMPLE_PERIOD_INDEX {table.sample_period_index()}",
@@ -191,7 +281,8 @@ def config_header(block, table: VariableTable, token: str, sizes: dict[str, int]
     lines += [f"#define {k} {v}" for k, v in sizes.items()]
     lines += ["", "static const VariableInfo VARIABLES[NVR] = {"]
     for r in table.rows:
-        lines.append(f"    {{{_c_string(r.name)}, {_KIND_C[r.kind]}, {_TYPE_C[r.type]}, {r.index}, "
+        index = position[r.index] if r.kind == "output" else r.index
+        lines.append(f"    {{{_c_string(r.name)}, {_KIND_C[r.kind]}, {_TYPE_C[r.type]}, {index}, "
                      f"{r.state}, {int(r.tunable)}}},")
     lines.append("};")
     p = table.parameter_starts() or [0.0]

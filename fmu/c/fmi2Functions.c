@@ -49,6 +49,8 @@
 #define NU_A ALLOC_SIZE(NU)
 #define NY_A ALLOC_SIZE(NY)
 #define NP_A ALLOC_SIZE(NP)
+#define NW_A ALLOC_SIZE(NW)
+#define NY1 (NY - NY0)
 
 /* Most work one fmi2DoStep may do (a few seconds at most); longer steps are refused. */
 #define MAX_SUBSTEPS 1e7
@@ -95,10 +97,11 @@ typedef struct {
 
 typedef struct {
     Snapshot s;
-    double y[NY_A];
+    double y[NY_A];             /* outputs, stored as config.h's indices say: NY0 without feedthrough first */
     double xdot[NX_A];
-    double z_eval[NZ_A];
-    int valid;
+    double z_eval[NZ_A];        /* the update at the current sample instant (committed by fmi2DoStep) */
+    double derived[NW_A];       /* mdl_derived(p): the parameter-only work, once per parameter change */
+    int valid;                  /* VALID_* bits: what is up to date with time, states, inputs, parameters */
     int logging;
     fmi2Type type;
     char *instance_name;
@@ -109,7 +112,7 @@ typedef struct {
     casadi_int iw[ALLOC_SIZE(SZ_IW)];
     casadi_real w[ALLOC_SIZE(SZ_W)];
     /* RK4 scratch */
-    double k1[NX_A], k2[NX_A], k3[NX_A], k4[NX_A], xs[NX_A];
+    double k1[NX_A], xs[NX_A];
 } Instance;
 
 static const char *state_name(int s) {
@@ -188,15 +191,21 @@ static fmi2Status model_failed(Instance *c, const char *function, const char *mo
     return FAIL(c, "%s: model function %s failed", function, model_function);
 }
 
-static int call5(Instance *c, casadi_fn f, double t, const double *x, const double *z, double *r0, double *r1) {
-    c->arg[0] = &t;
-    c->arg[1] = x;
-    c->arg[2] = z;
-    c->arg[3] = c->s.u;
-    c->arg[4] = c->s.p;
-    c->res[0] = r0;
-    if (SZ_RES > 1) c->res[SZ_RES > 1 ? 1 : 0] = r1;
+/* f(args) -> res with the instance's work memory. */
+static int eval(Instance *c, casadi_fn f, int n_arg, const double *const *args, int n_res, double *const *res) {
+    int i;
+    for (i = 0; i < n_arg; i++) c->arg[i] = args[i];
+    for (i = 0; i < n_res; i++) c->res[i] = res[i];
     return f(c->arg, c->res, c->iw, c->w, 0);
+}
+
+/* f(t, x, z, u, p, w) -> (r0[, r1]): the signature of most generated functions. */
+static int eval_at(Instance *c, casadi_fn f, double t, const double *x, const double *z, double *r0, double *r1) {
+    const double *args[6];
+    double *res[2];
+    args[0] = &t; args[1] = x; args[2] = z; args[3] = c->s.u; args[4] = c->s.p; args[5] = c->derived;
+    res[0] = r0; res[1] = r1;
+    return eval(c, f, 6, args, r1 ? 2 : 1, res);
 }
 
 static double sample_period(const Instance *c) {
@@ -216,65 +225,124 @@ static int sample_due(const Instance *c) {
     return NZ > 0 && fabs(c->s.time - next_sample_time(c)) <= 1e-6 * ts;
 }
 
+/* What is up to date (c->valid). Setting a parameter clears every bit; a
+ * state, the time or a step everything but VALID_W; an input that changes
+ * VALID_Y1, VALID_XDOT and VALID_ZEVAL (the NY0 outputs do not depend on
+ * the inputs, even through an update: fmu/codegen.py sorts them so), and in
+ * initialization mode everything but VALID_W (the initial states may depend
+ * on the inputs). */
+#define VALID_W 1       /* derived */
+#define VALID_Y0 2      /* y[0 .. NY0-1] */
+#define VALID_Y1 4      /* y[NY0 .. NY-1] */
+#define VALID_XDOT 8    /* xdot at (time, x, z or z_eval, u) */
+#define VALID_ZEVAL 16  /* z_eval: the update at this sample instant with these inputs */
+#define VALID_INIT 32   /* initialization mode: x, z initialized from these parameters and inputs */
+#define VALID_OUTPUTS (VALID_Y0 | VALID_Y1)
+
 static int initialize_states(Instance *c) {
     double x[NX_A], z[NZ_A];
     memset(x, 0, sizeof x);
     memset(z, 0, sizeof z);
-    return call5(c, mdl_initial, c->s.time, x, z, c->s.x, c->s.z);
+    return eval_at(c, mdl_initial, c->s.time, x, z, c->s.x, c->s.z);
 }
 
-/* Outputs at the current time, computed once per change; derivatives only when
- * asked for (co-simulation reads outputs every step, derivatives rarely).
- * Returns NULL, or the name of the model function that failed. */
-#define VALID_Y 1
-#define VALID_XDOT 2
-
-static const char *compute(Instance *c, int need_xdot) {
-    const double *z = c->s.z;
-    if ((c->valid & VALID_Y) && (!need_xdot || (c->valid & VALID_XDOT))) return NULL;
-    if (c->s.state == InitializationMode && !c->valid && initialize_states(c)) return "mdl_initial";
+/* Bring the parts in `need` (VALID_* bits) up to date; everything is computed
+ * once per change and only when asked for (co-simulation reads the outputs
+ * every step, derivatives rarely). Returns NULL, or the name of the model
+ * function that failed. */
+static const char *compute(Instance *c, int need) {
+    if (!(c->valid & VALID_W)) {
+        const double *args[1];
+        double *res[1];
+        args[0] = c->s.p; res[0] = c->derived;
+        if (eval(c, mdl_derived, 1, args, 1, res)) return "mdl_derived";
+        c->valid |= VALID_W;
+    }
+    if (c->s.state == InitializationMode && !(c->valid & VALID_INIT)) {
+        if (initialize_states(c)) return "mdl_initial";
+        c->valid |= VALID_INIT;
+    }
+    if ((c->valid & need) == need) return NULL;
+#if NZ > 0
     if (sample_due(c)) {
-        if (!(c->valid & VALID_Y) && call5(c, mdl_update, next_sample_time(c), c->s.x, c->s.z, c->z_eval, NULL))
-            return "mdl_update";
-        z = c->z_eval;
+        if (!(c->valid & VALID_ZEVAL)) {   /* the update and every output at the instant, in one call */
+            const double *args[7];
+            double *res[2], t = c->s.time, tk = next_sample_time(c);
+            args[0] = &t; args[1] = &tk; args[2] = c->s.x; args[3] = c->s.z; args[4] = c->s.u; args[5] = c->s.p;
+            args[6] = c->derived;
+            res[0] = c->z_eval; res[1] = c->y;
+            if (eval(c, mdl_sample, 7, args, 2, res)) return "mdl_sample";
+            c->valid |= VALID_ZEVAL | VALID_OUTPUTS;
+        }
+#if NX > 0
+        if ((need & VALID_XDOT) && !(c->valid & VALID_XDOT)) {
+            if (eval_at(c, mdl_derivatives, c->s.time, c->s.x, c->z_eval, c->xdot, NULL)) return "mdl_derivatives";
+            c->valid |= VALID_XDOT;
+        }
+#endif
+        return NULL;
     }
-    if (!(c->valid & VALID_Y)) {
-        if (call5(c, mdl_outputs, c->s.time, c->s.x, z, c->y, NULL)) return "mdl_outputs";
-        c->valid |= VALID_Y;
+#endif
+#if NY0 > 0
+    if ((need & VALID_Y0) && !(c->valid & VALID_Y0)) {
+        if (eval_at(c, mdl_out0, c->s.time, c->s.x, c->s.z, c->y, NULL)) return "mdl_out0";
+        c->valid |= VALID_Y0;
     }
-    if (need_xdot && NX > 0 && !(c->valid & VALID_XDOT)) {
-        if (call5(c, mdl_derivatives, c->s.time, c->s.x, z, c->xdot, NULL)) return "mdl_derivatives";
+#endif
+#if NY1 > 0 || NX > 0
+    if ((need & VALID_Y1) && !(c->valid & VALID_Y1)) {
+        if (eval_at(c, mdl_out1, c->s.time, c->s.x, c->s.z, c->y + NY0, NX > 0 ? c->xdot : NULL)) return "mdl_out1";
+        c->valid |= VALID_Y1 | (NX > 0 ? VALID_XDOT : 0);
+    }
+#endif
+#if NX > 0
+    if ((need & VALID_XDOT) && !(c->valid & VALID_XDOT)) {
+        if (eval_at(c, mdl_derivatives, c->s.time, c->s.x, c->s.z, c->xdot, NULL)) return "mdl_derivatives";
         c->valid |= VALID_XDOT;
     }
+#endif
     return NULL;
 }
 
-#define COMPUTE(c, function, need_xdot) \
-    do { const char *failed_ = compute((c), (need_xdot)); \
+#define COMPUTE(c, function, need) \
+    do { const char *failed_ = compute((c), (need)); \
          if (failed_) return model_failed((c), (function), failed_); } while (0)
 
-static int commit_sample(Instance *c, double t) {
+/* Commit the sample at t: z_eval when it is up to date (the outputs at this
+ * instant were read after the last input change), else the update itself. */
+static const char *commit_sample(Instance *c, double t) {
+#if NZ > 0
     double zn[NZ_A];
-    if (call5(c, mdl_update, t, c->s.x, c->s.z, zn, NULL)) return 1;
-    memcpy(c->s.z, zn, sizeof zn);
+    const char *failed;
+    if (!(c->valid & VALID_W) && (failed = compute(c, 0)) != NULL) return failed;
+    if (c->valid & VALID_ZEVAL) {
+        memcpy(c->s.z, c->z_eval, sizeof c->z_eval);
+    } else {
+        if (eval_at(c, mdl_update, t, c->s.x, c->s.z, zn, NULL)) return "mdl_update";
+        memcpy(c->s.z, zn, sizeof zn);
+    }
+    c->valid &= VALID_W;
     c->s.n_samples += 1.0;
-    return 0;
+#else
+    (void)c; (void)t;
+#endif
+    return NULL;
 }
 
-/* One classical RK4 step of size h from (t, x) with inputs held. */
-static int rk4(Instance *c, double t, double h) {
-    int i;
-    const double *z = c->s.z;
-    if (call5(c, mdl_derivatives, t, c->s.x, z, c->k1, NULL)) return 1;
-    for (i = 0; i < NX; i++) c->xs[i] = c->s.x[i] + 0.5 * h * c->k1[i];
-    if (call5(c, mdl_derivatives, t + 0.5 * h, c->xs, z, c->k2, NULL)) return 1;
-    for (i = 0; i < NX; i++) c->xs[i] = c->s.x[i] + 0.5 * h * c->k2[i];
-    if (call5(c, mdl_derivatives, t + 0.5 * h, c->xs, z, c->k3, NULL)) return 1;
-    for (i = 0; i < NX; i++) c->xs[i] = c->s.x[i] + h * c->k3[i];
-    if (call5(c, mdl_derivatives, t + h, c->xs, z, c->k4, NULL)) return 1;
-    for (i = 0; i < NX; i++) c->s.x[i] += h / 6.0 * (c->k1[i] + 2.0 * c->k2[i] + 2.0 * c->k3[i] + c->k4[i]);
+/* One classical RK4 step of size h from (t, x) with inputs held, given its
+ * first stage k1 = xdot(t, x): one generated function (mdl_step). */
+#if NX > 0
+static int rk4(Instance *c, double t, double h, const double *k1) {
+    const double *args[8];
+    double *res[1];
+    args[0] = &t; args[1] = &h; args[2] = c->s.x; args[3] = c->s.z; args[4] = c->s.u; args[5] = c->s.p;
+    args[6] = c->derived; args[7] = k1;
+    res[0] = c->xs;
+    if (eval(c, mdl_step, 8, args, 1, res)) return 1;
+    memcpy(c->s.x, c->xs, sizeof c->xs);
     return 0;
 }
+#endif
 
 static int first_nonfinite(const double *v, int n) {
     int i;
@@ -289,28 +357,43 @@ static double substeps(const Instance *c, double t0, double t1) {
     return n < 1.0 ? 1.0 : n;
 }
 
-/* Integrate [t0, t1]. A state that turns non-finite stops the step there:
- * fmi2Discard, StepFailed, time at the end of the failing substep. */
+/* Integrate [t0, t1]. The first stage of the first substep is the xdot the
+ * outputs were computed with, when it is up to date at exactly t0 (the same
+ * arguments, so the same bits as evaluating it again). A state that turns
+ * non-finite stops the step there: fmi2Discard, StepFailed, time at the end
+ * of the failing substep. */
 static fmi2Status integrate(Instance *c, double t0, double t1) {
+#if NX > 0
     double h;
     long n, k;
     int bad;
-    if (NX == 0 || t1 - t0 <= 0) return fmi2OK;
+    const char *failed;
+    if (t1 - t0 <= 0) return fmi2OK;
+    if ((failed = compute(c, 0)) != NULL) return model_failed(c, "fmi2DoStep", failed);
     n = (long)substeps(c, t0, t1); /* within MAX_SUBSTEPS: checked by step_refused */
     h = (t1 - t0) / (double)n;
     for (k = 0; k < n; k++) {
         double tk = t0 + (double)k * h;
-        if (rk4(c, tk, h)) return model_failed(c, "fmi2DoStep", "mdl_derivatives");
+        const double *k1 = c->xdot;
+        if (!(k == 0 && (c->valid & VALID_XDOT) && tk == c->s.time)) {
+            if (eval_at(c, mdl_derivatives, tk, c->s.x, c->s.z, c->k1, NULL))
+                return model_failed(c, "fmi2DoStep", "mdl_derivatives");
+            k1 = c->k1;
+        }
+        if (rk4(c, tk, h, k1)) return model_failed(c, "fmi2DoStep", "mdl_step");
+        c->valid &= VALID_W;
         if ((bad = first_nonfinite(c->s.x, NX)) >= 0) {
             c->s.time = tk + h;
             c->s.last_ok_time = tk;
             c->s.state = StepFailed;
-            c->valid = 0;
             log_message(c, fmi2Discard, "fmi2DoStep: state %s became %s at t = %.17g", STATE_NAMES[bad],
                         isnan(c->s.x[bad]) ? "NaN" : "Inf", tk + h);
             return fmi2Discard;
         }
     }
+#else
+    (void)c; (void)t0; (void)t1;
+#endif
     return fmi2OK;
 }
 
@@ -368,23 +451,32 @@ static double value_of(Instance *c, const VariableInfo *v) {
     }
 }
 
+/* What reading v needs computed (VALID_* bits). */
+static int need_of(const VariableInfo *v) {
+    if (v->kind == KIND_OUTPUT) return v->index < NY0 ? VALID_Y0 : VALID_Y1;
+    return v->kind == KIND_DERIVATIVE ? VALID_XDOT : 0;
+}
+
 static fmi2Status get_values(Instance *c, const char *function, const fmi2ValueReference vr[], size_t n,
                              VariableType type, double *out) {
     size_t i;
+    int need = 0;
     const VariableInfo *v;
     GATE(function, InitializationMode | AFTER_INIT);
     if (n > 0 && (!vr || !out)) return FAIL(c, "%s: NULL array for %u values", function, (unsigned)n);
     for (i = 0; i < n; i++) {
         if (!(v = lookup(c, function, vr[i], type))) return fmi2Error;
-        COMPUTE(c, function, v->kind == KIND_DERIVATIVE);
-        out[i] = value_of(c, v);
+        need |= need_of(v);
     }
+    COMPUTE(c, function, need);
+    for (i = 0; i < n; i++) out[i] = value_of(c, &VARIABLES[vr[i]]);
     return fmi2OK;
 }
 
 static fmi2Status set_values(Instance *c, const char *function, const fmi2ValueReference vr[], size_t n,
                              VariableType type, const double *in) {
     size_t i;
+    int changed = 0;   /* bit 1: a parameter, 2: a state, 4: an input */
     const VariableInfo *v;
     int before_init = c && (c->s.state & (Instantiated | InitializationMode));
     /* Continuous states are settable by fmi2SetReal in model exchange's event and
@@ -406,13 +498,21 @@ static fmi2Status set_values(Instance *c, const char *function, const fmi2ValueR
         if (!isfinite(in[i]))
             return FAIL(c, "%s: refusing non-finite value for %s", function, v->name);
     }
-    for (i = 0; i < n; i++) {
+    for (i = 0; i < n; i++) {   /* a value set again bit for bit changes nothing */
+        double *slot;
+        int kind;
         v = &VARIABLES[vr[i]];
-        if (v->state >= 0) c->s.x[v->state] = in[i];
-        else if (v->kind == KIND_PARAMETER) c->s.p[v->index] = in[i];
-        else c->s.u[v->index] = in[i];
+        if (v->state >= 0) { slot = &c->s.x[v->state]; kind = 2; }
+        else if (v->kind == KIND_PARAMETER) { slot = &c->s.p[v->index]; kind = 1; }
+        else { slot = &c->s.u[v->index]; kind = 4; }
+        if (memcmp(slot, &in[i], sizeof *slot) != 0) {
+            *slot = in[i];
+            changed |= kind;
+        }
     }
-    c->valid = 0;
+    if (changed & 1) c->valid = 0;
+    else if ((changed & 2) || (changed && c->s.state == InitializationMode)) c->valid &= VALID_W;
+    else if (changed) c->valid &= ~(VALID_Y1 | VALID_XDOT | VALID_ZEVAL);
     return fmi2OK;
 }
 
@@ -551,6 +651,7 @@ static fmi2Status run_checks(Instance *c) {
 fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
     Instance *c = (Instance *)comp;
     int bad;
+    const char *failed;
     GATE("fmi2ExitInitializationMode", InitializationMode);
     if (SAMPLE_PERIOD_INDEX >= 0 && !(sample_period(c) > 0)) {
         c->s.state = ErrorState;
@@ -562,7 +663,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
         return FAIL(c, "fmi2ExitInitializationMode: solver_step must be > 0, was %g", solver_step(c));
     }
     if (run_checks(c) != fmi2OK) return fmi2Error;
-    if (initialize_states(c)) return model_failed(c, "fmi2ExitInitializationMode", "mdl_initial");
+    if ((failed = compute(c, 0)) != NULL) return model_failed(c, "fmi2ExitInitializationMode", failed);
     if ((bad = first_nonfinite(c->s.x, NX)) >= 0) {
         c->s.state = ErrorState;
         return FAIL(c, "fmi2ExitInitializationMode: initial value of state %s is not finite", STATE_NAMES[bad]);
@@ -832,7 +933,8 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueRefer
                                         const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
     Instance *c = (Instance *)comp;
 #if HAS_JVP
-    double dx[NX_A], du[NU_A], dxdot[NX_A], dy[NY_A], t;
+    double dx[NX_A], du[NU_A], dxdot[NX_A], dy[NY_A], t, *res[2];
+    const double *args[8];
     size_t i;
     const VariableInfo *v;
     GATE("fmi2GetDirectionalDerivative", InitializationMode | EventMode | ContinuousTimeMode | StepComplete);
@@ -848,10 +950,10 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueRefer
     }
     COMPUTE(c, "fmi2GetDirectionalDerivative", 0);
     t = c->s.time;
-    c->arg[0] = &t; c->arg[1] = c->s.x; c->arg[2] = c->s.z; c->arg[3] = c->s.u; c->arg[4] = c->s.p;
-    c->arg[5] = dx; c->arg[6] = du;
-    c->res[0] = dxdot; c->res[1] = dy;
-    if (mdl_jvp(c->arg, c->res, c->iw, c->w, 0)) return model_failed(c, "fmi2GetDirectionalDerivative", "mdl_jvp");
+    args[0] = &t; args[1] = c->s.x; args[2] = c->s.z; args[3] = c->s.u; args[4] = c->s.p; args[5] = c->derived;
+    args[6] = dx; args[7] = du;
+    res[0] = dxdot; res[1] = dy;
+    if (eval(c, mdl_jvp, 8, args, 2, res)) return model_failed(c, "fmi2GetDirectionalDerivative", "mdl_jvp");
     for (i = 0; i < nUnknown; i++) {
         if (!(v = lookup(c, "fmi2GetDirectionalDerivative", vUnknown_ref[i], TYPE_REAL))) return fmi2Error;
         if (v->kind == KIND_OUTPUT) dvUnknown[i] = dy[v->index];
@@ -915,7 +1017,7 @@ fmi2Status fmi2SetTime(fmi2Component comp, fmi2Real time) {
     if (c->type != fmi2ModelExchange) return FAIL(c, "fmi2SetTime: instance is not model exchange");
     if (!isfinite(time)) return FAIL(c, "fmi2SetTime: time is not finite");
     c->s.time = time;
-    c->valid = 0;
+    c->valid &= VALID_W;
     return fmi2OK;
 }
 
@@ -929,7 +1031,7 @@ fmi2Status fmi2SetContinuousStates(fmi2Component comp, const fmi2Real x[], size_
     for (i = 0; i < nx; i++)
         if (!isfinite(x[i])) return FAIL(c, "fmi2SetContinuousStates: state %u is not finite", (unsigned)i + 1);
     for (i = 0; i < nx; i++) c->s.x[i] = x[i];
-    c->valid = 0;
+    c->valid &= VALID_W;
     return fmi2OK;
 }
 
@@ -939,7 +1041,7 @@ fmi2Status fmi2GetDerivatives(fmi2Component comp, fmi2Real derivatives[], size_t
     GATE("fmi2GetDerivatives", InitializationMode | EventMode | ContinuousTimeMode | Terminated | ErrorState);
     if (nx != (size_t)NX) return FAIL(c, "fmi2GetDerivatives: expected %d derivatives but got %u", NX, (unsigned)nx);
     if (nx && !derivatives) return FAIL(c, "fmi2GetDerivatives: NULL array");
-    COMPUTE(c, "fmi2GetDerivatives", 1);
+    COMPUTE(c, "fmi2GetDerivatives", VALID_XDOT);
     for (i = 0; i < nx; i++) derivatives[i] = c->xdot[i];
     return fmi2OK;
 }
@@ -996,6 +1098,7 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
     Instance *c = (Instance *)comp;
     double t, end, tk, next = 0.0, ts = 0.0;
     fmi2Status st;
+    const char *failed;
     (void)noSetFMUStatePriorToCurrentPoint;
     GATE("fmi2DoStep", StepComplete);
     if (c->type != fmi2CoSimulation) return FAIL(c, "fmi2DoStep: instance is not co-simulation");
@@ -1014,15 +1117,19 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
         return FAIL(c, "fmi2DoStep: the step to t = %.17g goes past the stop time %.17g given to fmi2SetupExperiment",
                     end, c->s.stop_time);
     if (step_refused(c, t, end)) return fmi2Error;
-    c->s.time = t;
+    if (memcmp(&t, &c->s.time, sizeof t) != 0) {   /* within TIME_TOL, but not the time computed at */
+        c->s.time = t;
+        c->valid &= VALID_W;
+    }
     if (NZ > 0) {
         ts = sample_period(c);
-        if (sample_due(c) && commit_sample(c, next_sample_time(c))) return model_failed(c, "fmi2DoStep", "mdl_update");
+        if (sample_due(c) && (failed = commit_sample(c, next_sample_time(c))) != NULL)
+            return model_failed(c, "fmi2DoStep", failed);
         for (tk = next_sample_time(c); tk < end - 1e-6 * ts; tk = next) {
             if ((st = integrate(c, t, tk)) != fmi2OK) return st;
             t = tk;
             c->s.time = t;
-            if (commit_sample(c, tk)) return model_failed(c, "fmi2DoStep", "mdl_update");
+            if ((failed = commit_sample(c, tk)) != NULL) return model_failed(c, "fmi2DoStep", failed);
             next = next_sample_time(c);
             if (!(next > tk)) {
                 c->s.state = ErrorState;
@@ -1034,7 +1141,7 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
     if ((st = integrate(c, t, end)) != fmi2OK) return st;
     c->s.time = end;
     c->s.last_ok_time = end;
-    c->valid = 0;
+    c->valid &= VALID_W;
     return fmi2OK;
 }
 

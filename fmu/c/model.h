@@ -5,16 +5,25 @@
  * config.h, generated per block, must define:
  *   MODEL_IDENTIFIER_STRING, INSTANTIATION_TOKEN
  *   NX (continuous states), NZ (discrete states), NU (inputs), NY (outputs),
+ *   NY0 (outputs that depend on no input, stored first in y), NW (derived values),
  *   NP (parameters), NVR (value references), NCHECKS
  *   HAS_MODEL_EXCHANGE, HAS_JVP (0/1)
  *   SAMPLE_PERIOD_INDEX, SOLVER_STEP_INDEX (index into p, or -1)
  *   SZ_ARG, SZ_RES, SZ_IW, SZ_W (largest CasADi work sizes)
  *   VARIABLES[NVR] (VariableInfo), P_START[NP], U_START[NU],
  *   CHECK_MESSAGES[NCHECKS] (CheckMessage), STATE_NAMES[NX] (names of the continuous states)
- * and include the CasADi header declaring
- *   mdl_derivatives, mdl_outputs, mdl_update, mdl_initial  (t, x, z, u, p)
- *   mdl_jvp (t, x, z, u, p, dx, du) -> (dxdot, dy)        if HAS_JVP
- *   mdl_checks (p) -> CHECK_WIDTH values per check         if NCHECKS
+ * and include the CasADi header declaring (fmu/codegen.py's model_code says
+ * what each computes; w is always mdl_derived(p)):
+ *   mdl_derived (p) -> w                                     parameter-only work
+ *   mdl_out0 (t, x, z, u, p, w) -> y[0 .. NY0-1]             if NY0 > 0
+ *   mdl_out1 (t, x, z, u, p, w) -> (y[NY0 .. NY-1], xdot)    if NY > NY0 or NX > 0
+ *   mdl_derivatives (t, x, z, u, p, w) -> xdot               if NX > 0
+ *   mdl_step (t, h, x, z, u, p, w, k1) -> x_next             if NX > 0: one RK4 step, k1 = xdot(t, x)
+ *   mdl_update (t, x, z, u, p, w) -> z_next                  if NZ > 0
+ *   mdl_sample (t, tk, x, z, u, p, w) -> (z_next, y)         if NZ > 0: update at tk, outputs at t
+ *   mdl_initial (t, x, z, u, p, w) -> (x0, z0)
+ *   mdl_jvp (t, x, z, u, p, w, dx, du) -> (dxdot, dy)        if HAS_JVP
+ *   mdl_checks (p) -> CHECK_WIDTH values per check           if NCHECKS
  */
 #ifndef ARMCOSIM_MODEL_H
 #define ARMCOSIM_MODEL_H
