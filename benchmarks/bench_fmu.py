@@ -80,6 +80,15 @@ class CBenchOp(C.Structure):
                 ("col", C.c_int)]
 
 
+class CBare(C.Structure):
+    _fields_ = [("out0", C.c_void_p), ("out1", C.c_void_p), ("step", C.c_void_p), ("sample", C.c_void_p),
+                ("nx", C.c_int), ("nz", C.c_int), ("ny0", C.c_int), ("iw", C.c_void_p), ("w", C.c_void_p)]
+
+
+def _dbl(a: np.ndarray):
+    return a.ctypes.data_as(C.POINTER(C.c_double))
+
+
 @dataclass
 class Case:
     """One block in its scenario: how the master drives it and with which inputs."""
@@ -162,6 +171,10 @@ def _load_loops(so: Path) -> C.CDLL:
                            C.c_int, C.POINTER(C.c_double), C.c_long, C.POINTER(C.c_double), C.c_int]
     lib.time_function.restype = C.c_double
     lib.time_function.argtypes = [C.c_void_p, C.c_void_p, C.c_void_p, C.c_void_p, C.c_void_p, C.c_long]
+    lib.null_replay.restype = C.c_double
+    lib.null_replay.argtypes = lib.replay.argtypes[2:]
+    lib.bare_loop.restype = C.c_double
+    lib.bare_loop.argtypes = [C.POINTER(CBare), C.POINTER(C.c_double), C.c_long] + [C.POINTER(C.c_double)] * 9
     return lib
 
 
@@ -192,22 +205,29 @@ def new_instance(case: Case, library: Path):
     return s
 
 
-def replay(loops, case: Case, library: Path, n_points: int | None = None):
-    """ns per point of the C replay on a fresh instance, and the values it read."""
+def _ops(case: Case):
+    keep = []
+    ops = (CBenchOp * max(1, len(case.ops)))()
+    for i, (set_, ty, vrs, col) in enumerate(case.ops):
+        v = (C.c_uint * len(vrs))(*vrs)
+        keep.append(v)
+        ops[i] = CBenchOp(set_, ty, len(vrs), v, col)
+    return ops, keep
+
+
+def replay(loops, case: Case, library: Path | None, n_points: int | None = None):
+    """ns per point of the C replay on a fresh instance (``library`` None: the null FMU), and the values
+    it read."""
+    ops, keep = _ops(case)
+    n = len(case.trace) if n_points is None else min(n_points, len(case.trace))
+    got = np.zeros((n, case.got_ref.shape[1]))
+    tail = (ops, len(case.ops), _dbl(case.trace), case.trace.shape[1], _dbl(case.times), n, _dbl(got), got.shape[1])
+    if library is None:
+        return loops.null_replay(*tail), got
     s = new_instance(case, library)
     try:
         fmi = CFmi(*[s.lib.address(f"fmi2{n[0].upper()}{n[1:]}") for n, _ in CFmi._fields_])
-        keep = []
-        ops = (CBenchOp * max(1, len(case.ops)))()
-        for i, (set_, ty, vrs, col) in enumerate(case.ops):
-            v = (C.c_uint * len(vrs))(*vrs)
-            keep.append(v)
-            ops[i] = CBenchOp(set_, ty, len(vrs), v, col)
-        n = len(case.trace) if n_points is None else min(n_points, len(case.trace))
-        got = np.zeros((n, case.got_ref.shape[1]))
-        dbl = lambda a: a.ctypes.data_as(C.POINTER(C.c_double))  # noqa: E731
-        ns = loops.replay(C.byref(fmi), s.instance, ops, len(case.ops), dbl(case.trace), case.trace.shape[1],
-                          dbl(case.times), n, dbl(got), got.shape[1])
+        ns = loops.replay(C.byref(fmi), s.instance, *tail)
         if ns < 0:
             raise RuntimeError(f"{case.block}: replay failed at point {int(-1 - ns)} ({s.last_message()})")
         return ns, got
@@ -284,6 +304,31 @@ def time_generated(loops, lib, functions, values, budget=0.05) -> dict:
         n = max(1000, int(budget * 1e9 / max(ns, 1.0)))
         out[f.name()] = min(loops.time_function(fn, arg, resp, iw, w, n) for _ in range(3))
     return out
+
+
+def bare_step(loops, lib, functions, values, case: Case, repeat: int) -> float:
+    """ns per point of :func:`bare_loop` (fmu_step_loop.c) over the case's time grid."""
+    by = {f.name(): f for f in functions}
+    p, u, t = [np.array(values[k], dtype=float) for k in ("p", "u", "t")]
+    w = np.array(by["mdl_derived"](p), dtype=float).ravel() if "mdl_derived" in by else np.zeros(1)
+    fp = lambda n: C.cast(getattr(lib, n), C.c_void_p) if n in by else None  # noqa: E731
+    big = max(max(f.sz_w() for f in functions), 1)
+    iw, work = (C.c_longlong * max(max(f.sz_iw() for f in functions), 1))(), (C.c_double * big)()
+    nx, nz = len(values["x"]), len(values["z"])
+    ny0 = by["mdl_out0"].nnz_out(0) if "mdl_out0" in by else 0
+    bare = CBare(fp("mdl_out0"), fp("mdl_out1"), fp("mdl_step"), fp("mdl_sample"), nx, nz, ny0,
+                 C.cast(iw, C.c_void_p), C.cast(work, C.c_void_p))
+    ny = sum(by[n].nnz_out(0) for n in ("mdl_out0", "mdl_out1") if n in by) + 1
+    best = float("inf")
+    for _ in range(repeat):
+        x, z = (np.array(values[k] or [0.0], dtype=float) for k in ("x", "z"))
+        bufs = [np.zeros(max(ny, nz, nx, 1)) for _ in range(4)]
+        ns = loops.bare_loop(C.byref(bare), _dbl(case.times), len(case.times) - 1, _dbl(x), _dbl(z), _dbl(u), _dbl(p),
+                             _dbl(w), *[_dbl(b) for b in bufs])
+        if ns < 0:
+            raise RuntimeError(f"{case.block}: a generated function failed in the bare loop")
+        best = min(best, ns)
+    return best
 
 
 def operation_counts(f) -> tuple[int, int]:
@@ -403,32 +448,35 @@ def main(argv=None) -> int:
         src = fmu_sources(case, system, tmp)
         b = make_block(block)
         functions = codegen.model_functions(b)
-        bare_ns = time_generated(loops, bare_library(src, tmp), functions, function_arguments(b, case))
+        bare_lib, values = bare_library(src, tmp), function_arguments(b, case)
+        alone = time_generated(loops, bare_lib, functions, values)
+        bare = bare_step(loops, bare_lib, functions, values, case, args.repeat)
+        floor = min(replay(loops, case, None)[0] for _ in range(args.repeat))
         cg = None if args.no_callgrind else callgrind(case, src, tmp, min(args.callgrind_points, len(case.trace)))
-        rows.append((case, best, exact, diff, functions, bare_ns, cg))
+        rows.append((case, best, exact, diff, functions, alone, bare, floor, cg))
         print(f"  measured {block}", file=sys.stderr, flush=True)
 
     print("\nOne communication step of each FMU as the master drives it (its fmi2Get*/fmi2Set* calls and "
-          "fmi2DoStep; C loop, best of %d), ns per FMU step:" % args.repeat)
-    print(f"{'block':<16}{'step':>6}{'FMU':>9}{'--timing':>10}{'bare':>9}{'FMU/bare':>9}"
-          f"{'Ir FMU':>9}{'Ir bare':>9}{'Ir ratio':>9}{'doStep Ir':>10}  replay")
-    for case, best, exact, diff, functions, bare_ns, cg in rows:
-        bare = sum(cg["calls"].get(n, 0) * bare_ns.get(n, 0) for n in cg["calls"]) if cg else float("nan")
-        ir = (f"{cg['total']:>9.0f}{cg['generated']:>9.0f}{cg['total'] / max(cg['generated'], 1):>8.2f}x"
-              f"{cg['fmi'].get('fmi2DoStep', 0):>10.0f}") if cg else f"{'-':>9}{'-':>9}{'-':>9}{'-':>10}"
-        print(f"{case.block:<16}{case.step * 1e3:>4g}ms{best:>9.0f}{case.timing_ns:>10.0f}{bare:>9.0f}"
-              f"{best / bare if bare == bare else float('nan'):>8.2f}x{ir}  "
-              + ("exact" if exact else f"differs by {diff:.3g}"))
-    print("\nGenerated functions called per FMU step (calls/step; ns per call alone; instructions per call under "
-          "callgrind, libm included; CasADi operations, of them transcendental):")
-    for case, best, exact, diff, functions, bare_ns, cg in rows:
+          "fmi2DoStep; C loop, best of %d), ns per FMU step; bare: the generated functions it calls, in the "
+          "same data flow, without the FMI layer; calls: the same fmi2 calls into functions that only copy "
+          "(the FMI call floor); Ir: instructions per step (callgrind):" % args.repeat)
+    print(f"{'block':<16}{'step':>6}{'FMU':>8}{'--timing':>9}{'bare':>8}{'FMU/bare':>9}{'calls':>7}"
+          f"{'Ir FMU':>8}{'Ir bare':>8}{'Ir ratio':>9}{'doStep Ir':>10}  replay")
+    for case, best, exact, diff, functions, alone, bare, floor, cg in rows:
+        ir = (f"{cg['total']:>8.0f}{cg['generated']:>8.0f}{cg['total'] / max(cg['generated'], 1):>8.2f}x"
+              f"{cg['fmi'].get('fmi2DoStep', 0):>10.0f}") if cg else f"{'-':>8}{'-':>8}{'-':>9}{'-':>10}"
+        print(f"{case.block:<16}{case.step * 1e3:>4g}ms{best:>8.0f}{case.timing_ns:>9.0f}{bare:>8.0f}"
+              f"{best / bare:>8.2f}x{floor:>7.0f}{ir}  " + ("exact" if exact else f"differs by {diff:.3g}"))
+    print("\nGenerated functions called per FMU step (calls/step from callgrind; ns per call alone, fixed "
+          "arguments; instructions per call, libm included; CasADi operations, of them transcendental):")
+    for case, best, exact, diff, functions, alone, bare, floor, cg in rows:
         for f in functions:
             if f.name() == "mdl_checks" or (cg and not cg["calls"].get(f.name())):
                 continue
             n_ops, n_trans = operation_counts(f)
             calls = cg["calls"].get(f.name(), 0.0) if cg else float("nan")
             ir = cg["ir_per_call"].get(f.name(), float("nan")) if cg else float("nan")
-            print(f"  {case.block:<16}{f.name():<20}{calls:>6.2f}/step{bare_ns.get(f.name(), 0):>9.1f} ns"
+            print(f"  {case.block:<16}{f.name():<20}{calls:>6.2f}/step{alone.get(f.name(), 0):>9.1f} ns"
                   f"{ir:>9.0f} Ir{n_ops:>8d} ops{n_trans:>5d} transc.")
     if not args.keep:
         shutil.rmtree(tmp, ignore_errors=True)

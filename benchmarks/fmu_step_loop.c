@@ -4,11 +4,17 @@
  *                  its communication points the master's get/set ops for it,
  *                  in the master's order, with the input values recorded in a
  *                  real run, then fmi2DoStep. Nothing else is in the loop.
- * time_function(): one CasADi-generated function called directly (no FMI
- *                  layer) with fixed arguments, the floor of what the FMU
- *                  must compute.
- * Both return nanoseconds per call, measured over the whole loop with one
- * clock reading at each end. */
+ *                  With the null_* functions below in place of the FMU's, the
+ *                  cost of the calls themselves (the FMI call floor).
+ * bare_loop():     the generated functions an FMU step calls, called
+ *                  directly in the same data flow (outputs, then the RK4 step
+ *                  from the state they were computed at, or the sample's
+ *                  update and outputs; the next point starts from the new
+ *                  state), with no FMI layer: the floor of what the FMU must
+ *                  compute.
+ * time_function(): one generated function alone with fixed arguments.
+ * All return nanoseconds per call or point, measured over the whole loop with
+ * one clock reading at each end. */
 #include <stddef.h>
 #include <time.h>
 
@@ -46,10 +52,11 @@ static double now_ns(void) {
     return 1e9 * (double)ts.tv_sec + (double)ts.tv_nsec;
 }
 
-/* Not inlined: the callgrind run of bench_fmu.py collects the costs inside
- * run_op and step_fmu only, i.e. exactly the calls into the FMU. */
+/* Neither inlined nor specialised for known function pointers: the callgrind
+ * run of bench_fmu.py collects the costs inside run_op and step_fmu only,
+ * i.e. exactly the calls into the FMU, and the null FMU's calls stay calls. */
 #if defined(__GNUC__)
-#define NOINLINE __attribute__((noinline))
+#define NOINLINE __attribute__((noipa))
 #else
 #define NOINLINE
 #endif
@@ -78,7 +85,7 @@ NOINLINE int run_op(const Fmi *f, void *inst, const BenchOp *o, const double *in
 /* Points 0 .. n_points-1 at times[j] (n_points + 1 times: the last is the end
  * of the last step). trace: n_points rows of trace_len; got: n_points rows of
  * got_len. Returns ns per point, or -1 - j if a call failed at point j. */
-double replay(const Fmi *f, void *inst, const BenchOp *ops, int n_ops, const double *trace, int trace_len,
+NOINLINE double replay(const Fmi *f, void *inst, const BenchOp *ops, int n_ops, const double *trace, int trace_len,
               const double *times, long n_points, double *got, int got_len) {
     double t0 = now_ns();
     long j;
@@ -100,4 +107,88 @@ double time_function(casadi_fn fn, const double **arg, double **res, long long *
     for (k = 0; k < n; k++)
         if (fn(arg, res, iw, w, 0)) return -1.0;
     return (now_ns() - t0) / (double)n;
+}
+
+/* ---- the generated functions in an FMU step's data flow ------------------- */
+
+typedef struct {
+    casadi_fn out0, out1, step, sample;   /* NULL when the block has none */
+    int nx, nz, ny0;
+    long long *iw;
+    double *w;                            /* CasADi work arrays, large enough for every function */
+} Bare;
+
+/* n points at times[j] (step times[j+1] - times[j]) from state x, z (updated in place); inputs u,
+ * parameters p and derived values wd held. y receives the outputs. */
+double bare_loop(const Bare *b, const double *times, long n, double *x, double *z, const double *u,
+                 const double *p, const double *wd, double *y, double *xdot, double *xn, double *zn) {
+    const double *arg[8];
+    double *res[2];
+    double t0 = now_ns(), t, h;
+    long j;
+    int i;
+    for (j = 0; j < n; j++) {
+        t = times[j];
+        h = times[j + 1] - times[j];
+        if (b->sample) {
+            arg[0] = &t; arg[1] = &t; arg[2] = x; arg[3] = z; arg[4] = u; arg[5] = p; arg[6] = wd;
+            res[0] = zn; res[1] = y;
+            if (b->sample(arg, res, b->iw, b->w, 0)) return -1.0;
+            for (i = 0; i < b->nz; i++) z[i] = zn[i];
+        } else {
+            arg[0] = &t; arg[1] = x; arg[2] = z; arg[3] = u; arg[4] = p; arg[5] = wd;
+            if (b->out0) {
+                res[0] = y;
+                if (b->out0(arg, res, b->iw, b->w, 0)) return -1.0;
+            }
+            if (b->out1) {
+                res[0] = y + b->ny0; res[1] = xdot;
+                if (b->out1(arg, res, b->iw, b->w, 0)) return -1.0;
+            }
+        }
+        if (b->step) {
+            arg[0] = &t; arg[1] = &h; arg[2] = x; arg[3] = z; arg[4] = u; arg[5] = p; arg[6] = wd; arg[7] = xdot;
+            res[0] = xn;
+            if (b->step(arg, res, b->iw, b->w, 0)) return -1.0;
+            for (i = 0; i < b->nx; i++) x[i] = xn[i];
+        }
+    }
+    return (now_ns() - t0) / (double)n;
+}
+
+/* ---- the FMI call floor: the same calls into functions that only copy ----- */
+
+#define NULL_SLOTS 4096
+typedef struct { double v[NULL_SLOTS]; int iv[NULL_SLOTS]; } NullFmu;
+
+static int null_doStep(void *c, double t, double h, int no) { (void)c; (void)t; (void)h; (void)no; return 0; }
+static int null_setReal(void *c, const unsigned *vr, size_t n, const double *v) {
+    size_t i; NullFmu *f = (NullFmu *)c;
+    for (i = 0; i < n; i++) f->v[vr[i] % NULL_SLOTS] = v[i];
+    return 0;
+}
+static int null_getReal(void *c, const unsigned *vr, size_t n, double *v) {
+    size_t i; NullFmu *f = (NullFmu *)c;
+    for (i = 0; i < n; i++) v[i] = f->v[vr[i] % NULL_SLOTS];
+    return 0;
+}
+static int null_setInt(void *c, const unsigned *vr, size_t n, const int *v) {
+    size_t i; NullFmu *f = (NullFmu *)c;
+    for (i = 0; i < n; i++) f->iv[vr[i] % NULL_SLOTS] = v[i];
+    return 0;
+}
+static int null_getInt(void *c, const unsigned *vr, size_t n, int *v) {
+    size_t i; NullFmu *f = (NullFmu *)c;
+    for (i = 0; i < n; i++) v[i] = f->iv[vr[i] % NULL_SLOTS];
+    return 0;
+}
+
+/* replay() of the ops on the null FMU. */
+double null_replay(const BenchOp *ops, int n_ops, const double *trace, int trace_len, const double *times,
+                   long n_points, double *got, int got_len) {
+    static NullFmu fmu;
+    Fmi f;
+    f.doStep = null_doStep; f.setReal = null_setReal; f.getReal = null_getReal;
+    f.setInteger = null_setInt; f.getInteger = null_getInt; f.setBoolean = null_setInt; f.getBoolean = null_getInt;
+    return replay(&f, &fmu, ops, n_ops, trace, trace_len, times, n_points, got, got_len);
 }

@@ -68,9 +68,9 @@ def model_code(block, hoist: bool = True) -> ModelCode:
     unless noted, ``mdl_out0 -> y0`` (outputs without direct feedthrough, when there are any),
     ``mdl_out1 -> (y1, xdot)`` (the others, with the derivatives they share work with),
     ``mdl_derivatives -> xdot`` and ``mdl_step(t, h, x, z, u, p, w, k1) -> x_next`` (one RK4 step
-    given its first stage) for continuous states, ``mdl_update -> z_next`` and
-    ``mdl_sample(t, tk, x, z, u, p, w) -> (z_next, y)`` (the update at the sample instant ``tk`` and
-    every output with it) for discrete states, ``mdl_initial -> (x0, z0)``, ``mdl_jvp(..., dx, du) ->
+    given its first stage) for continuous states, ``mdl_sample(t, tk, x, z, u, p, w) -> (z_next, y)``
+    (the update at the sample instant ``tk`` and every output with it: the outputs are cheap beside
+    an update, and one function instead of two halves the C to compile) for discrete states, ``mdl_initial -> (x0, z0)``, ``mdl_jvp(..., dx, du) ->
     (dxdot, dy)`` (:func:`has_jvp`) and ``mdl_checks(p)`` (:func:`checks_function`). ``y`` is stored
     in :attr:`ModelCode.output_order`. Every value equals, bit for bit, the block's own functions' value
     (see :mod:`fmu.graph`).
@@ -103,7 +103,6 @@ def model_code(block, hoist: bool = True) -> ModelCode:
         specs.append(("mdl_step", ["t", "h", "x", "z", "u", "p", "w", "k1"], [("x_next", x_next)],
                       {n: ("k1", i) for i, n in enumerate(xdot)}))
     if nz:
-        specs.append(("mdl_update", ARGS, [("z_next", g.call(block.update, args)[0])], None))
         specs.append(("mdl_sample", ["t", "tk", "x", "z", "u", "p", "w"],
                       [("z_next", z_sample), ("y", [y_sample[i] for i in order])], None))
     x0, z0 = g.call(block.initial, args)

@@ -113,6 +113,10 @@ typedef struct {
     casadi_real w[ALLOC_SIZE(SZ_W)];
     /* RK4 scratch */
     double k1[NX_A], xs[NX_A];
+    /* per value reference, filled by fmi2Instantiate (see variable_codes) */
+    const double *get_slot[NVR];
+    double *set_slot[NVR];
+    unsigned char code[NVR];
 } Instance;
 
 static const char *state_name(int s) {
@@ -175,8 +179,10 @@ static int not_allowed(Instance *c, const char *function, int mask) {
     return 1;
 }
 
+/* The state test inline (it runs on every call); the message only when it fails. */
 #define GATE(function, mask) \
-    do { if (!c) return fmi2Error; if (not_allowed(c, function, (mask))) return fmi2Error; } while (0)
+    do { if (!c) return fmi2Error; \
+         if (!(c->s.state & (mask)) && not_allowed(c, function, (mask))) return fmi2Error; } while (0)
 
 #define AFTER_INIT (EventMode | ContinuousTimeMode | StepComplete | StepFailed | Terminated | ErrorState)
 #define SETTABLE (Instantiated | InitializationMode | EventMode | ContinuousTimeMode | StepComplete)
@@ -246,6 +252,18 @@ static int initialize_states(Instance *c) {
     return eval_at(c, mdl_initial, c->s.time, x, z, c->s.x, c->s.z);
 }
 
+#if NZ > 0
+/* The update at the sample instant tk and the outputs at the current time, into z_eval and y. */
+static int sample(Instance *c, double tk) {
+    const double *args[7];
+    double *res[2], t = c->s.time;
+    args[0] = &t; args[1] = &tk; args[2] = c->s.x; args[3] = c->s.z; args[4] = c->s.u; args[5] = c->s.p;
+    args[6] = c->derived;
+    res[0] = c->z_eval; res[1] = c->y;
+    return eval(c, mdl_sample, 7, args, 2, res);
+}
+#endif
+
 /* Bring the parts in `need` (VALID_* bits) up to date; everything is computed
  * once per change and only when asked for (co-simulation reads the outputs
  * every step, derivatives rarely). Returns NULL, or the name of the model
@@ -266,12 +284,7 @@ static const char *compute(Instance *c, int need) {
 #if NZ > 0
     if (sample_due(c)) {
         if (!(c->valid & VALID_ZEVAL)) {   /* the update and every output at the instant, in one call */
-            const double *args[7];
-            double *res[2], t = c->s.time, tk = next_sample_time(c);
-            args[0] = &t; args[1] = &tk; args[2] = c->s.x; args[3] = c->s.z; args[4] = c->s.u; args[5] = c->s.p;
-            args[6] = c->derived;
-            res[0] = c->z_eval; res[1] = c->y;
-            if (eval(c, mdl_sample, 7, args, 2, res)) return "mdl_sample";
+            if (sample(c, next_sample_time(c))) return "mdl_sample";
             c->valid |= VALID_ZEVAL | VALID_OUTPUTS;
         }
 #if NX > 0
@@ -312,15 +325,10 @@ static const char *compute(Instance *c, int need) {
  * instant were read after the last input change), else the update itself. */
 static const char *commit_sample(Instance *c, double t) {
 #if NZ > 0
-    double zn[NZ_A];
     const char *failed;
     if (!(c->valid & VALID_W) && (failed = compute(c, 0)) != NULL) return failed;
-    if (c->valid & VALID_ZEVAL) {
-        memcpy(c->s.z, c->z_eval, sizeof c->z_eval);
-    } else {
-        if (eval_at(c, mdl_update, t, c->s.x, c->s.z, zn, NULL)) return "mdl_update";
-        memcpy(c->s.z, zn, sizeof zn);
-    }
+    if (!(c->valid & VALID_ZEVAL) && sample(c, t)) return "mdl_sample";
+    memcpy(c->s.z, c->z_eval, sizeof c->z_eval);
     c->valid &= VALID_W;
     c->s.n_samples += 1.0;
 #else
@@ -441,35 +449,47 @@ static const VariableInfo *lookup(Instance *c, const char *function, fmi2ValueRe
     return v;
 }
 
-static double value_of(Instance *c, const VariableInfo *v) {
-    switch (v->kind) {
-    case KIND_PARAMETER: return c->s.p[v->index];
-    case KIND_INPUT: return c->s.u[v->index];
-    case KIND_OUTPUT: return c->y[v->index];
-    case KIND_STATE: return c->s.x[v->index];
-    default: return c->xdot[v->index];
-    }
-}
+/* A value reference's code: its VariableType, what reading it needs computed
+ * (VALID_* bits) and whether it is an input (settable in any settable state). */
+#define CODE_TYPE(code) ((code) & 3)
+#define CODE_NEED(code) (((code) >> 2) & 15)
+#define CODE_INPUT 64
 
-/* What reading v needs computed (VALID_* bits). */
-static int need_of(const VariableInfo *v) {
-    if (v->kind == KIND_OUTPUT) return v->index < NY0 ? VALID_Y0 : VALID_Y1;
-    return v->kind == KIND_DERIVATIVE ? VALID_XDOT : 0;
+/* Fill the per-value-reference tables of the fast paths of fmi2Get* and fmi2Set*. */
+static void variable_codes(Instance *c) {
+    int r;
+    for (r = 0; r < NVR; r++) {
+        const VariableInfo *v = &VARIABLES[r];
+        int need = v->kind == KIND_OUTPUT ? (v->index < NY0 ? VALID_Y0 : VALID_Y1)
+                 : v->kind == KIND_DERIVATIVE ? VALID_XDOT : 0;
+        switch (v->kind) {
+        case KIND_PARAMETER: c->get_slot[r] = &c->s.p[v->index]; break;
+        case KIND_INPUT: c->get_slot[r] = &c->s.u[v->index]; break;
+        case KIND_OUTPUT: c->get_slot[r] = &c->y[v->index]; break;
+        case KIND_STATE: c->get_slot[r] = &c->s.x[v->index]; break;
+        default: c->get_slot[r] = &c->xdot[v->index]; break;
+        }
+        c->set_slot[r] = v->state >= 0 ? &c->s.x[v->state] : v->kind == KIND_PARAMETER ? &c->s.p[v->index]
+                       : v->kind == KIND_INPUT ? &c->s.u[v->index] : NULL;
+        c->code[r] = (unsigned char)(v->type | (need << 2) | (v->kind == KIND_INPUT && v->state < 0 ? CODE_INPUT : 0));
+    }
 }
 
 static fmi2Status get_values(Instance *c, const char *function, const fmi2ValueReference vr[], size_t n,
                              VariableType type, double *out) {
     size_t i;
     int need = 0;
-    const VariableInfo *v;
     GATE(function, InitializationMode | AFTER_INIT);
     if (n > 0 && (!vr || !out)) return FAIL(c, "%s: NULL array for %u values", function, (unsigned)n);
     for (i = 0; i < n; i++) {
-        if (!(v = lookup(c, function, vr[i], type))) return fmi2Error;
-        need |= need_of(v);
+        if (vr[i] >= NVR || CODE_TYPE(c->code[vr[i]]) != (int)type) {
+            (void)lookup(c, function, vr[i], type);   /* logs why */
+            return fmi2Error;
+        }
+        need |= CODE_NEED(c->code[vr[i]]);
     }
     COMPUTE(c, function, need);
-    for (i = 0; i < n; i++) out[i] = value_of(c, &VARIABLES[vr[i]]);
+    for (i = 0; i < n; i++) out[i] = *c->get_slot[vr[i]];
     return fmi2OK;
 }
 
@@ -486,6 +506,8 @@ static fmi2Status set_values(Instance *c, const char *function, const fmi2ValueR
     GATE(function, SETTABLE);
     if (n > 0 && (!vr || !in)) return FAIL(c, "%s: NULL array for %u values", function, (unsigned)n);
     for (i = 0; i < n; i++) {
+        if (vr[i] < NVR && (c->code[vr[i]] & (CODE_INPUT | 3)) == (CODE_INPUT | (int)type) && isfinite(in[i]))
+            continue;   /* an input: the common case */
         if (!(v = lookup(c, function, vr[i], type))) return fmi2Error;
         if (v->state >= 0 && !states_settable)
             return FAIL(c, "%s: variable %s is not an input or parameter and cannot be set (a continuous state "
@@ -499,15 +521,10 @@ static fmi2Status set_values(Instance *c, const char *function, const fmi2ValueR
             return FAIL(c, "%s: refusing non-finite value for %s", function, v->name);
     }
     for (i = 0; i < n; i++) {   /* a value set again bit for bit changes nothing */
-        double *slot;
-        int kind;
-        v = &VARIABLES[vr[i]];
-        if (v->state >= 0) { slot = &c->s.x[v->state]; kind = 2; }
-        else if (v->kind == KIND_PARAMETER) { slot = &c->s.p[v->index]; kind = 1; }
-        else { slot = &c->s.u[v->index]; kind = 4; }
+        double *slot = c->set_slot[vr[i]];
         if (memcmp(slot, &in[i], sizeof *slot) != 0) {
             *slot = in[i];
-            changed |= kind;
+            changed |= (c->code[vr[i]] & CODE_INPUT) ? 4 : VARIABLES[vr[i]].state >= 0 ? 2 : 1;
         }
     }
     if (changed & 1) c->valid = 0;
@@ -578,6 +595,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return refuse_instance(c);
     }
     c->type = fmuType;
+    variable_codes(c);
     reset_instance(c);
     return c;
 }

@@ -19,7 +19,6 @@
  *   mdl_out1 (t, x, z, u, p, w) -> (y[NY0 .. NY-1], xdot)    if NY > NY0 or NX > 0
  *   mdl_derivatives (t, x, z, u, p, w) -> xdot               if NX > 0
  *   mdl_step (t, h, x, z, u, p, w, k1) -> x_next             if NX > 0: one RK4 step, k1 = xdot(t, x)
- *   mdl_update (t, x, z, u, p, w) -> z_next                  if NZ > 0
  *   mdl_sample (t, tk, x, z, u, p, w) -> (z_next, y)         if NZ > 0: update at tk, outputs at t
  *   mdl_initial (t, x, z, u, p, w) -> (x0, z0)
  *   mdl_jvp (t, x, z, u, p, w, dx, du) -> (dxdot, dy)        if HAS_JVP
