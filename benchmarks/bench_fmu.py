@@ -24,7 +24,9 @@ plant, trajectory, adaptive controller, sensors and fdi_pca; ``fdi_model``,
    machine): per step, everything inside the FMU's fmi2 functions, and the
    part inside the generated functions (with the libm calls they make).
 5. **--timing**: what ``armcosim run --timing`` reports for the component in
-   the same scenario, per FMU step, for comparison with the FMU step.
+   the same scenario (the time inside its fmi2 calls per step of it; best of
+   ``--repeat`` runs), to compare with the FMU step: the same quantity, measured
+   inside the master with the other FMUs sharing the caches.
 6. Per generated function: calls per step, ns and instructions per call, and
    CasADi's operation count (``Function.n_instructions``) with the
    transcendental calls among them (sin, cos, atan2, acos, sqrt, ...).
@@ -411,7 +413,7 @@ def _callgrind_child(spec: str) -> int:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--blocks", default=",".join(CASES), help=f"blocks to measure (default {','.join(CASES)})")
-    ap.add_argument("--repeat", type=int, default=5, help="replays per block, best taken (default 5)")
+    ap.add_argument("--repeat", type=int, default=10, help="replays per block, best taken (default 10)")
     ap.add_argument("--callgrind-points", type=int, default=1000, help="points replayed under callgrind")
     ap.add_argument("--no-callgrind", action="store_true", help="skip the instruction counts")
     ap.add_argument("--keep", action="store_true", help="keep the temporary directory (sources, callgrind files)")
@@ -436,12 +438,12 @@ def main(argv=None) -> int:
         scenario, comp = CASES[block]
         if scenario not in runs:
             system = cosim.load(scenario)
-            res = system.simulate(progress=False, timing=True)
-            runs[scenario] = (system, res)
-        system, res = runs[scenario]
+            res = system.simulate(progress=False)
+            timed = [system.simulate(progress=False, timing=True).timing for _ in range(args.repeat)]
+            runs[scenario] = (system, res, timed)
+        system, res, timed = runs[scenario]
         case = prepare(block, system, res)
-        t = res.timing[comp]
-        case.timing_ns = t.mean * 1e9
+        case.timing_ns = min(t[comp].mean for t in timed) * 1e9
         best, got = min((replay(loops, case, case.library) for _ in range(args.repeat)), key=lambda r: r[0])
         exact = np.array_equal(got, case.got_ref)
         diff = 0.0 if exact else float(np.nanmax(np.abs(got - case.got_ref)))

@@ -224,7 +224,7 @@ class System:
 
     # ---------------------------------------------------------------- run
     def simulate(self, stop_time=None, step=None, algorithm="gauss-seidel", record=None, out=None,
-                 progress=None, *, start_time=None, native=True, timing=True, record_every=1,
+                 progress=None, *, start_time=None, native=True, timing=False, record_every=1,
                  loops="error") -> Results:
         """Run the system.
 
@@ -245,7 +245,8 @@ class System:
             Use the compiled stepping core (default) or the Python loop;
             both give identical results.
         timing : bool
-            Measure per-component doStep time (``Results.timing``).
+            Measure the time inside each component's fmi2 calls per communication step
+            (``Results.timing``, :class:`cosim.observers.ComponentTiming`); off by default.
         record_every : int
             Record every k-th communication point (and the last one), e.g. 10
             for 10 ms rows on a 1 ms base step; the run itself is unchanged.

@@ -97,7 +97,7 @@ def _cmd_run(args) -> int:
     try:
         res = system.simulate(stop_time=args.stop_time, step=args.step, algorithm=args.algorithm, record=record,
                               out=args.out, progress=args.progress, native=not args.python,
-                              record_every=args.record_every)
+                              record_every=args.record_every, timing=args.timing)
     except Interrupted as exc:
         n = len(exc.partial)
         how = "terminated (SIGTERM)" if exc.terminated else "interrupted"
@@ -171,7 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", nargs="+", metavar="VAR", help="plot these recorded variables")
     p.add_argument("--plot-out", metavar="FILE.png", type=OutputFile(*FIGURES, what="figure"),
                    help="where to save the plot (.png, .pdf or .svg; default plot.png)")
-    p.add_argument("--timing", action="store_true", help="print per-component doStep timing")
+    p.add_argument("--timing", action="store_true",
+                   help="print the time inside each component's fmi2 calls (gets, sets, doStep) per step")
     p.add_argument("--record-every", type=int, default=1, metavar="K",
                    help="record every K-th communication point and the last (default 1: all)")
     p.add_argument("--python", action="store_true", help="use the pure-Python step loop")

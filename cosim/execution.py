@@ -106,7 +106,7 @@ def instantiate(system: LoadedSystem, grid: Grid, starts_override: dict, logging
 class PythonLoop:
     """The step loop in Python over raw ctypes (the reference implementation)."""
 
-    def __init__(self, system, schedule: Schedule, grid: Grid, slaves, timing=True, every=1):
+    def __init__(self, system, schedule: Schedule, grid: Grid, slaves, timing=False, every=1):
         self.system, self.s, self.grid, self.slaves = system, schedule, grid, slaves
         self.every = every
         self.rows = 0
@@ -119,7 +119,7 @@ class PythonLoop:
         self.rec = np.array(schedule.rec_slots, dtype=np.intp)
         self.next_event = 0
         n = len(slaves)
-        self.t_sum, self.t_max, self.t_count = [0] * n, [0] * n, [0] * n
+        self.t_sum, self.t_step, self.t_max, self.t_count, self.t_cur = ([0] * n for _ in range(5))
         self.timing = timing
 
     def _fail(self, ci, n, what, variable=None):
@@ -193,11 +193,14 @@ class PythonLoop:
                 i = op.begin + 1
                 continue
             due = init or n % self.grid.k[op.slave] == 0
-            if op.kind == OP_SET:
-                if due:
+            if due:
+                a = _time.perf_counter_ns() if self.timing and not init else 0
+                if op.kind == OP_SET:
                     self._set(op, arr, idx, n, init)
-            elif due:  # values in initialization mode are provisional: checked after exit
-                self._get(op, arr, op.idx, n, check=not init)
+                else:  # values in initialization mode are provisional: checked after exit
+                    self._get(op, arr, op.idx, n, check=not init)
+                if a:
+                    self.t_cur[op.slave] += _time.perf_counter_ns() - a
             elif op.kind == OP_PREFETCH:
                 for j, h in zip(op.idx, op.held):
                     self.buf[j] = self.buf[h]
@@ -230,7 +233,10 @@ class PythonLoop:
             if n % self.every == 0 or n == g.n_total:
                 out[self.rows] = self.buf[self.rec]
                 self.rows += 1
-            if n >= g.n_total:
+            if n >= g.n_total:   # the last point's calls: no step follows
+                for ci in range(len(self.slaves)):
+                    self.t_sum[ci] += self.t_cur[ci]
+                    self.t_cur[ci] = 0
                 continue
             for ci, s in enumerate(self.slaves):
                 k = g.k[ci]
@@ -241,9 +247,12 @@ class PythonLoop:
                         a = _time.perf_counter_ns()
                         s.do_step(t, h)
                         d = _time.perf_counter_ns() - a
-                        self.t_sum[ci] += d
+                        total = self.t_cur[ci] + d
+                        self.t_step[ci] += d
+                        self.t_sum[ci] += total
                         self.t_count[ci] += 1
-                        self.t_max[ci] = max(self.t_max[ci], d)
+                        self.t_max[ci] = max(self.t_max[ci], total)
+                        self.t_cur[ci] = 0
                     else:
                         s.do_step(t, h)
         return self.rows
@@ -267,7 +276,7 @@ def loop_message(schedule: Schedule, op_index: int, t) -> str:
 class NativeLoop:
     """The step loop in the C core; same semantics as :class:`PythonLoop`."""
 
-    def __init__(self, system, schedule: Schedule, grid: Grid, slaves, timing=True, every=1):
+    def __init__(self, system, schedule: Schedule, grid: Grid, slaves, timing=False, every=1):
         from .native.build import CCtx, CEvent, COp, CSlave, load_core
 
         self.core = load_core()
@@ -300,7 +309,7 @@ class NativeLoop:
         for i, e in enumerate(schedule.events):
             evs[i] = CEvent(e.step, e.kind, e.slave, T_CODE[e.type], e.vr, e.value, e.op, e.pos, e.slot)
         self.buf = np.zeros(max(1, schedule.n_slots))
-        self.t_sum, self.t_max, self.t_count = ((c_longlong * max(1, n))() for _ in range(3))
+        self.t_sum, self.t_step, self.t_max, self.t_count, self.t_cur = ((c_longlong * max(1, n))() for _ in range(5))
         ctx = CCtx()
         ctx.n_slaves, ctx.slaves = n, ctypes.cast(cs, ctypes.c_void_p)
         ctx.n_ops, ctx.ops = len(schedule.ops), ctypes.cast(ops, ctypes.c_void_p)
@@ -310,10 +319,12 @@ class NativeLoop:
         ctx.n_events, ctx.events, ctx.next_event = len(schedule.events), ctypes.cast(evs, ctypes.c_void_p), 0
         ctx.t0_ns, ctx.h_ns, ctx.n_total = grid.t0_ns, grid.h_ns, grid.n_total
         ctx.timing = int(timing)
+        ctx.clock_ns = clock_cost() if timing else 0
         ctx.rec_every = int(every)
         due = (c_int * max(1, n))()
         ctx.due = due
-        ctx.t_sum, ctx.t_max, ctx.t_count = self.t_sum, self.t_max, self.t_count
+        ctx.t_sum, ctx.t_step, ctx.t_max, ctx.t_count, ctx.t_cur = (self.t_sum, self.t_step, self.t_max,
+                                                                   self.t_count, self.t_cur)
         scratch, iscratch = (c_double * width)(), (c_int * width)()
         ctx.width, ctx.scratch, ctx.iscratch = width, scratch, iscratch
         self._keep += [cs, ops, evs, scratch, iscratch, due]
@@ -369,8 +380,22 @@ class NativeLoop:
         return err
 
 
+_CLOCK = []
+
+
+def clock_cost() -> int:
+    """ns one clock reading of the native core costs (measured once per process)."""
+    if not _CLOCK:
+        from .native.build import load_core
+
+        _CLOCK.append(int(load_core().cosim_clock_cost()))
+    return _CLOCK[0]
+
+
 def timing_dict(system, loop) -> dict:
-    return {c.name: ComponentTiming(int(loop.t_count[i]), loop.t_sum[i] / 1e9, loop.t_max[i] / 1e9)
+    """Per component: its communication steps and the time inside its fmi2 calls (see ComponentTiming)."""
+    return {c.name: ComponentTiming(int(loop.t_count[i]), loop.t_sum[i] / 1e9, loop.t_max[i] / 1e9,
+                                    loop.t_step[i] / 1e9)
             for i, c in enumerate(system.components)}
 
 
@@ -411,7 +436,7 @@ class _Chunks:
 
 
 def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None, native=True,
-            progress=None, timing=True, on_partial=None, record_every=1, sink=None) -> Results:
+            progress=None, timing=False, on_partial=None, record_every=1, sink=None) -> Results:
     """Run ``schedule`` on ``system`` over ``grid``.
 
     Parameters
@@ -423,7 +448,9 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
     progress : bool or None
         Show a tqdm bar (None: only on long runs in a terminal).
     timing : bool
-        Measure each component's doStep time.
+        Measure the time inside each component's fmi2 calls per communication step
+        (:class:`cosim.observers.ComponentTiming`); off by default, since reading the clock
+        around every call costs about as much as a small FMU's step.
     on_partial : callable, optional
         Called with the partial :class:`Results` before an error or interrupt
         propagates.

@@ -1,4 +1,4 @@
-"""Observers: recorded results (CSV, Parquet), progress bar, doStep timing.
+"""Observers: recorded results (CSV, Parquet), progress bar, per-component timing.
 
 Results format (SYSTEM.md section 4): first column ``time``, then one column
 per recorded variable named ``<component>.<variable>``, one row per
@@ -27,14 +27,36 @@ _NP = {"Real": np.float64, "Integer": np.int64, "Boolean": np.bool_}
 
 @dataclass
 class ComponentTiming:
-    """doStep wall-clock statistics of one component (seconds)."""
+    """Where one component's time went (seconds, wall clock).
+
+    Measured around every fmi2 call the master makes on the component: its
+    fmi2Get*/fmi2Set* at a communication point and the fmi2DoStep that
+    follows, less the clock's own cost per reading (native loop; the Python
+    loop's figures include the ctypes call, about a microsecond each). Work
+    an FMU does lazily (outputs computed when read) is therefore counted
+    where it happens, so ``mean`` is the cost of one communication step of
+    the FMU as ``benchmarks/bench_fmu.py`` measures it.
+
+    Attributes
+    ----------
+    calls : int
+        Communication steps (fmi2DoStep calls).
+    total : float
+        Time inside the component's fmi2 calls over the run.
+    max : float
+        Most time at one communication step.
+    do_step : float
+        Of ``total``, the time inside fmi2DoStep.
+    """
 
     calls: int
     total: float
     max: float
+    do_step: float = 0.0
 
     @property
     def mean(self) -> float:
+        """Time per communication step (s)."""
         return self.total / self.calls if self.calls else 0.0
 
 
@@ -357,10 +379,13 @@ class Progress:
 
 
 def timing_table(timing: dict) -> str:
-    """Per-component doStep statistics as aligned text."""
-    lines = [f"{'component':<14}{'calls':>10}{'total s':>11}{'mean us':>10}{'max us':>10}"]
+    """Per-component timing (:class:`ComponentTiming`) as aligned text, saying what it measures."""
+    lines = ["time inside each component's fmi2 calls (its gets and sets at a communication point and the "
+             "doStep after them; wall clock, the clock's own cost taken off), per communication step of it:",
+             f"{'component':<14}{'steps':>10}{'total s':>11}{'us/step':>10}{'doStep':>10}{'max us':>10}"]
     for name, t in timing.items():
-        lines.append(f"{name:<14}{t.calls:>10}{t.total:>11.4f}{t.mean * 1e6:>10.3f}{t.max * 1e6:>10.3f}")
+        lines.append(f"{name:<14}{t.calls:>10}{t.total:>11.4f}{t.mean * 1e6:>10.3f}"
+                     f"{(t.do_step / t.calls if t.calls else 0.0) * 1e6:>10.3f}{t.max * 1e6:>10.3f}")
     return "\n".join(lines)
 
 

@@ -173,7 +173,7 @@ def test_nan_output_names_variable(tmp_path, tiny_fmus, native):  # noqa: F811
 
 
 def test_timing_recorded(chain):
-    r = chain.simulate()
+    r = chain.simulate(timing=True)
     assert set(r.timing) == {"r", "g", "i"}
     assert r.timing["g"].calls == 10
 

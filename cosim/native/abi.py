@@ -23,7 +23,7 @@ import ctypes
 from ctypes import POINTER, c_char_p, c_double, c_int, c_longlong, c_size_t, c_uint, c_void_p
 
 #: Bump whenever a constant or a layout below changes.
-ABI_VERSION = 3
+ABI_VERSION = 4
 
 #: FMI value types of ops and events (index = code).
 VALUE_TYPES = ("Real", "Integer", "Boolean")
@@ -123,8 +123,13 @@ STRUCTS = {
         ("n_events", "int", ""), ("events", "cEvent*", "sorted by step"), ("next_event", "int", ""),
         ("t0_ns", "i64", "t_n = (t0_ns + n h_ns) / 1e9"), ("h_ns", "i64", ""), ("n_total", "i64", ""),
         ("rec_every", "i64", "record points n % rec_every == 0, and the last one"),
-        ("timing", "int", "measure doStep times"),
-        ("t_sum", "i64*", "per slave, ns"), ("t_max", "i64*", ""), ("t_count", "i64*", ""),
+        ("timing", "int", "measure the time inside each slave's fmi2 calls"),
+        ("clock_ns", "i64", "cost of one clock reading, taken off every timed call"),
+        ("t_sum", "i64*", "per slave: ns inside its fmi2 calls (gets, sets, doStep)"),
+        ("t_step", "i64*", "per slave: ns of those inside fmi2DoStep"),
+        ("t_max", "i64*", "per slave: most ns at one communication step"),
+        ("t_count", "i64*", "per slave: communication steps (doStep calls)"),
+        ("t_cur", "i64*", "per slave: ns at the current point, not counted yet"),
         ("width", "int", "capacity of scratch and iscratch"),
         ("scratch", "f64*", ""), ("iscratch", "int*", ""),
         ("due", "int*", "n_slaves flags: slave i steps at the current point"),

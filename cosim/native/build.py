@@ -78,6 +78,7 @@ def _declare(lib) -> None:
     lib.cosim_abi_version.restype, lib.cosim_abi_version.argtypes = c_int, []
     lib.cosim_abi_layout.restype, lib.cosim_abi_layout.argtypes = c_size_t, [POINTER(c_size_t), c_size_t]
     lib.cosim_check.restype, lib.cosim_check.argtypes = c_int, [POINTER(CCtx)]
+    lib.cosim_clock_cost.restype, lib.cosim_clock_cost.argtypes = c_longlong, []
     lib.cosim_run.restype = c_longlong
     lib.cosim_run.argtypes = [POINTER(CCtx), c_longlong, c_longlong, POINTER(c_double), c_longlong]
 

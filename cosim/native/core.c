@@ -13,6 +13,9 @@
  *      skipped, except a PREFETCH op, which then copies the held value;
  *   3. record the row (values at t_n) if n % rec_every == 0 or n is the last;
  *   4. if n < n_total: doStep every due slave over min(k, n_total-n) base steps.
+ * With ctx.timing, the time inside each slave's fmi2 calls (its gets and sets
+ * at the point, then its doStep) is added up per communication step of it,
+ * less the clock's own cost per reading (cosim_clock_cost).
  *
  * The caller resolves the slaves' fmi2 functions and passes their pointers;
  * cosim_check validates every index and capacity of a context once, before
@@ -36,6 +39,37 @@
 #endif
 
 static double tm(const Ctx *c, long long n) { return (double)(c->t0_ns + n * c->h_ns) / 1e9; }
+
+/* ---- timing: the time inside each slave's fmi2 calls ------------------------ */
+
+static long long clock_ns(void)
+{
+    struct timespec a;
+    clock_gettime(CLOCK_MONOTONIC, &a);
+    return (long long)a.tv_sec * 1000000000LL + a.tv_nsec;
+}
+
+/* The cost of one clock reading (the least of many back-to-back pairs): a
+ * timed call's interval holds about one reading, which is taken off. */
+long long cosim_clock_cost(void)
+{
+    long long best = -1, a, b;
+    int i;
+    for (i = 0; i < 2000; i++) {
+        a = clock_ns();
+        b = clock_ns();
+        if (best < 0 || b - a < best) best = b - a;
+    }
+    return best;
+}
+
+/* Add the call that ran from a to now to slave i's current point; returns now. */
+static long long charge(Ctx *c, int i, long long a)
+{
+    long long b = clock_ns(), d = b - a - c->clock_ns;
+    c->t_cur[i] += d > 0 ? d : 0;
+    return b;
+}
 
 int cosim_abi_version(void) { return COSIM_ABI_VERSION; }
 
@@ -80,7 +114,8 @@ int cosim_check(Ctx *c)
     c->err_code = ERR_NONE;
     if (c->n_slaves < 0 || c->n_ops < 0 || c->n_slots < 0 || c->n_rec < 0 || c->n_events < 0 || c->width < 0)
         return bad_index(c, -1, 0, "a negative count");
-    if ((c->n_slaves && (!c->slaves || !c->due || !c->t_sum || !c->t_max || !c->t_count)) || (c->n_ops && !c->ops)
+    if ((c->n_slaves && (!c->slaves || !c->due || !c->t_sum || !c->t_step || !c->t_max || !c->t_count || !c->t_cur))
+        || (c->n_ops && !c->ops)
         || (c->n_slots && !c->buf) || (c->n_events && !c->events) || !c->scratch || !c->iscratch)
         return bad_index(c, -1, 0, "a NULL array");
     if (c->h_ns <= 0 || c->n_total < 0 || c->rec_every < 1)
@@ -233,15 +268,15 @@ static int step_slave(Ctx *c, int i, long long n)
     long long m = n + s->k < c->n_total ? n + s->k : c->n_total;
     double t = tm(c, n), h = tm(c, m) - t;
     int st;
-    if (c->timing) {
-        struct timespec a, b;
-        long long d;
-        clock_gettime(CLOCK_MONOTONIC, &a);
+    if (c->timing) {   /* this step: the calls at the point, then doStep */
+        long long a = clock_ns(), before = c->t_cur[i];
         st = s->doStep(s->instance, t, h, 1);
-        clock_gettime(CLOCK_MONOTONIC, &b);
-        d = (long long)(b.tv_sec - a.tv_sec) * 1000000000LL + (b.tv_nsec - a.tv_nsec);
-        c->t_sum[i] += d; c->t_count[i]++;
-        if (d > c->t_max[i]) c->t_max[i] = d;
+        charge(c, i, a);
+        c->t_step[i] += c->t_cur[i] - before;
+        c->t_sum[i] += c->t_cur[i];
+        if (c->t_cur[i] > c->t_max[i]) c->t_max[i] = c->t_cur[i];
+        c->t_count[i]++;
+        c->t_cur[i] = 0;
     } else {
         st = s->doStep(s->instance, t, h, 1);
     }
@@ -285,10 +320,11 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out, lon
                 continue;
             }
             due = c->due[o->slave];
-            if (o->kind == OP_SET) {
-                if (due && set_values(c, &c->slaves[o->slave], o, n, i)) return -1 - rows;
-            } else if (due) {
-                if (get_values(c, &c->slaves[o->slave], o, n, i)) return -1 - rows;
+            if (due) {
+                long long a = c->timing ? clock_ns() : 0;
+                if (o->kind == OP_SET ? set_values(c, &c->slaves[o->slave], o, n, i)
+                                      : get_values(c, &c->slaves[o->slave], o, n, i)) return -1 - rows;
+                if (c->timing) charge(c, o->slave, a);
             } else if (o->kind == OP_PREFETCH) {
                 int j;
                 for (j = 0; j < o->n; j++) c->buf[o->idx[j]] = c->buf[o->held[j]];
@@ -304,7 +340,11 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out, lon
             for (i = 0; i < c->n_rec; i++) row[i] = c->buf[c->rec[i]];
             rows++;
         }
-        if (n >= c->n_total) continue;
+        if (n >= c->n_total) {   /* the last point's calls: no step follows */
+            if (c->timing)
+                for (i = 0; i < c->n_slaves; i++) { c->t_sum[i] += c->t_cur[i]; c->t_cur[i] = 0; }
+            continue;
+        }
         for (i = 0; i < c->n_slaves; i++)
             if (c->due[i] && step_slave(c, i, n)) return -1 - rows;
     }
