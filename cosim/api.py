@@ -23,9 +23,9 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
-from .algorithm import ALGORITHMS, build_schedule, make_grid, schedule_events
+from .algorithm import ALGORITHMS, make_grid, schedule_events
 from .errors import BadFileError, SystemStructureError
-from .execution import execute
+from .execution import cached_schedule, execute
 from .observers import Results, ResultsWriter, read_results
 from .ssp import SystemDescription, read_ssd, read_ssp, write_ssp
 from .system import LoadedSystem, build_root, closest, coerce, load_system, parse_value
@@ -225,7 +225,7 @@ class System:
     # ---------------------------------------------------------------- run
     def simulate(self, stop_time=None, step=None, algorithm="gauss-seidel", record=None, out=None,
                  progress=None, *, start_time=None, native=True, timing=False, record_every=1,
-                 loops="error") -> Results:
+                 loops="error", reuse=False) -> Results:
         """Run the system.
 
         Parameters
@@ -253,6 +253,10 @@ class System:
         loops : {"error", "iterate"}
             An algebraic loop (Gauss-Seidel) is an error naming it, or is
             solved by fixed-point iteration at each communication point.
+        reuse : bool
+            Run on the FMU instances of an earlier completed run of this system
+            (reset with fmi2Reset) and keep them for the next: for many short
+            runs, e.g. a campaign's; the results are the same.
 
         Raises
         ------
@@ -267,13 +271,13 @@ class System:
         if algorithm not in ALGORITHMS:
             raise SystemStructureError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
         grid = make_grid(self.loaded, start_time, stop_time, step)
-        schedule = build_schedule(self.loaded, algorithm, record, loops)
+        schedule = cached_schedule(self.loaded, algorithm, record, loops)
         schedule_events(self.loaded, schedule, grid, self._overrides)
 
         # rows stream into out while the run goes; whatever ends the run, out holds them
         sink = ResultsWriter(out, schedule.columns, schedule.column_types) if out is not None else None
         res = execute(self.loaded, schedule, grid, starts=self._starts, native=native, progress=progress,
-                      timing=timing, record_every=record_every, sink=sink)
+                      timing=timing, record_every=record_every, sink=sink, reuse=reuse)
         res.meta["algorithm"] = algorithm
         return res
 

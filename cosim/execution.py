@@ -17,15 +17,17 @@ run never mix with another's, even in threads.
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import math
 import os
+import threading
 import time as _time
 from ctypes import POINTER, c_double, c_int, c_longlong, c_uint
 
 import numpy as np
 
-from .algorithm import Grid, Schedule
+from .algorithm import Grid, Schedule, build_schedule
 from .cache import display_name
 from .errors import BadFileError, ModelError, SystemStructureError
 from .native.abi import (ERR_CAPACITY, ERR_INDEX, ERR_LOOP, ERR_NONFINITE, ERR_RANGE, ERR_STATUS, EV_PATCH,
@@ -54,53 +56,145 @@ class Interrupted(KeyboardInterrupt):
         self.terminated = terminated
 
 
+class _Shared:
+    """What the runs of one loaded system share, kept on the :class:`~cosim.system.LoadedSystem`.
+
+    - the FMU libraries (opened and checked once, not per run);
+    - the schedules, by algorithm, recorded columns and loop mode (:func:`cached_schedule`);
+    - the start values of each component as ready ctypes arrays;
+    - with ``execute(reuse=True)``, the instances of finished runs, reset and
+      handed to the next run (one set per concurrent run; a run takes a set
+      or makes one, so threads never share instances).
+    """
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.libraries = None
+        self.schedules: dict = {}
+        self.starts: dict = {}
+        self.pool: list = []
+
+
+_SHARED_LOCK = threading.Lock()
+
+
+def _shared(system: LoadedSystem) -> _Shared:
+    shared = system.__dict__.get("_execution_shared")
+    if shared is None:
+        with _SHARED_LOCK:
+            shared = system.__dict__.setdefault("_execution_shared", _Shared())
+    return shared
+
+
 def _libraries(system: LoadedSystem):
     from .fmu_file import binary_path
 
-    libs = {}
-    out = []
-    for c in system.components:
-        p = binary_path(c.unpacked, c.md)
-        if p not in libs:
-            try:
-                libs[p] = FmiLibrary(p)
-            except BadFileError as exc:  # a bad binary: name the component too
-                raise BadFileError(f"component {c.name!r}: {exc}") from None
-        out.append(libs[p])
-    return out
+    shared = _shared(system)
+    with shared.lock:
+        if shared.libraries is None:
+            libs = {}
+            out = []
+            for c in system.components:
+                p = binary_path(c.unpacked, c.md)
+                if p not in libs:
+                    try:
+                        libs[p] = FmiLibrary(p)
+                    except BadFileError as exc:  # a bad binary: name the component too
+                        raise BadFileError(f"component {c.name!r}: {exc}") from None
+                out.append(libs[p])
+            shared.libraries = out
+        return shared.libraries
+
+
+def cached_schedule(system: LoadedSystem, algorithm: str, record, loops: str) -> Schedule:
+    """A fresh copy of the schedule ``build_schedule(system, algorithm, record, loops)``, built once.
+
+    The copy has no events (:func:`cosim.algorithm.schedule_events` sets them
+    on it); the ops are shared and never changed by a run.
+    """
+    shared = _shared(system)
+    key = (algorithm, None if record is None else tuple(record), loops)
+    with shared.lock:
+        schedule = shared.schedules.get(key)
+    if schedule is None:
+        schedule = build_schedule(system, algorithm, record, loops)
+        schedule._compiled = {}          # the native loop's C ops, shared by the copies (NativeLoop)
+        with shared.lock:
+            shared.schedules[key] = schedule
+    return copy.copy(schedule)
+
+
+def _start_arrays(c, starts: dict) -> list[VrArray]:
+    arrays = []
+    for t in ("Real", "Integer", "Boolean"):
+        items = [(c.md.by_name[n], v) for n, v in starts.items() if c.md.by_name[n].type == t]
+        if items:
+            arr = VrArray([v.vr for v, _ in items], t)
+            for i, (_, val) in enumerate(items):  # Integers: in range, see cosim.system.coerce
+                arr.values[i] = float(val) if t == "Real" else int(val)
+            arrays.append(arr)
+    return arrays
+
+
+def _starts_of(system: LoadedSystem, ci: int, override: dict | None) -> list[VrArray]:
+    c = system.components[ci]
+    if override:
+        return _start_arrays(c, {**c.starts, **override})
+    shared = _shared(system)
+    with shared.lock:
+        arrays = shared.starts.get(ci)
+        if arrays is None:
+            arrays = shared.starts[ci] = _start_arrays(c, c.starts)
+    return arrays
 
 
 def instantiate(system: LoadedSystem, grid: Grid, starts_override: dict, logging=False,
-                log: RunLog | None = None) -> list[Slave]:
+                log: RunLog | None = None, slaves: list[Slave] | None = None) -> list[Slave]:
     """Instantiate every component, set up the experiment and the start values.
 
     All slaves log to ``log`` (a new :class:`~cosim.slave.RunLog` if None).
+    ``slaves``: instances of an earlier run, already reset, to use instead.
     """
     log = log if log is not None else RunLog()
-    slaves = []
+    fresh = slaves is None
+    slaves = [] if fresh else slaves
     try:
-        for c, lib in zip(system.components, _libraries(system)):
-            try:
-                s = Slave(lib, c.name, c.md.guid, (c.unpacked / "resources").resolve().as_uri(), logging, log=log)
-            except ModelError as exc:
-                raise ModelError(f"{exc} (FMU {display_name(c.fmu)})", component=c.name) from None
-            slaves.append(s)
+        if fresh:
+            for c, lib in zip(system.components, _libraries(system)):
+                try:
+                    s = Slave(lib, c.name, c.md.guid, (c.unpacked / "resources").resolve().as_uri(), logging, log=log)
+                except ModelError as exc:
+                    raise ModelError(f"{exc} (FMU {display_name(c.fmu)})", component=c.name) from None
+                slaves.append(s)
+        for s in slaves:
             s.setup_experiment(grid.time(0), grid.stop_time)
-        for ci, (c, s) in enumerate(zip(system.components, slaves)):
-            starts = dict(c.starts)
-            starts.update(starts_override.get(ci, {}))
-            for t in ("Real", "Integer", "Boolean"):
-                items = [(c.md.by_name[n], v) for n, v in starts.items() if c.md.by_name[n].type == t]
-                if items:
-                    arr = VrArray([v.vr for v, _ in items], t)
-                    for i, (_, val) in enumerate(items):  # Integers: in range, see cosim.system.coerce
-                        arr.values[i] = float(val) if t == "Real" else int(val)
-                    s.set(arr)
+        for ci, s in enumerate(slaves):
+            for arr in _starts_of(system, ci, starts_override.get(ci)):
+                s.set(arr)
     except BaseException:
         for s in slaves:
             s.free()
         raise
     return slaves
+
+
+def _reused(system: LoadedSystem):
+    """Instances (and their log) of a finished run, reset, or None."""
+    shared = _shared(system)
+    with shared.lock:
+        if not shared.pool:
+            return None
+        slaves, log = shared.pool.pop()
+    try:
+        for s in slaves:
+            s.reset()
+    except ModelError:        # an FMU that cannot reset: its instances go, the run makes new ones
+        for s in slaves:
+            s.free()
+        log.close()
+        return None
+    log.clear()
+    return slaves, log
 
 
 class PythonLoop:
@@ -273,6 +367,34 @@ def loop_message(schedule: Schedule, op_index: int, t) -> str:
             f"{schedule.loops[op_index]}")
 
 
+def _c_array(ctype, values):
+    return (ctype * max(1, len(values)))(*values)
+
+
+def _c_ops(COp, ops) -> tuple:
+    """``(COp array, widest op, the arrays it points to)`` of a schedule's ops."""
+    out = (COp * max(1, len(ops)))()
+    keep, width = [], 1
+
+    def arr(ctype, values):
+        keep.append(_c_array(ctype, values))
+        return keep[-1]
+    for i, op in enumerate(ops):
+        o = out[i]
+        o.slave, o.kind, o.type = op.slave, op.kind, T_CODE[op.type]
+        o.n = len(op.idx)
+        width = max(width, len(op.vrs))
+        o.vrs = arr(c_uint, op.vrs)
+        o.idx = arr(c_int, op.idx)
+        if op.held is not None:
+            o.held = arr(c_int, op.held)
+        if op.factor is not None:
+            o.factor = arr(c_double, op.factor)
+            o.offset = arr(c_double, op.offset if op.offset is not None else [0.0] * len(op.factor))
+        o.begin, o.max_iter, o.tol = op.begin, op.max_iter, op.tol
+    return out, width, keep
+
+
 class NativeLoop:
     """The step loop in the C core; same semantics as :class:`PythonLoop`."""
 
@@ -290,21 +412,16 @@ class NativeLoop:
             cs[i].k = grid.k[i]
             for field in ("doStep", "setReal", "getReal", "setInteger", "getInteger", "setBoolean", "getBoolean"):
                 setattr(cs[i], field, lib.address(f"fmi2{field[0].upper()}{field[1:]}"))
-        ops = (COp * max(1, len(schedule.ops)))()
-        width = 1
-        for i, op in enumerate(schedule.ops):
-            o = ops[i]
-            o.slave, o.kind, o.type = op.slave, op.kind, T_CODE[op.type]
-            o.n = len(op.idx)
-            width = max(width, len(op.vrs))
-            o.vrs = self._arr(c_uint, op.vrs)
-            o.idx = self._arr(c_int, op.idx)
-            if op.held is not None:
-                o.held = self._arr(c_int, op.held)
-            if op.factor is not None:
-                o.factor = self._arr(c_double, op.factor)
-                o.offset = self._arr(c_double, op.offset if op.offset is not None else [0.0] * len(op.factor))
-            o.begin, o.max_iter, o.tol = op.begin, op.max_iter, op.tol
+        # the ops in C: made once per cached schedule (cached_schedule), unless an event patches them
+        patched = any(e.kind == EV_PATCH for e in schedule.events)
+        shared = None if patched else schedule.__dict__.get("_compiled")
+        compiled = shared.get("ops") if shared is not None else None
+        if compiled is None:
+            compiled = _c_ops(COp, schedule.ops)
+            if shared is not None:
+                shared["ops"] = compiled
+        ops, width = compiled[0], compiled[1]
+        self._keep.append(compiled)
         evs = (CEvent * max(1, len(schedule.events)))()
         for i, e in enumerate(schedule.events):
             evs[i] = CEvent(e.step, e.kind, e.slave, T_CODE[e.type], e.vr, e.value, e.op, e.pos, e.slot)
@@ -327,14 +444,14 @@ class NativeLoop:
                                                                    self.t_count, self.t_cur)
         scratch, iscratch = (c_double * width)(), (c_int * width)()
         ctx.width, ctx.scratch, ctx.iscratch = width, scratch, iscratch
-        self._keep += [cs, ops, evs, scratch, iscratch, due]
+        self._keep += [cs, evs, scratch, iscratch, due]
         self.ctx = ctx
         if self.core.cosim_check(ctypes.byref(ctx)) != 0:
             raise RuntimeError(f"internal error: the native core refused the schedule ({ctx.err_func.decode()} "
                                f"at op/event {ctx.err_op}, position {ctx.err_pos})")
 
     def _arr(self, ctype, values):
-        a = (ctype * max(1, len(values)))(*values)
+        a = _c_array(ctype, values)
         self._keep.append(a)
         return a
 
@@ -436,7 +553,7 @@ class _Chunks:
 
 
 def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None, native=True,
-            progress=None, timing=False, on_partial=None, record_every=1, sink=None) -> Results:
+            progress=None, timing=False, on_partial=None, record_every=1, sink=None, reuse=False) -> Results:
     """Run ``schedule`` on ``system`` over ``grid``.
 
     Parameters
@@ -459,6 +576,11 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
     sink : cosim.observers.ResultsWriter, optional
         Receives the rows as they are computed and is closed when the run
         ends, however it ends: the file then holds every row recorded.
+    reuse : bool
+        Take the instances of an earlier run of this system (reset with
+        fmi2Reset) instead of instantiating, and keep this run's for the next
+        one when it completes (many short runs: campaigns). The results are
+        the same; an FMU whose fmi2Reset fails is instantiated afresh.
 
     Raises
     ------
@@ -476,11 +598,13 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
     rec = Recorder(len(points), len(schedule.columns))
     times = (grid.t0_ns + points * grid.h_ns) / 1e9
     meta = {"algorithm": None, "native": native, "step": grid.h_ns / 1e9, "k": list(grid.k)}
-    log = RunLog()
+    pooled = _reused(system) if reuse else None
+    log = pooled[1] if pooled else RunLog()
     slaves = []
     bar = None
     loop = py = None
     in_chunk = False
+    completed = False
 
     def stream():   # the sink counts what it holds (atomically with the write), so nothing goes twice
         if sink is not None and rec.rows > sink.rows:
@@ -489,6 +613,10 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
     def teardown():
         if bar is not None:
             bar.close()
+        if reuse and completed and slaves:
+            with _shared(system).lock:
+                _shared(system).pool.append((slaves, log))
+            return
         for s in slaves:
             s.free()
         log.close()
@@ -504,7 +632,7 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
         return r
 
     try:
-        slaves = instantiate(system, grid, starts or {}, log=log)
+        slaves = instantiate(system, grid, starts or {}, log=log, slaves=pooled[0] if pooled else None)
         bar = Progress(n_points, progress)
         py = PythonLoop(system, schedule, grid, slaves, timing, record_every)
         try:
@@ -545,6 +673,7 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
         if sink is not None:
             stream()
             sink.close()
+        completed = True
     except KeyboardInterrupt as exc:
         with ignored():   # a second Ctrl-C must not cut short keeping the first one's results
             if in_chunk and loop is py:  # rows the Python loop wrote before the interrupt

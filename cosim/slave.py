@@ -11,6 +11,7 @@ the expected and the actual state, like the Reference-FMUs do inside the FMU)::
     exit_initialization_mode()          -> "step_complete"
     { set_*(inputs); get_*(outputs); do_step(t, h) }*   "step_complete"
     terminate()                         -> "terminated"
+    reset()                             -> "instantiated"    (fmi2Reset: reuse for another run)
     free()                              -> "freed"
 
 Any FMU status of Discard, Error or Fatal raises :class:`cosim.errors.ModelError`
@@ -96,6 +97,13 @@ class RunLog:
             msgs = [m for m in msgs if m.startswith(f"[{instance}]")]
         return msgs[-n:]
 
+    def clear(self):
+        """Forget every message (an instance reused for another run starts with a clean log)."""
+        if self._log is not None:
+            self._log.len = 0
+            self._buf[0] = b"\0"
+        self._messages.clear()
+
     def close(self):
         _PY_LOGS.pop(self.env, None)
 
@@ -165,6 +173,13 @@ class FmiLibrary:
                 raise BadFileError(f"{name}: FMU binary does not export {fname}") from None
             f.restype, f.argtypes = res, args
             setattr(self, fname[4:], f)
+
+    def reset_function(self):
+        """``fmi2Reset``, or None if the binary does not export it (it is resolved only when asked for)."""
+        f = getattr(self.dll, "fmi2Reset", None)
+        if f is not None:
+            f.restype, f.argtypes = c_int, [c_void_p]
+        return f
 
     def address(self, name: str) -> int:
         """Raw address of ``fmi2<name>`` (for the native core)."""
@@ -265,6 +280,21 @@ class Slave:
         self._expect("initialization", "step_complete")
         f = {"Real": self.lib.GetReal, "Integer": self.lib.GetInteger, "Boolean": self.lib.GetBoolean}[arr.type]
         self._check(f(self.instance, arr.vrs, arr.n, arr.values), f"fmi2Get{arr.type}", time)
+
+    def reset(self):
+        """``fmi2Reset``: back to "instantiated" with the FMU's start values, for another run.
+
+        Raises
+        ------
+        cosim.errors.ModelError
+            If the FMU has no fmi2Reset or it fails (then only ``free`` is allowed).
+        """
+        f = self.lib.reset_function()
+        if f is None:
+            self.state = "error"
+            raise ModelError(f"component {self.name!r}: the FMU has no fmi2Reset", component=self.name)
+        self._check(f(self.instance), "fmi2Reset")
+        self.state = "instantiated"
 
     def terminate(self):
         if self.state in ("step_complete", "initialization"):

@@ -79,6 +79,32 @@ def test_dask_local_cluster_gives_the_serial_metrics(env, tmp_path):
     assert sa.equals(sb)
 
 
+def test_reused_instances_and_sample_rows_give_the_plain_runs_records(env):
+    """A worker runs on reset instances of its earlier runs and records only the sample rows; each record
+    equals the one of a run on fresh instances recording every point."""
+    from workflows import campaign_worker as worker
+    from workflows.campaign import _reference, export_systems, make_specs
+    grid = Grid(**dict(TINY, kinds=("bias", "drift"), algorithms=("gauss-seidel", "jacobi")))
+    systems = export_systems(grid.detectors)
+    specs = make_specs(grid, systems, {d: _reference(d, data, grid) for d, (data, _) in systems.items()})
+    for spec in specs[:3] + specs[-3:]:
+        data = systems[spec["coords"]["detector"]][0]
+        fast = worker.run_spec(spec, data)
+        system = worker.system_from_bytes(data)
+        for target, value in spec["sets"]:
+            system.set(target, value)
+        results = system.simulate(stop_time=spec["stop_time"], record=worker.record_columns(system),
+                                  progress=False, algorithm=spec["algorithm"])
+        plain = dict(worker._metrics(results, spec))
+        assert fast["status"] == "ok", fast["error"]
+        for name in plain:
+            if name == "samples":
+                assert all(np.array_equal(plain[name][k], fast[name][k]) for k in plain[name]), spec["key"]
+            else:
+                assert _same(plain[name], fast[name]), (spec["key"], name)
+    assert worker.sample_points(worker.system_from_bytes(data)) == 10
+
+
 def test_existing_scheduler(env, tmp_path):
     from distributed import LocalCluster
     grid = Grid(**dict(TINY, seeds=(1,), kinds=("bias",), detectors=("fdi_pca",)))

@@ -31,10 +31,11 @@ import pyarrow.parquet as pq
 #: are :func:`workflows.evaluate.evaluate`'s (``docs/FDI.md``): ``*_1`` / ``*_2`` are the figures
 #: of the first / second faulty channel, ``all_named`` / ``healthy_named_multi`` the shares of the
 #: two-fault samples (from 100 ms after onset) naming both / a healthy channel, ``alarm_end`` is
-#: inf when the alarm did not end.
+#: inf when the alarm did not end; ``seconds`` / ``cpu_seconds`` are the run's wall / CPU time in its
+#: worker (simulation and metrics).
 COLUMNS = ("key", "detector", "scenario", "algorithm", "sensor", "sensor2", "kind", "size_noise",
            "size_signal", "size_abs", "seed", "t_on", "t_off", "onset", "stop_time", "skip", "status", "error",
-           "seconds", "n_samples", "n_faulty", "n_fault_free", "detection_rate", "detection_rate_visible",
+           "seconds", "cpu_seconds", "n_samples", "n_faulty", "n_fault_free", "detection_rate", "detection_rate_visible",
            "n_visible", "false_alarm_rate", "false_alarm_startup", "false_alarm_nominal", "false_alarm_post",
            "isolation_accuracy", "isolation_accuracy_visible", "healthy_named", "all_named", "healthy_named_multi",
            "detection_1",
@@ -122,7 +123,9 @@ def samples_table(records: list) -> pa.Table:
     n = [len(r["samples"]["t"]) for r in ok]
     cat = lambda name, dtype: (np.concatenate([np.asarray(r["samples"][name], dtype) for r in ok])  # noqa: E731
                                if ok else np.zeros(0, dtype))
-    return pa.table({"key": pa.array(np.repeat([r["key"] for r in ok], n).tolist(), pa.string()),
+    # each run's key repeated for its samples, by index in Arrow (a Python string per sample was most of a merge)
+    keys = pa.array([r["key"] for r in ok], pa.string()).take(pa.array(np.repeat(np.arange(len(ok)), n)))
+    return pa.table({"key": keys,
                      "t": cat("t", np.float64), "T": cat("T", np.float64),
                      "T_limit": np.repeat(np.array([r["T_limit"] for r in ok], float), n),
                      "isolated": cat("isolated", np.int8), "truth": cat("truth", np.int8),

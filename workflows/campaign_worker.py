@@ -48,6 +48,16 @@ def record_columns(system) -> list[str]:
     return RECORD + (FAULTY if all(n.split(".", 1)[1] in names for n in FAULTY) else [])
 
 
+def sample_points(system) -> int:
+    """Base steps per detector sample (``SAMPLE_PERIOD``): the run records only those points (and the
+    last), which is every row the metrics read (:func:`workflows.evaluate.lap_rows`); 1 if the base
+    step does not divide the sample period."""
+    from cosim.algorithm import make_grid, to_ns
+    h = make_grid(system.loaded, None, None, None).h_ns
+    period = to_ns(SAMPLE_PERIOD)
+    return period // h if period % h == 0 else 1
+
+
 def system_hash(data: bytes) -> str:
     """Short content hash of an exported system."""
     return hashlib.sha256(data).hexdigest()[:16]
@@ -71,8 +81,15 @@ def system_from_bytes(data: bytes):
             tmp = folder / f".{sha}.{os.getpid()}.tmp"
             tmp.write_bytes(data)
             os.replace(tmp, path)
-        _SYSTEMS[sha] = cosim.load(path)
-    return _SYSTEMS[sha].copy()
+        system = cosim.load(path)
+        _SYSTEMS[sha] = (system, record_columns(system), sample_points(system))
+    return _SYSTEMS[sha][0].copy()
+
+
+def run_settings(data: bytes) -> tuple[list[str], int]:
+    """The recorded columns (:func:`record_columns`) and :func:`sample_points` of the system ``data``."""
+    system_from_bytes(data)
+    return _SYSTEMS[system_hash(data)][1:]
 
 
 def samples_of(results) -> dict:
@@ -139,22 +156,25 @@ def run_spec(spec: dict, data: bytes) -> dict:
     -------
     dict
         ``spec["coords"]`` plus ``key``, ``status`` (``"ok"``/``"failed"``),
-        ``error``, ``seconds``, ``host``, and the metrics of :func:`_metrics`.
+        ``error``, ``seconds`` and ``cpu_seconds`` (wall and CPU time of this run in this thread),
+        ``host``, and the metrics of :func:`_metrics`.
     """
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.thread_time()
     record = dict(spec["coords"], key=spec["key"], status="ok", error="", host=socket.gethostname(),
                   pid=os.getpid())
     try:
         system = system_from_bytes(data)
+        columns, every = run_settings(data)
         for target, value in spec["sets"]:
             system.set(target, value)
-        results = system.simulate(stop_time=spec["stop_time"], record=record_columns(system), progress=False,
-                                  timing=False, algorithm=spec.get("algorithm", "gauss-seidel"))
+        results = system.simulate(stop_time=spec["stop_time"], record=columns, progress=False,
+                                  algorithm=spec.get("algorithm", "gauss-seidel"), record_every=every, reuse=True)
         record.update(_metrics(results, spec))
     except Exception as err:                     # a failed run is a record, never fatal
         text = str(err).strip().splitlines()
         record.update(status="failed", error=f"{type(err).__name__}: {text[0] if text else ''}"[:2000])
     record["seconds"] = time.perf_counter() - start
+    record["cpu_seconds"] = time.thread_time() - cpu
     return record
 
 
