@@ -9,7 +9,7 @@ Usage::
 Each measurement runs a fresh campaign (its own output directory, nothing to
 resume) on a local Dask cluster of N worker processes (one thread each),
 started as ``armcosim campaign`` starts it
-(:func:`workflows.campaign_exec.local_cluster`) and warmed up (every worker
+(:func:`workflows.campaign.dispatch.local_cluster`) and warmed up (every worker
 has imported armcosim and loaded both systems) *before* the clock starts:
 the figure is the steady-state throughput of the campaign itself (runs
 dispatched, simulated, evaluated, and stored by the client), not the
@@ -44,7 +44,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from workflows.campaign import Grid, run_campaign  # noqa: E402
-from workflows.campaign_exec import local_cluster  # noqa: E402
+from workflows.campaign.dispatch import local_cluster  # noqa: E402
 
 #: A measurement is "quiet" when other jobs used less than this many cores meanwhile.
 QUIET = 0.15

@@ -12,7 +12,7 @@ Every case is a run of the detector's scenario (``fdi_pca``: ``fdi_paper``,
 ``fdi`` component) with the fault from ``t_on = 2.5 s`` for 1.5 s (after the
 start-up window), on every channel, with ``--seeds`` noise seeds, under each
 master ``--algorithms``; the runs go through the campaign's worker
-(:func:`workflows.campaign_worker.run_spec`, the metrics of
+(:func:`workflows.campaign.worker.run_spec`, the metrics of
 :mod:`workflows.evaluate`; definitions in docs/FDI.md), on a local Dask
 cluster unless ``--serial``.
 
@@ -55,9 +55,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from workflows.campaign import export_systems  # noqa: E402
-from workflows.campaign_grid import DETECTORS, KINDS, Grid, RunPoint, run_key, run_sets  # noqa: E402
-from workflows.campaign_worker import reference_lap  # noqa: E402
+from workflows.campaign.run import export_systems  # noqa: E402
+from workflows.campaign.grid import DETECTORS, KINDS, Grid, RunPoint, run_key, run_sets  # noqa: E402
+from workflows.campaign.worker import reference_lap  # noqa: E402
 
 T_ON, DURATION, STOP, SKIP = 2.5, 1.5, 6.28, 0.5
 CHANNELS = range(1, 7)
@@ -72,7 +72,7 @@ def _absolute(kind, size, unit, sigma):
 
 
 def make_specs(detector, data, sha, ref, algorithms, seeds):
-    """Specs (for :func:`workflows.campaign_worker.run_spec`) of every case; ``case`` in the coords."""
+    """Specs (for :func:`workflows.campaign.worker.run_spec`) of every case; ``case`` in the coords."""
     grid = Grid(seeds=seeds, detectors=(detector,), algorithms=algorithms, onsets=(T_ON,), duration=DURATION,
                 stop_time=STOP, skip=SKIP, sensors=(1,), pairs=())
     cases = [(name, (c,), kind, size, unit) for name, (kind, size, unit) in CASES.items() for c in CHANNELS]
@@ -98,7 +98,7 @@ def make_specs(detector, data, sha, ref, algorithms, seeds):
 
 
 def run(specs, data, serial, workers):
-    from workflows import campaign_exec
+    from workflows.campaign import dispatch as campaign_exec
     records = []
     work = [(data, specs)]
     if serial:

@@ -12,10 +12,10 @@ import math
 import numpy as np
 import pytest
 
-from workflows import campaign_store
+from workflows.campaign import store as campaign_store
 from workflows.campaign import CampaignError, Grid, run_campaign
-from workflows.campaign_grid import RunPoint, fault_size, parse_pairs, run_key, run_sets
-from workflows.campaign_sweep import rates_at, sweep_thresholds, threshold_at_far
+from workflows.campaign.grid import RunPoint, fault_size, parse_pairs, run_key, run_sets
+from workflows.campaign.sweep import rates_at, sweep_thresholds, threshold_at_far
 
 METRICS = ("status", "n_samples", "n_faulty", "n_fault_free", "detection_rate", "false_alarm_rate",
            "isolation_accuracy", "detected", "delay", "isolation_delay", "T_limit", "size_abs",
@@ -82,8 +82,8 @@ def test_dask_local_cluster_gives_the_serial_metrics(env, tmp_path):
 def test_reused_instances_and_sample_rows_give_the_plain_runs_records(env):
     """A worker runs on reset instances of its earlier runs and records only the sample rows; each record
     equals the one of a run on fresh instances recording every point."""
-    from workflows import campaign_worker as worker
-    from workflows.campaign import _reference, export_systems, make_specs
+    from workflows.campaign import worker
+    from workflows.campaign.run import _reference, export_systems, make_specs
     grid = Grid(**dict(TINY, kinds=("bias", "drift"), algorithms=("gauss-seidel", "jacobi")))
     systems = export_systems(grid.detectors)
     specs = make_specs(grid, systems, {d: _reference(d, data, grid) for d, (data, _) in systems.items()})
@@ -179,7 +179,7 @@ def test_a_failed_run_is_reported_not_fatal(env, tmp_path):
 def test_a_lost_task_fails_its_runs_only(env, tmp_path, monkeypatch):
     """A task that dies as a whole (e.g. its worker is killed) gives failed records for its runs."""
     from distributed import LocalCluster
-    from workflows import campaign_exec
+    from workflows.campaign import dispatch as campaign_exec
     real = campaign_exec.run_chunk
 
     def flaky(data, specs):                          # in-process workers see the patched function
@@ -334,7 +334,7 @@ def test_bad_grids(kwargs, message):
 
 
 def test_guided_chunks_cover_every_run_once_and_shrink():
-    from workflows.campaign_exec import MAX_CHUNK, split
+    from workflows.campaign.dispatch import MAX_CHUNK, split
     a, b = b"system a", b"system b"
     work = [(a, list(range(300))), (b, list(range(300, 312)))]
     tasks = split(work, n_workers=2)
@@ -395,11 +395,11 @@ def test_cli_bad_scheduler_address(env, tmp_path, capsys):
 
 def test_cli_ctrl_c_says_how_to_continue(env, tmp_path, capsys, monkeypatch):
     from cosim.cli import main
-    from workflows import campaign
+    from workflows.campaign import cli
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
-    monkeypatch.setattr(campaign, "run_campaign", interrupted)
+    monkeypatch.setattr(cli, "run_campaign", interrupted)
     assert main(["campaign", "--out", str(tmp_path / "c")]) == 130
     err = capsys.readouterr().err.strip()
     assert err == (f"armcosim: campaign interrupted; finished runs are stored in {tmp_path / 'c' / 'runs'}: "

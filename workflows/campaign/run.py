@@ -1,30 +1,23 @@
-"""``armcosim campaign``: Monte Carlo FDI evaluation on Dask.
+"""Running a campaign: export the systems, the reference laps, the specs, the runs, the files.
 
-For every point of ``detectors x algorithms x onsets x faults x seeds``
-(:class:`workflows.campaign_grid.Grid`: every channel x kind x size, and
-pairs of channels) one run of the detector's scenario (``fdi_pca``:
-``fdi_paper``; ``fdi_model``: ``fdi_model``) with the fault in slot 1 (and 2)
-of the sensors block, under the Gauss-Seidel or the Jacobi master, evaluated
-by :func:`workflows.evaluate.evaluate` (start-up window ``t < skip`` apart).
+:func:`run_campaign` is what ``armcosim campaign`` does (:mod:`workflows.campaign.cli`):
 
-How it goes
------------
 1. Each detector's system (every fault slot off, plus ``Grid.sets``) is
    exported as a self-contained ``.ssp``: its bytes travel to the workers,
-   which need no shared filesystem (:mod:`workflows.campaign_worker`).
+   which need no shared filesystem (:mod:`workflows.campaign.worker`).
 2. One fault-free lap per detector gives each channel's noise std, RMS and
    signal std, which turn sizes in noise-std units into fault parameters and
-   into signal-std units (:mod:`workflows.campaign_grid`), and the nominal
+   into signal-std units (:mod:`workflows.campaign.grid`), and the nominal
    trajectory of the detectability floor (:mod:`models.detectability`,
    written to ``OUT/floor.json``).
 3. Runs whose record is already in ``OUT/runs/`` are skipped (resume); the
-   others run serially or on Dask (:mod:`workflows.campaign_exec`), each
+   others run serially or on Dask (:mod:`workflows.campaign.dispatch`), each
    record stored as soon as it arrives; a failed run is a record with its
    error, never fatal.
 4. ``campaign.parquet`` (one row per run) and ``samples.parquet`` (per-sample
    ``T``, isolated channel and truth) are written
-   (:mod:`workflows.campaign_store`), then the summary table and figures
-   (:mod:`workflows.campaign_report`).
+   (:mod:`workflows.campaign.store`), then the summary table and figures
+   (:mod:`workflows.campaign.report`).
 """
 from __future__ import annotations
 
@@ -35,18 +28,17 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-# Only the grid at import time: ``armcosim`` registers this command on every start, and
-# the worker, store and Dask modules (numpy, pyarrow, distributed) are imported when a
-# campaign runs.
-from cosim.outputs import OutputDir, ensure_dir
-from workflows.campaign_grid import (ALGORITHMS, DETECTORS, DURATION, KINDS, LAP, N_SLOTS, ONSETS, SIZES,
-                                     SKIP, CampaignError, Grid, fault_size, parse_list, parse_pairs, run_key,
+# Only the grid at import time: ``armcosim`` imports this package on every start, and the
+# worker, store and Dask modules (numpy, pyarrow, distributed) are imported when a campaign
+# runs.
+from cosim.outputs import ensure_dir
+from workflows.campaign.grid import (DETECTORS, LAP, N_SLOTS, CampaignError, Grid, fault_size, run_key,
                                      run_sets)
 
 #: Default output directory.
 OUT_DEFAULT = "results/campaign"
 
-__all__ = ["Grid", "CampaignError", "CampaignResult", "run_campaign", "register"]
+__all__ = ["CampaignResult", "run_campaign", "export_systems", "make_specs", "floors", "OUT_DEFAULT"]
 
 
 @dataclass
@@ -102,7 +94,7 @@ def export_systems(detectors, sets=(), params=None) -> dict:
     """
     import cosim
     from cosim.ssv import read_ssv
-    from workflows.campaign_worker import system_hash
+    from workflows.campaign.worker import system_hash
     params = dict(params or {})
     bad = [d for d in params if d not in detectors]
     if bad:
@@ -124,9 +116,9 @@ def export_systems(detectors, sets=(), params=None) -> dict:
 
 
 def _reference(detector: str, data: bytes, grid: Grid) -> dict:
-    """The fault-free reference lap of one detector's system (see :mod:`workflows.campaign_grid`)."""
+    """The fault-free reference lap of one detector's system (see :mod:`workflows.campaign.grid`)."""
     from cosim.errors import CosimError
-    from workflows.campaign_worker import reference_lap
+    from workflows.campaign.worker import reference_lap
     try:
         return reference_lap(data, max(LAP, grid.stop_time), grid.skip)
     except CosimError as err:
@@ -135,7 +127,7 @@ def _reference(detector: str, data: bytes, grid: Grid) -> dict:
 
 
 def make_specs(grid: Grid, systems: dict, references: dict) -> list[dict]:
-    """One spec per run of ``grid`` (see :mod:`workflows.campaign_worker`)."""
+    """One spec per run of ``grid`` (see :mod:`workflows.campaign.worker`)."""
     specs = []
     for point in grid.points():
         ref = references[point.detector]
@@ -176,7 +168,7 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     Parameters
     ----------
     grid : Grid
-        The runs (see :class:`workflows.campaign_grid.Grid`).
+        The runs (see :class:`workflows.campaign.grid.Grid`).
     out_dir : path
         Output directory (default ``results/campaign``); records of finished
         runs in ``OUT/runs/`` are reused.
@@ -220,7 +212,7 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     starts its worker processes with ``spawn``, which re-imports the main
     module.
     """
-    from workflows import campaign_exec, campaign_report, campaign_store
+    from workflows.campaign import dispatch, report, store
     if not 0 < far < 1:
         raise CampaignError(f"campaign: --far {far:g} must lie strictly between 0 and 1")
     if chunk is not None and (int(chunk) != chunk or chunk < 1):
@@ -235,7 +227,7 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     if len(set(keys)) != len(keys):
         raise CampaignError("campaign: the grid has duplicate points (repeated seeds, sensors, kinds, "
                             "sizes or detectors); list each value once")
-    done = campaign_store.finished(out_dir, keys)
+    done = store.finished(out_dir, keys)
     todo = [s for s in specs if s["key"] not in done]
     ensure_dir(out_dir)
     (out_dir / "reference.json").write_text(json.dumps(references, indent=1))
@@ -244,7 +236,7 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     fresh = {}
 
     def on_record(record):
-        campaign_store.write_record(out_dir, record)
+        store.write_record(out_dir, record)
         fresh[record["key"]] = record
 
     work = [(systems[det][0], [s for s in todo if s["coords"]["detector"] == det]) for det in grid.detectors]
@@ -256,18 +248,18 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     n_workers = 0
     if todo:
         if serial:
-            n_workers = campaign_exec.run_serial(work, on_record, progress=progress)
+            n_workers = dispatch.run_serial(work, on_record, progress=progress)
         else:
-            n_workers = campaign_exec.run_dask(work, on_record, scheduler=scheduler, workers=workers,
+            n_workers = dispatch.run_dask(work, on_record, scheduler=scheduler, workers=workers,
                                                chunk=chunk, progress=progress)
     seconds = time.perf_counter() - start
     records = [done.get(k) or fresh[k] for k in keys]
-    runs_path, samples_path = campaign_store.merge(out_dir, records)
-    runs = campaign_store.runs_table(records).to_pylist()
+    runs_path, samples_path = store.merge(out_dir, records)
+    runs = store.runs_table(records).to_pylist()
     result = CampaignResult(out_dir=out_dir, runs=runs, computed=len(todo), reused=len(done),
                             failed=sum(r["status"] != "ok" for r in runs), workers=n_workers,
                             seconds=seconds, paths={"runs": runs_path, "samples": samples_path})
-    result.paths.update(campaign_report.write_report(out_dir, runs, samples_path, far=far, figures=figures,
+    result.paths.update(report.write_report(out_dir, runs, samples_path, far=far, figures=figures,
                                                      floor=floor, counts=grid.count_text()))
     if verbose:
         _print_outcome(result)
@@ -275,8 +267,8 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
 
 
 def _print_outcome(result: CampaignResult) -> None:
-    from workflows import campaign_report
-    print(campaign_report.read_summary_text(result.out_dir))
+    from workflows.campaign import report
+    print(report.read_summary_text(result.out_dir))
     rate = (f", {result.throughput:.1f} runs/s on {result.workers} worker{'s' if result.workers != 1 else ''}"
             if result.computed else "")
     print(f"campaign: {result.computed} runs computed in {result.seconds:.1f} s{rate}, "
@@ -291,101 +283,3 @@ def _print_outcome(result: CampaignResult) -> None:
               file=sys.stderr)
     for name, path in result.paths.items():
         print(f"  {name}: {path}", file=sys.stderr)
-
-
-# ---------------------------------------------------------------- CLI
-def register(subparsers) -> None:
-    """Add ``campaign`` (see the module docstring and ``armcosim campaign --help``)."""
-    p = subparsers.add_parser(
-        "campaign", help="Monte Carlo FDI evaluation over detectors x master algorithms x fault onsets x "
-                         "faults (channel x kind x size, and pairs of channels) x seeds, on Dask",
-        description="One run per grid point: the detector's scenario (fdi_pca: fdi_paper, fdi_model: "
-                    "fdi_model) with the fault in slot 1 (and 2, for a pair) of the sensors block from "
-                    "--t-on for --duration s, sizes in units of the channel's noise std, under each master "
-                    "algorithm. Writes OUT/campaign.parquet (one row per run), OUT/samples.parquet "
-                    "(per-sample T for the ROC sweep), OUT/summary.{csv,md}, OUT/floor.json (the "
-                    "detectability floor) and OUT/figures/*.png. Finished runs are kept in OUT/runs/: rerun "
-                    "the same command to resume an interrupted campaign. Metrics: docs/FDI.md.")
-    p.add_argument("--seeds", type=int, default=5, help="noise seeds 1..N per grid point (default 5)")
-    p.add_argument("--sensors", default="1,2,3,4,5,6",
-                   help="faulty channels of the single faults (default 1,2,3,4,5,6; 'none': no single faults)")
-    p.add_argument("--kinds", default=",".join(KINDS), help=f"fault kinds (default {','.join(KINDS)})")
-    p.add_argument("--sizes", default=",".join(f"{s:g}" for s in SIZES),
-                   help="fault sizes in units of the channel's noise std (default "
-                        f"{','.join(f'{s:g}' for s in SIZES)})")
-    p.add_argument("--pairs", default="all",
-                   help="channel pairs faulty at once: 'all' (default, the 15 pairs), 'none', or e.g. 2+4,1+6")
-    p.add_argument("--pair-kinds", default="bias", help="fault kinds of the pairs (default bias)")
-    p.add_argument("--pair-sizes", default="10", help="fault sizes of the pairs, noise stds (default 10)")
-    p.add_argument("--detectors", default=",".join(DETECTORS),
-                   help=f"detectors (default {','.join(DETECTORS)})")
-    p.add_argument("--algorithms", default=",".join(ALGORITHMS),
-                   help=f"master algorithms (default {','.join(ALGORITHMS)})")
-    p.add_argument("--stop-time", type=float, default=LAP, help=f"run length, s (default {LAP})")
-    p.add_argument("--t-on", default=",".join(f"{t:g}" for t in ONSETS),
-                   help="fault onsets, s; one before --skip is a fault during start-up (default "
-                        f"{','.join(f'{t:g}' for t in ONSETS)})")
-    p.add_argument("--duration", type=float, default=DURATION,
-                   help=f"how long each fault lasts, s; 0: to the end of the run (default {DURATION:g})")
-    p.add_argument("--skip", type=float, default=SKIP,
-                   help=f"end of the start-up window, reported apart, s (default {SKIP})")
-    p.add_argument("--set", action="append", default=[], metavar="COMPONENT.VARIABLE=VALUE",
-                   help="set a value in every run (repeatable)")
-    p.add_argument("--params", action="append", default=[], metavar="DETECTOR=FILE.ssv",
-                   help="another parameter set for a detector's fdi component, e.g. "
-                        "fdi_pca=build/params/fdi_pca_empirical.ssv (repeatable)")
-    p.add_argument("--out", default=OUT_DEFAULT, type=OutputDir(), help=f"output directory (default {OUT_DEFAULT})")
-    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                   help="address of an existing Dask scheduler (default: start a local cluster)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="worker processes of the local cluster (default: the number of cores; "
-                        "ignored with --scheduler)")
-    p.add_argument("--serial", action="store_true", help="run in this process without Dask (debugging)")
-    p.add_argument("--chunk", type=int, default=None, help="runs per Dask task (default: automatic)")
-    p.add_argument("--far", type=float, default=0.01,
-                   help="false-alarm rate of the fixed-FAR detection figures (default 0.01)")
-    p.add_argument("--no-figures", action="store_true", help="skip the figures")
-    p.set_defaults(func=_main)
-
-
-def grid_from_args(args) -> Grid:
-    """The :class:`Grid` of parsed CLI options."""
-    if args.seeds < 1:
-        raise CampaignError(f"campaign: --seeds {args.seeds} must be a positive integer")
-    sets = []
-    for text in args.set:
-        target, sep, value = text.partition("=")
-        if not sep or not target.strip():
-            raise CampaignError(f"campaign: --set {text!r}: expected COMPONENT.VARIABLE=VALUE")
-        sets.append((target.strip(), value.strip()))
-    sensors = [] if args.sensors.strip().lower() == "none" else parse_list(args.sensors, int, "--sensors")
-    return Grid(seeds=range(1, args.seeds + 1), sensors=sensors,
-                kinds=parse_list(args.kinds, str, "--kinds"), sizes=parse_list(args.sizes, float, "--sizes"),
-                pairs=parse_pairs(args.pairs), pair_kinds=parse_list(args.pair_kinds, str, "--pair-kinds"),
-                pair_sizes=parse_list(args.pair_sizes, float, "--pair-sizes"),
-                detectors=parse_list(args.detectors, str, "--detectors"),
-                algorithms=parse_list(args.algorithms, str, "--algorithms"), stop_time=args.stop_time,
-                onsets=parse_list(args.t_on, float, "--t-on"), duration=args.duration or None,
-                skip=args.skip, sets=sets)
-
-
-def _main(args) -> int:
-    from cosim.errors import CosimError
-    try:
-        grid = grid_from_args(args)
-        params = {}
-        for text in args.params:
-            det, sep, path = text.partition("=")
-            if not sep or not det.strip() or not path.strip():
-                raise CampaignError(f"campaign: --params {text!r}: expected DETECTOR=FILE.ssv")
-            params[det.strip()] = path.strip()
-        run_campaign(grid, args.out, scheduler=args.scheduler, workers=args.workers, serial=args.serial,
-                     chunk=args.chunk, figures=not args.no_figures, far=args.far, params=params)
-    except (CampaignError, CosimError) as err:   # one line, no traceback (CONVENTIONS.md)
-        print(f"armcosim: error: {err}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"armcosim: campaign interrupted; finished runs are stored in {Path(args.out) / 'runs'}: "
-              "run the same command again to continue", file=sys.stderr)
-        return 130
-    return 0

@@ -36,7 +36,7 @@ The same size is also reported in units of the channel's *signal* std
 added deviation (for a drift: after 1 s) over ``std[k]``. ``rms[k]`` and
 ``std[k]`` come from one fault-free lap (6.28 s, or the run length if
 longer) of the detector's system with noise seed 1, sampled from ``skip``
-on (:func:`workflows.campaign_worker.reference_lap`); the campaign writes
+on (:func:`workflows.campaign.worker.reference_lap`); the campaign writes
 them to ``OUT/reference.json``.
 
 Keys

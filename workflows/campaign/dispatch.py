@@ -1,7 +1,7 @@
 """Running a campaign's tasks: serially in this process, or on a Dask cluster.
 
 A *task* is ``(data, specs)``: the ``.ssp`` bytes of one detector's system and
-a chunk of run specs for it (:func:`workflows.campaign_worker.run_chunk`).
+a chunk of run specs for it (:func:`workflows.campaign.worker.run_chunk`).
 Every finished record is handed to ``on_record`` at once (the caller stores
 it), so an interrupted campaign keeps everything finished so far.
 
@@ -22,8 +22,8 @@ import math
 import os
 import sys
 
-from workflows.campaign_grid import CampaignError
-from workflows.campaign_worker import run_chunk, run_spec
+from workflows.campaign.grid import CampaignError
+from workflows.campaign.worker import run_chunk, run_spec
 
 #: Largest number of runs in one Dask task.
 MAX_CHUNK = 40

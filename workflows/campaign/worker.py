@@ -6,7 +6,7 @@ bytes; :func:`system_from_bytes` writes them once per worker process to a
 local temporary directory (named by the hash, written atomically, so several
 processes on one machine share the file) and keeps the loaded system.
 
-A *spec* is a plain dict made by :mod:`workflows.campaign` (``key``,
+A *spec* is a plain dict made by :mod:`workflows.campaign.run` (``key``,
 ``sets``, ``stop_time``, ``skip``, ``algorithm``, ``channels``, ``t_on``,
 ``sigma`` and the grid coordinates); :func:`run_spec` returns the run's
 *record*: the coordinates, the metrics of :func:`workflows.evaluate.evaluate`
@@ -117,7 +117,7 @@ def _nan(v):
 
 
 def _metrics(results, spec) -> dict:
-    """The run's record fields from :func:`workflows.evaluate.evaluate` (see :mod:`workflows.campaign_store`)."""
+    """The run's record fields from :func:`workflows.evaluate.evaluate` (see :mod:`workflows.campaign.store`)."""
     m = evaluate(results, detector="fdi", rules=Rules(startup=spec["skip"]), sigma=spec.get("sigma"),
                  reference="sensors")
     channels = spec["channels"]

@@ -7,7 +7,7 @@ solid, Jacobi dashed. The per-channel bias panels carry the detectability
 floor of :mod:`models.detectability` (a vertical tick per channel, its
 colour), so a curve far right of its tick is a weak detector and a curve
 near it a physical limit. The ROC threshold sweep is explained in
-:mod:`workflows.campaign_sweep`.
+:mod:`workflows.campaign.sweep`.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workflows.campaign_sweep import Samples, rates_at, sweep_thresholds
+from workflows.campaign.sweep import Samples, rates_at, sweep_thresholds
 
 #: Lower end of the logarithmic false-alarm axis.
 FAR_FLOOR = 1e-4

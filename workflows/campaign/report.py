@@ -1,4 +1,4 @@
-"""Summary tables (and, through :mod:`workflows.campaign_figures`, figures) of a campaign.
+"""Summary tables (and, through :mod:`workflows.campaign.figures`, figures) of a campaign.
 
 Every figure is an average over the runs of a group of the per-run metrics
 of :func:`workflows.evaluate.evaluate` (definitions: ``docs/FDI.md``):
@@ -9,14 +9,14 @@ faulty set), the share naming a healthy channel, per-channel isolation, and
 for two faults at once the share of faulty samples with both named.
 "Detection at a fixed false-alarm rate" uses, per detector and algorithm, the
 threshold at which the pooled fault-free samples after start-up alarm at
-the rate ``far`` (:mod:`workflows.campaign_sweep`).
+the rate ``far`` (:mod:`workflows.campaign.sweep`).
 
 Files
 -----
 ``summary.md``: the tables below and the detectability floor;
 ``summary.csv``: per detector, algorithm, onset, kind and size (single
 faults); ``summary_by_sensor.csv``: per channel as well; ``summary_pairs.csv``:
-the two-fault runs; figures in ``figures/`` (:mod:`workflows.campaign_figures`).
+the two-fault runs; figures in ``figures/`` (:mod:`workflows.campaign.figures`).
 
 A run counts as *detected* when a sustained alarm (3 consecutive alarmed
 samples) starts inside its (first) fault episode.
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workflows.campaign_sweep import Samples, fixed_far_thresholds
+from workflows.campaign.sweep import Samples, fixed_far_thresholds
 
 #: Per-group figures (means over the group's successful runs, unless named otherwise).
 MEANS = ("detection_rate", "detection_rate_visible", "isolation_accuracy", "healthy_named", "false_alarm_rate",
@@ -234,8 +234,8 @@ def write_report(out_dir, runs: list, samples_path, *, far: float = 0.01, figure
     md.write_text("\n".join(lines) + "\n")
     paths["summary_md"] = md
     if figures:
-        from workflows import campaign_figures
-        paths.update(campaign_figures.draw(out_dir / "figures", runs, samples, coarse, fine, far, floor or {}))
+        from workflows.campaign import figures as drawing
+        paths.update(drawing.draw(out_dir / "figures", runs, samples, coarse, fine, far, floor or {}))
     return paths
 
 
