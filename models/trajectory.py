@@ -17,6 +17,16 @@ through +-pi. Velocities and accelerations use the arm's Jacobian::
     dqd  = J(qd)^-1 xd'
     ddqd = J(qd)^-1 (xd'' - J'(qd, dqd) dqd)
 
+Cost: everything follows from ``cos s``, ``sin s``, one ``acos``, one ``sqrt``
+and two ``atan2`` per evaluation: ``sin qd2 = elbow sqrt(1 - c2^2)``,
+``cos qd2 = c2``; ``cos qd1``, ``sin qd1`` from the tip and the elbow triangle
+(both sides of ``qd1 = phi - atan2(l2 sin qd2, l1 + l2 cos qd2)`` are angles of
+known vectors of length ``r``); ``J`` and ``J'`` from the tip and elbow
+positions and the tip's velocity, and the two ``atan2`` of ``phi`` merged into
+one (below). Each is an identity, so the outputs equal the textbook formulas
+(``sin``/``cos`` of the angles, :func:`models.arm.jacobian`) up to rounding:
+within 1e-12 over random reachable paths (``tests/test_trajectory_closed_form.py``).
+
 Unwrapping the polar angle
 --------------------------
 ``atan2(yd, xd)`` jumps by 2 pi where the path crosses the negative x-axis,
@@ -40,7 +50,10 @@ sampling, valid for any centre:
    ``P' . P = a P'x^2 + b P'y^2 > 0``.
 
 Each ``atan2`` therefore has a positive second argument (its value lies in
-``(-pi/2, pi/2)``), so none can jump. Finally a parameter-only multiple of
+``(-pi/2, pi/2)``), so none can jump, and the two that depend on ``s`` (the
+angle of ``P'`` from its reference ray, ``u`` or ``c'``, and the angle of ``P``
+from ``P'``) sum to less than ``pi`` in magnitude: their sum is the argument of
+the product of the two complex numbers, one ``atan2``. Finally a parameter-only multiple of
 2 pi makes ``phi(0)`` equal to the principal ``atan2(yd(0), xd(0))``, so both
 branches start where a plain inverse kinematics would. ``|c'| = 1`` puts the
 base on the path (radius 0), refused by the workspace check unless
@@ -149,10 +162,14 @@ def polar_angle(s, xc, yc, a, b):
         c = ca.vertcat(xc / a, yc / b)
         u = ca.vertcat(ca.cos(s), ca.sin(s))
         Pm = c + u
-        inside = s + ca.atan2(_cross(u, Pm), _dot(u, Pm))
-        outside = ca.atan2(c[1], c[0]) + ca.atan2(_cross(c, Pm), _dot(c, Pm))
-        angle_m = ca.if_else(_dot(c, c) < 1, inside, outside)
-        return angle_m + ca.atan2(_cross(Pm, P), _dot(Pm, P))
+        inside = _dot(c, c) < 1
+        # the angle of P' from a reference ray: u (angle s) inside, c' (a parameter-only angle) outside
+        ref = ca.if_else(inside, u, c)
+        base = ca.if_else(inside, s, ca.atan2(c[1], c[0]))
+        # both angles (P' from the ray, P from P') lie in (-pi/2, pi/2), so their sum is the argument of
+        # the product of the two complex numbers, in (-pi, pi): one atan2 instead of two
+        re1, im1, re2, im2 = _dot(ref, Pm), _cross(ref, Pm), _dot(Pm, P), _cross(Pm, P)
+        return base + ca.atan2(re1 * im2 + im1 * re2, re1 * re2 - im1 * im2)
 
     P0 = ellipse(0, xc, yc, a, b)
     offset = raw(0) - ca.atan2(P0[1], P0[0])
@@ -178,14 +195,27 @@ def desired_joint_motion(t, xc, yc, a, b, omega, elbow, l1, l2):
     xy = ellipse(s, xc, yc, a, b)
     dxy = ca.vertcat(-a * omega * ca.sin(s), b * omega * ca.cos(s))
     ddxy = ca.vertcat(-a * omega**2 * ca.cos(s), -b * omega**2 * ca.sin(s))
-    c2 = (_dot(xy, xy) - l1**2 - l2**2) / (2 * l1 * l2)
+    r2 = _dot(xy, xy)
+    c2 = (r2 - l1**2 - l2**2) / (2 * l1 * l2)
     q2 = elbow * ca.acos(c2)
-    q1 = polar_angle(s, xc, yc, a, b) - ca.atan2(l2 * ca.sin(q2), l1 + l2 * ca.cos(q2))
+    s2 = elbow * ca.sqrt(1 - c2**2)          # sin q2 (and cos q2 = c2), without evaluating them
+    k1, k2 = l1 + l2 * c2, l2 * s2           # the elbow triangle: |(k1, k2)| = r, atan2(k2, k1) = q1's offset
+    q1 = polar_angle(s, xc, yc, a, b) - ca.atan2(k2, k1)
     qd = ca.vertcat(q1, q2)
-    J = arm.jacobian(qd, l1, l2)
+    c1, s1 = (xy[0] * k1 + xy[1] * k2) / r2, (xy[1] * k1 - xy[0] * k2) / r2   # cos q1, sin q1
+    J = _tip_jacobian(xy, l1 * c1, l1 * s1)
     dqd = _solve2(J, dxy)
-    ddqd = _solve2(J, ddxy - arm.jacobian_dot(qd, dqd, l1, l2) @ dqd)
+    w12 = dqd[0] + dqd[1]
+    J_dot = ca.vertcat(ca.horzcat(-dxy[1], -J[1, 1] * w12), ca.horzcat(dxy[0], J[0, 1] * w12))
+    ddqd = _solve2(J, ddxy - J_dot @ dqd)
     return qd, dqd, ddqd, xy
+
+
+def _tip_jacobian(tip, ex, ey):
+    """The arm's Jacobian (:func:`models.arm.jacobian`) from the tip and elbow positions:
+    ``[[-y, -(y - ey)], [x, x - ex]]``, since the tip is ``(l1 c1 + l2 c12, l1 s1 + l2 s12)`` and the
+    elbow ``(l1 c1, l1 s1)``. Its derivative follows from the tip's velocity the same way."""
+    return ca.vertcat(ca.horzcat(-tip[1], -(tip[1] - ey)), ca.horzcat(tip[0], tip[0] - ex))
 
 
 def _radius_squared_series(xc, yc, a, b):
