@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from standin_params import standin_build_root as build_root  # noqa: F401 (a fixture)
 
 HERE = Path(__file__).parent
 #: block -> (scenario, component)
@@ -37,22 +38,6 @@ class CRef(C.Structure):
                 ("initial", C.c_void_p), ("nx", C.c_int), ("nz", C.c_int), ("nu", C.c_int), ("ny", C.c_int),
                 ("start", C.c_double), ("ts", C.c_double), ("solver_step", C.c_double),
                 ("iw", C.c_void_p), ("w", C.c_void_p), ("p", C.c_void_p)]
-
-
-@pytest.fixture(scope="module")
-def build_root(tmp_path_factory):
-    """A private build root: FMUs through the build cache, stand-in parameter sets."""
-    root = tmp_path_factory.mktemp("build")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ARMCOSIM_BUILD", str(root))
-        from cosim.ssv import write_ssv
-        from models import arm
-        theta = np.ravel(np.array(arm.theta(*(arm.NOMINAL[k] for k in ("m1", "m2", "l1", "l2"))), dtype=float))
-        write_ssv(root / "params" / "nn_theta.ssv", {f"theta0[{i}]": float(v) for i, v in enumerate(theta, 1)},
-                  name="nn_theta")
-        write_ssv(root / "params" / "fdi_pca.ssv", {}, name="fdi_pca")
-        write_ssv(root / "params" / "fdi_model.ssv", {}, name="fdi_model")
-        yield root
 
 
 @pytest.fixture(scope="module")

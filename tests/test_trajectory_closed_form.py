@@ -22,6 +22,7 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from standin_params import standin_build_root as build_root  # noqa: F401 (a fixture)
 
 from models import arm
 from models.block import Named, make_functions, symbols
@@ -97,20 +98,6 @@ def test_outputs_equal_the_textbook_formulas_up_to_rounding():
         bad = np.abs(new - ref) > 1e-11 * (1 + np.abs(ref))
         assert not bad.any(), (p, BLOCK.outputs[int(np.argwhere(bad)[0][0])].name)
     assert len(seen) == 8, seen       # base inside and outside the ellipse, both elbows, both directions
-
-
-@pytest.fixture(scope="module")
-def build_root(tmp_path_factory):
-    """A private build root (FMUs from the build cache, theta0 = the true parameters, detector defaults)."""
-    root = tmp_path_factory.mktemp("build")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ARMCOSIM_BUILD", str(root))
-        from cosim.ssv import write_ssv
-        theta = np.ravel(np.array(arm.theta(*(arm.NOMINAL[k] for k in ("m1", "m2", "l1", "l2"))), dtype=float))
-        write_ssv(root / "params" / "nn_theta.ssv", {f"theta0[{i}]": float(v) for i, v in enumerate(theta, 1)},
-                  name="nn_theta")
-        write_ssv(root / "params" / "fdi_pca.ssv", {}, name="fdi_pca")
-        yield root
 
 
 @pytest.mark.parametrize("scenario", ["nn", "fdi_paper"])
