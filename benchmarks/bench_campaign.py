@@ -17,6 +17,13 @@ cluster's start-up, which is printed separately. Runs are full laps (6.28 s)
 of both detectors' scenarios over every sensor, fault kind and size unless
 the options say otherwise.
 
+Cost per run against the C loop: before the rounds, one run of each
+detector's scenario in the hand-written C loop over the same FMUs
+(``benchmarks/c_loop.c``) and in ours (``System.simulate`` as a worker calls
+it, without the metrics), in CPU time; every run records its own CPU time in
+its worker (``cpu_seconds``), so "CPU per campaign run / the C loop's lap"
+does not depend on what else the machine runs.
+
 A shared 2-core machine is noisy (other jobs take a core for seconds at a
 time), so each worker count is measured ``--repeat`` times, interleaved
 (1, 2, 1, 2, ...), and every measurement reports the *other load*: the CPU
@@ -42,6 +49,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from workflows.campaign import Grid, run_campaign  # noqa: E402
 from workflows.campaign.dispatch import local_cluster  # noqa: E402
@@ -105,11 +113,45 @@ def measure(grid: Grid, workers: int, out: Path, chunk=None) -> dict:
         other = ((machine_busy() - busy0) - (process_cpu(ours) - cpu0)) / end_to_end
         helper_load = (process_cpu(helpers) - help0) / end_to_end
     ok = [r for r in result.runs if r["status"] == "ok"]
+    cpu = {}
+    for det in grid.detectors:
+        for alg in grid.algorithms:
+            mine = [r for r in ok if r["detector"] == det and r["algorithm"] == alg]
+            if mine:
+                cpu[det, alg] = (statistics.median(r["cpu_seconds"] for r in mine),
+                                 statistics.median(r["cpu_metrics"] for r in mine))
     return {"workers": workers, "runs": result.computed, "failed": result.failed, "seconds": result.seconds,
+            "cpu": cpu,
             "throughput": result.throughput, "start_up": start_up, "end_to_end": end_to_end,
             "other_load": max(0.0, other), "helper_load": helper_load,
             "busy": sum(r["seconds"] for r in ok) / (workers * result.seconds) if result.seconds else math.nan,
             "run_seconds": statistics.fmean(r["seconds"] for r in ok) if ok else math.nan}
+
+
+def reference_laps(detectors, algorithms, stop_time: float) -> dict:
+    """Per detector's scenario, CPU seconds of one run of ``stop_time`` (best of bench_master.REPEAT):
+    the hand-written C loop over the same FMUs (benchmarks/c_loop.c, Gauss-Seidel), and ours under each
+    algorithm (System.simulate as a campaign worker calls it, without the metrics)."""
+    import cosim
+    from bench_master import bench_c_loop
+    from workflows.campaign.grid import DETECTORS
+    from workflows.campaign.worker import record_columns, sample_points
+    out = {}
+    for det in detectors:
+        system = cosim.load(DETECTORS[det])
+        h = system.loaded.description.step_size or 1e-3
+        n = round(stop_time / h)
+        _, c_cpu = bench_c_loop(system, n, h, cpu=True)
+        out[det] = {"c_loop": c_cpu * n}
+        for alg in algorithms:
+            ours = []
+            for _ in range(5):
+                c0 = time.thread_time()
+                system.simulate(stop_time=n * h, record=record_columns(system), record_every=sample_points(system),
+                                progress=False, reuse=True, algorithm=alg)
+                ours.append(time.thread_time() - c0)
+            out[det][alg] = min(ours)
+    return out
 
 
 def _line(m: dict) -> str:
@@ -137,11 +179,32 @@ def main(argv=None) -> int:
         grid = grid_for(args.seeds, args.stop_time)
         print(f"throughput: runs of {args.stop_time:g} s, {grid.count_text()}")
         by_count = {n: [] for n in counts}
+        laps = []
         for r in range(args.repeat):
             print(f" round {r + 1}")
+            laps.append(reference_laps(grid.detectors, grid.algorithms, args.stop_time))
+            print("  one lap's CPU time (best of 5): " + "; ".join(
+                f"{det}: the C loop over its FMUs {1e3 * v['c_loop']:.2f} ms, ours (simulate, no metrics) "
+                + ", ".join(f"{alg} {1e3 * v[alg]:.2f} ms" for alg in grid.algorithms)
+                for det, v in laps[-1].items()))
             for n in counts:
                 by_count[n].append(measure(grid, n, Path(tmp) / f"w{n}-r{r}", args.chunk))
                 print(_line(by_count[n][-1]), flush=True)
+                print("    CPU per run in the worker, median: " + "; ".join(
+                    f"{det} {alg} {1e3 * c:.2f} ms (metrics {1e3 * mc:.2f})"
+                    for (det, alg), (c, mc) in by_count[n][-1]["cpu"].items()), flush=True)
+        print("CPU per campaign run in a worker / one lap, per round (a Jacobi lap evaluates the FMUs' "
+              "outputs with the held inputs and again with the new ones: the peer is our own Jacobi lap; "
+              "Gauss-Seidel runs against the C loop, goal <= 1.25x):")
+        for det in grid.detectors:
+            for alg in grid.algorithms:
+                peer = "c_loop" if alg == "gauss-seidel" else alg
+                for n, ms in by_count.items():
+                    got = [(m["cpu"][det, alg], lap[det][peer]) for m, lap in zip(ms, laps) if (det, alg) in m["cpu"]]
+                    if got:
+                        print(f"  {det}, {alg}, {n} worker(s), / {'the C loop' if peer == 'c_loop' else 'ours'}: "
+                              + ", ".join(f"{c / lap:.2f}x" for (c, _), lap in got) + "; without the metrics "
+                              + ", ".join(f"{(c - mc) / lap:.2f}x" for (c, mc), lap in got))
         median = {n: statistics.median(m["throughput"] for m in ms) for n, ms in by_count.items()}
         print("median throughput: " + ", ".join(f"{n} worker(s) {median[n]:.1f} runs/s" for n in counts))
         best = {n: max(m["throughput"] for m in ms) for n, ms in by_count.items()}

@@ -134,8 +134,9 @@ def compile_c_loop():
     return lib
 
 
-def bench_c_loop(system, n, h):
-    """Instantiate and initialize with cosim's slaves, then step in the plain C loop."""
+def bench_c_loop(system, n, h, cpu=False):
+    """Instantiate and initialize with cosim's slaves, then step in the plain C loop: best-of-REPEAT
+    seconds per base step (with ``cpu``, also the CPU seconds of that loop, per step)."""
     from cosim.algorithm import build_schedule, make_grid
     from cosim.execution import PythonLoop, instantiate
     from cosim.fmu_file import binary_path
@@ -155,6 +156,7 @@ def bench_c_loop(system, n, h):
     plant_tau = vrs(pl, ["tau[1]", "tau[2]"])
     sens_in = vrs(se, [f"{s}[{i}]" for s in ("q", "dq", "ddq") for i in (1, 2)])
     fdi_in = vrs(fd, [f"z[{i}]" for i in range(1, 7)])
+    fdi_tau = vrs(fd, ["tau[1]", "tau[2]"]) if "tau[1]" in fd.md.by_name else None
     ib = [(3, [v.name for v in se.md.outputs if v.type == "Boolean"], 1),
           (4, [v.name for v in fd.md.outputs if v.type == "Boolean"], 1),
           (4, [v.name for v in fd.md.outputs if v.type == "Integer"], 0)]
@@ -162,7 +164,7 @@ def bench_c_loop(system, n, h):
     row_len = sum(len(x) for x in real_out) + sum(len(x[1]) for x in ib)
     rows = np.zeros((1024, row_len))
 
-    loop_times = []
+    loop_times, cpu_times = [], []
 
     def run(k):
         grid = make_grid(loaded, None, k * h, h)
@@ -181,12 +183,13 @@ def bench_c_loop(system, n, h):
             outp = (POINTER(c_uint) * 5)(*[ctypes.cast(a, POINTER(c_uint)) for a in out_arrs])
             nout = (c_int * 5)(*[len(x) for x in real_out])
             ibv = (POINTER(c_uint) * 3)(*[ctypes.cast(vrs(comps[c], names), POINTER(c_uint)) for c, names, _ in ib])
-            t0 = time.perf_counter()
-            got = lib.c_loop(inst, libs, outp, nout, ctrl_in, plant_tau, sens_in, fdi_in, ibv,
+            t0, c0 = time.perf_counter(), time.thread_time()
+            got = lib.c_loop(inst, libs, outp, nout, ctrl_in, plant_tau, sens_in, fdi_in, fdi_tau, ibv,
                              (c_int * 3)(*[len(x[1]) for x in ib]), (c_int * 3)(*[x[0] for x in ib]),
                              (c_int * 3)(*[x[2] for x in ib]), c_long(k), c_double(h),
                              rows.ctypes.data_as(POINTER(c_double)), c_int(row_len))
             loop_times.append((time.perf_counter() - t0) / k)
+            cpu_times.append((time.thread_time() - c0) / k)
             if got < 0:
                 raise RuntimeError(f"c loop failed ({got})")
         finally:
@@ -195,7 +198,7 @@ def bench_c_loop(system, n, h):
 
     for _ in range(REPEAT):
         run(n)
-    return min(loop_times)
+    return (min(loop_times), min(cpu_times)) if cpu else min(loop_times)
 
 
 def rss_mb():
@@ -247,7 +250,7 @@ def main(argv=None):
             print(f"{name:<28}{sec * 1e6:>10.3f}{sec / ours:>9.2f}x")
     c = rows["plain C loop over fmi2"][0]
     lc = [v[0] for k, v in rows.items() if k.startswith("libcosim") and v[0]]
-    print(f"\nours / C loop = {ours / c:.2f} (goal <= 2)")
+    print(f"\nours / C loop = {ours / c:.2f} (goal <= 1.1)")
     if lc:
         print(f"libcosim / ours = {min(lc) / ours:.1f} (best libcosim; goal >= 10)")
     try:  # the 3-FMU PD loop, for comparison with FIELD-NOTES' 2-FMU numbers

@@ -27,10 +27,11 @@ static int load(const char *path, F *f) {
 /* Component order: 0 trajectory, 1 controller, 2 plant, 3 sensors, 4 fdi.
  * out_vr[c]/n_out[c]: Real outputs of c; plant outputs are q,dq (4) then ddq,x,y.
  * ib_vr/ib_n/ib_bool: Integer/Boolean outputs of sensors and fdi (3 groups).
- * Controller inputs: traj Real outputs 0..5 then plant 0..3. */
+ * Controller inputs: traj Real outputs 0..5 then plant 0..3; fdi_tau (NULL for fdi_pca): the
+ * detector's torque inputs, from the controller's first two outputs. */
 long c_loop(void **inst, const char **libs, const unsigned **out_vr, const int *n_out,
             const unsigned *ctrl_in, const unsigned *plant_tau, const unsigned *sens_in, const unsigned *fdi_in,
-            const unsigned **ib_vr, const int *ib_n, const int *ib_comp, const int *ib_bool,
+            const unsigned *fdi_tau, const unsigned **ib_vr, const int *ib_n, const int *ib_comp, const int *ib_bool,
             long n_steps, double h, double *rows, int row_len)
 {
     F f[5];
@@ -55,6 +56,7 @@ long c_loop(void **inst, const char **libs, const unsigned **out_vr, const int *
             f[3].setR(inst[3], sens_in, 6, y[2]);
             f[3].getR(inst[3], out_vr[3], (size_t)n_out[3], y[3]);
             f[4].setR(inst[4], fdi_in, 6, y[3]);
+            if (fdi_tau) f[4].setR(inst[4], fdi_tau, 2, y[1]);   /* fdi_model: the torque command too */
             f[4].getR(inst[4], out_vr[4], (size_t)n_out[4], y[4]);
             for (i = 0; i < 3; i++)
                 (ib_bool[i] ? f[ib_comp[i]].getB : f[ib_comp[i]].getI)(inst[ib_comp[i]], ib_vr[i], (size_t)ib_n[i], ib[i]);

@@ -32,10 +32,10 @@ import pyarrow.parquet as pq
 #: of the first / second faulty channel, ``all_named`` / ``healthy_named_multi`` the shares of the
 #: two-fault samples (from 100 ms after onset) naming both / a healthy channel, ``alarm_end`` is
 #: inf when the alarm did not end; ``seconds`` / ``cpu_seconds`` are the run's wall / CPU time in its
-#: worker (simulation and metrics).
+#: worker (simulation and metrics), ``cpu_metrics`` the CPU time of the metrics alone.
 COLUMNS = ("key", "detector", "scenario", "algorithm", "sensor", "sensor2", "kind", "size_noise",
            "size_signal", "size_abs", "seed", "t_on", "t_off", "onset", "stop_time", "skip", "status", "error",
-           "seconds", "cpu_seconds", "n_samples", "n_faulty", "n_fault_free", "detection_rate", "detection_rate_visible",
+           "seconds", "cpu_seconds", "cpu_metrics", "n_samples", "n_faulty", "n_fault_free", "detection_rate", "detection_rate_visible",
            "n_visible", "false_alarm_rate", "false_alarm_startup", "false_alarm_nominal", "false_alarm_post",
            "isolation_accuracy", "isolation_accuracy_visible", "healthy_named", "all_named", "healthy_named_multi",
            "detection_1",

@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+from collections import OrderedDict
 import socket
 import tempfile
 import time
@@ -63,14 +64,18 @@ def system_hash(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()[:16]
 
 
-def system_from_bytes(data: bytes):
-    """The system exported as ``data`` (``.ssp`` bytes), loaded once per process.
+#: the last few ``.ssp`` bytes objects seen -> their hash (a worker gets the same scattered object for
+#: every task: hashing a megabyte per run cost half a millisecond); the objects are kept, so an id is
+#: never reused while it is a key
+_BY_ID: "OrderedDict[int, tuple[bytes, str]]" = OrderedDict()
+_BY_ID_SIZE = 8
 
-    Returns
-    -------
-    cosim.api.System
-        A fresh copy (sets on it do not leak into later runs).
-    """
+
+def _loaded(data: bytes) -> tuple:
+    """``(system, recorded columns, sample points)`` of ``data``, loaded once per process."""
+    seen = _BY_ID.get(id(data))
+    if seen is not None and seen[0] is data:
+        return _SYSTEMS[seen[1]]
     sha = system_hash(data)
     if sha not in _SYSTEMS:
         import cosim
@@ -83,13 +88,26 @@ def system_from_bytes(data: bytes):
             os.replace(tmp, path)
         system = cosim.load(path)
         _SYSTEMS[sha] = (system, record_columns(system), sample_points(system))
-    return _SYSTEMS[sha][0].copy()
+    _BY_ID[id(data)] = (data, sha)
+    while len(_BY_ID) > _BY_ID_SIZE:
+        _BY_ID.popitem(last=False)
+    return _SYSTEMS[sha]
+
+
+def system_from_bytes(data: bytes):
+    """The system exported as ``data`` (``.ssp`` bytes), loaded once per process.
+
+    Returns
+    -------
+    cosim.api.System
+        A fresh copy (sets on it do not leak into later runs).
+    """
+    return _loaded(data)[0].copy()
 
 
 def run_settings(data: bytes) -> tuple[list[str], int]:
     """The recorded columns (:func:`record_columns`) and :func:`sample_points` of the system ``data``."""
-    system_from_bytes(data)
-    return _SYSTEMS[system_hash(data)][1:]
+    return _loaded(data)[1:]
 
 
 def samples_of(results) -> dict:
@@ -157,19 +175,22 @@ def run_spec(spec: dict, data: bytes) -> dict:
     dict
         ``spec["coords"]`` plus ``key``, ``status`` (``"ok"``/``"failed"``),
         ``error``, ``seconds`` and ``cpu_seconds`` (wall and CPU time of this run in this thread),
-        ``host``, and the metrics of :func:`_metrics`.
+        ``cpu_metrics`` (the CPU time of that spent on the metrics), ``host``, and the metrics of
+        :func:`_metrics`.
     """
     start, cpu = time.perf_counter(), time.thread_time()
     record = dict(spec["coords"], key=spec["key"], status="ok", error="", host=socket.gethostname(),
                   pid=os.getpid())
     try:
-        system = system_from_bytes(data)
-        columns, every = run_settings(data)
+        base, columns, every = _loaded(data)
+        system = base.copy()
         for target, value in spec["sets"]:
             system.set(target, value)
         results = system.simulate(stop_time=spec["stop_time"], record=columns, progress=False,
                                   algorithm=spec.get("algorithm", "gauss-seidel"), record_every=every, reuse=True)
+        metrics_cpu = time.thread_time()
         record.update(_metrics(results, spec))
+        record["cpu_metrics"] = time.thread_time() - metrics_cpu
     except Exception as err:                     # a failed run is a record, never fatal
         text = str(err).strip().splitlines()
         record.update(status="failed", error=f"{type(err).__name__}: {text[0] if text else ''}"[:2000])
