@@ -1,6 +1,6 @@
 """Observers: recorded results (CSV, Parquet), progress bar, per-component timing.
 
-Results format (SYSTEM.md section 4): first column ``time``, then one column
+Results format (docs/blocks.md, *Results*): first column ``time``, then one column
 per recorded variable named ``<component>.<variable>``, one row per
 communication point, the row at ``t`` holding the values at ``t``. Reals are
 written in shortest round-trip form (``repr``), so a CSV read back is bit-for-
@@ -357,17 +357,29 @@ def _read_parquet(path: Path) -> Results:
     return Results(time, data, cols, types)
 
 
+#: A run shows its progress bar (by default) once it has taken this long (s).
+PROGRESS_DELAY = 2.0
+
+
 class Progress:
-    """A tqdm progress bar over communication points (no-op when disabled)."""
+    """A tqdm progress bar over communication points on stderr (no-op when disabled).
+
+    ``enabled=None`` (the default of ``simulate`` and ``armcosim run``) shows the
+    bar only when stderr is a terminal, and only once the run has taken
+    :data:`PROGRESS_DELAY` s: short runs stay quiet, pipes and log files never
+    get one. ``True`` shows it from the start, ``False`` never.
+    """
 
     def __init__(self, total: int, enabled: bool | None, desc: str = "cosim"):
+        delay = 0.0
         if enabled is None:
-            enabled = total >= 200_000 and sys.stderr.isatty()
+            enabled, delay = _stderr_is_terminal(), PROGRESS_DELAY
         self.bar = None
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, desc=desc, unit="step", unit_scale=True, leave=False)
+            self.bar = tqdm(total=total, desc=desc, unit="step", unit_scale=True, leave=False, delay=delay,
+                            file=sys.stderr)
 
     def update(self, n: int):
         if self.bar is not None:
@@ -378,11 +390,17 @@ class Progress:
             self.bar.close()
 
 
+def _stderr_is_terminal() -> bool:
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):   # replaced or closed stderr
+        return False
+
+
 def timing_table(timing: dict) -> str:
-    """Per-component timing (:class:`ComponentTiming`) as aligned text, saying what it measures."""
-    lines = ["time inside each component's fmi2 calls (its gets and sets at a communication point and the "
-             "doStep after them; wall clock, the clock's own cost taken off), per communication step of it:",
-             f"{'component':<14}{'steps':>10}{'total s':>11}{'us/step':>10}{'doStep':>10}{'max us':>10}"]
+    """Per-component timing (:class:`ComponentTiming`) as aligned text: steps, total, per step, of which
+    doStep, and the most at one step."""
+    lines = [f"{'component':<14}{'steps':>10}{'total s':>11}{'us/step':>10}{'doStep':>10}{'max us':>10}"]
     for name, t in timing.items():
         lines.append(f"{name:<14}{t.calls:>10}{t.total:>11.4f}{t.mean * 1e6:>10.3f}"
                      f"{(t.do_step / t.calls if t.calls else 0.0) * 1e6:>10.3f}{t.max * 1e6:>10.3f}")

@@ -4,10 +4,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from cosim.locations import results_dir
 from cosim.outputs import OutputDir
 from workflows.campaign.grid import (ALGORITHMS, DETECTORS, DURATION, KINDS, LAP, ONSETS, SIZES, SKIP,
                                      CampaignError, Grid, parse_list, parse_pairs)
-from workflows.campaign.run import OUT_DEFAULT, run_campaign
+from workflows.campaign.run import run_campaign
 
 
 def register(subparsers) -> None:
@@ -50,7 +51,8 @@ def register(subparsers) -> None:
     p.add_argument("--params", action="append", default=[], metavar="DETECTOR=FILE.ssv",
                    help="another parameter set for a detector's fdi component, e.g. "
                         "fdi_pca=build/params/fdi_pca_empirical.ssv (repeatable)")
-    p.add_argument("--out", default=OUT_DEFAULT, type=OutputDir(), help=f"output directory (default {OUT_DEFAULT})")
+    p.add_argument("--out", default=str(results_dir("campaign")), type=OutputDir(),
+                   help="output directory (default: %(default)s; see armcosim where)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="address of an existing Dask scheduler (default: start a local cluster)")
     p.add_argument("--workers", type=int, default=None,
@@ -86,20 +88,16 @@ def grid_from_args(args) -> Grid:
 
 
 def _main(args) -> int:
-    from cosim.errors import CosimError
+    grid = grid_from_args(args)
+    params = {}
+    for text in args.params:
+        det, sep, path = text.partition("=")
+        if not sep or not det.strip() or not path.strip():
+            raise CampaignError(f"campaign: --params {text!r}: expected DETECTOR=FILE.ssv")
+        params[det.strip()] = path.strip()
     try:
-        grid = grid_from_args(args)
-        params = {}
-        for text in args.params:
-            det, sep, path = text.partition("=")
-            if not sep or not det.strip() or not path.strip():
-                raise CampaignError(f"campaign: --params {text!r}: expected DETECTOR=FILE.ssv")
-            params[det.strip()] = path.strip()
         run_campaign(grid, args.out, scheduler=args.scheduler, workers=args.workers, serial=args.serial,
                      chunk=args.chunk, figures=not args.no_figures, far=args.far, params=params)
-    except (CampaignError, CosimError) as err:   # one line, no traceback (CONVENTIONS.md)
-        print(f"armcosim: error: {err}", file=sys.stderr)
-        return 1
     except KeyboardInterrupt:
         print(f"armcosim: campaign interrupted; finished runs are stored in {Path(args.out) / 'runs'}: "
               "run the same command again to continue", file=sys.stderr)

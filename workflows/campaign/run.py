@@ -31,14 +31,12 @@ from pathlib import Path
 # Only the grid at import time: ``armcosim`` imports this package on every start, and the
 # worker, store and Dask modules (numpy, pyarrow, distributed) are imported when a campaign
 # runs.
+from cosim.locations import results_dir
 from cosim.outputs import ensure_dir
 from workflows.campaign.grid import (DETECTORS, LAP, N_SLOTS, CampaignError, Grid, fault_size, run_key,
                                      run_sets)
 
-#: Default output directory.
-OUT_DEFAULT = "results/campaign"
-
-__all__ = ["CampaignResult", "run_campaign", "export_systems", "make_specs", "floors", "OUT_DEFAULT"]
+__all__ = ["CampaignResult", "run_campaign", "export_systems", "make_specs", "floors"]
 
 
 @dataclass
@@ -159,7 +157,7 @@ def floors(references: dict) -> dict:
     return out
 
 
-def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, workers: int | None = None,
+def run_campaign(grid: Grid, out_dir=None, scheduler: str | None = None, workers: int | None = None,
                  *, serial: bool = False, chunk: int | None = None, progress: bool | None = None,
                  figures: bool = True, far: float = 0.01, verbose: bool = True,
                  params: dict | None = None) -> CampaignResult:
@@ -169,8 +167,9 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
     ----------
     grid : Grid
         The runs (see :class:`workflows.campaign.grid.Grid`).
-    out_dir : path
-        Output directory (default ``results/campaign``); records of finished
+    out_dir : path, optional
+        Output directory (default ``results/campaign`` of the checkout or the per-user data
+        directory, :func:`cosim.locations.results_dir`); records of finished
         runs in ``OUT/runs/`` are reused.
     scheduler : str, optional
         Address of an existing Dask scheduler (``tcp://HOST:PORT``).
@@ -219,7 +218,7 @@ def run_campaign(grid: Grid, out_dir=OUT_DEFAULT, scheduler: str | None = None, 
         raise CampaignError(f"campaign: --chunk {chunk} must be a positive integer")
     if workers is not None and (int(workers) != workers or workers < 1):
         raise CampaignError(f"campaign: --workers {workers} must be a positive integer")
-    out_dir = Path(out_dir)
+    out_dir = Path(out_dir) if out_dir is not None else results_dir("campaign")
     systems = export_systems(grid.detectors, grid.sets, params)
     references = {det: _reference(det, data, grid) for det, (data, _) in systems.items()}
     specs = make_specs(grid, systems, references)
