@@ -311,6 +311,8 @@ def time_generated(loops, lib, functions, values, budget=0.05) -> dict:
 def bare_step(loops, lib, functions, values, case: Case, repeat: int) -> float:
     """ns per point of :func:`bare_loop` (fmu_step_loop.c) over the case's time grid."""
     by = {f.name(): f for f in functions}
+    if not any(n in by for n in ("mdl_out0", "mdl_out1", "mdl_step", "mdl_sample")):
+        return float("nan")          # an older code generator (before issue #14): no data-flow loop for it
     p, u, t = [np.array(values[k], dtype=float) for k in ("p", "u", "t")]
     w = np.array(by["mdl_derived"](p), dtype=float).ravel() if "mdl_derived" in by else np.zeros(1)
     fp = lambda n: C.cast(getattr(lib, n), C.c_void_p) if n in by else None  # noqa: E731
@@ -468,7 +470,7 @@ def main(argv=None) -> int:
         ir = (f"{cg['total']:>8.0f}{cg['generated']:>8.0f}{cg['total'] / max(cg['generated'], 1):>8.2f}x"
               f"{cg['fmi'].get('fmi2DoStep', 0):>10.0f}") if cg else f"{'-':>8}{'-':>8}{'-':>9}{'-':>10}"
         print(f"{case.block:<16}{case.step * 1e3:>4g}ms{best:>8.0f}{case.timing_ns:>9.0f}{bare:>8.0f}"
-              f"{best / bare:>8.2f}x{floor:>7.0f}{ir}  " + ("exact" if exact else f"differs by {diff:.3g}"))
+              f"{best / bare if bare > 0 else float('nan'):>8.2f}x{floor:>7.0f}{ir}  " + ("exact" if exact else f"differs by {diff:.3g}"))
     print("\nGenerated functions called per FMU step (calls/step from callgrind; ns per call alone, fixed "
           "arguments; instructions per call, libm included; CasADi operations, of them transcendental):")
     for case, best, exact, diff, functions, alone, bare, floor, cg in rows:
