@@ -154,7 +154,7 @@ def _cmd_run(args) -> int:
     try:
         res = system.simulate(stop_time=args.stop_time, step=args.step, algorithm=args.algorithm, record=record,
                               out=args.out, progress=args.progress, native=not args.python,
-                              record_every=args.record_every)
+                              record_every=args.record_every, timing=args.timing)
     except Interrupted as exc:
         n = len(exc.partial)
         how = "terminated (SIGTERM)" if exc.terminated else "interrupted"
@@ -183,9 +183,10 @@ def _cmd_run(args) -> int:
 
 
 #: What ``run --timing`` measures (printed above the table).
-TIMING_NOTE = ("doStep timing: wall time of each fmi2DoStep call as the master sees it, including the "
-               "FMU's internal RK4 substeps and sample updates; not included: outputs the FMU computes "
-               "when they are read (fmi2GetReal), setting inputs, the exchange between FMUs")
+TIMING_NOTE = ("timing: the wall time inside each component's fmi2 calls, per communication step of it: its "
+               "fmi2Get*/fmi2Set* at a point and the fmi2DoStep after them (outputs it computes when they "
+               "are read count too), less the clock's own cost per reading; not included: the master's "
+               "exchange between FMUs")
 
 
 def _use(system, text: str):
@@ -257,8 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot-out", metavar="FILE.png", type=OutputFile(*FIGURES, what="figure"),
                    help="where to save the plot (.png, .pdf or .svg; default results/plots/<system>.png)")
     p.add_argument("--timing", action="store_true",
-                   help="print the wall time of each component's fmi2DoStep calls (what it includes is printed "
-                        "with it)")
+                   help="print the time inside each component's fmi2 calls (gets, sets, doStep) per step of it "
+                        "(what it includes is printed with it)")
     p.add_argument("--record-every", type=int, default=1, metavar="K",
                    help="record every K-th communication point and the last (default 1: all)")
     p.add_argument("--python", action="store_true",

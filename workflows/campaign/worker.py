@@ -6,7 +6,7 @@ bytes; :func:`system_from_bytes` writes them once per worker process to a
 local temporary directory (named by the hash, written atomically, so several
 processes on one machine share the file) and keeps the loaded system.
 
-A *spec* is a plain dict made by :mod:`workflows.campaign` (``key``,
+A *spec* is a plain dict made by :mod:`workflows.campaign.run` (``key``,
 ``sets``, ``stop_time``, ``skip``, ``algorithm``, ``channels``, ``t_on``,
 ``sigma`` and the grid coordinates); :func:`run_spec` returns the run's
 *record*: the coordinates, the metrics of :func:`workflows.evaluate.evaluate`
@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+from collections import OrderedDict
 import socket
 import tempfile
 import time
@@ -49,19 +50,33 @@ def record_columns(system) -> list[str]:
     return RECORD + (FAULTY if all(n.split(".", 1)[1] in names for n in FAULTY) else [])
 
 
+def sample_points(system) -> int:
+    """Base steps per detector sample (``SAMPLE_PERIOD``): the run records only those points (and the
+    last), which is every row the metrics read (:func:`workflows.evaluate.lap_rows`); 1 if the base
+    step does not divide the sample period."""
+    from cosim.algorithm import make_grid, to_ns
+    h = make_grid(system.loaded, None, None, None).h_ns
+    period = to_ns(SAMPLE_PERIOD)
+    return period // h if period % h == 0 else 1
+
+
 def system_hash(data: bytes) -> str:
     """Short content hash of an exported system."""
     return hashlib.sha256(data).hexdigest()[:16]
 
 
-def system_from_bytes(data: bytes):
-    """The system exported as ``data`` (``.ssp`` bytes), loaded once per process.
+#: the last few ``.ssp`` bytes objects seen -> their hash (a worker gets the same scattered object for
+#: every task: hashing a megabyte per run cost half a millisecond); the objects are kept, so an id is
+#: never reused while it is a key
+_BY_ID: "OrderedDict[int, tuple[bytes, str]]" = OrderedDict()
+_BY_ID_SIZE = 8
 
-    Returns
-    -------
-    cosim.api.System
-        A fresh copy (sets on it do not leak into later runs).
-    """
+
+def _loaded(data: bytes) -> tuple:
+    """``(system, recorded columns, sample points)`` of ``data``, loaded once per process."""
+    seen = _BY_ID.get(id(data))
+    if seen is not None and seen[0] is data:
+        return _SYSTEMS[seen[1]]
     sha = system_hash(data)
     if sha not in _SYSTEMS:
         import cosim
@@ -72,8 +87,28 @@ def system_from_bytes(data: bytes):
             tmp = folder / f".{sha}.{os.getpid()}.tmp"
             tmp.write_bytes(data)
             os.replace(tmp, path)
-        _SYSTEMS[sha] = cosim.load(path)
-    return _SYSTEMS[sha].copy()
+        system = cosim.load(path)
+        _SYSTEMS[sha] = (system, record_columns(system), sample_points(system))
+    _BY_ID[id(data)] = (data, sha)
+    while len(_BY_ID) > _BY_ID_SIZE:
+        _BY_ID.popitem(last=False)
+    return _SYSTEMS[sha]
+
+
+def system_from_bytes(data: bytes):
+    """The system exported as ``data`` (``.ssp`` bytes), loaded once per process.
+
+    Returns
+    -------
+    cosim.api.System
+        A fresh copy (sets on it do not leak into later runs).
+    """
+    return _loaded(data)[0].copy()
+
+
+def run_settings(data: bytes) -> tuple[list[str], int]:
+    """The recorded columns (:func:`record_columns`) and :func:`sample_points` of the system ``data``."""
+    return _loaded(data)[1:]
 
 
 def samples_of(results) -> dict:
@@ -101,7 +136,7 @@ def _nan(v):
 
 
 def _metrics(results, spec) -> dict:
-    """The run's record fields from :func:`workflows.evaluate.evaluate` (see :mod:`workflows.campaign_store`)."""
+    """The run's record fields from :func:`workflows.evaluate.evaluate` (see :mod:`workflows.campaign.store`)."""
     m = evaluate(results, detector="fdi", rules=Rules(startup=spec["skip"]), sigma=spec.get("sigma"),
                  reference="sensors")
     channels = spec["channels"]
@@ -140,22 +175,28 @@ def run_spec(spec: dict, data: bytes) -> dict:
     -------
     dict
         ``spec["coords"]`` plus ``key``, ``status`` (``"ok"``/``"failed"``),
-        ``error``, ``seconds``, ``host``, and the metrics of :func:`_metrics`.
+        ``error``, ``seconds`` and ``cpu_seconds`` (wall and CPU time of this run in this thread),
+        ``cpu_metrics`` (the CPU time of that spent on the metrics), ``host``, and the metrics of
+        :func:`_metrics`.
     """
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.thread_time()
     record = dict(spec["coords"], key=spec["key"], status="ok", error="", host=socket.gethostname(),
                   pid=os.getpid())
     try:
-        system = system_from_bytes(data)
+        base, columns, every = _loaded(data)
+        system = base.copy()
         for target, value in spec["sets"]:
             system.set(target, value)
-        results = system.simulate(stop_time=spec["stop_time"], record=record_columns(system), progress=False,
-                                  timing=False, algorithm=spec.get("algorithm", "gauss-seidel"))
+        results = system.simulate(stop_time=spec["stop_time"], record=columns, progress=False,
+                                  algorithm=spec.get("algorithm", "gauss-seidel"), record_every=every, reuse=True)
+        metrics_cpu = time.thread_time()
         record.update(_metrics(results, spec))
+        record["cpu_metrics"] = time.thread_time() - metrics_cpu
     except Exception as err:                     # a failed run is a record, never fatal
         text = str(err).strip().splitlines()
         record.update(status="failed", error=f"{type(err).__name__}: {text[0] if text else ''}"[:2000])
     record["seconds"] = time.perf_counter() - start
+    record["cpu_seconds"] = time.thread_time() - cpu
     return record
 
 
