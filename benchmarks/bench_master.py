@@ -253,7 +253,7 @@ def main(argv=None):
     print(f"\nours / C loop = {ours / c:.2f} (goal <= 1.1)")
     if lc:
         print(f"libcosim / ours = {min(lc) / ours:.1f} (best libcosim; goal >= 10)")
-    try:  # the 3-FMU PD loop, for comparison with FIELD-NOTES' 2-FMU numbers
+    try:  # the 3-FMU PD loop: the smallest closed loop, where a master's fixed cost per step shows most
         pd = cosim.load("pd")
         pd_ssp = extract_ssp(pd.export(Path(tempfile.mkdtemp()) / "pd.ssp"))
         a = bench_ours(pd, n, h, True)

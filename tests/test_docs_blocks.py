@@ -25,7 +25,6 @@ OUTSIDE = re.compile(r"\.\./shared|shared/spec|/work/|SYSTEM\.md|FIELD-NOTES|DES
 #: that branch (and the test below fails once an entry is no longer needed).
 PENDING = {
     "models/fdi_model.py": "branch fdi-model (docstring line 3, SIGMA_DEFAULT comment)",
-    "benchmarks/bench_master.py": "branch perf (a comment on FIELD-NOTES' 2-FMU numbers)",
 }
 
 

@@ -29,19 +29,19 @@ from pathlib import Path
 
 import numpy as np
 
-from models.channels import CHANNELS as SIGNALS, N_CHANNELS as CHANNELS, SAMPLE_PERIOD  # (to rename after #14's move)
+from models.channels import CHANNELS, N_CHANNELS, SAMPLE_PERIOD
 from workflows.evaluate import Rules, evaluate, lap_rows
 
 _SYSTEMS: dict = {}
 
 #: Recorded columns of a run (everything the metrics and the offline sweep need); the
 #: detector's ``faulty[1..6]`` are added when it has them (:func:`record_columns`).
-RECORD = ([f"sensors.fault_active[{i}]" for i in range(1, CHANNELS + 1)]
-          + [f"sensors.z[{i}]" for i in range(1, CHANNELS + 1)]
-          + [f"sensors.{s}" for s in SIGNALS]                 # the true values the sensors sampled
+RECORD = ([f"sensors.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]
+          + [f"sensors.z[{i}]" for i in range(1, N_CHANNELS + 1)]
+          + [f"sensors.{s}" for s in CHANNELS]                 # the true values the sensors sampled
           + ["fdi.alarm", "fdi.sensor", "fdi.T", "fdi.T_limit"]
-          + [f"fdi.DF[{i}]" for i in range(1, CHANNELS + 1)])
-FAULTY = [f"fdi.faulty[{i}]" for i in range(1, CHANNELS + 1)]
+          + [f"fdi.DF[{i}]" for i in range(1, N_CHANNELS + 1)])
+FAULTY = [f"fdi.faulty[{i}]" for i in range(1, N_CHANNELS + 1)]
 
 
 def record_columns(system) -> list[str]:
@@ -123,8 +123,8 @@ def samples_of(results) -> dict:
     """
     rows = lap_rows(results.time, SAMPLE_PERIOD)
     col = lambda n: np.asarray(results[n], dtype=float)[rows]  # noqa: E731
-    df = np.column_stack([col(f"fdi.DF[{i}]") for i in range(1, CHANNELS + 1)])
-    truth = np.column_stack([col(f"sensors.fault_active[{i}]") > 0.5 for i in range(1, CHANNELS + 1)])
+    df = np.column_stack([col(f"fdi.DF[{i}]") for i in range(1, N_CHANNELS + 1)])
+    truth = np.column_stack([col(f"sensors.fault_active[{i}]") > 0.5 for i in range(1, N_CHANNELS + 1)])
     return {"t": np.asarray(results.time, dtype=float)[rows], "T": col("fdi.T"),
             "isolated": (np.argmax(df, axis=1) + 1).astype(np.int8),
             "truth": np.where(truth.any(axis=1), truth.argmax(axis=1) + 1, 0).astype(np.int8),
@@ -223,14 +223,14 @@ def reference_lap(data: bytes, stop_time: float, skip: float, seed: int = 1) -> 
     for i in range(1, 5):
         system.set(f"sensors.fault[{i}].sensor", 0)
     system.set("sensors.seed", seed)
-    names = [f"sensors.z[{i}]" for i in range(1, CHANNELS + 1)]
-    truth = [f"sensors.{s}" for s in SIGNALS]
+    names = [f"sensors.z[{i}]" for i in range(1, N_CHANNELS + 1)]
+    truth = [f"sensors.{s}" for s in CHANNELS]
     tau = ["controller.tau[1]", "controller.tau[2]"]
     res = system.simulate(stop_time=stop_time, record=names + truth + tau, progress=False, timing=False)
     rows = lap_rows(res.time, SAMPLE_PERIOD)
     t = np.asarray(res.time)[rows]
     stack = lambda cols: np.column_stack([np.asarray(res[n], dtype=float)[rows] for n in cols])  # noqa: E731
     z = stack(names)[t >= skip - 1e-9]
-    sigma = [float(system.start_value(f"sensors.sigma[{i}]")) for i in range(1, CHANNELS + 1)]
+    sigma = [float(system.start_value(f"sensors.sigma[{i}]")) for i in range(1, N_CHANNELS + 1)]
     return {"sigma": sigma, "rms": np.sqrt(np.mean(z**2, axis=0)).tolist(), "std": z.std(axis=0).tolist(),
             "trajectory": {"t": t.tolist(), "x": stack(truth).tolist(), "tau": stack(tau).tolist()}}
