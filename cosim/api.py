@@ -13,7 +13,7 @@ Scenario names
 see :func:`scenarios`), or a path to an ``.ssd`` or ``.ssp`` file. The
 relative ``source`` URIs of a *shipped* scenario (``fmus/arm2dof.fmu``,
 ``params/nn_theta.ssv``) resolve against the build root
-(``$ARMCOSIM_BUILD``, default ``./build``), as if the scenario file lived
+(:func:`cosim.locations.build_root`), as if the scenario file lived
 there; those of any other ``.ssd`` resolve against the file's own directory
 (the SSP rule), and those of an ``.ssp`` against the archive's root.
 """
@@ -23,9 +23,9 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
-from .algorithm import ALGORITHMS, build_schedule, make_grid, schedule_events
+from .algorithm import ALGORITHMS, make_grid, schedule_events
 from .errors import BadFileError, SystemStructureError
-from .execution import execute
+from .execution import cached_schedule, execute
 from .observers import Results, ResultsWriter, read_results
 from .ssp import SystemDescription, read_ssd, read_ssp, write_ssp
 from .system import LoadedSystem, build_root, closest, coerce, load_system, parse_value
@@ -224,8 +224,8 @@ class System:
 
     # ---------------------------------------------------------------- run
     def simulate(self, stop_time=None, step=None, algorithm="gauss-seidel", record=None, out=None,
-                 progress=None, *, start_time=None, native=True, timing=True, record_every=1,
-                 loops="error") -> Results:
+                 progress=None, *, start_time=None, native=True, timing=False, record_every=1,
+                 loops="error", reuse=False) -> Results:
         """Run the system.
 
         Parameters
@@ -245,13 +245,18 @@ class System:
             Use the compiled stepping core (default) or the Python loop;
             both give identical results.
         timing : bool
-            Measure per-component doStep time (``Results.timing``).
+            Measure the time inside each component's fmi2 calls per communication step
+            (``Results.timing``, :class:`cosim.observers.ComponentTiming`); off by default.
         record_every : int
             Record every k-th communication point (and the last one), e.g. 10
             for 10 ms rows on a 1 ms base step; the run itself is unchanged.
         loops : {"error", "iterate"}
             An algebraic loop (Gauss-Seidel) is an error naming it, or is
             solved by fixed-point iteration at each communication point.
+        reuse : bool
+            Run on the FMU instances of an earlier completed run of this system
+            (reset with fmi2Reset) and keep them for the next: for many short
+            runs, e.g. a campaign's; the results are the same.
 
         Raises
         ------
@@ -266,13 +271,13 @@ class System:
         if algorithm not in ALGORITHMS:
             raise SystemStructureError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
         grid = make_grid(self.loaded, start_time, stop_time, step)
-        schedule = build_schedule(self.loaded, algorithm, record, loops)
+        schedule = cached_schedule(self.loaded, algorithm, record, loops)
         schedule_events(self.loaded, schedule, grid, self._overrides)
 
         # rows stream into out while the run goes; whatever ends the run, out holds them
         sink = ResultsWriter(out, schedule.columns, schedule.column_types) if out is not None else None
         res = execute(self.loaded, schedule, grid, starts=self._starts, native=native, progress=progress,
-                      timing=timing, record_every=record_every, sink=sink)
+                      timing=timing, record_every=record_every, sink=sink, reuse=reuse)
         res.meta["algorithm"] = algorithm
         return res
 

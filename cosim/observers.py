@@ -1,6 +1,6 @@
-"""Observers: recorded results (CSV, Parquet), progress bar, doStep timing.
+"""Observers: recorded results (CSV, Parquet), progress bar, per-component timing.
 
-Results format (SYSTEM.md section 4): first column ``time``, then one column
+Results format (docs/blocks.md, *Results*): first column ``time``, then one column
 per recorded variable named ``<component>.<variable>``, one row per
 communication point, the row at ``t`` holding the values at ``t``. Reals are
 written in shortest round-trip form (``repr``), so a CSV read back is bit-for-
@@ -27,14 +27,36 @@ _NP = {"Real": np.float64, "Integer": np.int64, "Boolean": np.bool_}
 
 @dataclass
 class ComponentTiming:
-    """doStep wall-clock statistics of one component (seconds)."""
+    """Where one component's time went (seconds, wall clock).
+
+    Measured around every fmi2 call the master makes on the component: its
+    fmi2Get*/fmi2Set* at a communication point and the fmi2DoStep that
+    follows, less the clock's own cost per reading (native loop; the Python
+    loop's figures include the ctypes call, about a microsecond each). Work
+    an FMU does lazily (outputs computed when read) is therefore counted
+    where it happens, so ``mean`` is the cost of one communication step of
+    the FMU as ``benchmarks/bench_fmu.py`` measures it.
+
+    Attributes
+    ----------
+    calls : int
+        Communication steps (fmi2DoStep calls).
+    total : float
+        Time inside the component's fmi2 calls over the run.
+    max : float
+        Most time at one communication step.
+    do_step : float
+        Of ``total``, the time inside fmi2DoStep.
+    """
 
     calls: int
     total: float
     max: float
+    do_step: float = 0.0
 
     @property
     def mean(self) -> float:
+        """Time per communication step (s)."""
         return self.total / self.calls if self.calls else 0.0
 
 
@@ -335,17 +357,29 @@ def _read_parquet(path: Path) -> Results:
     return Results(time, data, cols, types)
 
 
+#: A run shows its progress bar (by default) once it has taken this long (s).
+PROGRESS_DELAY = 2.0
+
+
 class Progress:
-    """A tqdm progress bar over communication points (no-op when disabled)."""
+    """A tqdm progress bar over communication points on stderr (no-op when disabled).
+
+    ``enabled=None`` (the default of ``simulate`` and ``armcosim run``) shows the
+    bar only when stderr is a terminal, and only once the run has taken
+    :data:`PROGRESS_DELAY` s: short runs stay quiet, pipes and log files never
+    get one. ``True`` shows it from the start, ``False`` never.
+    """
 
     def __init__(self, total: int, enabled: bool | None, desc: str = "cosim"):
+        delay = 0.0
         if enabled is None:
-            enabled = total >= 200_000 and sys.stderr.isatty()
+            enabled, delay = _stderr_is_terminal(), PROGRESS_DELAY
         self.bar = None
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, desc=desc, unit="step", unit_scale=True, leave=False)
+            self.bar = tqdm(total=total, desc=desc, unit="step", unit_scale=True, leave=False, delay=delay,
+                            file=sys.stderr)
 
     def update(self, n: int):
         if self.bar is not None:
@@ -356,11 +390,20 @@ class Progress:
             self.bar.close()
 
 
+def _stderr_is_terminal() -> bool:
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):   # replaced or closed stderr
+        return False
+
+
 def timing_table(timing: dict) -> str:
-    """Per-component doStep statistics as aligned text."""
-    lines = [f"{'component':<14}{'calls':>10}{'total s':>11}{'mean us':>10}{'max us':>10}"]
+    """Per-component timing (:class:`ComponentTiming`) as aligned text: steps, total, per step, of which
+    doStep, and the most at one step."""
+    lines = [f"{'component':<14}{'steps':>10}{'total s':>11}{'us/step':>10}{'doStep':>10}{'max us':>10}"]
     for name, t in timing.items():
-        lines.append(f"{name:<14}{t.calls:>10}{t.total:>11.4f}{t.mean * 1e6:>10.3f}{t.max * 1e6:>10.3f}")
+        lines.append(f"{name:<14}{t.calls:>10}{t.total:>11.4f}{t.mean * 1e6:>10.3f}"
+                     f"{(t.do_step / t.calls if t.calls else 0.0) * 1e6:>10.3f}{t.max * 1e6:>10.3f}")
     return "\n".join(lines)
 
 
