@@ -57,14 +57,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from models import arm  # noqa: E402
-from models.fdi_model import (SIGMA_DEFAULT, calibrate_fdi_model, fdi_model_block,  # noqa: E402
-                              parameter_vector, run)
+from models.channels import LAP, LAP_SAMPLES, SAMPLE_PERIOD, SIGMA_DEFAULT  # noqa: E402
+from models.fdi_model import (calibrate_fdi_model, fdi_model_block, parameter_vector,  # noqa: E402
+                              run)
 from models.plant import plant_block  # noqa: E402
 
-TS = 0.01            # detector / sensor sample period (s)
+TS = SAMPLE_PERIOD   # detector / sensor sample period (s)
 H = 0.001            # plant and controller step (s)
-N_LAP = 628          # samples in one lap
-LAP = 6.28           # s
+N_LAP = LAP_SAMPLES  # samples in one lap (LAP = 6.28 s)
 SIGMA = np.array(SIGMA_DEFAULT)
 ALGORITHMS = ("gauss-seidel", "jacobi")
 #: Fault kinds of the target table: name -> (sensors' kind code, size of channel c).

@@ -1,6 +1,6 @@
 """fdi_model: analytic-redundancy fault detection and isolation on the CasADi arm model.
 
-SYSTEM.md, *fdi_model*. Same outputs as ``fdi_pca`` (``alarm``, ``sensor``,
+docs/blocks.md, *fdi_model*. Same outputs as ``fdi_pca`` (``alarm``, ``sensor``,
 ``T``, ``T_limit``, ``Q``, ``Q_limit``, ``DF[1..6]``, ``zhat[1..6]``) plus
 ``faulty[1..6]`` (the set of channels judged faulty), so either drops into the
 ``fdi`` slot; inputs are the six measured channels ``z`` and the commanded
@@ -150,12 +150,8 @@ import numpy as np
 
 from models import arm, observer
 from models.block import Block, Check, Named, Variable, make_functions, symbols, vector_variables
+from models.channels import CHANNELS, SAMPLE_PERIOD, SIGMA_DEFAULT, UNITS
 
-#: Measured channels, in ``z`` order.
-CHANNELS = ("q[1]", "q[2]", "dq[1]", "dq[2]", "ddq[1]", "ddq[2]")
-UNITS = ("rad", "rad", "rad/s", "rad/s", "rad/s2", "rad/s2")
-#: Default noise standard deviations of the six channels (SYSTEM.md, sensors).
-SIGMA_DEFAULT = (1e-3, 1e-3, 5e-3, 5e-3, 5e-2, 5e-2)
 NZ = observer.NZ
 NX = observer.NX_LAG
 #: Innovations whose averages tell an observer's consistency: two torque balances, six channels.
@@ -172,7 +168,7 @@ def _parameters():
              Variable("l1", "model: length of link 1", "m", arm.NOMINAL["l1"]),
              Variable("l2", "model: length of link 2", "m", arm.NOMINAL["l2"]),
              Variable("g", "model: gravitational acceleration", "m/s2", arm.NOMINAL["g"]),
-             Variable("Ts", "sample period of the detector", "s", 0.01)]
+             Variable("Ts", "sample period of the detector", "s", SAMPLE_PERIOD)]
             + [Variable(f"sigma[{i + 1}]", f"noise std of channel {i + 1} ({CHANNELS[i]})",
                         UNITS[i], SIGMA_DEFAULT[i], tunable=True) for i in range(NZ)]
             + [Variable("sigma_tau", "std of the torque-balance pseudo-measurement "
@@ -1000,7 +996,7 @@ def parameter_vector(block, params=None):
     return p
 
 
-def run(block, Z, TAU, params=None, Ts=0.01, timing="gauss-seidel", states=()):
+def run(block, Z, TAU, params=None, Ts=SAMPLE_PERIOD, timing="gauss-seidel", states=()):
     """Evaluate the detector block over ``R`` sampled runs at once (numpy in, numpy out).
 
     The discrete update and the outputs are called as the FMU wrapper calls

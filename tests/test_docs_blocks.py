@@ -23,9 +23,7 @@ BLOCKS_MD = ROOT / "docs" / "blocks.md"
 OUTSIDE = re.compile(r"\.\./shared|shared/spec|/work/|SYSTEM\.md|FIELD-NOTES|DESIGN\.md")
 #: Files another branch owns while this check lands; the lead drops each entry when merging
 #: that branch (and the test below fails once an entry is no longer needed).
-PENDING = {
-    "models/fdi_model.py": "branch fdi-model (docstring line 3, SIGMA_DEFAULT comment)",
-}
+PENDING = {}
 
 
 @pytest.fixture(scope="module")

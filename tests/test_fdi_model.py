@@ -20,8 +20,9 @@ import pytest
 from scipy.stats import binom
 
 from models import arm
-from models.fdi_model import (SIGMA_DEFAULT, CalibrationError, analytic_residuals,
-                              calibrate_fdi_model, fdi_model_block, parameter_vector, run)
+from models.channels import SIGMA_DEFAULT
+from models.fdi_model import (CalibrationError, analytic_residuals, calibrate_fdi_model,
+                              fdi_model_block, parameter_vector, run)
 
 SIGMA = np.array(SIGMA_DEFAULT)
 MODEL = [arm.NOMINAL[k] for k in ("m1", "m2", "l1", "l2", "g")]
