@@ -153,7 +153,7 @@ from models.block import Block, Check, Named, Variable, make_functions, symbols,
 from models.channels import CHANNELS, SAMPLE_PERIOD, SIGMA_DEFAULT, UNITS
 
 NZ = observer.NZ
-NX = observer.NX_LAG
+NX = observer.NX_FULL
 #: Innovations whose averages tell an observer's consistency: two torque balances, six channels.
 NG = 2 + NZ
 
@@ -211,6 +211,11 @@ def _parameters():
                Variable("sigma_d", "process noise: disturbance random walk per sample", "N.m",
                         1e-3, tunable=True),
                Variable("d_std0", "prior std of the unknown disturbance torque", "N.m", 5.0),
+               Variable("b_std0", "prior std of the unknown viscous torque coefficient of each joint "
+                        "(friction, or the torque read a few ms after the acceleration was sampled "
+                        "while a controller on held measurements ramps it)", "N.m.s/rad", 0.5),
+               Variable("sigma_b", "process noise: viscous coefficient random walk per sample",
+                        "N.m.s/rad", 1e-3, tunable=True),
                Variable("d_release", "std added to the disturbance estimates when the set of "
                         "excluded channels changes", "N.m", 0.0, tunable=True),
                Variable("init_factor", "prior std of channel j's initial value in observer j, "
@@ -273,8 +278,9 @@ def _parameters():
                Variable("reconstruction_sd_max", "a channel is replaced only while its "
                         "reconstruction's std is within this many noise stds of the channel", "1",
                         5.0, tunable=True),
-               Variable("precision_ratio", "... or, for an angle channel, while its std is within "
-                        "this share of the correction", "1", 0.2, tunable=True),
+               Variable("precision_ratio", "... or, for an angle channel in the faulty set since the "
+                        "start-up (anchor_start), while its std is within this share of the "
+                        "correction", "1", 0.2, tunable=True),
                Variable("C_trust", "a trusted reconstruction is dropped (zhat falls back to z) "
                         "when its observer's consistency C exceeds this", "1", 10.0, tunable=True),
                Variable("n_warmup", "samples at the start with alarms suppressed", "1", 10,
@@ -311,7 +317,7 @@ def _discrete_states():
     states += vector_variables("z_last", NZ, "channel {i} of the last processed sample")
     for j in range(1, NZ + 1):
         states += vector_variables(f"obs[{j}].x", NX, f"observer {j} (without channel {j}): "
-                                   "state {i} of [q, dq, ddq, d, delay]")
+                                   "state {i} of [q, dq, ddq, d, delay, b]")
         states += [Variable(f"obs[{j}].P[{r},{c}]", f"observer {j}: covariance entry ({r},{c})")
                    for c in range(1, NX + 1) for r in range(1, NX + 1)]
     states += vector_variables("e", NZ, "EWMA of the normalised residual of channel {i}")
@@ -433,13 +439,13 @@ def _prior(j, x, P, first, zin, jump, par):
 
     ``jump`` (2): std of the acceleration step at the last sample instant.
     """
-    x0 = ca.vertcat(zin, 0, 0, par["delay0"])
+    x0 = ca.vertcat(zin, 0, 0, par["delay0"], 0, 0)
     # observer j starts from z_j too, but does not trust it: z_j may already be faulty
     p0 = [par["sigma"][c] * (par["init_factor"] if c == j else 1) for c in range(NZ)]
     P0 = ca.diag(ca.vertcat(*[v**2 for v in p0], par["d_std0"] ** 2, par["d_std0"] ** 2,
-                            par["delay_std0"] ** 2))
+                            par["delay_std0"] ** 2, par["b_std0"] ** 2, par["b_std0"] ** 2))
     xp, Pp = observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"], jump,
-                              par["sigma_delay"])
+                              par["sigma_delay"], par["sigma_b"])
     return _select(first, x0, xp), _select(first, P0, Pp)
 
 
@@ -709,7 +715,7 @@ def fdi_model_block() -> Block:
     P_, U = Named(parameters, p), Named(inputs, u)
     par = {n: P_[n] for n in ("Ts", "sigma_tau", "sigma_jerk", "sigma_d", "d_std0", "gate",
                               "init_factor", "own_weight", "delay0", "delay_std0", "sigma_delay", "delay_min",
-                              "delay_max")}
+                              "delay_max", "b_std0", "sigma_b")}
     par["sigma"] = P_.vector("sigma", NZ)
     par["model"] = tuple(P_[n] for n in ("m1", "m2", "l1", "l2", "g"))
     scale, lam, alpha = P_.vector("scale", NZ), P_["lambda"], P_["alpha"]
@@ -900,17 +906,27 @@ def fdi_model_block() -> Block:
     # correction it implies: a large fault present from the start is replaced by an estimate
     # far better than the measurement, though not yet within a few noise stds)
     # (angles only: a rate channel's reconstruction is pinned by the angle it integrates to, and
-    # one that is not yet within a few noise stds is a transient's, e.g. the start-up's)
+    # one that is not yet within a few noise stds is a transient's, e.g. the start-up's; and only
+    # for an angle in the set since the start-up: one excluded later whose reconstruction is that
+    # wide has an observer that integrated another channel's fault, e.g. a stuck velocity)
+    from_start = [k + 1 - run[c] <= P_["anchor_start"] for c in range(NZ)]
     precise = [recon_sd[c] <= ca.fmax(P_["reconstruction_sd_max"] * par["sigma"][c],
-                                      (c < 2) * P_["precision_ratio"] * ca.fabs(zest[c] - zin[c]))
+                                      (c < 2) * from_start[c] * P_["precision_ratio"]
+                                      * ca.fabs(zest[c] - zin[c]))
                for c in range(NZ)]
     # (a fault far beyond the limit, e.g. a gain fault on an angle far from zero, is a step the
     # controller feels at once: it is confirmed by its first sample)
     clear = [ca.fabs(nu_new[c]) >= P_["confirm_now"] for c in range(NZ)]
-    trusted = [few * faulty[c] * precise[c] * ca.logic_or(
+    # (never while another channel of the same joint is in the set: with e.g. the angle and its
+    # velocity both out, the angle is known from the dynamics only, and which of the two is
+    # faulty is exactly what is in doubt; nor, once trusted, across a change of the set: a
+    # channel entering is new evidence, and the trust is earned again)
+    alone = [1 - sum(faulty[o] for o in range(c % 2, NZ, 2) if o != c) for c in range(NZ)]
+    trusted = [few * faulty[c] * precise[c] * (alone[c] > 0) * ca.logic_or(
         ca.logic_or((run[c] >= P_["n_confirm"]) * (stable >= P_["n_confirm"]), clear[c])
         * consistent[c],
-        st["trusted"][c] * (C[c] <= P_["C_trust"]) * (K[c] <= P_["K_trust"])) for c in range(NZ)]
+        st["trusted"][c] * (1 - changed) * (C[c] <= P_["C_trust"]) * (K[c] <= P_["K_trust"]))
+        for c in range(NZ)]
     # the correction: bounded, grown at a bounded rate, dropped at once when not trusted
     bound = P_["correction_max"] * par["sigma"]
     rate = P_["correction_rate"] * par["sigma"]

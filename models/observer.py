@@ -4,7 +4,9 @@ The state of one observer is ``x = [q(2), q'(2), a(2), d(2)]`` (``NX``): joint
 angles, velocities, accelerations and the (unknown, slowly varying)
 disturbance torque of ``M(q) q'' + C(q, q') q' + G(q) = tau + d``; optionally
 followed by the lag ``delta`` (in samples) of the torque input behind the
-measurements (``NX_LAG`` states; every function takes either size).
+measurements (``NX_LAG`` states), and optionally by two viscous coefficients
+``b`` of an unknown velocity-proportional torque (``NX_FULL`` states); every
+function takes any of the three sizes.
 
 Process model (over one sampling interval ``Ts``)
     *constant jerk* for the joints: ``j ~ N(0, sigma_jerk^2)`` on each joint,
@@ -19,7 +21,7 @@ Measurements
     ``z_c = x_c + noise`` for the six sensor channels (``c = 0..5`` map to the
     first six states), and the torque balance as a pseudo-measurement of the
     known commanded torque,
-    ``tau(k) = M(q) a + C(q, q') q' + G(q) - d + delta (tau(k) - tau(k-1))``
+    ``tau(k) = M(q) a + C(q, q') q' + G(q) - d + delta (tau(k) - tau(k-1)) + b q'``
     with a small std ``sigma_tau``. The ``delta`` term is the first-order
     model of a torque sampled at a different instant than the accelerations:
     the torque behind the sampled acceleration is ``tau(k) - delta dtau``
@@ -27,7 +29,13 @@ Measurements
     ``delta = 1``: the torque of one sample before, as a Jacobi master at the
     sample rate delivers it, every connection one communication step late).
     Estimating ``delta`` online makes the filter valid for any small input
-    delay instead of the one it was tuned with.
+    delay instead of the one it was tuned with. The viscous term ``b q'``
+    (per joint, random walks ``sigma_b``) is joint friction the model lacks,
+    or the same effect of timing: a controller fed measurements held over a
+    sample ramps its torque between samples at a rate about proportional to
+    the joint velocity, so a torque read a few ms after the acceleration was
+    sampled (a Jacobi master exchanging faster than the sample rate) is off by
+    that much, a torque the sampled ``tau(k) - tau(k-1)`` never sees.
 
 Measurements are processed one scalar at a time (no matrix inverse in the
 generated code); each scalar update can be switched off by a weight
@@ -41,31 +49,35 @@ from models import arm
 
 #: Number of observer states without the lag: q, q', a, d (two each).
 NX = 8
-#: ... and with the torque lag delta (the state fdi_model's observers carry).
+#: ... with the torque lag delta.
 NX_LAG = 9
+#: ... and with the viscous coefficients b (the state fdi_model's observers carry).
+NX_FULL = 11
 #: Number of sensor channels (the first NZ states are measured directly).
 NZ = 6
 #: Index of the disturbance states and of the torque lag in the state vector.
 D_INDEX = (6, 7)
 DELAY_INDEX = 8
+B_INDEX = (9, 10)
 
 
-def transition_matrix(Ts, lag=False):
+def transition_matrix(Ts, lag=False, viscous=False):
     """Constant-jerk transition ``F`` and jerk input ``Gj`` (8x8 and 8x2; 9x9 and 9x2 with
-    the torque lag, a constant)."""
+    the torque lag, 11x11 and 11x2 with the viscous coefficients too, all constants)."""
     I2, Z2 = ca.SX.eye(2), ca.SX.zeros(2, 2)
     F = ca.blockcat([[I2, Ts * I2, Ts**2 / 2 * I2, Z2],
                      [Z2, I2, Ts * I2, Z2],
                      [Z2, Z2, I2, Z2],
                      [Z2, Z2, Z2, I2]])
     Gj = ca.vertcat(Ts**3 / 6 * I2, Ts**2 / 2 * I2, Ts * I2, Z2)
-    if lag:
-        F = ca.diagcat(F, ca.SX.ones(1, 1))
-        Gj = ca.vertcat(Gj, ca.SX.zeros(1, 2))
+    extra = (1 if lag or viscous else 0) + (2 if viscous else 0)
+    if extra:
+        F = ca.diagcat(F, ca.SX.eye(extra))
+        Gj = ca.vertcat(Gj, ca.SX.zeros(extra, 2))
     return F, Gj
 
 
-def predict(x, P, Ts, sigma_jerk, sigma_d, sigma_jump=0, sigma_delay=0):
+def predict(x, P, Ts, sigma_jerk, sigma_d, sigma_jump=0, sigma_delay=0, sigma_b=0):
     """Time update over one interval: ``(x, P) -> (F x, F P F^T + Q)``.
 
     ``sigma_jump`` (rad/s2, scalar or one per joint): std of a jump of the
@@ -73,17 +85,22 @@ def predict(x, P, Ts, sigma_jerk, sigma_d, sigma_jump=0, sigma_delay=0):
     A controller fed sampled measurements changes its torque in steps at the
     sample instants, so the acceleration the interval starts from is not the
     one measured at the instant (which the plant delivered with the torque
-    before the step). ``sigma_delay``: random walk of the torque lag per sample.
+    before the step). ``sigma_delay``: random walk of the torque lag per sample;
+    ``sigma_b``: of the viscous coefficients.
     """
-    lag = x.shape[0] == NX_LAG
+    n = x.shape[0]
+    lag, viscous = n >= NX_LAG, n == NX_FULL
     jump = sigma_jump * ca.DM.ones(2) if not hasattr(sigma_jump, "shape") else sigma_jump
-    P = P + ca.diag(ca.vertcat(0, 0, 0, 0, jump[0] ** 2, jump[1] ** 2, 0, 0, *([0] if lag else [])))
-    F, Gj = transition_matrix(Ts, lag)
+    P = P + ca.diag(ca.vertcat(0, 0, 0, 0, jump[0] ** 2, jump[1] ** 2, *([0] * (n - 6))))
+    F, Gj = transition_matrix(Ts, lag, viscous)
     Q = sigma_jerk**2 * (Gj @ Gj.T)
     for i in D_INDEX:
         Q[i, i] += sigma_d**2
     if lag:
         Q[DELAY_INDEX, DELAY_INDEX] += sigma_delay**2
+    if viscous:
+        for i in B_INDEX:
+            Q[i, i] += sigma_b**2
     return F @ x, F @ P @ F.T + Q
 
 
@@ -128,10 +145,15 @@ def scalar_update(x, P, innovation, h, r, w):
 
 def torque_balance(x, m1, m2, l1, l2, g, dtau=None):
     """Model of the sampled torque, ``M(q) a + C(q, q') q' + G(q) - d`` (2), plus
-    ``delta dtau`` for a state with the torque lag."""
+    ``delta dtau`` for a state with the torque lag, plus ``b q'`` with the viscous
+    coefficients."""
     q, dq, a, d = x[0:2], x[2:4], x[4:6], x[6:8]
     h = arm.inverse_dynamics(q, dq, a, m1, m2, l1, l2, g) - d
-    return h + x[DELAY_INDEX] * dtau if dtau is not None and x.shape[0] == NX_LAG else h
+    if dtau is not None and x.shape[0] >= NX_LAG:
+        h = h + x[DELAY_INDEX] * dtau
+    if x.shape[0] == NX_FULL:
+        h = h + ca.vertcat(x[B_INDEX[0]] * dq[0], x[B_INDEX[1]] * dq[1])
+    return h
 
 
 def torque_update(x, P, tau, dtau, sigma_tau, model, variance=None, w=1, learn_delay=1):
@@ -148,7 +170,7 @@ def torque_update(x, P, tau, dtau, sigma_tau, model, variance=None, w=1, learn_d
     the model's other errors).
     """
     n = x.shape[0]
-    lag = n == NX_LAG
+    lag = n >= NX_LAG
     xs, ds = ca.SX.sym("xs", n), ca.SX.sym("ds", 2)
     h = torque_balance(xs, *model, dtau=ds)
     H = ca.jacobian(h, xs)
