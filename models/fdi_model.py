@@ -11,8 +11,8 @@ has the table.
 The observers
 -------------
 Six extended Kalman filters (:mod:`models.observer`), one per channel ``j``,
-on the state ``[q, q', q'', d, delta]``: constant-jerk kinematics, the torque
-balance ``tau = M(q) q'' + C q' + G - d`` (the CasADi arm model, the
+on the state ``[q, q', q'', d, delta, b]``: constant-jerk kinematics, the torque
+balance ``tau = M(q) q'' + C q' + G - d + b q'`` (the CasADi arm model, the
 disturbance ``d`` a state: an unknown constant torque is estimated, not
 alarmed) as a pseudo-measurement, and every channel but ``j`` (the
 generalized observer scheme). Observer ``j`` also uses its own channel with
@@ -103,15 +103,35 @@ Accommodation (``zhat``)
 ``accommodate`` (Boolean, tunable, default true; false: ``zhat = z`` exactly).
 Channel ``j`` is corrected only if it has been in the faulty set for
 ``n_confirm`` (3) samples with the set unchanged as long and a consistent
-observer (it stays trusted while in the set and ``C_j <= C_trust`` = 10: the
-correction's own torque step disturbs every observer for a few samples), at
-most two channels are in the set, and the correction ``zest_j - z_j`` is at
-least ``correction_min`` (50) noise std (a smaller fault costs the
-controller little, a wrong reconstruction much; kept down to half of it once
-applied). The correction is bounded by ``correction_max`` (500) noise std,
-grows by at most ``correction_rate`` (20) noise std per sample (a large fault
-is corrected along a ramp, not a torque step), and is dropped at once when the
-trust goes.
+observer (``confirm_now`` = 30 std waives the wait for a clear step), at most
+two channels are in the set and no other channel of the same joint (with an
+angle and its velocity both out, which of them is faulty is what is in doubt,
+and the angle is known from the dynamics only), its reconstruction is precise
+(std within ``reconstruction_sd_max`` = 5 noise stds; for an angle out since
+the start-up also within ``precision_ratio`` = 0.2 of the correction, so a
+large fault present from the start is replaced), and the correction ``zest_j -
+z_j`` is at least ``correction_min`` (50) noise std (a smaller fault costs
+the controller little, a wrong reconstruction much; kept down to half of it
+once applied). It stays trusted while the set is unchanged and its observer
+agrees with the other channels (``C_j <= C_trust`` = 10, ``K_j <= K_trust``
+= 25). The correction is bounded by ``correction_max`` noise std (default
+1e4: the safety rule is the agreement, not the size: a stuck angle's error
+grows as the arm moves), grows by at most ``correction_rate`` noise std per
+sample, and is dropped at once when the trust goes.
+
+Model unknowns and self-repair
+------------------------------
+Besides ``d`` each observer carries a viscous coefficient per joint (``b q'``
+in the torque balance, prior ``b_std0`` = 0.5 N.m.s/rad): joint friction the
+model lacks, or the torque read a few ms after the acceleration was sampled
+(a Jacobi master exchanging faster than the sample rate, ``fdi_closed_loop``):
+without it that loop alarms on 74 % of its fault-free samples, with 0.5 on
+0.2 %; a wider prior lets the observer without an angle trade the angle for
+the torque (a from-start q2 bias then tracked to 1.9 deg instead of 0.6). An
+observer grossly inconsistent (``C_j > C_reopen`` = 100) that no consistent
+observer restarts reopens its disturbances to their prior (its gated
+innovations could not unlearn them otherwise), and an observer that takes
+another's state restarts the EWMA of its channel's residual.
 
 Known limits (measured, see benchmarks/eval_fdi_model.py)
 ---------------------------------------------------------
@@ -291,6 +311,9 @@ def _parameters():
                Variable("n_confirm", "a channel is replaced in zhat only after this many "
                         "consecutive samples in the faulty set, with the set unchanged as long",
                         "1", 3, "Integer", tunable=True),
+               Variable("trust_window", "a channel's correction starts at most this many samples "
+                        "after it entered the faulty set", "1", 20, "Integer",
+                        tunable=True),
                Variable("confirm_now", "a channel whose normalised residual is beyond this many std "
                         "is replaced from its first sample in the faulty set (n_confirm waived)",
                         "1", 30.0, tunable=True),
@@ -938,6 +961,10 @@ def fdi_model_block() -> Block:
         # a small fault costs the controller little, a wrong reconstruction much: correct only
         # faults above correction_min (kept down to half of it once applied)
         worth = ca.fabs(wanted) >= ca.if_else(prev != 0, 0.5, 1) * least[c]
+        # (and a correction starts within trust_window samples of the entry: a reconstruction
+        # that drifts away from the measurement long after, e.g. an angle whose observer
+        # integrates a biased velocity named as the angle, is no fault the set saw)
+        worth = worth * ca.logic_or(prev != 0, run[c] <= P_["trust_window"])
         target = trusted[c] * worth * ca.fmin(ca.fmax(wanted, -bound[c]), bound[c])
         shrink = ca.logic_and(ca.fabs(target) <= ca.fabs(prev), target * prev >= 0)
         corr.append(ca.if_else(shrink, target,
