@@ -270,6 +270,9 @@ def _parameters():
                Variable("retest", "as max_exclusion, for a channel whose residual has not been "
                         "beyond twice the limit (in std) since it entered the set", "1", 150,
                         "Integer", tunable=True),
+               Variable("overfull_hold", "samples a faulty set of more than two channels may stay "
+                        "unchanged before every exclusion is re-tested", "1", 1, "Integer",
+                        tunable=True),
                Variable("lambda_c", "EWMA weight of the newest sample in the observers' "
                         "consistency C", "1", 0.2, tunable=True),
                Variable("C_limit", "an observer with consistency C above this does not vouch "
@@ -830,6 +833,11 @@ def fdi_model_block() -> Block:
         # (an exclusion that never saw a clear fault, strong, after retest samples)
         longest = ca.if_else(st["peak"][j] ** 2 > 4 * T_limit, P_["max_exclusion"], P_["retest"])
         end = ca.logic_or(end, excluded[j] * (st["run"][j] >= longest))
+        # a set of more than two channels, unchanged for overfull_hold samples, is beyond what
+        # the bank tells apart (it is built for one or two faults; e.g. an acceleration drift
+        # integrated into its joint's velocity and angle): every exclusion is re-tested
+        end = ca.logic_or(end, excluded[j] * (ca.sum1(excluded) > 2)
+                          * (st["stable"] >= P_["overfull_hold"]))
         ended.append(end)
         r_new.append(ca.if_else(first, 0, r_raw))
         ej = ca.if_else(first, 0, ca.if_else(end, lam * nu, (1 - lam) * st["e"][j] + lam * nu))
