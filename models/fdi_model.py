@@ -136,9 +136,12 @@ another's state restarts the EWMA of its channel's residual.
 Known limits (measured, see benchmarks/eval_fdi_model.py)
 ---------------------------------------------------------
 - A position drift (10 sigma/s) and a velocity bias are kinematically the same
-  for a few hundred ms (both say the integral of ``q'`` does not match ``q``);
-  only gravity tells them apart, so isolation of drifts on z1/z2 stays below
-  the 95 % target.
+  for a few hundred ms (both say the integral of ``q'`` does not match ``q``),
+  and so are a velocity drift and an acceleration bias; only gravity and the
+  torque balance tell them apart. Drifts are isolated late (visible-sample
+  isolation 86-92 % on the worst channel, detection of z1 drifts 91-95 %), and
+  in a few seeds the wrong channel's exclusion outlasts the fault (docs/FDI.md,
+  *fdi_model against issue #9's targets*).
 - An undetected near-threshold bias on an acceleration channel is integrated
   by the observer without the velocity of that joint; the velocity can then be
   excluded instead and the error spreads (strict xfail in the tests).
@@ -146,7 +149,9 @@ Known limits (measured, see benchmarks/eval_fdi_model.py)
   on q2 may outlast the fault (strict xfail in the tests).
 - In the closed loop on ``zhat`` (controller steps at every sample) velocity
   faults of 10 sigma are near the noise of what the observer without that
-  velocity knows; they are detected late or named as the position.
+  velocity knows; they are detected late or named as the position, and are not
+  corrected (two channels of the joint in doubt). A stuck velocity there can
+  destabilise the loop with raw z and ``zhat`` alike.
 - Under a Jacobi master with the sampled blocks exchanging faster than they
   sample (``fdi_closed_loop``, 1 ms), the wrapper shows one sample at the
   instant (from the inputs held since the last step) and commits another (from
