@@ -232,9 +232,11 @@ def _controller_fed_by_sampled(scn) -> bool:
 
 def test_fmpy_ssp_needs_the_bindings_passed_and_then_tracks_like_our_jacobi_run(scenario, request,
                                                                                record_property):
+    """Tracking as our Jacobi run once the bindings are passed; a loop closed through a sampled block
+    meets fmpy.ssp's zero start instead (:func:`_fmpy_ssp_zero_start_reaches_a_sampled_loop`)."""
     scn = scenario
     if _controller_fed_by_sampled(scn):
-        pytest.skip("the controller is fed by a sampled block: see test_fmpy_ssp_zero_start_reaches_a_sampled_loop")
+        return _fmpy_ssp_zero_start_reaches_a_sampled_loop(scn, record_property)
     with_bindings, ours = _engine_and_ours("fmpy.ssp", scn, request, record_property)
     theirs, jac = headline(with_bindings, scn.stop), headline(ours, scn.stop)
     worst = max(abs(theirs[k] - jac[k]) for k in TRACKING)
@@ -248,7 +250,7 @@ def test_fmpy_ssp_needs_the_bindings_passed_and_then_tracks_like_our_jacobi_run(
          f"{worst:.0e} deg")
 
 
-def test_fmpy_ssp_zero_start_reaches_a_sampled_loop(scenario, record_property):
+def _fmpy_ssp_zero_start_reaches_a_sampled_loop(scn, record_property):
     """fmpy.ssp starts every connector at 0: a sampled sensor's first sample holds q = 0.
 
     A documented limitation (docs/INTEROP.md): in a loop closed through a sampled
@@ -258,9 +260,6 @@ def test_fmpy_ssp_zero_start_reaches_a_sampled_loop(scenario, record_property):
     run then ends or stops with the plant's NaN state reported as a Discard, never
     another failure.
     """
-    scn = scenario
-    if not _controller_fed_by_sampled(scn):
-        pytest.skip("no sampled block feeds the controller")
     cell(record_property, "fmpy.ssp", f"{scn.name}.ssp")
     first = foreign.run_fmpy_ssp(scn.ssp, STEP, 2 * STEP)
     ours = engine_rows(scn.jacobi)
