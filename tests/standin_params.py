@@ -6,10 +6,20 @@ and their arithmetic and cost do not depend on the fitted numbers.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+
+@contextmanager
+def private_build_root(tmp_path_factory):
+    """A fresh, empty ``$ARMCOSIM_BUILD`` while the block runs: FMUs come through the shared build cache."""
+    root = tmp_path_factory.mktemp("build")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("ARMCOSIM_BUILD", str(root))
+        yield root
 
 
 def write_standins(root: Path) -> Path:
@@ -30,7 +40,5 @@ def standin_build_root(tmp_path_factory):
 
     Import it into a test module as ``build_root``.
     """
-    root = tmp_path_factory.mktemp("build")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ARMCOSIM_BUILD", str(root))
+    with private_build_root(tmp_path_factory) as root:
         yield write_standins(root)

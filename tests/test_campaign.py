@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from standin_params import private_build_root
 from workflows.campaign import store as campaign_store
 from workflows.campaign import CampaignError, Grid, run_campaign
 from workflows.campaign.grid import RunPoint, fault_size, parse_pairs, run_key, run_sets
@@ -30,9 +31,7 @@ N_TINY = 150
 @pytest.fixture(scope="module")
 def build_root(tmp_path_factory):
     """A build root with the FMUs, theta0 = true parameters, and both fitted detector sets."""
-    root = tmp_path_factory.mktemp("build")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ARMCOSIM_BUILD", str(root))
+    with private_build_root(tmp_path_factory) as root:
         from cosim.ssv import write_ssv
         from workflows.artifacts import ensure_fmus
         from workflows.fit_fdi import fit_fdi

@@ -38,6 +38,7 @@ from cosim.observers import Results
 from cosim.ssp import read_ssp
 from fmi_harness import harness
 from interop_support import cell, fmt
+from standin_params import private_build_root
 from workflows.interop import DETECTION, TRACKING, engine_rows, headline
 
 SCENARIOS = sorted(cosim.scenarios())
@@ -65,9 +66,7 @@ XFAIL_REASON = "fdi_closed_loop under Ecos's sampled-block timing: not matched y
 @pytest.fixture(scope="module")
 def build_root(tmp_path_factory):
     """A private build root: FMUs from the shared cache, the nn training and detector fits made here."""
-    root = tmp_path_factory.mktemp("build")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ARMCOSIM_BUILD", str(root))
+    with private_build_root(tmp_path_factory) as root:
         yield root
 
 

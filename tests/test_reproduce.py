@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from standin_params import private_build_root
 from workflows import paper_table
 from workflows.figures import FIGURES
 
@@ -14,9 +15,7 @@ from workflows.figures import FIGURES
 @pytest.fixture(scope="module")
 def build_root(tmp_path_factory):
     """A private build root (FMUs from the shared build cache, fitted sets made here)."""
-    root = tmp_path_factory.mktemp("build")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ARMCOSIM_BUILD", str(root))
+    with private_build_root(tmp_path_factory) as root:
         yield root
 
 
