@@ -38,6 +38,7 @@ from cosim.observers import Results
 from cosim.ssp import read_ssp
 from fmi_harness import harness
 from interop_support import cell, fmt
+from standin_params import private_build_root
 from workflows.interop import DETECTION, TRACKING, engine_rows, headline
 
 SCENARIOS = sorted(cosim.scenarios())
@@ -65,9 +66,7 @@ XFAIL_REASON = "fdi_closed_loop under Ecos's sampled-block timing: not matched y
 @pytest.fixture(scope="module")
 def build_root(tmp_path_factory):
     """A private build root: FMUs from the shared cache, the nn training and detector fits made here."""
-    root = tmp_path_factory.mktemp("build")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ARMCOSIM_BUILD", str(root))
+    with private_build_root(tmp_path_factory) as root:
         yield root
 
 
@@ -232,9 +231,11 @@ def _controller_fed_by_sampled(scn) -> bool:
 
 def test_fmpy_ssp_needs_the_bindings_passed_and_then_tracks_like_our_jacobi_run(scenario, request,
                                                                                record_property):
+    """Tracking as our Jacobi run once the bindings are passed; a loop closed through a sampled block
+    meets fmpy.ssp's zero start instead (:func:`_fmpy_ssp_zero_start_reaches_a_sampled_loop`)."""
     scn = scenario
     if _controller_fed_by_sampled(scn):
-        pytest.skip("the controller is fed by a sampled block: see test_fmpy_ssp_zero_start_reaches_a_sampled_loop")
+        return _fmpy_ssp_zero_start_reaches_a_sampled_loop(scn, record_property)
     with_bindings, ours = _engine_and_ours("fmpy.ssp", scn, request, record_property)
     theirs, jac = headline(with_bindings, scn.stop), headline(ours, scn.stop)
     worst = max(abs(theirs[k] - jac[k]) for k in TRACKING)
@@ -248,7 +249,7 @@ def test_fmpy_ssp_needs_the_bindings_passed_and_then_tracks_like_our_jacobi_run(
          f"{worst:.0e} deg")
 
 
-def test_fmpy_ssp_zero_start_reaches_a_sampled_loop(scenario, record_property):
+def _fmpy_ssp_zero_start_reaches_a_sampled_loop(scn, record_property):
     """fmpy.ssp starts every connector at 0: a sampled sensor's first sample holds q = 0.
 
     A documented limitation (docs/INTEROP.md): in a loop closed through a sampled
@@ -258,9 +259,6 @@ def test_fmpy_ssp_zero_start_reaches_a_sampled_loop(scenario, record_property):
     run then ends or stops with the plant's NaN state reported as a Discard, never
     another failure.
     """
-    scn = scenario
-    if not _controller_fed_by_sampled(scn):
-        pytest.skip("no sampled block feeds the controller")
     cell(record_property, "fmpy.ssp", f"{scn.name}.ssp")
     first = foreign.run_fmpy_ssp(scn.ssp, STEP, 2 * STEP)
     ours = engine_rows(scn.jacobi)
