@@ -332,6 +332,9 @@ def _parameters():
                         "stds of the channel (a smaller fault is left in zhat: it costs the "
                         "controller little, a wrong reconstruction much); kept down to half of it "
                         "once applied", "1", 50.0, tunable=True),
+               Variable("correction_fade", "factor per sample by which a correction fades when "
+                        "its trust goes while the channel is still judged faulty (0: dropped at "
+                        "once)", "1", 0.8, tunable=True),
                Variable("correction_rate", "largest growth of the accommodation correction per "
                         "sample, in noise stds of the channel (a clamp on its growth; it is dropped "
                         "at once)", "1", 1000.0, tunable=True)]
@@ -980,8 +983,13 @@ def fdi_model_block() -> Block:
         worth = worth * ca.logic_or(prev != 0, run[c] <= P_["trust_window"])
         target = trusted[c] * worth * ca.fmin(ca.fmax(wanted, -bound[c]), bound[c])
         shrink = ca.logic_and(ca.fabs(target) <= ca.fabs(prev), target * prev >= 0)
-        corr.append(ca.if_else(shrink, target,
-                               prev + ca.fmin(ca.fmax(target - prev, -rate[c]), rate[c])))
+        new = ca.if_else(shrink, target, prev + ca.fmin(ca.fmax(target - prev, -rate[c]), rate[c]))
+        # a correction whose trust goes while its channel is still judged faulty fades out
+        # (correction_fade per sample) instead of stepping to the raw measurement, which may be
+        # far off (a stuck angle): that step is one the loop may not survive. It is dropped at
+        # once when the channel leaves the set or its fault ends (the measurement is good)
+        fading = (target == 0) * (prev != 0) * faulty[c] * (1 - ended[c])
+        corr.append(ca.if_else(fading, P_["correction_fade"] * prev, new))
     z_next = ca.vertcat(k + 1, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
                         *e_new, *r_new, *nu_new, *ze_new, *g_new, st["correction"], *corr, *zest, *DF, *C, tau, st["tau1"], rough, *faulty, *run, *peak, *trusted,
                         stable, T, sum(DF), alarm, sensor)
