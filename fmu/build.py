@@ -87,8 +87,8 @@ def sources(block) -> tuple[dict[str, str], str]:
     code = codegen.model_code(block)
     c_source, c_header = codegen.generate_c(code.functions)
     files = {f"sources/{h}": (_fmi_header_dir() / h).read_text() for h in FMI_HEADERS}
-    files["sources/model.h"] = (C_DIR / "model.h").read_text()
-    files["sources/fmi2Functions.c"] = (C_DIR / "fmi2Functions.c").read_text()
+    for name in ("model.h", "instance.h", "instance.c", "fmi2Functions.c"):
+        files[f"sources/{name}"] = (C_DIR / name).read_text()
     files["sources/model_functions.c"] = c_source
     files["sources/model_functions.h"] = c_header
     # generated once with a placeholder GUID, hashed, then the GUID put in its place

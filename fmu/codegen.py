@@ -71,7 +71,7 @@ def model_code(block, hoist: bool = True) -> ModelCode:
     given its first stage) for continuous states, ``mdl_sample(t, tk, x, z, u, p, w) -> (z_next, y)``
     (the update at the sample instant ``tk`` and every output with it: the outputs are cheap beside
     an update, and one function instead of two halves the C to compile) for discrete states, ``mdl_initial -> (x0, z0)``, ``mdl_jvp(..., dx, du) ->
-    (dxdot, dy)`` (:func:`has_jvp`) and ``mdl_checks(p)`` (:func:`checks_function`). ``y`` is stored
+    (dxdot, dy)`` and its transpose ``mdl_vjp(..., bxdot, by) -> (bx, bu)`` (:func:`has_jvp`) and ``mdl_checks(p)`` (:func:`checks_function`). ``y`` is stored
     in :attr:`ModelCode.output_order`. Every value equals, bit for bit, the block's own functions' value
     (see :mod:`fmu.graph`).
     """
@@ -111,6 +111,10 @@ def model_code(block, hoist: bool = True) -> ModelCode:
         dx, du = g.vector("dx", nx), g.vector("du", len(block.inputs))
         dxdot, dy = g.call(jvp_function(block), args + [dx, du])
         specs.append(("mdl_jvp", ARGS + ["dx", "du"], [("dxdot", dxdot), ("dy", [dy[i] for i in order])], None))
+        bxdot, by = g.vector("bxdot", nx), g.vector("by", len(y))
+        position = {out: pos for pos, out in enumerate(order)}
+        bx, bu = g.call(vjp_function(block), args + [bxdot, [by[position[i]] for i in range(len(y))]])
+        specs.append(("mdl_vjp", ARGS + ["bxdot", "by"], [("bx", bx), ("bu", bu)], None))
     functions, n_w = g.functions(specs, derived_name="mdl_derived", hoist=hoist)
     if block.checks:
         functions.append(checks_function(block))
@@ -145,6 +149,22 @@ def jvp_function(block) -> ca.Function:
     dy = ca.jtimes(y, wrt, seeds) if y.numel() else ca.SX(0, 1)
     return ca.Function(FUNCTION_PREFIX + "jvp", [t, x, z, u, p, dx, du], [ca.densify(dxdot), ca.densify(dy)],
                        ["t", "x", "z", "u", "p", "dx", "du"], ["dxdot", "dy"])
+
+
+def vjp_function(block) -> ca.Function:
+    """``(t, x, z, u, p, bxdot, by) -> (bx, bu)``: reverse-mode AD of derivatives and outputs, the
+    transpose of :func:`jvp_function` (``by`` in the block's output order): ``bx = (dxdot/dx)^T bxdot
+    + (dy/dx)^T by`` and ``bu`` likewise."""
+    f, g = _as_sx(block.derivatives), _as_sx(block.outputs_function)
+    t, x, z, u, p = f.sx_in()
+    xdot, y = f(t, x, z, u, p), g(t, x, z, u, p)
+    bxdot, by = ca.SX.sym("bxdot", xdot.numel()), ca.SX.sym("by", y.numel())
+    wrt = ca.vertcat(x, u)
+    out, seed = ca.vertcat(xdot, y), ca.vertcat(bxdot, by)
+    bw = ca.jtimes(out, wrt, seed, True) if out.numel() and wrt.numel() else ca.SX.zeros(wrt.numel(), 1)
+    bx, bu = bw[:x.numel()], bw[x.numel():]
+    return ca.Function(FUNCTION_PREFIX + "vjp", [t, x, z, u, p, bxdot, by], [ca.densify(bx), ca.densify(bu)],
+                       ["t", "x", "z", "u", "p", "bxdot", "by"], ["bx", "bu"])
 
 
 #: values a check may report besides its verdict (CHECK_VALUES in fmu/c/model.h)
@@ -278,7 +298,8 @@ def config_header(block, table: VariableTable, token: str, code: ModelCode) -> s
         f"#define SOLVER_STEP_INDEX {table.solver_step_index}",
     ]
     lines += [f"#define {k} {v}" for k, v in sizes.items()]
-    lines += ["", "static const VariableInfo VARIABLES[NVR] = {"]
+    # the tables are defined in instance.c only (a layer that includes config.h sees just the sizes)
+    lines += ["", "#ifdef ARMCOSIM_DEFINE_TABLES", "static const VariableInfo VARIABLES[NVR] = {"]
     for r in table.rows:
         index = position[r.index] if r.kind == "output" else r.index
         lines.append(f"    {{{_c_string(r.name)}, {_KIND_C[r.kind]}, {_TYPE_C[r.type]}, {index}, "
@@ -296,5 +317,5 @@ def config_header(block, table: VariableTable, token: str, code: ModelCode) -> s
             pieces = message_pieces(block.name, c.message)
             lines.append(f"    {{{len(pieces) - 1}, {{{', '.join(map(_c_string, pieces))}}}}},")
         lines.append("};")
-    lines += ["", "#endif", ""]
+    lines += ["#endif", "", "#endif", ""]
     return "\n".join(lines)

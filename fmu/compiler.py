@@ -56,10 +56,15 @@ def _run(cmd: list[str], cwd: Path) -> None:
         raise CompileError(f"{' '.join(cmd)} failed in {cwd}:\n{proc.stderr.strip()}")
 
 
+#: The FMI layers (one per version) over the shared block-facing core ``instance.c``.
+LAYERS = ("fmi2Functions.c", "fmi3Functions.c")
+
+
 def compile_shared_library(sources_dir: Path, output: Path, cc: str | None = None, extra_flags=(),
                            generated_extra_flags=None) -> Path:
-    """Compile ``fmi2Functions.c`` and ``model_functions.c`` in ``sources_dir``
-    into the shared library ``output`` (only fmi2 symbols exported).
+    """Compile the FMI layer (``fmi2Functions.c`` or ``fmi3Functions.c``), ``instance.c`` and
+    ``model_functions.c`` in ``sources_dir`` into the shared library ``output`` (only the layer's
+    fmi2 or fmi3 symbols exported).
 
     ``extra_flags`` are added to every step (the sanitizer tests build with
     ``-fsanitize=...``; the library is then not stripped), and
@@ -69,17 +74,23 @@ def compile_shared_library(sources_dir: Path, output: Path, cc: str | None = Non
     extra = list(extra_flags)
     generated = extra if generated_extra_flags is None else list(generated_extra_flags)
     link = [f for f in LINK_FLAGS if not (extra and f == "-s")]
+    layers = [name for name in LAYERS if (sources_dir / name).exists()]
+    if len(layers) != 1:
+        raise CompileError(f"{sources_dir} must hold exactly one of {', '.join(LAYERS)}, holds "
+                           f"{', '.join(layers) or 'none'}")
     build = output.parent / ".obj"
     build.mkdir(parents=True, exist_ok=True)
-    for name in ("fmi2Functions.c", "model_functions.c"):
+    for name in ("instance.c", "model_functions.c"):
         if not (sources_dir / name).exists():
             raise CompileError(f"missing source {sources_dir / name}")
+    wrapper = [layers[0], "instance.c"]
+    objects = []
     # Relative file names keep absolute paths out of the binary (reproducibility).
-    _run([cc, *WRAPPER_FLAGS, *extra, "-I.", "-c", "fmi2Functions.c", "-o", str(build / "fmi2Functions.o")],
-         sources_dir)
-    _run([cc, *GENERATED_FLAGS, *generated, "-I.", "-c", "model_functions.c", "-o", str(build / "model_functions.o")],
-         sources_dir)
-    _run([cc, *link, *extra, "-o", str(output), str(build / "fmi2Functions.o"), str(build / "model_functions.o"),
-          "-lm"], sources_dir)
+    for name in wrapper + ["model_functions.c"]:
+        obj = str(build / (Path(name).stem + ".o"))
+        flags = [*WRAPPER_FLAGS, *extra] if name in wrapper else [*GENERATED_FLAGS, *generated]
+        _run([cc, *flags, "-I.", "-c", name, "-o", obj], sources_dir)
+        objects.append(obj)
+    _run([cc, *link, *extra, "-o", str(output), *objects, "-lm"], sources_dir)
     shutil.rmtree(build, ignore_errors=True)
     return output

@@ -8,7 +8,7 @@ from fmu.units import base_exponents
 from fmu.variables import VariableTable
 
 GENERATION_TOOL = "armcosim fmu 0.1"
-SOURCE_FILES = ("fmi2Functions.c", "model_functions.c")
+SOURCE_FILES = ("fmi2Functions.c", "instance.c", "model_functions.c")
 
 
 def _num(v: float, type_: str) -> str:
