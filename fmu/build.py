@@ -16,12 +16,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fmu import codegen, compiler
-from fmu.description import model_description
+from fmu.description import model_description, model_description_fmi3
 from fmu.variables import VariableTable
 
 C_DIR = Path(__file__).parent / "c"
-FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
-PLATFORM = "linux64"
+#: Per FMI version: the standard's headers, the layer over instance.c, the binaries/ platform folder.
+FMI_HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
+               3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
+LAYER = {2: "fmi2Functions.c", 3: "fmi3Functions.c"}
+PLATFORMS = {2: "linux64", 3: "x86_64-linux"}
+PLATFORM = PLATFORMS[2]
+FMI_VERSIONS = tuple(LAYER)
 _GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
@@ -81,20 +86,27 @@ def _store(target: Path, cached: Path) -> None:
                          "directory") from None
 
 
-def sources(block) -> tuple[dict[str, str], str]:
-    """All text files of the FMU (``sources/*`` and modelDescription.xml) and its GUID."""
+def _check_version(fmi_version: int) -> None:
+    if fmi_version not in FMI_VERSIONS:
+        raise ValueError(f"FMI version {fmi_version!r} is not built; choose one of {', '.join(map(str, FMI_VERSIONS))}")
+
+
+def sources(block, fmi_version: int = 2) -> tuple[dict[str, str], str]:
+    """All text files of the FMU (``sources/*`` and modelDescription.xml) and its GUID
+    (FMI 3: the instantiation token) for FMI ``fmi_version`` (2 or 3)."""
+    _check_version(fmi_version)
     table = VariableTable(block)
     code = codegen.model_code(block)
     c_source, c_header = codegen.generate_c(code.functions)
-    files = {f"sources/{h}": (_fmi_header_dir() / h).read_text() for h in FMI_HEADERS}
-    for name in ("model.h", "instance.h", "instance.c", "fmi2Functions.c"):
+    files = {f"sources/{h}": (_fmi_header_dir() / h).read_text() for h in FMI_HEADERS[fmi_version]}
+    for name in ("model.h", "instance.h", "instance.c", LAYER[fmi_version]):
         files[f"sources/{name}"] = (C_DIR / name).read_text()
     files["sources/model_functions.c"] = c_source
     files["sources/model_functions.h"] = c_header
     # generated once with a placeholder GUID, hashed, then the GUID put in its place
     files["sources/config.h"] = codegen.config_header(block, table, _GUID_PLACEHOLDER, code)
-    files["modelDescription.xml"] = model_description(block, table, _GUID_PLACEHOLDER,
-                                                      codegen.dependencies(block, table))
+    describe = model_description if fmi_version == 2 else model_description_fmi3
+    files["modelDescription.xml"] = describe(block, table, _GUID_PLACEHOLDER, codegen.dependencies(block, table))
     digest = hashlib.sha256()
     for name in sorted(files):
         digest.update(name.encode() + b"\0" + files[name].encode() + b"\0")
@@ -120,7 +132,7 @@ def _zip(files: dict[str, bytes], target: Path) -> None:
         raise
 
 
-def build(block, out_dir: str | Path, *, use_cache: bool = True) -> BuildReport:
+def build(block, out_dir: str | Path, *, use_cache: bool = True, fmi_version: int = 2) -> BuildReport:
     """Build ``block`` into ``out_dir/<block.name>.fmu``.
 
     Parameters
@@ -130,6 +142,8 @@ def build(block, out_dir: str | Path, *, use_cache: bool = True) -> BuildReport:
         Created if missing.
     use_cache : bool
         Serve an identical earlier build from :func:`cache_dir`.
+    fmi_version : {2, 3}
+        FMI 2.0 or FMI 3.0 (the same block, variables and numbers; see fmu/c/fmi3Functions.c).
 
     Raises
     ------
@@ -141,7 +155,7 @@ def build(block, out_dir: str | Path, *, use_cache: bool = True) -> BuildReport:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     target = out_dir / f"{block.name}.fmu"
-    text_files, guid = sources(block)
+    text_files, guid = sources(block, fmi_version)
     cc = compiler.find_compiler()
     key = hashlib.sha256("\n".join([guid, compiler.compiler_identity(cc), *compiler.WRAPPER_FLAGS,
                                     *compiler.GENERATED_FLAGS, *compiler.LINK_FLAGS]).encode()).hexdigest()[:24]
@@ -160,13 +174,13 @@ def build(block, out_dir: str | Path, *, use_cache: bool = True) -> BuildReport:
         binary = Path(tmp) / f"{block.name}.so"
         compiler.compile_shared_library(src, binary, cc)
         files = {name: text.encode() for name, text in text_files.items()}
-        files[f"binaries/{PLATFORM}/{block.name}.so"] = binary.read_bytes()
+        files[f"binaries/{PLATFORMS[fmi_version]}/{block.name}.so"] = binary.read_bytes()
         _zip(files, target)
     if use_cache:
         _store(target, cached)
     return BuildReport(target, guid, False, time.perf_counter() - start)
 
 
-def build_fmu(block, out_dir: str | Path, *, use_cache: bool = True) -> Path:
+def build_fmu(block, out_dir: str | Path, *, use_cache: bool = True, fmi_version: int = 2) -> Path:
     """Build ``block`` into ``out_dir`` and return the ``.fmu`` path (see :func:`build`)."""
-    return build(block, out_dir, use_cache=use_cache).path
+    return build(block, out_dir, use_cache=use_cache, fmi_version=fmi_version).path

@@ -108,3 +108,80 @@ def model_description(block, table: VariableTable, guid: str, deps: dict[int, li
     parts.append(structure)
     parts.append("</fmiModelDescription>\n")
     return "\n".join(parts)
+
+
+# ---- FMI 3.0 ----------------------------------------------------------------------------------
+
+#: FMI 3 type element of each variable type (every variable is a scalar: see fmu/c/fmi3Functions.c).
+FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
+
+
+def time_value_reference(table: VariableTable) -> int:
+    """The FMI 3 independent variable ``time``: the value reference after the table's last."""
+    return len(table.rows)
+
+
+def _variable3(block, table, r) -> str:
+    attrs = [f'name={quoteattr(r.name)}', f'valueReference="{r.vr}"', f'description={quoteattr(r.description)}',
+             f'causality="{r.causality}"', f'variability="{_variability(block, r)}"']
+    if r.kind == "parameter":
+        attrs.append('initial="exact"')
+    elif r.kind != "input":
+        attrs.append('initial="calculated"')
+    if r.start is not None and r.kind in ("parameter", "input"):
+        attrs.append(f'start="{_num(r.start, r.type)}"')
+    if r.type == "Real":
+        attrs.append(f'unit={quoteattr(r.unit or "1")}')
+        if r.derivative_of >= 0:
+            attrs.append(f'derivative="{table.state_variable(r.derivative_of).vr}"')
+    return f'    <{FMI3_TYPES[r.type]} {" ".join(attrs)}/>'
+
+
+def _unknowns3(tag, items, deps) -> list[str]:
+    rows = []
+    for r in items:
+        d = deps.get(r.vr)
+        dep = "" if d is None else f' dependencies="{" ".join(str(v) for v in d)}"' if d else ' dependencies=""'
+        rows.append(f'    <{tag} valueReference="{r.vr}"{dep}/>')
+    return rows
+
+
+def model_description_fmi3(block, table: VariableTable, token: str, deps: dict[int, list[int]],
+                           stop_time: float = 6.28, step_size: float = 1e-3) -> str:
+    """The FMI 3.0 modelDescription.xml text of the same variable table (value references and
+    names as in FMI 2; ``time`` added as the independent variable)."""
+    derivatives = str(codegen.has_jvp(block)).lower()
+    caps = (f'canGetAndSetFMUState="true" canSerializeFMUState="true" '
+            f'providesDirectionalDerivatives="{derivatives}" providesAdjointDerivatives="{derivatives}"')
+    parts = ['<?xml version="1.0" encoding="UTF-8"?>',
+             f'<fmiModelDescription fmiVersion="3.0" modelName={quoteattr(block.name)} '
+             f'instantiationToken="{token}" description={quoteattr(block.description)} '
+             f'version={quoteattr(block.version)} generationTool="{GENERATION_TOOL}" '
+             f'variableNamingConvention="structured">']
+    if codegen.model_exchange(block):
+        parts.append(f'  <ModelExchange modelIdentifier="{block.name}" {caps}/>')
+    parts.append(f'  <CoSimulation modelIdentifier="{block.name}" canHandleVariableCommunicationStepSize="true" '
+                 f'{caps} hasEventMode="{str(bool(block.discrete_states)).lower()}"/>')
+    parts.append(_unit_definitions(table))
+    parts.append('  <LogCategories>\n    <Category name="logStatusError" description="errors and misuse"/>\n'
+                 '    <Category name="logAll" description="everything"/>\n  </LogCategories>')
+    parts.append(f'  <DefaultExperiment startTime="0.0" stopTime="{stop_time!r}" stepSize="{step_size!r}"/>')
+    parts.append("  <ModelVariables>")
+    parts.append(f'    <Float64 name="time" valueReference="{time_value_reference(table)}" '
+                 'description="simulation time" causality="independent" variability="continuous"/>')
+    parts += [_variable3(block, table, r) for r in table.rows]
+    parts.append("  </ModelVariables>")
+    outputs = [r for r in table.rows if r.kind == "output"]
+    derivs = [table.derivative_variable(i) for i in range(len(block.states))]
+    initial = sorted({r.vr: r for r in outputs + derivs +
+                      [table.state_variable(i) for i in range(len(block.states))]}.values(),
+                     key=lambda r: r.vr)
+    if not codegen.model_exchange(block):
+        initial = outputs
+    parts.append("  <ModelStructure>")
+    parts += _unknowns3("Output", outputs, deps)
+    parts += _unknowns3("ContinuousStateDerivative", derivs, deps)
+    parts += _unknowns3("InitialUnknown", initial, {})
+    parts.append("  </ModelStructure>")
+    parts.append("</fmiModelDescription>\n")
+    return "\n".join(parts)
