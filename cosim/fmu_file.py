@@ -6,7 +6,10 @@ ModelStructure's output dependencies (direct feedthrough).
 
 FMI 2.0 rule applied for dependencies: an ``<Unknown>`` without a
 ``dependencies`` attribute depends on *all* inputs; ``dependencies=""``
-means none.
+means none. FMI 3.0 descriptions are read into the same
+:class:`ModelDescription` (``<Output valueReference dependencies>``, the same
+rule): Float64, Int32 and Boolean scalars become Real, Integer and Boolean
+variables; arrays and other types on the interface are refused by name.
 """
 
 from __future__ import annotations
@@ -87,10 +90,17 @@ def _platform_dir() -> str:
     return {"Linux": "linux", "Darwin": "darwin", "Windows": "win"}.get(platform.system(), "linux") + bits
 
 
+def _platform_tuple() -> str:
+    """FMI 3's platform folder (``x86_64-linux``, ...)."""
+    machine = {"amd64": "x86_64", "arm64": "aarch64"}.get(platform.machine().lower(), platform.machine().lower())
+    return f"{machine}-" + {"Linux": "linux", "Darwin": "darwin", "Windows": "windows"}.get(platform.system(), "linux")
+
+
 def binary_path(unpacked: Path, md: ModelDescription) -> Path:
     """Shared library of the co-simulation interface for this platform."""
     ext = {"Linux": ".so", "Darwin": ".dylib", "Windows": ".dll"}.get(platform.system(), ".so")
-    return unpacked / "binaries" / _platform_dir() / f"{md.model_identifier}{ext}"
+    folder = _platform_tuple() if md.fmi_version.startswith("3") else _platform_dir()
+    return unpacked / "binaries" / folder / f"{md.model_identifier}{ext}"
 
 
 #: FMI 2.0 value references are fmi2ValueReference (unsigned int).
@@ -111,19 +121,20 @@ def _int(text, origin, what, lo=None, hi=None) -> int:
     return value
 
 
-def _start(typ, name, origin):
+def _start(typ, name, origin, kind=None):
     start = typ.get("start")
     if start is None:
         return None
     where = f"variable {name!r}: start"
-    if typ.tag == "Real":
+    kind = kind or typ.tag
+    if kind == "Real":
         try:
             return float(start)
         except ValueError:
             raise BadFileError(f"{origin}: {where} {start!r} is not a number") from None
-    if typ.tag in ("Integer", "Enumeration"):
+    if kind in ("Integer", "Enumeration"):
         return _int(start, origin, where, _INT_MIN, _INT_MAX)
-    if typ.tag == "Boolean":
+    if kind == "Boolean":
         if start not in ("true", "false", "1", "0"):
             raise BadFileError(f"{origin}: {where} {start!r} is not true or false")
         return start in ("true", "1")
@@ -142,6 +153,41 @@ def _step_size(root, origin):
     if not (math.isfinite(step) and step > 0):
         raise BadFileError(f"{origin}: DefaultExperiment stepSize {text!r} is not a positive finite number")
     return step
+
+
+#: FMI 3 variable elements the master drives, as the FMI 2 types it handles them as.
+FMI3_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean", "String": "String"}
+_FMI3_ELEMENTS = ("Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64",
+                  "Boolean", "String", "Binary", "Enumeration", "Clock")
+
+
+def _variables3(root, origin) -> list[ScalarVariable]:
+    variables, seen = [], set()
+    mv = root.find("ModelVariables")
+    for i, v in enumerate([] if mv is None else [e for e in mv if e.tag in _FMI3_ELEMENTS], 1):
+        name = v.get("name")
+        if not name:
+            raise BadFileError(f"{origin}: ModelVariables entry #{i} has no name")
+        if name in seen:
+            raise BadFileError(f"{origin}: variable name {name!r} is used twice")
+        seen.add(name)
+        causality, variability = v.get("causality", "local"), v.get("variability", "continuous")
+        interface = causality in ("input", "output", "parameter")
+        if interface and v.find("Dimension") is not None:
+            raise BadFileError(f"{origin}: variable {name!r} is an array; the master connects scalar variables "
+                               "(FMI 3 arrays are not supported)")
+        if interface and v.tag not in FMI3_TYPES:
+            raise BadFileError(f"{origin}: variable {name!r} is {v.tag}; the master drives Float64, Int32 and "
+                               "Boolean variables of an FMI 3 FMU")
+        if v.get("valueReference") is None:
+            raise BadFileError(f"{origin}: variable {name!r} has no valueReference")
+        vr = _int(v.get("valueReference"), origin, f"variable {name!r}: valueReference", 0, _VR_MAX)
+        kind = FMI3_TYPES.get(v.tag, v.tag)
+        variables.append(ScalarVariable(
+            name=name, vr=vr, type=kind, causality=causality, variability=variability,
+            start=_start(v, name, origin, kind) if v.tag in FMI3_TYPES else None,
+            unit=v.get("unit"), description=v.get("description", ""), index=i))
+    return variables
 
 
 def _variables(root, origin) -> list[ScalarVariable]:
@@ -175,7 +221,7 @@ def _variables(root, origin) -> list[ScalarVariable]:
 
 
 def parse_model_description(data: bytes, origin: str) -> ModelDescription:
-    """Parse modelDescription.xml content (FMI 2.0 co-simulation).
+    """Parse modelDescription.xml content (FMI 2.0 or 3.0 co-simulation).
 
     Raises
     ------
@@ -189,8 +235,9 @@ def parse_model_description(data: bytes, origin: str) -> ModelDescription:
     except ET.ParseError as exc:
         raise BadFileError(f"{origin}: modelDescription.xml is not valid XML ({exc})") from None
     version = root.get("fmiVersion", "")
-    if version != "2.0":
-        raise BadFileError(f"{origin}: fmiVersion {version!r} is not supported (FMI 2.0 co-simulation only)")
+    fmi3 = version.startswith("3.")
+    if version != "2.0" and not fmi3:
+        raise BadFileError(f"{origin}: fmiVersion {version!r} is not supported (FMI 2.0 or 3.0 co-simulation)")
     cs = root.find("CoSimulation")
     if cs is None:
         raise BadFileError(f"{origin}: the FMU has no CoSimulation interface (model exchange only)")
@@ -198,18 +245,26 @@ def parse_model_description(data: bytes, origin: str) -> ModelDescription:
     if not _IDENTIFIER.match(ident):
         raise BadFileError(f"{origin}: modelIdentifier {ident!r} is not a plain identifier (letters, digits, _): "
                            "it names the binary inside the FMU")
-    variables = _variables(root, origin)
+    variables = (_variables3 if fmi3 else _variables)(root, origin)
     md = ModelDescription(
-        fmi_version=version, model_name=root.get("modelName", ""), guid=root.get("guid", ""),
-        model_identifier=ident, variables=variables,
-        can_get_set_state=cs.get("canGetAndSetFMUstate") == "true", default_step=_step_size(root, origin))
-    by_index = {v.index: v for v in variables}
+        fmi_version=version, model_name=root.get("modelName", ""),
+        guid=root.get("instantiationToken" if fmi3 else "guid", ""), model_identifier=ident, variables=variables,
+        can_get_set_state=cs.get("canGetAndSetFMUState" if fmi3 else "canGetAndSetFMUstate") == "true",
+        default_step=_step_size(root, origin))
     inputs = [v.name for v in variables if v.causality == "input"]
-    outs = root.find("ModelStructure/Outputs")
+    if fmi3:   # FMI 3 names variables by value reference
+        by_index = {v.vr: v for v in variables}
+        unknowns, key, lo, hi = root.findall("ModelStructure/Output"), "valueReference", 0, _VR_MAX
+    else:
+        by_index = {v.index: v for v in variables}
+        outs = root.find("ModelStructure/Outputs")
+        unknowns, key, lo, hi = [] if outs is None else outs.findall("Unknown"), "index", 1, len(variables)
     listed = set()
-    for u in [] if outs is None else outs.findall("Unknown"):
-        index = _int(u.get("index"), origin, "ModelStructure/Outputs index", 1, len(variables))
-        var = by_index[index]
+    for u in unknowns:
+        index = _int(u.get(key), origin, f"ModelStructure output {key}", lo, hi)
+        var = by_index.get(index)
+        if var is None:
+            raise BadFileError(f"{origin}: ModelStructure lists an output with {key} {index}, which no variable has")
         listed.add(var.name)
         deps = u.get("dependencies")
         if deps is None:
@@ -217,7 +272,7 @@ def parse_model_description(data: bytes, origin: str) -> ModelDescription:
         else:
             names = []
             for d in deps.split():
-                dv = by_index.get(_int(d, origin, f"ModelStructure dependency of {var.name!r}", 1, len(variables)))
+                dv = by_index.get(_int(d, origin, f"ModelStructure dependency of {var.name!r}", lo, hi))
                 if dv is not None and dv.causality == "input":
                     names.append(dv.name)
             md.feedthrough[var.name] = names
@@ -251,7 +306,8 @@ def read_fmu(path) -> tuple[ModelDescription, Path]:
     member = lib.relative_to(unpacked).as_posix()
     if not lib.is_file():
         raise BadFileError(f"{origin}: no binary for this platform (expected {member})")
-    bad = binary.problems(lib, binary.MASTER)
+    from .slave import MASTER3
+    bad = binary.problems(lib, MASTER3 if md.fmi_version.startswith("3") else binary.MASTER)
     if bad:
         raise BadFileError(f"{origin}: binary {member} {bad[0]}")
     return md, unpacked

@@ -23,7 +23,7 @@ import ctypes
 from ctypes import POINTER, c_char_p, c_double, c_int, c_longlong, c_size_t, c_uint, c_void_p
 
 #: Bump whenever a constant or a layout below changes.
-ABI_VERSION = 4
+ABI_VERSION = 5
 
 #: FMI value types of ops and events (index = code).
 VALUE_TYPES = ("Real", "Integer", "Boolean")
@@ -73,6 +73,10 @@ _TYPES = {
     "getReal": ("getReal_t %s", c_void_p),
     "setInt": ("setInt_t %s", c_void_p),
     "getInt": ("getInt_t %s", c_void_p),
+    "fmi3DoStep": ("fmi3DoStep_t %s", c_void_p),
+    "fmi3SetF64": ("fmi3SetF64_t %s", c_void_p), "fmi3GetF64": ("fmi3GetF64_t %s", c_void_p),
+    "fmi3SetI32": ("fmi3SetI32_t %s", c_void_p), "fmi3GetI32": ("fmi3GetI32_t %s", c_void_p),
+    "fmi3SetBool": ("fmi3SetBool_t %s", c_void_p), "fmi3GetBool": ("fmi3GetBool_t %s", c_void_p),
     "Slave*": ("Slave *%s", c_void_p),
     "Op*": ("Op *%s", c_void_p),
     "cEvent*": ("const Event *%s", c_void_p),
@@ -87,6 +91,18 @@ STRUCTS = {
         ("setReal", "setReal", ""), ("getReal", "getReal", ""),
         ("setInteger", "setInt", ""), ("getInteger", "getInt", ""),
         ("setBoolean", "setInt", ""), ("getBoolean", "getInt", ""),
+    ],
+    # An FMI 3 co-simulation instance seen through fmi2-shaped functions (core.c's cosim_fmi3_*):
+    # a Slave's instance points at one of these and its functions are the adapters, so the loop
+    # steps FMI 2 and FMI 3 slaves alike (FMI 3 Booleans are C bool, its getters take nValues).
+    "Fmi3Instance": [
+        ("instance", "ptr", "fmi3Instance"),
+        ("doStep", "fmi3DoStep", "fmi3 functions, resolved by the caller"),
+        ("setFloat64", "fmi3SetF64", ""), ("getFloat64", "fmi3GetF64", ""),
+        ("setInt32", "fmi3SetI32", ""), ("getInt32", "fmi3GetI32", ""),
+        ("setBoolean", "fmi3SetBool", ""), ("getBoolean", "fmi3GetBool", ""),
+        ("log", "ptr", "Log of the run: this struct is the instanceEnvironment of cosim_fmi3_logger"),
+        ("name", "str", "instance name, put before each message as FMI 2 loggers get it"),
     ],
     "Op": [
         ("kind", "int", "OP_*"),
@@ -148,6 +164,13 @@ _TYPEDEFS = [
     "typedef int (*getReal_t)(void *, const unsigned *, size_t, double *);",
     "typedef int (*setInt_t)(void *, const unsigned *, size_t, const int *);",
     "typedef int (*getInt_t)(void *, const unsigned *, size_t, int *);",
+    "typedef int (*fmi3DoStep_t)(void *, double, double, bool, bool *, bool *, bool *, double *);",
+    "typedef int (*fmi3SetF64_t)(void *, const unsigned *, size_t, const double *, size_t);",
+    "typedef int (*fmi3GetF64_t)(void *, const unsigned *, size_t, double *, size_t);",
+    "typedef int (*fmi3SetI32_t)(void *, const unsigned *, size_t, const int *, size_t);",
+    "typedef int (*fmi3GetI32_t)(void *, const unsigned *, size_t, int *, size_t);",
+    "typedef int (*fmi3SetBool_t)(void *, const unsigned *, size_t, const bool *, size_t);",
+    "typedef int (*fmi3GetBool_t)(void *, const unsigned *, size_t, bool *, size_t);",
 ]
 
 
@@ -158,7 +181,7 @@ def _enum(prefix: str, names) -> str:
 def c_header() -> str:
     """The text of ``core_abi.h``."""
     lines = ["/* Generated from cosim/native/abi.py. Do not edit. */",
-             "#ifndef COSIM_CORE_ABI_H", "#define COSIM_CORE_ABI_H", "", "#include <stddef.h>", "",
+             "#ifndef COSIM_CORE_ABI_H", "#define COSIM_CORE_ABI_H", "", "#include <stdbool.h>", "#include <stddef.h>", "",
              f"#define COSIM_ABI_VERSION {ABI_VERSION}", "",
              _enum("T_", ("REAL", "INT", "BOOL")), _enum("OP_", OP_KINDS), _enum("EV_", EVENT_KINDS),
              "enum { ERR_NONE = 0, " + ", ".join(f"ERR_{n} = {c}" for n, c in ERR_CODE.items()) + " };", ""]

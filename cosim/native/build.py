@@ -31,7 +31,8 @@ FLAGS = ["-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-Wal
 _core = None
 _lock = threading.Lock()
 
-CSlave, COp, CEvent, CLog, CCtx = (abi.ctypes_struct(n) for n in ("Slave", "Op", "Event", "Log", "Ctx"))
+CSlave, COp, CEvent, CLog, CCtx, CFmi3Instance = (abi.ctypes_struct(n) for n in ("Slave", "Op", "Event", "Log", "Ctx",
+                                                                                  "Fmi3Instance"))
 
 
 class NativeUnavailable(CosimError, RuntimeError):
@@ -81,6 +82,7 @@ def _declare(lib) -> None:
     lib.cosim_clock_cost.restype, lib.cosim_clock_cost.argtypes = c_longlong, []
     lib.cosim_run.restype = c_longlong
     lib.cosim_run.argtypes = [POINTER(CCtx), c_longlong, c_longlong, POINTER(c_double), c_longlong]
+    lib.cosim_fmi3_logger.restype = None
 
 
 def check_abi(lib, path) -> None:

@@ -385,3 +385,86 @@ void cosim_logger(void *env, const char *instance, int status, const char *categ
     log->buf[log->len++] = '\n';
     log->buf[log->len] = 0;
 }
+
+/* ---- FMI 3 co-simulation slaves behind fmi2-shaped functions ----------------
+ *
+ * A Slave whose instance is an Fmi3Instance and whose functions are these
+ * steps exactly like an FMI 2 one: the loop above never knows. Booleans
+ * travel as int in the loop's buffers and as C bool in FMI 3; they are
+ * converted in chunks. The instance is made with eventModeUsed = false, so
+ * fmi3DoStep never returns early; a request to terminate is not an error
+ * (the FMI 2 loop has no such request either) and is ignored. */
+#define FMI3_CHUNK 64
+
+int cosim_fmi3_doStep(void *p, double t, double h, int no_set_prior)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)p;
+    bool event = false, terminate = false, early = false;
+    double last = t;
+    return s->doStep(s->instance, t, h, no_set_prior != 0, &event, &terminate, &early, &last);
+}
+
+int cosim_fmi3_setReal(void *p, const unsigned *vr, size_t n, const double *v)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)p;
+    return s->setFloat64(s->instance, vr, n, v, n);
+}
+
+int cosim_fmi3_getReal(void *p, const unsigned *vr, size_t n, double *v)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)p;
+    return s->getFloat64(s->instance, vr, n, v, n);
+}
+
+int cosim_fmi3_setInteger(void *p, const unsigned *vr, size_t n, const int *v)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)p;
+    return s->setInt32(s->instance, vr, n, v, n);
+}
+
+int cosim_fmi3_getInteger(void *p, const unsigned *vr, size_t n, int *v)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)p;
+    return s->getInt32(s->instance, vr, n, v, n);
+}
+
+int cosim_fmi3_setBoolean(void *p, const unsigned *vr, size_t n, const int *v)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)p;
+    bool b[FMI3_CHUNK];
+    size_t done = 0, k, i;
+    int st, worst = 0;
+    do {
+        k = n - done > FMI3_CHUNK ? FMI3_CHUNK : n - done;
+        for (i = 0; i < k; i++) b[i] = v[done + i] != 0;
+        st = s->setBoolean(s->instance, n ? vr + done : vr, k, b, k);
+        if (st > worst) worst = st;
+        if (st > 1) return st;
+        done += k;
+    } while (done < n);
+    return worst;
+}
+
+int cosim_fmi3_getBoolean(void *p, const unsigned *vr, size_t n, int *v)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)p;
+    bool b[FMI3_CHUNK];
+    size_t done = 0, k, i;
+    int st, worst = 0;
+    do {
+        k = n - done > FMI3_CHUNK ? FMI3_CHUNK : n - done;
+        st = s->getBoolean(s->instance, n ? vr + done : vr, k, b, k);
+        if (st > worst) worst = st;
+        if (st > 1) return st;
+        for (i = 0; i < k; i++) v[done + i] = b[i] ? 1 : 0;
+        done += k;
+    } while (done < n);
+    return worst;
+}
+
+/* fmi3LogMessageCallback: the message into the run's Log, after the instance's name. */
+void cosim_fmi3_logger(void *env, int status, const char *category, const char *message)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)env;
+    if (s) cosim_logger(s->log, s->name, status, category, "%s", message ? message : "");
+}
