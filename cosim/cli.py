@@ -141,6 +141,8 @@ def _cmd_run(args) -> int:
     from .observers import timing_table
 
     system = api.load(args.system)
+    if args.fmi == 3:
+        _use_fmi3(system)
     for text in args.use or []:
         _use(system, text)
     for text in args.set or []:
@@ -187,6 +189,29 @@ TIMING_NOTE = ("timing: the wall time inside each component's fmi2 calls, per co
                "fmi2Get*/fmi2Set* at a point and the fmi2DoStep after them (outputs it computes when they "
                "are read count too), less the clock's own cost per reading; not included: the master's "
                "exchange between FMUs")
+
+
+def _use_fmi3(system) -> None:
+    """``run --fmi 3``: every component running a block of the build root's fmus/ runs its FMI 3 build."""
+    from importlib import metadata
+    from pathlib import Path
+
+    from .locations import build_root
+
+    fmus = (Path(build_root()) / "fmus").resolve()
+    eps = [ep for ep in metadata.entry_points(group="armcosim.artifacts") if ep.name == "ensure"]
+    if not eps:
+        raise CosimError("--fmi 3: no provider of FMI 3 builds is installed (the armcosim.artifacts entry point); "
+                         "build them with `armcosim build --fmi 3` and swap them in with --use")
+    ensure = eps[0].load()
+    for c in system.loaded.components:
+        if c.md.fmi_version.startswith("3"):
+            continue
+        if Path(c.fmu).resolve().parent != fmus:
+            print(f"armcosim: {c.name} keeps {c.fmu} (not a block of the build root, so no FMI 3 build)",
+                  file=sys.stderr)
+            continue
+        system.use(c.name, str(ensure(f"fmu3:{Path(c.fmu).stem}")))
 
 
 def _use(system, text: str):
@@ -265,6 +290,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--python", action="store_true",
                    help="step in Python instead of the compiled native loop (same results, slower; no compiler "
                         "needed)")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2, metavar="{2,3}",
+                   help="FMI version of the blocks' FMUs: 3 builds (or takes from the cache) the FMI 3.0 FMUs of "
+                        "the build root's blocks (fmus3/) and runs those; same schedule, same results")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: shown on a terminal once a run takes more than "
                         f"{PROGRESS_DELAY:g} s, never when stderr is a pipe or file)")

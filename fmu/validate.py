@@ -1,7 +1,8 @@
-"""Check an FMU file: readable archive, schema-valid model description (fmpy's
-validator), and for every interface it declares a plain modelIdentifier and a
-binary for this platform that can be loaded (ELF headers, every segment inside
-the file, the fmi2 functions the interface needs: see :mod:`cosim.binary`)."""
+"""Check an FMU file (FMI 2.0 or 3.0): readable archive, schema-valid model
+description (fmpy's validator), and for every interface it declares a plain
+modelIdentifier and a binary for this platform that can be loaded (ELF
+headers, every segment inside the file, the fmi2 or fmi3 functions the
+interface needs: see :mod:`cosim.binary`)."""
 from __future__ import annotations
 
 import re
@@ -13,6 +14,26 @@ from cosim import binary
 from cosim.cache import MAX_UNPACKED_BYTES
 
 _IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+#: Functions FMI 3.0 requires of every FMU, then of a co-simulation and a model-exchange one.
+COMMON3 = ("fmi3GetVersion", "fmi3SetDebugLogging", "fmi3FreeInstance", "fmi3EnterInitializationMode",
+           "fmi3ExitInitializationMode", "fmi3EnterEventMode", "fmi3Terminate", "fmi3Reset", "fmi3GetFloat32",
+           "fmi3GetFloat64", "fmi3GetInt8", "fmi3GetUInt8", "fmi3GetInt16", "fmi3GetUInt16", "fmi3GetInt32",
+           "fmi3GetUInt32", "fmi3GetInt64", "fmi3GetUInt64", "fmi3GetBoolean", "fmi3GetString", "fmi3GetBinary",
+           "fmi3GetClock", "fmi3SetFloat32", "fmi3SetFloat64", "fmi3SetInt8", "fmi3SetUInt8", "fmi3SetInt16",
+           "fmi3SetUInt16", "fmi3SetInt32", "fmi3SetUInt32", "fmi3SetInt64", "fmi3SetUInt64", "fmi3SetBoolean",
+           "fmi3SetString", "fmi3SetBinary", "fmi3SetClock", "fmi3GetNumberOfVariableDependencies",
+           "fmi3GetVariableDependencies", "fmi3GetFMUState", "fmi3SetFMUState", "fmi3FreeFMUState",
+           "fmi3SerializedFMUStateSize", "fmi3SerializeFMUState", "fmi3DeserializeFMUState",
+           "fmi3GetDirectionalDerivative", "fmi3GetAdjointDerivative", "fmi3EnterConfigurationMode",
+           "fmi3ExitConfigurationMode", "fmi3GetIntervalDecimal", "fmi3GetIntervalFraction", "fmi3GetShiftDecimal",
+           "fmi3GetShiftFraction", "fmi3SetIntervalDecimal", "fmi3SetIntervalFraction", "fmi3SetShiftDecimal",
+           "fmi3SetShiftFraction", "fmi3EvaluateDiscreteStates", "fmi3UpdateDiscreteStates")
+CO_SIMULATION3 = ("fmi3InstantiateCoSimulation", "fmi3EnterStepMode", "fmi3GetOutputDerivatives", "fmi3DoStep")
+MODEL_EXCHANGE3 = ("fmi3InstantiateModelExchange", "fmi3EnterContinuousTimeMode", "fmi3CompletedIntegratorStep",
+                   "fmi3SetTime", "fmi3SetContinuousStates", "fmi3GetContinuousStateDerivatives",
+                   "fmi3GetEventIndicators", "fmi3GetContinuousStates", "fmi3GetNominalsOfContinuousStates",
+                   "fmi3GetNumberOfEventIndicators", "fmi3GetNumberOfContinuousStates")
 
 
 def _archive_problems(path: Path) -> tuple[list[str], set[str]]:
@@ -38,9 +59,14 @@ def _archive_problems(path: Path) -> tuple[list[str], set[str]]:
 
 
 def _binary_problems(path: Path, md, names: set[str]) -> list[str]:
-    from fmpy import platform
+    from fmpy import platform, platform_tuple
     problems = []
-    interfaces = [(md.coSimulation, binary.CO_SIMULATION), (md.modelExchange, binary.MODEL_EXCHANGE)]
+    if md.fmiVersion.startswith("3"):
+        platform, common = platform_tuple, COMMON3
+        interfaces = [(md.coSimulation, CO_SIMULATION3), (md.modelExchange, MODEL_EXCHANGE3)]
+    else:
+        common = binary.COMMON
+        interfaces = [(md.coSimulation, binary.CO_SIMULATION), (md.modelExchange, binary.MODEL_EXCHANGE)]
     for iface, functions in interfaces:
         if iface is None:
             continue
@@ -55,7 +81,7 @@ def _binary_problems(path: Path, md, names: set[str]) -> list[str]:
         with zipfile.ZipFile(path) as zf, tempfile.TemporaryDirectory(prefix="armcosim-validate-") as tmp:
             lib = Path(tmp) / f"{ident}.so"
             lib.write_bytes(zf.read(member))
-            for p in binary.problems(lib, binary.COMMON + functions):
+            for p in binary.problems(lib, common + functions):
                 problems.append(f"{path}: binary {member} {p}")
     return sorted(set(problems), key=problems.index)
 

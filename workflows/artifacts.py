@@ -19,17 +19,24 @@ PARAMETER_SETS = {
 }
 
 
-def ensure_fmus(names=None, out_dir: str | Path | None = None, *, quiet: bool = False) -> dict[str, Path]:
+def fmu_dir_of(fmi_version: int = 2) -> Path:
+    """Where the build root keeps the FMUs of one FMI version: ``fmus/`` (FMI 2), ``fmus3/`` (FMI 3)."""
+    return fmu_dir() if fmi_version == 2 else fmu_dir().with_name(f"fmus{fmi_version}")
+
+
+def ensure_fmus(names=None, out_dir: str | Path | None = None, *, quiet: bool = False,
+                fmi_version: int = 2) -> dict[str, Path]:
     """Build (or take from the cache) the named FMUs; all shipped blocks by default.
 
-    ``quiet`` silences cache hits only: a real build is always reported.
+    ``quiet`` silences cache hits only: a real build is always reported. ``fmi_version`` 3
+    builds the FMI 3.0 FMUs (default directory :func:`fmu_dir_of`).
     """
     from fmu.build import build
     from models.registry import block_names, make_block
-    out = Path(out_dir) if out_dir else fmu_dir()
+    out = Path(out_dir) if out_dir else fmu_dir_of(fmi_version)
     paths = {}
     for name in names or block_names():
-        report = build(make_block(name), out)
+        report = build(make_block(name), out, fmi_version=fmi_version)
         if not quiet or not report.cached:
             how = "cached" if report.cached else f"built in {report.seconds:.2f} s"
             print(f"{report.path} ({how})", file=sys.stderr)
@@ -43,8 +50,8 @@ def ensure(key: str) -> Path:
     Parameters
     ----------
     key : str
-        ``"fmu:<block>"`` (e.g. ``"fmu:arm2dof"``) or ``"params:<set>"``
-        (``nn_theta``, ``fdi_pca``, ``fdi_model``).
+        ``"fmu:<block>"`` (e.g. ``"fmu:arm2dof"``), ``"fmu3:<block>"`` (its FMI 3 build) or
+        ``"params:<set>"`` (``nn_theta``, ``fdi_pca``, ``fdi_model``).
 
     Raises
     ------
@@ -56,6 +63,8 @@ def ensure(key: str) -> Path:
         # Always through the build cache: cheap when nothing changed, and an
         # edited block never runs from a stale FMU.
         return ensure_fmus([name], quiet=True)[name]
+    if kind == "fmu3":
+        return ensure_fmus([name], quiet=True, fmi_version=3)[name]
     if kind == "params":
         if name not in PARAMETER_SETS:
             raise KeyError(f"unknown parameter set {name!r}; known: {', '.join(PARAMETER_SETS)}")
@@ -68,4 +77,4 @@ def ensure(key: str) -> Path:
         if not target.exists():
             raise FileNotFoundError(f"{target} was not produced by {PARAMETER_SETS[name][0]}")
         return target
-    raise KeyError(f"unknown artefact {key!r}: expected 'fmu:<block>' or 'params:<set>'")
+    raise KeyError(f"unknown artefact {key!r}: expected 'fmu:<block>', 'fmu3:<block>' or 'params:<set>'")

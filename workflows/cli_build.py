@@ -14,13 +14,18 @@ def register_build(subparsers) -> None:
     p = subparsers.add_parser(
         "build", help="generate, compile and package FMUs (default: all blocks)",
         description="Generate each block's C code from its CasADi model, compile it with the system C compiler "
-                    "and package the FMU (FMI 2.0, co-simulation and, for continuous blocks, model exchange). "
-                    "Builds are reproducible and cached by content ($ARMCOSIM_CACHE): an unchanged block is a "
-                    "cache hit. Default output: the build root's fmus/ (armcosim where).")
+                    "and package the FMU (FMI 2.0, or FMI 3.0 with --fmi 3; co-simulation and, for continuous "
+                    "blocks, model exchange). Builds are reproducible and cached by content ($ARMCOSIM_CACHE): "
+                    "an unchanged block is a cache hit. Default output: the build root's fmus/ (fmus3/ for "
+                    "FMI 3; armcosim where).")
     p.add_argument("blocks", nargs="*", metavar="BLOCK",
                    help=f"block names (default: all of {', '.join(block_names())})")
     p.add_argument("--out", default=None, type=OutputDir(), metavar="DIR",
-                   help="output directory (default: the build root's fmus/, see armcosim where)")
+                   help="output directory (default: the build root's fmus/, or fmus3/ with --fmi 3; see "
+                        "armcosim where)")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2, metavar="{2,3}",
+                   help="FMI version of the FMUs: 2 (FMI 2.0, default) or 3 (FMI 3.0: the same variables, "
+                        "adjoint derivatives, event mode for the sampled blocks)")
     p.add_argument("--no-cache", action="store_true", help="rebuild even if an identical build is cached")
     p.set_defaults(func=run_build)
 
@@ -30,9 +35,9 @@ def register_validate(subparsers) -> None:
     p = subparsers.add_parser(
         "validate", help="check FMUs (fmpy validator, archive, binary); exit 1 on problems",
         description="Check each FMU: archive layout and sizes, modelDescription.xml with fmpy's validator, "
-                    "and the binary of every declared interface (ELF headers, the fmi2 functions). Prints "
+                    "and the binary of every declared interface (ELF headers, the fmi2 or fmi3 functions). Prints "
                     "'ok' per clean FMU and every problem otherwise; exit 1 if any FMU has a problem.")
-    p.add_argument("fmus", nargs="+", metavar="FMU", help="the .fmu files to check (any FMI 2.0 FMU)")
+    p.add_argument("fmus", nargs="+", metavar="FMU", help="the .fmu files to check (any FMI 2.0 or 3.0 FMU)")
     p.set_defaults(func=run_validate)
 
 
@@ -41,15 +46,15 @@ def run_build(args) -> int:
     from fmu.build import CacheError, build
     from fmu.compiler import CompileError, CompilerNotFoundError
     from models.registry import block_names, make_block
-    from workflows.paths import fmu_dir
+    from workflows.artifacts import fmu_dir_of
     names = args.blocks or block_names()
     unknown = [n for n in names if n not in block_names()]
     if unknown:
         raise BuildError(f"unknown block {', '.join(unknown)}; known blocks: {', '.join(block_names())}")
-    out = ensure_dir(Path(args.out) if args.out else fmu_dir())
+    out = ensure_dir(Path(args.out) if args.out else fmu_dir_of(args.fmi))
     for name in names:
         try:
-            report = build(make_block(name), out, use_cache=not args.no_cache)
+            report = build(make_block(name), out, use_cache=not args.no_cache, fmi_version=args.fmi)
         except CompilerNotFoundError as err:
             raise BuildError(str(err)) from None
         except (CompileError, CacheError) as err:
