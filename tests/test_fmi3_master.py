@@ -84,3 +84,16 @@ def test_fmi3_error_names_the_fmi3_function(build_root, tmp_path):  # noqa: F811
     for native in (True, False):
         with pytest.raises(ModelError, match=r"fmi3ExitInitializationMode: solver_step must be > 0, was -1"):
             system.simulate(stop_time=STOP, native=native)
+
+
+def test_fmi3_step_failure_names_fmi3(build_root):  # noqa: F811
+    """A state that turns NaN in an FMI 3 plant: both loops name fmi3DoStep and keep the FMU's reason."""
+    from cosim.errors import ModelError
+    from workflows.artifacts import ensure
+    for native in (True, False):
+        system = cosim.load("pd")
+        system.use("plant", ensure("fmu3:arm2dof"))
+        system.set("controller.Kp[1]", 1e9)
+        with pytest.raises(ModelError, match=r"component 'plant': fmi3DoStep returned Discard at t=.*"
+                                             r"fmi3DoStep: state q\[1\] became NaN"):
+            system.simulate(stop_time=STOP, native=native)

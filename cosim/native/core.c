@@ -81,8 +81,26 @@ size_t cosim_abi_layout(size_t *out, size_t cap)
     return COSIM_LAYOUT_SIZE;
 }
 
+int cosim_fmi3_doStep(void *p, double t, double h, int no_set_prior);
+
+/* The FMI 3 spelling of the fmi2 function an op called, for a slave stepped through the FMI 3 adapters. */
+static const char *api_name(const Ctx *c, int slave, const char *func)
+{
+    static const char *const names[][2] = {
+        {"fmi2DoStep", "fmi3DoStep"}, {"fmi2GetReal", "fmi3GetFloat64"}, {"fmi2SetReal", "fmi3SetFloat64"},
+        {"fmi2GetInteger", "fmi3GetInt32"}, {"fmi2SetInteger", "fmi3SetInt32"},
+        {"fmi2GetBoolean", "fmi3GetBoolean"}, {"fmi2SetBoolean", "fmi3SetBoolean"},
+        {"fmi2SetInteger (override)", "fmi3SetInt32 (override)"}, {"fmi2Set (override)", "fmi3Set (override)"}};
+    size_t i;
+    if (slave < 0 || slave >= c->n_slaves || !c->slaves || c->slaves[slave].doStep != cosim_fmi3_doStep) return func;
+    for (i = 0; i < sizeof names / sizeof names[0]; i++)
+        if (strcmp(func, names[i][0]) == 0) return names[i][1];
+    return func;
+}
+
 static int fail(Ctx *c, int code, int slave, int status, long long n, int op, int pos, const char *func)
 {
+    func = api_name(c, slave, func);
     c->err_code = code; c->err_slave = slave; c->err_status = status;
     c->err_step = n; c->err_op = op; c->err_pos = pos; c->err_func = func;
     return -1;
