@@ -161,16 +161,22 @@ _FMI3_ELEMENTS = ("Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int
                   "Boolean", "String", "Binary", "Enumeration", "Clock")
 
 
+def _new_name(element, i, seen, origin) -> str:
+    """The name of ModelVariables entry #i, checked: present and not used before."""
+    name = element.get("name")
+    if not name:
+        raise BadFileError(f"{origin}: ModelVariables entry #{i} has no name")
+    if name in seen:
+        raise BadFileError(f"{origin}: variable name {name!r} is used twice")
+    seen.add(name)
+    return name
+
+
 def _variables3(root, origin) -> list[ScalarVariable]:
     variables, seen = [], set()
     mv = root.find("ModelVariables")
     for i, v in enumerate([] if mv is None else [e for e in mv if e.tag in _FMI3_ELEMENTS], 1):
-        name = v.get("name")
-        if not name:
-            raise BadFileError(f"{origin}: ModelVariables entry #{i} has no name")
-        if name in seen:
-            raise BadFileError(f"{origin}: variable name {name!r} is used twice")
-        seen.add(name)
+        name = _new_name(v, i, seen, origin)
         causality, variability = v.get("causality", "local"), v.get("variability", "continuous")
         interface = causality in ("input", "output", "parameter")
         if interface and v.find("Dimension") is not None:
@@ -194,12 +200,7 @@ def _variables(root, origin) -> list[ScalarVariable]:
     variables, seen = [], set()
     mv = root.find("ModelVariables")
     for i, sv in enumerate([] if mv is None else mv.findall("ScalarVariable"), 1):
-        name = sv.get("name")
-        if not name:
-            raise BadFileError(f"{origin}: ModelVariables entry #{i} has no name")
-        if name in seen:
-            raise BadFileError(f"{origin}: variable name {name!r} is used twice")
-        seen.add(name)
+        name = _new_name(sv, i, seen, origin)
         typ = next((c for c in sv if c.tag in TYPES), None)
         if typ is None:
             raise BadFileError(f"{origin}: variable {name!r} has no type element")

@@ -29,7 +29,8 @@ def _variability(block, r) -> str:
     return "continuous"
 
 
-def _scalar_variable(block, table, r) -> str:
+def _attributes(block, r) -> list[str]:
+    """name, valueReference, description, causality, variability, initial (FMI 2 and 3 alike)."""
     attrs = [f'name={quoteattr(r.name)}', f'valueReference="{r.vr}"',
              f'description={quoteattr(r.description)}', f'causality="{r.causality}"',
              f'variability="{_variability(block, r)}"']
@@ -37,6 +38,11 @@ def _scalar_variable(block, table, r) -> str:
         attrs.append('initial="exact"')
     elif r.kind != "input":
         attrs.append('initial="calculated"')
+    return attrs
+
+
+def _scalar_variable(block, table, r) -> str:
+    attrs = _attributes(block, r)
     inner = []
     if r.start is not None and r.kind in ("parameter", "input"):
         inner.append(f'start="{_num(r.start, r.type)}"')
@@ -71,6 +77,25 @@ def _unknowns(tag, items, deps) -> str:
     return f"    <{tag}>\n" + "\n".join(rows) + f"\n    </{tag}>\n"
 
 
+def _shared_sections(table, stop_time, step_size) -> list[str]:
+    """UnitDefinitions, LogCategories and DefaultExperiment: the same in FMI 2 and 3."""
+    return [_unit_definitions(table),
+            '  <LogCategories>\n    <Category name="logStatusError" description="errors and misuse"/>\n'
+            '    <Category name="logAll" description="everything"/>\n  </LogCategories>',
+            f'  <DefaultExperiment startTime="0.0" stopTime="{stop_time!r}" stepSize="{step_size!r}"/>']
+
+
+def _structure(block, table):
+    """The ModelStructure's outputs, derivatives and initial unknowns (rows of ``table``)."""
+    outputs = [r for r in table.rows if r.kind == "output"]
+    derivs = [table.derivative_variable(i) for i in range(len(block.states))]
+    if not codegen.model_exchange(block):
+        return outputs, derivs, outputs
+    initial = sorted({r.vr: r for r in outputs + derivs +
+                      [table.state_variable(i) for i in range(len(block.states))]}.values(), key=lambda r: r.vr)
+    return outputs, derivs, initial
+
+
 def model_description(block, table: VariableTable, guid: str, deps: dict[int, list[int]],
                       stop_time: float = 6.28, step_size: float = 1e-3) -> str:
     """The complete modelDescription.xml text (deterministic: no timestamps)."""
@@ -88,20 +113,11 @@ def model_description(block, table: VariableTable, guid: str, deps: dict[int, li
         parts.append(f'  <ModelExchange modelIdentifier="{block.name}" {caps}>\n{sources}  </ModelExchange>')
     parts.append(f'  <CoSimulation modelIdentifier="{block.name}" canHandleVariableCommunicationStepSize="true" '
                  f'{caps}>\n{sources}  </CoSimulation>')
-    parts.append(_unit_definitions(table))
-    parts.append('  <LogCategories>\n    <Category name="logStatusError" description="errors and misuse"/>\n'
-                 '    <Category name="logAll" description="everything"/>\n  </LogCategories>')
-    parts.append(f'  <DefaultExperiment startTime="0.0" stopTime="{stop_time!r}" stepSize="{step_size!r}"/>')
+    parts += _shared_sections(table, stop_time, step_size)
     parts.append("  <ModelVariables>")
     parts += [_scalar_variable(block, table, r) for r in table.rows]
     parts.append("  </ModelVariables>")
-    outputs = [r for r in table.rows if r.kind == "output"]
-    derivs = [table.derivative_variable(i) for i in range(len(block.states))]
-    initial = sorted({r.vr: r for r in outputs + derivs +
-                      [table.state_variable(i) for i in range(len(block.states))]}.values(),
-                     key=lambda r: r.vr)
-    if not codegen.model_exchange(block):
-        initial = outputs
+    outputs, derivs, initial = _structure(block, table)
     structure = ("  <ModelStructure>\n" + _unknowns("Outputs", outputs, deps)
                  + _unknowns("Derivatives", derivs, deps)
                  + _unknowns("InitialUnknowns", initial, {}) + "  </ModelStructure>")
@@ -122,12 +138,7 @@ def time_value_reference(table: VariableTable) -> int:
 
 
 def _variable3(block, table, r) -> str:
-    attrs = [f'name={quoteattr(r.name)}', f'valueReference="{r.vr}"', f'description={quoteattr(r.description)}',
-             f'causality="{r.causality}"', f'variability="{_variability(block, r)}"']
-    if r.kind == "parameter":
-        attrs.append('initial="exact"')
-    elif r.kind != "input":
-        attrs.append('initial="calculated"')
+    attrs = _attributes(block, r)
     if r.start is not None and r.kind in ("parameter", "input"):
         attrs.append(f'start="{_num(r.start, r.type)}"')
     if r.type == "Real":
@@ -162,22 +173,13 @@ def model_description_fmi3(block, table: VariableTable, token: str, deps: dict[i
         parts.append(f'  <ModelExchange modelIdentifier="{block.name}" {caps}/>')
     parts.append(f'  <CoSimulation modelIdentifier="{block.name}" canHandleVariableCommunicationStepSize="true" '
                  f'{caps} hasEventMode="{str(bool(block.discrete_states)).lower()}"/>')
-    parts.append(_unit_definitions(table))
-    parts.append('  <LogCategories>\n    <Category name="logStatusError" description="errors and misuse"/>\n'
-                 '    <Category name="logAll" description="everything"/>\n  </LogCategories>')
-    parts.append(f'  <DefaultExperiment startTime="0.0" stopTime="{stop_time!r}" stepSize="{step_size!r}"/>')
+    parts += _shared_sections(table, stop_time, step_size)
     parts.append("  <ModelVariables>")
     parts.append(f'    <Float64 name="time" valueReference="{time_value_reference(table)}" '
                  'description="simulation time" causality="independent" variability="continuous"/>')
     parts += [_variable3(block, table, r) for r in table.rows]
     parts.append("  </ModelVariables>")
-    outputs = [r for r in table.rows if r.kind == "output"]
-    derivs = [table.derivative_variable(i) for i in range(len(block.states))]
-    initial = sorted({r.vr: r for r in outputs + derivs +
-                      [table.state_variable(i) for i in range(len(block.states))]}.values(),
-                     key=lambda r: r.vr)
-    if not codegen.model_exchange(block):
-        initial = outputs
+    outputs, derivs, initial = _structure(block, table)
     parts.append("  <ModelStructure>")
     parts += _unknowns3("Output", outputs, deps)
     parts += _unknowns3("ContinuousStateDerivative", derivs, deps)

@@ -446,38 +446,35 @@ int cosim_fmi3_getInteger(void *p, const unsigned *vr, size_t n, int *v)
     return s->getInt32(s->instance, vr, n, v, n);
 }
 
-int cosim_fmi3_setBoolean(void *p, const unsigned *vr, size_t n, const int *v)
+/* Booleans between the loop's ints and FMI 3's bools, a chunk at a time. */
+static int fmi3_booleans(const Fmi3Instance *s, const unsigned *vr, size_t n, int *v, int set)
 {
-    const Fmi3Instance *s = (const Fmi3Instance *)p;
     bool b[FMI3_CHUNK];
     size_t done = 0, k, i;
     int st, worst = 0;
     do {
         k = n - done > FMI3_CHUNK ? FMI3_CHUNK : n - done;
-        for (i = 0; i < k; i++) b[i] = v[done + i] != 0;
-        st = s->setBoolean(s->instance, n ? vr + done : vr, k, b, k);
+        if (set)
+            for (i = 0; i < k; i++) b[i] = v[done + i] != 0;
+        st = set ? s->setBoolean(s->instance, n ? vr + done : vr, k, b, k)
+                 : s->getBoolean(s->instance, n ? vr + done : vr, k, b, k);
         if (st > worst) worst = st;
         if (st > 1) return st;
+        if (!set)
+            for (i = 0; i < k; i++) v[done + i] = b[i] ? 1 : 0;
         done += k;
     } while (done < n);
     return worst;
 }
 
+int cosim_fmi3_setBoolean(void *p, const unsigned *vr, size_t n, const int *v)
+{
+    return fmi3_booleans((const Fmi3Instance *)p, vr, n, (int *)v, 1);   /* only read when set */
+}
+
 int cosim_fmi3_getBoolean(void *p, const unsigned *vr, size_t n, int *v)
 {
-    const Fmi3Instance *s = (const Fmi3Instance *)p;
-    bool b[FMI3_CHUNK];
-    size_t done = 0, k, i;
-    int st, worst = 0;
-    do {
-        k = n - done > FMI3_CHUNK ? FMI3_CHUNK : n - done;
-        st = s->getBoolean(s->instance, n ? vr + done : vr, k, b, k);
-        if (st > worst) worst = st;
-        if (st > 1) return st;
-        for (i = 0; i < k; i++) v[done + i] = b[i] ? 1 : 0;
-        done += k;
-    } while (done < n);
-    return worst;
+    return fmi3_booleans((const Fmi3Instance *)p, vr, n, v, 0);
 }
 
 /* fmi3LogMessageCallback: the message into the run's Log, after the instance's name. */

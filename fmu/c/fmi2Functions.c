@@ -184,11 +184,8 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueRefer
 /* ---- model exchange ----------------------------------------------------------- */
 
 fmi2Status fmi2EnterEventMode(fmi2Component comp) {
-    INSTANCE;
-    GATE("fmi2EnterEventMode", EventMode | ContinuousTimeMode);
-    if (c->type != ModelExchange) return FAIL(c, "fmi2EnterEventMode: instance is not model exchange");
-    c->s.state = EventMode;
-    return fmi2OK;
+    return (fmi2Status)enter_mode((Instance *)comp, "fmi2EnterEventMode", EventMode | ContinuousTimeMode,
+                                  ModelExchange, EventMode);
 }
 
 fmi2Status fmi2NewDiscreteStates(fmi2Component comp, fmi2EventInfo *info) {
@@ -206,19 +203,16 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component comp, fmi2EventInfo *info) {
 }
 
 fmi2Status fmi2EnterContinuousTimeMode(fmi2Component comp) {
-    INSTANCE;
-    GATE("fmi2EnterContinuousTimeMode", EventMode);
-    if (c->type != ModelExchange) return FAIL(c, "fmi2EnterContinuousTimeMode: instance is not model exchange");
-    c->s.state = ContinuousTimeMode;
-    return fmi2OK;
+    return (fmi2Status)enter_mode((Instance *)comp, "fmi2EnterContinuousTimeMode", EventMode, ModelExchange,
+                                  ContinuousTimeMode);
 }
 
 fmi2Status fmi2CompletedIntegratorStep(fmi2Component comp, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation) {
-    INSTANCE;
+    Status st = completed_integrator_step((Instance *)comp, "fmi2CompletedIntegratorStep",
+                                          enterEventMode && terminateSimulation);
     (void)noSetFMUStatePriorToCurrentPoint;
-    GATE("fmi2CompletedIntegratorStep", ContinuousTimeMode);
-    if (!enterEventMode || !terminateSimulation) return FAIL(c, "fmi2CompletedIntegratorStep: NULL argument");
+    if (st != StatusOK) return (fmi2Status)st;
     *enterEventMode = fmi2False;
     *terminateSimulation = fmi2False;
     return fmi2OK;

@@ -472,19 +472,16 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
 /* ---- model exchange ----------------------------------------------------------- */
 
 fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance) {
-    INSTANCE;
-    GATE("fmi3EnterContinuousTimeMode", EventMode);
-    if (c->type != ModelExchange) return FAIL(c, "fmi3EnterContinuousTimeMode: instance is not model exchange");
-    c->s.state = ContinuousTimeMode;
-    return fmi3OK;
+    return (fmi3Status)enter_mode((Instance *)instance, "fmi3EnterContinuousTimeMode", EventMode, ModelExchange,
+                                  ContinuousTimeMode);
 }
 
 fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation) {
-    INSTANCE;
+    Status st = completed_integrator_step((Instance *)instance, "fmi3CompletedIntegratorStep",
+                                          enterEventMode && terminateSimulation);
     (void)noSetFMUStatePriorToCurrentPoint;
-    GATE("fmi3CompletedIntegratorStep", ContinuousTimeMode);
-    if (!enterEventMode || !terminateSimulation) return FAIL(c, "fmi3CompletedIntegratorStep: NULL argument");
+    if (st != StatusOK) return (fmi3Status)st;
     *enterEventMode = fmi3False;
     *terminateSimulation = fmi3False;
     return fmi3OK;
@@ -534,11 +531,7 @@ fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nConti
 /* ---- co-simulation -------------------------------------------------------------- */
 
 fmi3Status fmi3EnterStepMode(fmi3Instance instance) {
-    INSTANCE;
-    GATE("fmi3EnterStepMode", EventMode);
-    if (c->type != CoSimulation) return FAIL(c, "fmi3EnterStepMode: instance is not co-simulation");
-    c->s.state = StepComplete;
-    return fmi3OK;
+    return (fmi3Status)enter_mode((Instance *)instance, "fmi3EnterStepMode", EventMode, CoSimulation, StepComplete);
 }
 
 fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,

@@ -863,98 +863,78 @@ Status state_deserialize(Instance *c, const char *function, const unsigned char 
 #define DERIVATIVE_MODES (InitializationMode | EventMode | ContinuousTimeMode | StepComplete)
 
 #if HAS_JVP
-/* Where a seed or sensitivity of variable vr goes: a state (*is_state) or input index, or -1 (logged). */
-static int known_slot(Instance *c, const char *function, unsigned int vr, int *is_state) {
+#define NB (NX_A > NU_A ? (NX_A > NY_A ? NX_A : NY_A) : (NU_A > NY_A ? NU_A : NY_A))
+
+/* The slot of variable vr on one side of J = d(derivatives, outputs)/d(states, inputs), or -1
+ * (logged): a known (*which 0: a state, 1: an input) or an unknown (0: a derivative, 1: an output). */
+static int slot(Instance *c, const char *function, unsigned int vr, int unknown, int *which) {
     const VariableInfo *v = lookup(c, function, vr, TYPE_REAL);
     if (!v) return -1;
-    *is_state = v->state >= 0;
-    if (v->state >= 0) return v->state;
-    if (v->kind == KIND_INPUT) return v->index;
-    log_message(c, StatusError, "%s: known %s is neither a state nor an input", function, v->name);
+    if (!unknown && (v->state >= 0 || v->kind == KIND_INPUT)) {
+        *which = v->state < 0;
+        return v->state >= 0 ? v->state : v->index;
+    }
+    if (unknown && (v->kind == KIND_OUTPUT || v->kind == KIND_DERIVATIVE)) {
+        *which = v->kind == KIND_OUTPUT;
+        return v->index;
+    }
+    log_message(c, StatusError, unknown ? "%s: unknown %s is neither an output nor a derivative"
+                                        : "%s: known %s is neither a state nor an input", function, v->name);
     return -1;
 }
 
-/* An output's (*is_output) or derivative's index, or -1 (logged). */
-static int unknown_slot(Instance *c, const char *function, unsigned int vr, int *is_output) {
-    const VariableInfo *v = lookup(c, function, vr, TYPE_REAL);
-    if (!v) return -1;
-    *is_output = v->kind == KIND_OUTPUT;
-    if (v->kind == KIND_OUTPUT || v->kind == KIND_DERIVATIVE) return v->index;
-    log_message(c, StatusError, "%s: unknown %s is neither an output nor a derivative", function, v->name);
-    return -1;
-}
-
-/* f(t, x, z, u, p, w, a, b) -> (r0, r1): mdl_jvp and mdl_vjp. */
-static int eval_derivative(Instance *c, casadi_fn f, const double *a, const double *b, double *r0, double *r1) {
+/* J seed (forward, mdl_jvp: seeds on the knowns) or J^T seed (reverse, mdl_vjp: seeds on the
+ * unknowns); the generated function takes (t, x, z, u, p, w, in0, in1) -> (out0, out1) with the
+ * slots of slot() in that order. */
+static Status derivative(Instance *c, const char *function, int reverse, const unsigned int unknowns[],
+                         size_t n_unknown, const unsigned int knowns[], size_t n_known, const double seed[],
+                         double sensitivity[]) {
+    double in[2][NB], out[2][NB], tm = c->s.time;
     const double *args[8];
-    double *res[2], t = c->s.time;
-    args[0] = &t; args[1] = c->s.x; args[2] = c->s.z; args[3] = c->s.u; args[4] = c->s.p; args[5] = c->derived;
-    args[6] = a; args[7] = b;
-    res[0] = r0; res[1] = r1;
-    return eval(c, f, 8, args, 2, res);
+    double *res[2];
+    const unsigned int *seeded = reverse ? unknowns : knowns, *sensed = reverse ? knowns : unknowns;
+    size_t i, n_seeded = reverse ? n_unknown : n_known, n_sensed = reverse ? n_known : n_unknown;
+    int k, which;
+    GATE(function, DERIVATIVE_MODES);
+    if ((n_known && !knowns) || (n_unknown && !unknowns) || (n_seeded && !seed) || (n_sensed && !sensitivity))
+        return FAIL(c, "%s: NULL array", function);
+    memset(in, 0, sizeof in);
+    for (i = 0; i < n_seeded; i++) {
+        if ((k = slot(c, function, seeded[i], reverse, &which)) < 0) return StatusError;
+        in[which][k] += seed[i];
+    }
+    for (i = 0; i < n_sensed; i++)   /* every variable checked before anything is computed */
+        if (slot(c, function, sensed[i], !reverse, &which) < 0) return StatusError;
+    COMPUTE(c, function, 0);
+    args[0] = &tm; args[1] = c->s.x; args[2] = c->s.z; args[3] = c->s.u; args[4] = c->s.p; args[5] = c->derived;
+    args[6] = in[0]; args[7] = in[1];
+    res[0] = out[0]; res[1] = out[1];
+    if (eval(c, reverse ? mdl_vjp : mdl_jvp, 8, args, 2, res))
+        return model_failed(c, function, reverse ? "mdl_vjp" : "mdl_jvp");
+    for (i = 0; i < n_sensed; i++) {
+        k = slot(c, function, sensed[i], !reverse, &which);
+        sensitivity[i] = out[which][k];
+    }
+    return StatusOK;
+}
+#else
+static Status derivative(Instance *c, const char *function, int reverse, const unsigned int unknowns[],
+                         size_t n_unknown, const unsigned int knowns[], size_t n_known, const double seed[],
+                         double sensitivity[]) {
+    (void)reverse; (void)unknowns; (void)n_unknown; (void)knowns; (void)n_known; (void)seed; (void)sensitivity;
+    GATE(function, ~0);
+    return FAIL(c, "%s: not provided by this sampled block", function);
 }
 #endif
 
 Status directional_derivative(Instance *c, const char *function, const unsigned int unknowns[], size_t n_unknown,
                               const unsigned int knowns[], size_t n_known, const double seed[], double sensitivity[]) {
-#if HAS_JVP
-    double dx[NX_A], du[NU_A], dxdot[NX_A], dy[NY_A];
-    size_t i;
-    int k, flag;
-    GATE(function, DERIVATIVE_MODES);
-    if ((n_known && (!knowns || !seed)) || (n_unknown && (!unknowns || !sensitivity)))
-        return FAIL(c, "%s: NULL array", function);
-    memset(dx, 0, sizeof dx);
-    memset(du, 0, sizeof du);
-    for (i = 0; i < n_known; i++) {
-        if ((k = known_slot(c, function, knowns[i], &flag)) < 0) return StatusError;
-        if (flag) dx[k] += seed[i];
-        else du[k] += seed[i];
-    }
-    COMPUTE(c, function, 0);
-    if (eval_derivative(c, mdl_jvp, dx, du, dxdot, dy)) return model_failed(c, function, "mdl_jvp");
-    for (i = 0; i < n_unknown; i++) {
-        if ((k = unknown_slot(c, function, unknowns[i], &flag)) < 0) return StatusError;
-        sensitivity[i] = flag ? dy[k] : dxdot[k];
-    }
-    return StatusOK;
-#else
-    (void)unknowns; (void)n_unknown; (void)knowns; (void)n_known; (void)seed; (void)sensitivity;
-    GATE(function, ~0);
-    return FAIL(c, "%s: not provided by this sampled block", function);
-#endif
+    return derivative(c, function, 0, unknowns, n_unknown, knowns, n_known, seed, sensitivity);
 }
 
 Status adjoint_derivative(Instance *c, const char *function, const unsigned int unknowns[], size_t n_unknown,
                           const unsigned int knowns[], size_t n_known, const double seed[], double sensitivity[]) {
-#if HAS_JVP
-    double bxdot[NX_A], by[NY_A], bx[NX_A], bu[NU_A];
-    size_t i;
-    int k, flag;
-    GATE(function, DERIVATIVE_MODES);
-    if ((n_unknown && (!unknowns || !seed)) || (n_known && (!knowns || !sensitivity)))
-        return FAIL(c, "%s: NULL array", function);
-    memset(bxdot, 0, sizeof bxdot);
-    memset(by, 0, sizeof by);
-    for (i = 0; i < n_unknown; i++) {
-        if ((k = unknown_slot(c, function, unknowns[i], &flag)) < 0) return StatusError;
-        if (flag) by[k] += seed[i];
-        else bxdot[k] += seed[i];
-    }
-    for (i = 0; i < n_known; i++)   /* every known checked before anything is computed */
-        if (known_slot(c, function, knowns[i], &flag) < 0) return StatusError;
-    COMPUTE(c, function, 0);
-    if (eval_derivative(c, mdl_vjp, bxdot, by, bx, bu)) return model_failed(c, function, "mdl_vjp");
-    for (i = 0; i < n_known; i++) {
-        k = known_slot(c, function, knowns[i], &flag);
-        sensitivity[i] = flag ? bx[k] : bu[k];
-    }
-    return StatusOK;
-#else
-    (void)unknowns; (void)n_unknown; (void)knowns; (void)n_known; (void)seed; (void)sensitivity;
-    GATE(function, ~0);
-    return FAIL(c, "%s: not provided by this sampled block", function);
-#endif
+    return derivative(c, function, 1, unknowns, n_unknown, knowns, n_known, seed, sensitivity);
 }
 
 /* ---- model exchange ------------------------------------------------------------------- */
@@ -1009,6 +989,20 @@ Status get_nominals(Instance *c, const char *function, double out[], size_t nx) 
     if (nx != (size_t)NX) return FAIL(c, "%s: expected %d states but got %u", function, NX, (unsigned)nx);
     if (nx && !out) return FAIL(c, "%s: NULL array", function);
     for (i = 0; i < nx; i++) out[i] = 1.0;
+    return StatusOK;
+}
+
+Status enter_mode(Instance *c, const char *function, int from, int interface, int to) {
+    GATE(function, from);
+    if ((int)c->type != interface)
+        return FAIL(c, "%s: instance is not %s", function, interface == ModelExchange ? "model exchange" : "co-simulation");
+    c->s.state = to;
+    return StatusOK;
+}
+
+Status completed_integrator_step(Instance *c, const char *function, int outputs_given) {
+    GATE(function, ContinuousTimeMode);
+    if (!outputs_given) return FAIL(c, "%s: NULL argument", function);
     return StatusOK;
 }
 

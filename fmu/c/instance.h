@@ -153,5 +153,9 @@ Status get_derivatives(Instance *c, const char *function, double out[], size_t n
 Status get_continuous_states(Instance *c, const char *function, double out[], size_t nx);
 Status get_nominals(Instance *c, const char *function, double out[], size_t nx);
 Status no_event_indicators(Instance *c, const char *function, size_t ni);
+/* Leave one of the states in `from` for `to`, on an instance of `interface` (InterfaceType) only. */
+Status enter_mode(Instance *c, const char *function, int from, int interface, int to);
+/* The checks of fmiXCompletedIntegratorStep (the layer writes its false flags on StatusOK). */
+Status completed_integrator_step(Instance *c, const char *function, int outputs_given);
 
 #endif
