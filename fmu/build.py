@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fmu import codegen, compiler
-from fmu.description import model_description, model_description_fmi3
+from fmu.description import build_description_fmi3, model_description, model_description_fmi3
 from fmu.variables import VariableTable
 
 C_DIR = Path(__file__).parent / "c"
@@ -106,6 +106,8 @@ def sources(block, fmi_version: int = 2) -> tuple[dict[str, str], str]:
     # generated once with a placeholder GUID, hashed, then the GUID put in its place
     files["sources/config.h"] = codegen.config_header(block, table, _GUID_PLACEHOLDER, code)
     describe = model_description if fmi_version == 2 else model_description_fmi3
+    if fmi_version == 3:
+        files["sources/buildDescription.xml"] = build_description_fmi3(block)
     files["modelDescription.xml"] = describe(block, table, _GUID_PLACEHOLDER, codegen.dependencies(block, table))
     digest = hashlib.sha256()
     for name in sorted(files):

@@ -187,3 +187,12 @@ def model_description_fmi3(block, table: VariableTable, token: str, deps: dict[i
     parts.append("  </ModelStructure>")
     parts.append("</fmiModelDescription>\n")
     return "\n".join(parts)
+
+
+def build_description_fmi3(block) -> str:
+    """``sources/buildDescription.xml``: FMI 3's list of the C sources (fmpy's ``build_platform_binary``
+    rebuilds the binary from it)."""
+    files = "\n".join(f'      <SourceFile name="{f}"/>' for f in ("fmi3Functions.c",) + SOURCE_FILES[1:])
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
+            f'  <BuildConfiguration modelIdentifier="{block.name}">\n    <SourceFileSet language="C99">\n'
+            f'{files}\n    </SourceFileSet>\n  </BuildConfiguration>\n</fmiBuildDescription>\n')

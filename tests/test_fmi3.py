@@ -150,6 +150,24 @@ def test_fmi3_validates_clean(build3, name):
     assert validate(build3(name)) == []
 
 
+def test_fmi3_rebuilt_from_sources_with_fmpy(build3, tmp_path):
+    """sources/buildDescription.xml lets fmpy's CMake build remake the binary; it runs the same."""
+    import zipfile
+
+    from fmpy.build import build_platform_binary
+    with zipfile.ZipFile(build3("pd")) as z:
+        z.extractall(tmp_path)
+    names = sorted(p.name for p in (tmp_path / "binaries").rglob("*.so"))
+    assert names == ["pd.so"] and (tmp_path / "binaries" / "x86_64-linux" / "pd.so").exists()
+    (tmp_path / "binaries" / "x86_64-linux" / "pd.so").unlink()
+    build_platform_binary(tmp_path)
+    md = read_model_description(str(build3("pd")))
+    kw = dict(stop_time=0.05, output_interval=0.01, input=_inputs_signal(md, np.linspace(0, 0.05, 6)))
+    rebuilt, shipped = simulate_fmu(str(tmp_path), **kw), simulate_fmu(str(build3("pd")), **kw)
+    for column in shipped.dtype.names:
+        assert np.allclose(rebuilt[column], shipped[column], rtol=1e-12, atol=1e-12), column
+
+
 @pytest.mark.parametrize("name", ALL)
 def test_fmi3_cs_equals_fmi2_bit_for_bit(build3, build_block, name):
     """fmpy simulates the FMI 3 build in co-simulation; every output equals the FMI 2 build's exactly."""
