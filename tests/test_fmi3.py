@@ -350,20 +350,18 @@ STEPS = [1e-3, 1e-2, 0.0, -1e-3, math.nan, math.inf, 1e22, 1e300, 5e-324]
 VALUES = [0.0, 1.0, -1.0, 1e-3, math.nan, math.inf, -math.inf, 1e300, 7.0, 5e-324]
 
 
-@pytest.mark.parametrize("name", ALL)
-def test_fmi3_fuzz(build3, name):
-    """Random fmi3 call sequences (both interfaces, event mode, hostile values, forged states): every call
-    returns a status (no crash), never Fatal, and a refused call is explained in the log."""
-    raw = Raw3(build3(name))
-    rng = np.random.default_rng(sum(map(ord, name)))
+def fuzz3(raw: Raw3, seed: int, sequences: int, sampled: bool) -> set:
+    """Random fmi3 call sequences on ``raw`` (both interfaces, event mode, hostile values, forged
+    states); every call must return a status, never Fatal, a refusal with a message. Returns the
+    statuses seen (also run under the sanitizers, tests/test_fmi3_sanitizers.py)."""
+    rng = np.random.default_rng(seed)
     nvr = len(raw.md.modelVariables)
     buf, vrs, bools, ints = (dbl * 8)(), (u32 * 8)(), (boo * 8)(), (i32 * 8)()
     flags, last = (boo * 6)(), dbl()
     statuses = set()
-    for _ in range(150):
+    for _ in range(sequences):
         me = raw.md.modelExchange is not None and rng.random() < 0.3
-        c = raw.me() if me else raw.cs(event_mode=_sampled(name) and rng.random() < 0.5,
-                                       early_return=rng.random() < 0.5)
+        c = raw.me() if me else raw.cs(event_mode=sampled and rng.random() < 0.5, early_return=rng.random() < 0.5)
         assert c
         t, states = 0.0, []
         for _ in range(int(rng.integers(5, 25))):
@@ -425,4 +423,10 @@ def test_fmi3_fuzz(build3, name):
         for st in states:
             raw.FreeFMUState(c, C.byref(st))
         raw.FreeInstance(c)
-    assert {0, 3} <= statuses
+    return statuses
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_fmi3_fuzz(build3, name):
+    """Random fmi3 call sequences: no crash, no Fatal, every refusal explained (see :func:`fuzz3`)."""
+    assert {0, 3} <= fuzz3(Raw3(build3(name)), sum(map(ord, name)), 150, _sampled(name))

@@ -1,0 +1,101 @@
+"""The FMI 3 layer under AddressSanitizer + UndefinedBehaviorSanitizer: every block's FMI 3 binary
+rebuilt from its own ``sources/`` with ``-fsanitize=address,undefined`` runs the FMI 3 fuzz
+(tests/test_fmi3.py's :func:`fuzz3`) and a mixed FMI 2 / FMI 3 master run through the sanitized
+native core (its FMI 3 adapters), in a child process with the ASan runtime preloaded, clean."""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from models.registry import BLOCKS
+from test_fmi3 import build3  # noqa: F401  (fixture)
+from test_sanitizers import FLAGS, GENERATED, runtime, sanitized_core
+
+pytestmark = pytest.mark.slow
+HERE = Path(__file__).resolve().parent
+SEQUENCES = 60
+
+CHILD = r"""
+import json, sys
+cfg = json.load(open(sys.argv[1]))
+sys.path.insert(0, cfg["tests"])
+import cosim.native.build as native
+from pathlib import Path
+native._core = native.load_core(Path(cfg["core"]))
+from test_fmi3 import Raw3, fuzz3
+calls = 0
+for name, path in cfg["fmus"].items():
+    raw = Raw3(path)
+    statuses = fuzz3(raw, len(name), cfg["sequences"], cfg["sampled"][name])
+    assert {0, 3} <= statuses, (name, statuses)
+import os, warnings, numpy as np, cosim
+os.environ["ARMCOSIM_NO_ENSURE"] = "1"
+ref = cosim.load(cfg["ssd"])
+mixed = cosim.load(cfg["ssd"])
+with warnings.catch_warnings():
+    warnings.simplefilter("error")
+    for c in mixed.loaded.components[1::2]:
+        mixed.use(c.name, cfg["fmus"][c.fmu.stem])
+a, b = ref.simulate(stop_time=0.05), mixed.simulate(stop_time=0.05)
+assert all(np.array_equal(a[k], b[k]) for k in a.columns)
+print("CLEAN fmi3 fuzz on", len(cfg["fmus"]), "FMUs and a mixed master run")
+"""
+
+
+def sanitized3(src: Path, out_dir: Path, kind: str) -> Path:
+    """``src`` (an FMI 3 FMU) with its binary rebuilt from its own sources under the sanitizer ``kind``."""
+    from fmu.compiler import compile_shared_library
+    from test_sanitizers import _cache
+    with zipfile.ZipFile(src) as zf:
+        sources = {n: zf.read(n) for n in zf.namelist() if n.startswith("sources/")}
+        binary = next(n for n in zf.namelist() if n.startswith("binaries/x86_64-linux/"))
+        digest = hashlib.sha256(repr(sorted(sources.items())).encode() + repr(FLAGS[kind]).encode()).hexdigest()
+        lib = _cache() / kind / f"fmi3-{digest[:20]}.so"
+        if not lib.is_file():
+            lib.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(prefix="armcosim-san3-") as tmp:
+                for n, data in sources.items():
+                    (Path(tmp) / Path(n).name).write_bytes(data)
+                built = Path(tmp) / "out" / "lib.so"
+                built.parent.mkdir()
+                compile_shared_library(Path(tmp), built, extra_flags=FLAGS[kind],
+                                       generated_extra_flags=GENERATED[kind])
+                built.replace(lib.with_suffix(f".{os.getpid()}.tmp"))
+                lib.with_suffix(f".{os.getpid()}.tmp").replace(lib)
+        target = out_dir / Path(src).name
+        with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as zo:
+            for info in zf.infolist():
+                zo.writestr(info, lib.read_bytes() if info.filename == binary else zf.read(info))
+    return target
+
+
+def test_fmi3_layer_under_address_sanitizer(build3, tmp_path, monkeypatch):  # noqa: F811
+    from test_fmi3 import _sampled
+    from tiny_systems import standin_build
+    root = standin_build(tmp_path / "build", names=("trajectory", "pd", "arm2dof"))
+    monkeypatch.setenv("ARMCOSIM_BUILD", str(root))
+    out = tmp_path / "fmus3"
+    out.mkdir()
+    fmus = {name: str(sanitized3(build3(name), out, "address")) for name in BLOCKS}
+    cfg = {"fmus": fmus, "sampled": {n: _sampled(n) for n in BLOCKS}, "sequences": SEQUENCES,
+           "core": str(sanitized_core("address")), "tests": str(HERE), "ssd": "pd"}
+    (tmp_path / "cfg.json").write_text(json.dumps(cfg))
+    (tmp_path / "child.py").write_text(CHILD)
+    env = {**os.environ, "LD_PRELOAD": runtime("address"), "PYTHONMALLOC": "malloc",
+           "ASAN_OPTIONS": "detect_leaks=0:halt_on_error=1:exitcode=77",
+           "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1:exitcode=78"}
+    proc = subprocess.run([sys.executable, str(tmp_path / "child.py"), str(tmp_path / "cfg.json")],
+                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=1800)
+    report = proc.stdout + proc.stderr
+    assert proc.returncode == 0, report[-6000:]
+    for marker in ("ERROR: AddressSanitizer", "runtime error:"):
+        assert marker not in report, report[-6000:]
+    assert "CLEAN fmi3 fuzz" in proc.stdout, report[-3000:]
