@@ -239,6 +239,9 @@ def parse_model_description(data: bytes, origin: str) -> ModelDescription:
     fmi3 = version.startswith("3.")
     if version != "2.0" and not fmi3:
         raise BadFileError(f"{origin}: fmiVersion {version!r} is not supported (FMI 2.0 or 3.0 co-simulation)")
+    if fmi3 and root.find("ModelVariables/ScalarVariable") is not None:
+        raise BadFileError(f"{origin}: fmiVersion {version!r}, but ModelVariables holds FMI 2 ScalarVariable "
+                           "elements (an FMI 2 description with the wrong fmiVersion?)")
     cs = root.find("CoSimulation")
     if cs is None:
         raise BadFileError(f"{origin}: the FMU has no CoSimulation interface (model exchange only)")
@@ -255,14 +258,16 @@ def parse_model_description(data: bytes, origin: str) -> ModelDescription:
     inputs = [v.name for v in variables if v.causality == "input"]
     if fmi3:   # FMI 3 names variables by value reference
         by_index = {v.vr: v for v in variables}
-        unknowns, key, lo, hi = root.findall("ModelStructure/Output"), "valueReference", 0, _VR_MAX
+        unknowns, where, key, lo, hi = (root.findall("ModelStructure/Output"), "ModelStructure/Output valueReference",
+                                        "valueReference", 0, _VR_MAX)
     else:
         by_index = {v.index: v for v in variables}
         outs = root.find("ModelStructure/Outputs")
-        unknowns, key, lo, hi = [] if outs is None else outs.findall("Unknown"), "index", 1, len(variables)
+        unknowns, where, key, lo, hi = ([] if outs is None else outs.findall("Unknown"), "ModelStructure/Outputs index",
+                                        "index", 1, len(variables))
     listed = set()
     for u in unknowns:
-        index = _int(u.get(key), origin, f"ModelStructure output {key}", lo, hi)
+        index = _int(u.get(key), origin, where, lo, hi)
         var = by_index.get(index)
         if var is None:
             raise BadFileError(f"{origin}: ModelStructure lists an output with {key} {index}, which no variable has")

@@ -97,3 +97,43 @@ def test_fmi3_step_failure_names_fmi3(build_root):  # noqa: F811
         with pytest.raises(ModelError, match=r"component 'plant': fmi3DoStep returned Discard at t=.*"
                                              r"fmi3DoStep: state q\[1\] became NaN"):
             system.simulate(stop_time=STOP, native=native)
+
+
+_MD3 = """<?xml version="1.0"?>
+<fmiModelDescription fmiVersion="3.0" modelName="m" instantiationToken="{{t}}">
+  <CoSimulation modelIdentifier="m"/>
+  <ModelVariables>
+    <Float64 name="time" valueReference="9" causality="independent" variability="continuous"/>
+    {variable}
+    <Float64 name="y" valueReference="1" causality="output" variability="continuous"/>
+  </ModelVariables>
+  <ModelStructure><Output valueReference="{output}" dependencies="0"/></ModelStructure>
+</fmiModelDescription>"""
+
+
+@pytest.mark.parametrize("variable, output, message", [
+    ('<Float64 name="u" valueReference="0" causality="input" start="0"><Dimension start="2"/></Float64>', 1,
+     r"variable 'u' is an array; the master connects scalar variables"),
+    ('<Float32 name="u" valueReference="0" causality="input" start="0"/>', 1,
+     r"variable 'u' is Float32; the master drives Float64, Int32 and Boolean variables"),
+    ('<Float64 name="u" valueReference="0" causality="input" start="0"/>', 7,
+     r"ModelStructure lists an output with valueReference 7, which no variable has"),
+    ('<ScalarVariable name="u" valueReference="0" causality="input"><Real start="0"/></ScalarVariable>', 1,
+     r"fmiVersion '3.0', but ModelVariables holds FMI 2 ScalarVariable elements"),
+])
+def test_fmi3_description_problems_are_named(variable, output, message):
+    from cosim.errors import BadFileError
+    from cosim.fmu_file import parse_model_description
+    with pytest.raises(BadFileError, match=r"^m\.fmu: " + message):
+        parse_model_description(_MD3.format(variable=variable, output=output).encode(), "m.fmu")
+
+
+def test_fmi3_description_read_like_fmi2():
+    from cosim.fmu_file import parse_model_description
+    md = parse_model_description(_MD3.format(
+        variable='<Float64 name="u" valueReference="0" causality="input" start="0.5" unit="m"/>', output=1).encode(),
+        "m.fmu")
+    assert (md.fmi_version, md.guid, md.model_identifier) == ("3.0", "{t}", "m")
+    u = md.by_name["u"]
+    assert (u.type, u.vr, u.start, u.unit, u.causality) == ("Real", 0, 0.5, "m", "input")
+    assert md.feedthrough == {"y": ["u"]}
