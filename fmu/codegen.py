@@ -267,6 +267,30 @@ def dependencies(block, table: VariableTable) -> dict[int, list[int]]:
     return deps
 
 
+def initial_dependencies(block, table: VariableTable) -> dict[int, list[int]]:
+    """For each initial unknown (outputs, derivatives, states; by value reference): the value references
+    of the parameters and inputs its value at the end of initialization depends on, from CasADi's
+    sparsity through ``initial`` (and, for sampled blocks, the update at the start instant)."""
+    f, g, h, init = (_as_sx(fn) for fn in (block.derivatives, block.outputs_function, block.update, block.initial))
+    t, x, z, u, p = f.sx_in()
+    x0, z0 = init(t, ca.SX.zeros(x.sparsity()), ca.SX.zeros(z.sparsity()), u, p)
+    z_eval = h(t, x0, z0, u, p) if block.discrete_states else z0
+    known = [(r.vr, p[r.index]) for r in table.rows if r.kind == "parameter" and r.index < p.numel()]
+    known += [(r.vr, u[r.index]) for r in table.rows if r.kind == "input"]
+    rows = [(table.by_name[v.name].vr, e) for v, e in zip(block.outputs, ca.vertsplit(g(t, x0, z_eval, u, p)))]
+    if block.states:
+        rows += [(table.derivative_variable(i).vr, e) for i, e in enumerate(ca.vertsplit(f(t, x0, z_eval, u, p)))]
+        rows += [(table.state_variable(i).vr, e) for i, e in enumerate(ca.vertsplit(x0))]
+    deps: dict[int, list[int]] = {}
+    syms = ca.vertcat(*[s for _, s in known]) if known else ca.SX(0, 1)
+    for vr, expr in rows:
+        if vr in deps:
+            continue
+        cols = ca.jacobian(expr, syms).sparsity().get_col() if known else []
+        deps[vr] = sorted({known[c][0] for c in cols})
+    return deps
+
+
 def _c_string(s: str) -> str:
     return json.dumps(s)  # a JSON string literal is a valid C string literal for ASCII
 

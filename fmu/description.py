@@ -183,7 +183,7 @@ def model_description_fmi3(block, table: VariableTable, token: str, deps: dict[i
     parts.append("  <ModelStructure>")
     parts += _unknowns3("Output", outputs, deps)
     parts += _unknowns3("ContinuousStateDerivative", derivs, deps)
-    parts += _unknowns3("InitialUnknown", initial, {})
+    parts += _unknowns3("InitialUnknown", initial, codegen.initial_dependencies(block, table))
     parts.append("  </ModelStructure>")
     parts.append("</fmiModelDescription>\n")
     return "\n".join(parts)

@@ -430,3 +430,25 @@ def fuzz3(raw: Raw3, seed: int, sequences: int, sampled: bool) -> set:
 def test_fmi3_fuzz(build3, name):
     """Random fmi3 call sequences: no crash, no Fatal, every refusal explained (see :func:`fuzz3`)."""
     assert {0, 3} <= fuzz3(Raw3(build3(name)), sum(map(ord, name)), 150, _sampled(name))
+
+
+@pytest.mark.parametrize("name", ["arm2dof", "adaptive", "trajectory"])
+def test_casadi_imports_the_fmi3_build(build3, build_block, name):
+    """CasADi's DaeBuilder loads the FMI 3 build (its InitialUnknowns list their dependencies): the ODE,
+    its Jacobian and its reverse mode through the FMU equal those of the FMI 2 build to 1e-12."""
+    import casadi
+    rng = np.random.default_rng(3)
+    results = []
+    for path in (build3(name), build_block(name)):
+        dae = casadi.DaeBuilder(name, str(unzipped(path)))
+        f = dae.create("f", ["x", "u"], ["ode"])
+        x, u = rng.normal(size=len(dae.x())) * 0.3, rng.normal(size=len(dae.u())) * 0.3
+        rng = np.random.default_rng(3)   # the same point for both builds
+        v = np.arange(1.0, len(dae.x()) + 1)
+        ode = np.array(f(x, u)).ravel()
+        jx, ju = (np.array(j) for j in f.jacobian()(x, u, ode))
+        bx, bu = (np.array(b).ravel() for b in f.reverse(1)(x, u, ode, v))
+        assert np.allclose(bx, jx.T @ v, rtol=1e-12, atol=1e-12) and np.allclose(bu, ju.T @ v, rtol=1e-12, atol=1e-12)
+        results.append((ode, jx, ju))
+    for a, b in zip(*results):
+        assert np.allclose(a, b, rtol=1e-12, atol=1e-12)
