@@ -105,7 +105,7 @@ int not_allowed(Instance *c, const char *function, int mask);
     do { if (!c) return (int)StatusError; \
          if (!(c->s.state & (mask)) && not_allowed(c, function, (mask))) return (int)StatusError; } while (0)
 
-/* NULL (with *why set) if the instance cannot be made; log_env is freed with it. */
+/* A new instance in Instantiated, or NULL when out of memory; it owns log_env (freed with it). */
 Instance *instance_new(const char *name, InterfaceType type, int logging, LogFunction log, void *log_env,
                        const LayerNames *names);
 void instance_free(Instance *c);

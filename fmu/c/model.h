@@ -1,6 +1,7 @@
 /* The contract between one generated block (config.h + model_functions.c)
- * and the generic FMI 2 layer (fmi2Functions.c), in the manner of the
- * Modelica Reference-FMUs' include/model.h.
+ * and the block-facing core (instance.c) under the FMI 2 and FMI 3 layers
+ * (fmi2Functions.c, fmi3Functions.c), in the manner of the Modelica
+ * Reference-FMUs' include/model.h.
  *
  * config.h, generated per block, must define:
  *   MODEL_IDENTIFIER_STRING, INSTANTIATION_TOKEN
@@ -11,7 +12,8 @@
  *   SAMPLE_PERIOD_INDEX, SOLVER_STEP_INDEX (index into p, or -1)
  *   SZ_ARG, SZ_RES, SZ_IW, SZ_W (largest CasADi work sizes)
  *   VARIABLES[NVR] (VariableInfo), P_START[NP], U_START[NU],
- *   CHECK_MESSAGES[NCHECKS] (CheckMessage), STATE_NAMES[NX] (names of the continuous states)
+ *   CHECK_MESSAGES[NCHECKS] (CheckMessage), STATE_NAMES[NX] (names of the continuous states);
+ *   the tables only where ARMCOSIM_DEFINE_TABLES is defined (instance.c)
  * and include the CasADi header declaring (fmu/codegen.py's model_code says
  * what each computes; w is always mdl_derived(p)):
  *   mdl_derived (p) -> w                                     parameter-only work
@@ -22,6 +24,7 @@
  *   mdl_sample (t, tk, x, z, u, p, w) -> (z_next, y)         if NZ > 0: update at tk, outputs at t
  *   mdl_initial (t, x, z, u, p, w) -> (x0, z0)
  *   mdl_jvp (t, x, z, u, p, w, dx, du) -> (dxdot, dy)        if HAS_JVP
+ *   mdl_vjp (t, x, z, u, p, w, bxdot, by) -> (bx, bu)        if HAS_JVP: the transpose of mdl_jvp
  *   mdl_checks (p) -> CHECK_WIDTH values per check           if NCHECKS
  */
 #ifndef ARMCOSIM_MODEL_H
