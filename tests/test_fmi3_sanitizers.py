@@ -4,20 +4,17 @@ rebuilt from its own ``sources/`` with ``-fsanitize=address,undefined`` runs the
 native core (its FMI 3 adapters), in a child process with the ASan runtime preloaded, clean."""
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import subprocess
 import sys
-import tempfile
-import zipfile
 from pathlib import Path
 
 import pytest
 
 from models.registry import BLOCKS
 from test_fmi3 import build3  # noqa: F401  (fixture)
-from test_sanitizers import FLAGS, GENERATED, runtime, sanitized_core
+from test_sanitizers import runtime, sanitized_core, sanitized_fmu
 
 pytestmark = pytest.mark.slow
 HERE = Path(__file__).resolve().parent
@@ -50,33 +47,6 @@ print("CLEAN fmi3 fuzz on", len(cfg["fmus"]), "FMUs and a mixed master run")
 """
 
 
-def sanitized3(src: Path, out_dir: Path, kind: str) -> Path:
-    """``src`` (an FMI 3 FMU) with its binary rebuilt from its own sources under the sanitizer ``kind``."""
-    from fmu.compiler import compile_shared_library
-    from test_sanitizers import _cache
-    with zipfile.ZipFile(src) as zf:
-        sources = {n: zf.read(n) for n in zf.namelist() if n.startswith("sources/")}
-        binary = next(n for n in zf.namelist() if n.startswith("binaries/x86_64-linux/"))
-        digest = hashlib.sha256(repr(sorted(sources.items())).encode() + repr(FLAGS[kind]).encode()).hexdigest()
-        lib = _cache() / kind / f"fmi3-{digest[:20]}.so"
-        if not lib.is_file():
-            lib.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(prefix="armcosim-san3-") as tmp:
-                for n, data in sources.items():
-                    (Path(tmp) / Path(n).name).write_bytes(data)
-                built = Path(tmp) / "out" / "lib.so"
-                built.parent.mkdir()
-                compile_shared_library(Path(tmp), built, extra_flags=FLAGS[kind],
-                                       generated_extra_flags=GENERATED[kind])
-                built.replace(lib.with_suffix(f".{os.getpid()}.tmp"))
-                lib.with_suffix(f".{os.getpid()}.tmp").replace(lib)
-        target = out_dir / Path(src).name
-        with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as zo:
-            for info in zf.infolist():
-                zo.writestr(info, lib.read_bytes() if info.filename == binary else zf.read(info))
-    return target
-
-
 def test_fmi3_layer_under_address_sanitizer(build3, tmp_path, monkeypatch):  # noqa: F811
     from test_fmi3 import _sampled
     from tiny_systems import standin_build
@@ -84,7 +54,7 @@ def test_fmi3_layer_under_address_sanitizer(build3, tmp_path, monkeypatch):  # n
     monkeypatch.setenv("ARMCOSIM_BUILD", str(root))
     out = tmp_path / "fmus3"
     out.mkdir()
-    fmus = {name: str(sanitized3(build3(name), out, "address")) for name in BLOCKS}
+    fmus = {name: str(sanitized_fmu(build3(name), out, "address")) for name in BLOCKS}
     cfg = {"fmus": fmus, "sampled": {n: _sampled(n) for n in BLOCKS}, "sequences": SEQUENCES,
            "core": str(sanitized_core("address")), "tests": str(HERE), "ssd": "pd"}
     (tmp_path / "cfg.json").write_text(json.dumps(cfg))

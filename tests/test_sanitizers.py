@@ -65,7 +65,7 @@ def sanitized_fmu(src: Path, out_dir: Path, kind: str) -> Path:
     with zipfile.ZipFile(src) as zf:
         names = zf.namelist()
         sources = {n: zf.read(n) for n in names if n.startswith("sources/")}
-        binary = next(n for n in names if n.startswith("binaries/linux64/"))
+        binary = next(n for n in names if n.startswith(("binaries/linux64/", "binaries/x86_64-linux/")))  # FMI 2, 3
         digest = hashlib.sha256(repr(sorted(sources.items())).encode() + repr(FLAGS[kind]).encode()).hexdigest()[:20]
         lib = _cache() / kind / f"{digest}.so"
         if not lib.is_file():
