@@ -452,3 +452,43 @@ def test_casadi_imports_the_fmi3_build(build3, build_block, name):
         results.append((ode, jx, ju))
     for a, b in zip(*results):
         assert np.allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["sensors", "fdi_pca", "fdi_model"])
+def test_fmi3_event_mode_takes_each_sample_with_the_inputs_set_there(build3, build_block, name):
+    """Event mode with early return: one fmi3DoStep over many sample periods ends at each sample instant,
+    fmi3UpdateDiscreteStates announces the next one, and the inputs set in event mode are the ones the
+    sample is taken with, so the outputs equal those of the FMI 2 build stepped once per period with the
+    same inputs, bit for bit."""
+    from fmi_harness import Harness
+    rng = np.random.default_rng(7)
+    raw = Raw3(build3(name))
+    md = raw.md
+    ts = next(v.start for v in md.modelVariables if v.name == make_block(name).sample_period)
+    ts = float(ts)
+    inputs = _names(md, "input")
+    outputs = _names(md, "output")
+    n = 12
+    values = rng.normal(scale=0.2, size=(n, len(inputs)))
+    ref = Harness(build_block(name)).setup()
+    expected = []
+    for k in range(n):
+        ref.set(**{i.replace(".", "__"): float(v) for i, v in zip(inputs, values[k])})
+        expected.append(ref.get(*outputs))
+        ref.fmu.doStep(currentCommunicationPoint=k * ts, communicationStepSize=ts)
+    c = raw.cs(event_mode=True, early_return=True)
+    assert raw.EnterInitializationMode(c, False, 0.0, 0.0, False, 0.0) == 0
+    assert raw.ExitInitializationMode(c) == 0
+    t, end = 0.0, (n + 0.5) * ts
+    flags, next_time = (boo * 5)(), dbl()
+    for k in range(n):
+        raw.set(c, **dict(zip(inputs, map(float, values[k]))))   # in event mode, at the instant
+        assert raw.get(c, outputs) == expected[k], k
+        assert raw.UpdateDiscreteStates(c, *[C.byref(flags, i) for i in range(5)], C.byref(next_time)) == 0
+        assert list(flags) == [False, False, False, False, True] and next_time.value == pytest.approx((k + 1) * ts)
+        assert raw.EnterStepMode(c) == 0
+        status, (event, terminate, early), t = raw.step(c, t, end - t)
+        assert (status, event, terminate, early) == (0, True, False, True), k
+        assert t == pytest.approx((k + 1) * ts, rel=1e-12)
+        assert raw.EnterEventMode(c) == 0
+    raw.FreeInstance(c)
