@@ -492,3 +492,24 @@ def test_fmi3_event_mode_takes_each_sample_with_the_inputs_set_there(build3, bui
         assert t == pytest.approx((k + 1) * ts, rel=1e-12)
         assert raw.EnterEventMode(c) == 0
     raw.FreeInstance(c)
+
+
+def test_fmi3_binary_exports_only_fmi3_symbols(build3):
+    """The shared core and the generated code stay hidden: only the fmi3 API is exported, and the
+    sources needed to rebuild it travel in the archive."""
+    import subprocess
+    import zipfile
+    path = build3("arm2dof")
+    with zipfile.ZipFile(path) as zf:
+        names = set(zf.namelist())
+    assert {"sources/fmi3Functions.c", "sources/instance.c", "sources/instance.h", "sources/model.h",
+            "sources/config.h", "sources/model_functions.c", "sources/fmi3Functions.h",
+            "sources/buildDescription.xml", "binaries/x86_64-linux/arm2dof.so"} <= names
+    assert not any(n.startswith("sources/fmi2") for n in names)
+    lib = f"{unzipped(path)}/binaries/x86_64-linux/arm2dof.so"
+    nm = subprocess.run(["nm", "-D", "--defined-only", lib], capture_output=True, text=True, check=True).stdout
+    exported = {line.split()[-1] for line in nm.splitlines() if line.strip()}
+    assert exported and all(s.startswith("fmi3") for s in exported), sorted(exported)
+    raw = Raw3(path)
+    raw.lib.fmi3GetVersion.restype = C.c_char_p
+    assert raw.lib.fmi3GetVersion() == b"3.0"
