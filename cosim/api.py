@@ -178,7 +178,7 @@ class System:
         component : str
             Component name, e.g. ``"controller"`` or ``"fdi"``.
         fmu : str or os.PathLike
-            An FMI 2.0 co-simulation FMU.
+            An FMI 2.0 or FMI 3.0 co-simulation FMU.
 
         Raises
         ------

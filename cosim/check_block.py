@@ -7,7 +7,7 @@ The checks, in order (``CHECKS``); each ends ``pass``, ``warn``, ``fail`` or
 check           what                                                       where
 ==============  =========================================================  =======
 archive         the file unpacks, modelDescription.xml parses as FMI 2.0   here
-                co-simulation, a binary for this platform is there
+                or 3.0 co-simulation, a binary for this platform is there
 validator       fmpy's validator; its findings are warnings (the contract  here
                 checks what matters to the slot itself)
 ports           the slot's ports (:mod:`cosim.contracts`): present,        here
@@ -16,8 +16,8 @@ ports           the slot's ports (:mod:`cosim.contracts`): present,        here
 parameters      the parameters the shipped scenarios bind (missing: warn)  here
 host            ``needsExecutionTool`` (pythonfmu): what an importer needs here
 call-sequence   instantiate, setup, init, steps, terminate, reset, again   child
-illegal-calls   calls FMI 2 forbids in that state are refused, no crash    child
-state           fmi2Get/SetFMUstate round trip, where claimed              child
+illegal-calls   calls FMI forbids in that state are refused, no crash      child
+state           Get/SetFMUstate round trip, where claimed                  child
 behaviour       the FMU in its slot of a shipped scenario, run by our      child
                 master (:mod:`cosim.behaviour`; tolerances in the
                 contract)
@@ -334,7 +334,7 @@ def register(sub) -> None:
                        description="Run the contract of SLOT on FILE.fmu and print a report; exit 0 only if "
                                    "every required check passes (warnings do not fail).")
     p.add_argument("slot", choices=SLOT_NAMES, metavar="SLOT", help=f"one of {', '.join(SLOT_NAMES)}")
-    p.add_argument("fmu", metavar="FILE.fmu", help="the FMI 2.0 co-simulation FMU to check")
+    p.add_argument("fmu", metavar="FILE.fmu", help="the FMI 2.0 or 3.0 co-simulation FMU to check")
     p.add_argument("--timeout", type=float, default=CHECK_TIMEOUT,
                    help=f"seconds one check may take before the FMU is called hung (default {CHECK_TIMEOUT:g})")
     p.set_defaults(func=cli)

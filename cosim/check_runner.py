@@ -55,8 +55,9 @@ def main(argv=None) -> int:
             if name in fmi_probe.PROBES:
                 if binary is None:
                     mark("loading the binary (dlopen)")
-                    binary = fmi_probe.Binary(unpacked, md, mark)
+                    binary = fmi_probe.binary(unpacked, md, mark)
                 status, message = fmi_probe.PROBES[name](binary, contract)
+                message = binary.say(message)
             elif name == "behaviour":
                 mark("behavioural run")
                 out = behaviour.run(args.slot, args.fmu, contract)
@@ -75,7 +76,7 @@ def main(argv=None) -> int:
             else:
                 status, message = "fail", f"unknown check {name!r}"
         except fmi_probe.ProbeError as exc:
-            status, message = "fail", str(exc)
+            status, message = "fail", binary.say(str(exc)) if binary is not None else str(exc)
         except Exception as exc:  # noqa: BLE001 - a verdict, never a traceback
             tb = traceback.extract_tb(exc.__traceback__)[-1]
             status, message = "fail", f"{type(exc).__name__}: {exc} (at {os.path.basename(tb.filename)}:{tb.lineno})"

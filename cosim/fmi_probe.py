@@ -1,4 +1,9 @@
-"""FMI 2 call-sequence probes of one FMU binary, over bare ctypes (no state checks of ours).
+"""FMI call-sequence probes of one FMU binary, over bare ctypes (no state checks of ours).
+
+The probes are written in FMI 2's calls; an FMI 3 binary is driven through
+:class:`Binary3`, which maps each onto its FMI 3 counterpart (``fmi2SetupExperiment``
+keeps the times for ``fmi3EnterInitializationMode``, Reals are Float64, Integers
+Int32, Booleans C ``bool``) and words every message in FMI 3's names.
 
 Run in the child process of :mod:`cosim.check_block` (a crash here must not
 take the checker down). Each probe returns ``(status, message)`` with status
@@ -27,8 +32,10 @@ from __future__ import annotations
 import ctypes as C
 import math
 
+import re
+
 from .fmu_file import binary_path
-from .slave import CallbackFunctions, _CALLOC, _FREE, RunLog
+from .slave import CallbackFunctions, Logger3T, _CALLOC, _FREE, RunLog, _resource_path
 
 STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 _dbl, _ptr, _i32, _szt = C.c_double, C.c_void_p, C.c_int, C.c_size_t
@@ -79,8 +86,12 @@ class Binary:
         self.instances = 0
 
     def call(self, name, *args, what=None):
-        self.mark(what or name)
+        self.mark(self.say(what or name))
         return self.f[name](*args)
+
+    def say(self, text: str) -> str:
+        """``text`` in this binary's FMI version's names (FMI 2: as it is)."""
+        return text
 
     def last_message(self, instance) -> str:
         return "; ".join(self.log.recent(instance, 1)) or "no message logged"
@@ -95,6 +106,117 @@ class Binary:
         return inst, inst_name
 
 
+
+
+#: FMI 2 names the probes use -> FMI 3's, for the messages of an FMI 3 binary
+_FMI3_WORDS = {
+    "fmi2Instantiate": "fmi3InstantiateCoSimulation", "fmi2GetReal": "fmi3GetFloat64",
+    "fmi2SetReal": "fmi3SetFloat64", "fmi2GetInteger": "fmi3GetInt32", "fmi2GetBoolean": "fmi3GetBoolean",
+    "fmi2GetFMUstate": "fmi3GetFMUState", "fmi2SetFMUstate": "fmi3SetFMUState",
+    "fmi2FreeFMUstate": "fmi3FreeFMUState", "canGetAndSetFMUstate": "canGetAndSetFMUState",
+    "fmi2Status": "fmi3Status", "fmi2Error": "fmi3Error", "FMI 2": "FMI 3",
+    "fmi2SetupExperiment": "setting the start time (for fmi3EnterInitializationMode)",
+}
+_FMI3_PATTERN = re.compile("|".join(sorted(map(re.escape, _FMI3_WORDS), key=len, reverse=True)) + r"|fmi2(?=[A-Z])")
+_B = C.POINTER(C.c_bool)
+_SIGNATURES3 = {
+    "fmi3InstantiateCoSimulation": (_ptr, [C.c_char_p, C.c_char_p, C.c_char_p, C.c_bool, C.c_bool, C.c_bool,
+                                           C.c_bool, _ptr, _szt, _ptr, _ptr, _ptr]),
+    "fmi3FreeInstance": (None, [_ptr]),
+    "fmi3EnterInitializationMode": (_i32, [_ptr, C.c_bool, _dbl, _dbl, C.c_bool, _dbl]),
+    "fmi3ExitInitializationMode": (_i32, [_ptr]), "fmi3Terminate": (_i32, [_ptr]), "fmi3Reset": (_i32, [_ptr]),
+    "fmi3GetFloat64": (_i32, [_ptr, _ptr, _szt, _ptr, _szt]), "fmi3SetFloat64": (_i32, [_ptr, _ptr, _szt, _ptr, _szt]),
+    "fmi3GetInt32": (_i32, [_ptr, _ptr, _szt, _ptr, _szt]), "fmi3GetBoolean": (_i32, [_ptr, _ptr, _szt, _B, _szt]),
+    "fmi3DoStep": (_i32, [_ptr, _dbl, _dbl, C.c_bool, _B, _B, _B, C.POINTER(_dbl)]),
+}
+_STATE_SIGNATURES3 = {
+    "fmi3GetFMUState": (_i32, [_ptr, _ptr]), "fmi3SetFMUState": (_i32, [_ptr, _ptr]),
+    "fmi3FreeFMUState": (_i32, [_ptr, _ptr]),
+}
+
+
+class Binary3(Binary):
+    """The fmi3 functions of one FMU behind the FMI 2 calls the probes make (see the module docstring)."""
+
+    def __init__(self, unpacked, md, mark):
+        self.md, self.mark = md, mark
+        self.resources = _resource_path((unpacked / "resources").resolve().as_uri()).encode()
+        path = binary_path(unpacked, md)
+        self.lib = C.CDLL(str(path))
+        fn3, missing = {}, []
+        for name, (res, args) in {**_SIGNATURES3, **_STATE_SIGNATURES3}.items():
+            try:
+                fn = getattr(self.lib, name)
+            except AttributeError:
+                if name in _SIGNATURES3:
+                    missing.append(name)
+                continue
+            fn.restype, fn.argtypes = res, args
+            fn3[name] = fn
+        if missing:
+            raise ProbeError(f"{path.name} does not export {', '.join(missing)}")
+        self.messages: list[str] = []
+        self.logger = Logger3T(self._log)
+        self.times: dict[int, tuple] = {}
+        self.instances = 0
+        flags = (C.c_bool(), C.c_bool(), C.c_bool(), _dbl())
+        step_flags = [C.byref(x) for x in flags]
+
+        def get_bool(inst, vrs, n, out):
+            buf = (C.c_bool * max(1, n))()
+            status = fn3["fmi3GetBoolean"](inst, vrs, n, buf, n)
+            for k in range(n):
+                out[k] = int(buf[k])
+            return status
+
+        def setup(inst, tol_defined, tol, start, stop_defined, stop):
+            self.times[inst] = (start, bool(stop_defined), stop)
+            return 0
+
+        def enter(inst):
+            start, stop_defined, stop = self.times.get(inst, (0.0, False, 0.0))
+            return fn3["fmi3EnterInitializationMode"](inst, False, 0.0, start, stop_defined, stop)
+
+        self.f = {
+            "fmi2FreeInstance": fn3["fmi3FreeInstance"],
+            "fmi2SetupExperiment": setup, "fmi2EnterInitializationMode": enter,
+            "fmi2ExitInitializationMode": fn3["fmi3ExitInitializationMode"],
+            "fmi2Terminate": fn3["fmi3Terminate"], "fmi2Reset": fn3["fmi3Reset"],
+            "fmi2GetReal": lambda i, v, n, x: fn3["fmi3GetFloat64"](i, v, n, x, n),
+            "fmi2SetReal": lambda i, v, n, x: fn3["fmi3SetFloat64"](i, v, n, x, n),
+            "fmi2GetInteger": lambda i, v, n, x: fn3["fmi3GetInt32"](i, v, n, x, n),
+            "fmi2GetBoolean": get_bool,
+            "fmi2DoStep": lambda i, t, h, _no_set_prior: fn3["fmi3DoStep"](i, t, h, True, *step_flags),
+        }
+        for two, three in (("fmi2GetFMUstate", "fmi3GetFMUState"), ("fmi2SetFMUstate", "fmi3SetFMUState"),
+                           ("fmi2FreeFMUstate", "fmi3FreeFMUState")):
+            if three in fn3:
+                self.f[two] = fn3[three]
+        self._instantiate = fn3["fmi3InstantiateCoSimulation"]
+
+    def _log(self, env, status, category, message):  # pragma: no cover - FMU driven
+        self.messages.append((message or b"").decode("utf-8", "replace"))
+
+    def say(self, text: str) -> str:
+        return _FMI3_PATTERN.sub(lambda m: _FMI3_WORDS.get(m.group(0), "fmi3"), text)
+
+    def last_message(self, instance) -> str:
+        return self.messages[-1] if self.messages else "no message logged"
+
+    def instantiate(self):
+        self.instances += 1
+        inst_name = f"probe{self.instances}"
+        self.mark("fmi3InstantiateCoSimulation")
+        inst = self._instantiate(inst_name.encode(), self.md.guid.encode(), self.resources, False, True, False,
+                                 False, None, 0, None, self.logger, None)
+        if not inst:
+            raise ProbeError(f"fmi3InstantiateCoSimulation returned NULL ({self.last_message(inst_name)})")
+        return inst, inst_name
+
+
+def binary(unpacked, md, mark) -> Binary:
+    """The probes' view of the FMU's binary: :class:`Binary` (FMI 2) or :class:`Binary3` (FMI 3)."""
+    return (Binary3 if md.fmi_version.startswith("3") else Binary)(unpacked, md, mark)
 
 
 class Values:

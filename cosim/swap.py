@@ -54,7 +54,7 @@ def swap_component(loaded: LoadedSystem, name: str, fmu) -> tuple[LoadedSystem, 
         Unknown component, or the new FMU cannot take the component's place
         (every problem listed, with the slot's contract where there is one).
     cosim.errors.BadFileError, cosim.errors.MissingFileError
-        ``fmu`` is not a readable FMI 2 co-simulation FMU.
+        ``fmu`` is not a readable FMI 2 or FMI 3 co-simulation FMU.
     """
     names = [c.name for c in loaded.components]
     if name not in names:

@@ -125,3 +125,56 @@ def test_pytest_plugin_runs_the_same_checks_as_items(contract_build, foreign_fmu
     assert "1 failed, 17 passed, 2 skipped" in out, out
     assert "FAILED ::armcosim-block[controller:cpd_missing_port.fmu]::ports" in out
     assert "cpd_missing_port.fmu does not fill the controller slot: ports: no output 'tau[2]'" in out
+
+
+@pytest.fixture(scope="module")
+def fmi3_build(tmp_path_factory):
+    """``fmi3_build(block)`` -> the FMI 3 FMU of a registered block, built once per module."""
+    from fmu.build import build_fmu
+    from models.registry import make_block
+    out, made = tmp_path_factory.mktemp("fmus3"), {}
+
+    def _build(name):
+        if name not in made:
+            made[name] = build_fmu(make_block(name), out, fmi_version=3)
+        return made[name]
+    return _build
+
+
+@pytest.mark.parametrize("slot_name, block", [("controller", "pd"), ("plant", "arm2dof"), ("sensors", "sensors"),
+                                              ("fdi", "fdi_model")])
+def test_our_fmi3_blocks_pass_check_block_in_fmi3_words(contract_build, fmi3_build, slot_name, block):  # noqa: F811
+    report = check_block(slot_name, fmi3_build(block))
+    assert [r for r in report.results if r.status not in ("pass", "skip", "warn")] == [], report.format()
+    for name in ("call-sequence", "illegal-calls", "state"):
+        assert report.result(name).status == "pass", report.format()
+    illegal = report.result("illegal-calls").message
+    assert "fmi3DoStep before initialization (Error)" in illegal and "fmi2" not in illegal
+
+
+def test_an_fmi3_description_over_an_fmi2_binary_fails_naming_the_fmi3_functions(contract_build, fmi3_build,  # noqa: F811
+                                                                                   build_block, tmp_path):
+    import zipfile
+    three, two = fmi3_build("pd"), build_block("pd")
+    broken = tmp_path / "pd_fmi2_binary.fmu"
+    with zipfile.ZipFile(three) as z3, zipfile.ZipFile(two) as z2, zipfile.ZipFile(broken, "w") as out:
+        so2 = next(n for n in z2.namelist() if n.startswith("binaries/") and n.endswith(".so"))
+        for n in z3.namelist():
+            data = z3.read(n)
+            if n.startswith("binaries/") and n.endswith(".so"):
+                data = z2.read(so2)
+            out.writestr(n, data)
+    report = check_block("controller", broken)
+    archive = report.result("archive")
+    assert archive.status == "fail" and report.result("call-sequence").status == "skip"
+    assert "does not export fmi3InstantiateCoSimulation" in archive.message, archive.message
+
+
+def test_probe_messages_of_an_fmi3_binary_use_fmi3_names():
+    from cosim.fmi_probe import Binary3
+    say = Binary3.say
+    assert say(None, "fmi2DoStep returned status 7 (not an fmi2Status) at t=0 (x)") == \
+        "fmi3DoStep returned status 7 (not an fmi3Status) at t=0 (x)"
+    assert say(None, "fmi2GetReal of an unknown value reference; FMI 2 forbids them; importers expect fmi2Error") == \
+        "fmi3GetFloat64 of an unknown value reference; FMI 3 forbids them; importers expect fmi3Error"
+    assert say(None, "after fmi2SetFMUstate, canGetAndSetFMUstate") == "after fmi3SetFMUState, canGetAndSetFMUState"
