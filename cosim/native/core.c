@@ -81,8 +81,26 @@ size_t cosim_abi_layout(size_t *out, size_t cap)
     return COSIM_LAYOUT_SIZE;
 }
 
+int cosim_fmi3_doStep(void *p, double t, double h, int no_set_prior);
+
+/* The FMI 3 spelling of the fmi2 function an op called, for a slave stepped through the FMI 3 adapters. */
+static const char *api_name(const Ctx *c, int slave, const char *func)
+{
+    static const char *const names[][2] = {
+        {"fmi2DoStep", "fmi3DoStep"}, {"fmi2GetReal", "fmi3GetFloat64"}, {"fmi2SetReal", "fmi3SetFloat64"},
+        {"fmi2GetInteger", "fmi3GetInt32"}, {"fmi2SetInteger", "fmi3SetInt32"},
+        {"fmi2GetBoolean", "fmi3GetBoolean"}, {"fmi2SetBoolean", "fmi3SetBoolean"},
+        {"fmi2SetInteger (override)", "fmi3SetInt32 (override)"}, {"fmi2Set (override)", "fmi3Set (override)"}};
+    size_t i;
+    if (slave < 0 || slave >= c->n_slaves || !c->slaves || c->slaves[slave].doStep != cosim_fmi3_doStep) return func;
+    for (i = 0; i < sizeof names / sizeof names[0]; i++)
+        if (strcmp(func, names[i][0]) == 0) return names[i][1];
+    return func;
+}
+
 static int fail(Ctx *c, int code, int slave, int status, long long n, int op, int pos, const char *func)
 {
+    func = api_name(c, slave, func);
     c->err_code = code; c->err_slave = slave; c->err_status = status;
     c->err_step = n; c->err_op = op; c->err_pos = pos; c->err_func = func;
     return -1;
@@ -384,4 +402,84 @@ void cosim_logger(void *env, const char *instance, int status, const char *categ
     log->len += k;
     log->buf[log->len++] = '\n';
     log->buf[log->len] = 0;
+}
+
+/* ---- FMI 3 co-simulation slaves behind fmi2-shaped functions ----------------
+ *
+ * A Slave whose instance is an Fmi3Instance and whose functions are these
+ * steps exactly like an FMI 2 one: the loop above never knows. Booleans
+ * travel as int in the loop's buffers and as C bool in FMI 3; they are
+ * converted in chunks. The instance is made with eventModeUsed = false, so
+ * fmi3DoStep never returns early; a request to terminate is not an error
+ * (the FMI 2 loop has no such request either) and is ignored. */
+#define FMI3_CHUNK 64
+
+int cosim_fmi3_doStep(void *p, double t, double h, int no_set_prior)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)p;
+    bool event = false, terminate = false, early = false;
+    double last = t;
+    return s->doStep(s->instance, t, h, no_set_prior != 0, &event, &terminate, &early, &last);
+}
+
+int cosim_fmi3_setReal(void *p, const unsigned *vr, size_t n, const double *v)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)p;
+    return s->setFloat64(s->instance, vr, n, v, n);
+}
+
+int cosim_fmi3_getReal(void *p, const unsigned *vr, size_t n, double *v)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)p;
+    return s->getFloat64(s->instance, vr, n, v, n);
+}
+
+int cosim_fmi3_setInteger(void *p, const unsigned *vr, size_t n, const int *v)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)p;
+    return s->setInt32(s->instance, vr, n, v, n);
+}
+
+int cosim_fmi3_getInteger(void *p, const unsigned *vr, size_t n, int *v)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)p;
+    return s->getInt32(s->instance, vr, n, v, n);
+}
+
+/* Booleans between the loop's ints and FMI 3's bools, a chunk at a time. */
+static int fmi3_booleans(const Fmi3Instance *s, const unsigned *vr, size_t n, int *v, int set)
+{
+    bool b[FMI3_CHUNK];
+    size_t done = 0, k, i;
+    int st, worst = 0;
+    do {
+        k = n - done > FMI3_CHUNK ? FMI3_CHUNK : n - done;
+        if (set)
+            for (i = 0; i < k; i++) b[i] = v[done + i] != 0;
+        st = set ? s->setBoolean(s->instance, n ? vr + done : vr, k, b, k)
+                 : s->getBoolean(s->instance, n ? vr + done : vr, k, b, k);
+        if (st > worst) worst = st;
+        if (st > 1) return st;
+        if (!set)
+            for (i = 0; i < k; i++) v[done + i] = b[i] ? 1 : 0;
+        done += k;
+    } while (done < n);
+    return worst;
+}
+
+int cosim_fmi3_setBoolean(void *p, const unsigned *vr, size_t n, const int *v)
+{
+    return fmi3_booleans((const Fmi3Instance *)p, vr, n, (int *)v, 1);   /* only read when set */
+}
+
+int cosim_fmi3_getBoolean(void *p, const unsigned *vr, size_t n, int *v)
+{
+    return fmi3_booleans((const Fmi3Instance *)p, vr, n, v, 0);
+}
+
+/* fmi3LogMessageCallback: the message into the run's Log, after the instance's name. */
+void cosim_fmi3_logger(void *env, int status, const char *category, const char *message)
+{
+    const Fmi3Instance *s = (const Fmi3Instance *)env;
+    if (s) cosim_logger(s->log, s->name, status, category, "%s", message ? message : "");
 }
