@@ -461,3 +461,13 @@ def test_cli_error_is_one_line(tmp_path, capsys, argv, message):
     errors = [l for l in capsys.readouterr().err.splitlines() if "warning" not in l]
     assert len(errors) == 1                                  # one line, no traceback
     assert errors[0].startswith("armcosim: error: ") and message in errors[0]
+
+
+def test_robust_spread_of_all_columns_at_once_equals_column_by_column():
+    from workflows.evaluate import _mad_std, mad_std_columns
+    rng = np.random.default_rng(5)
+    r = rng.normal(size=(301, 6)) * np.arange(1, 7)
+    assert mad_std_columns(r).tolist() == [_mad_std(r[:, c]) for c in range(6)]
+    r[:3, 2], r[7, 4] = np.nan, np.inf            # a lagged start, a broken sample: column by column
+    got = mad_std_columns(r)
+    assert got.tolist() == [_mad_std(r[:, c]) for c in range(6)] and np.isfinite(got).all()

@@ -424,22 +424,31 @@ def _mad_std(r):
     return float(1.4826 * np.median(np.abs(r - np.median(r)))) if r.size else float("nan")
 
 
+def mad_std_columns(r) -> np.ndarray:
+    """:func:`_mad_std` of each column of ``r``: all columns in one median when every value is finite."""
+    if r.size and np.isfinite(r).all():
+        return 1.4826 * np.median(np.abs(r - np.median(r, axis=0)), axis=0)
+    return np.array([_mad_std(r[:, c]) for c in range(r.shape[1])])
+
+
 def residuals(series: Series, calm) -> tuple[np.ndarray, list]:
     """``z - reference`` per channel at the best lag (0..MAX_LAG samples), and the lags.
 
-    ``calm`` marks the fault-free samples after start-up the lag is fitted on.
+    ``calm`` marks the fault-free samples after start-up the lag is fitted on; a
+    channel takes the first lag of least spread (robust std of its calm residuals).
     """
     z, ref = np.asarray(series.z, float), np.asarray(series.reference, float)
+    tried = [z - _lagged(ref, lag) for lag in range(MAX_LAG + 1)]
+    spreads = [mad_std_columns(r[calm]) for r in tried]
     res, lags = np.empty_like(z), []
     for c in range(z.shape[1]):
-        best = None
-        for lag in range(MAX_LAG + 1):
-            r = z[:, c] - _lagged(ref[:, c], lag)
-            spread = _mad_std(r[calm])
-            if best is None or (math.isfinite(spread) and not spread >= best[0]):
-                best = (spread, lag, r)
-        res[:, c] = best[2]
-        lags.append(best[1])
+        best = 0
+        for lag in range(1, MAX_LAG + 1):
+            spread = spreads[lag][c]
+            if math.isfinite(spread) and not spread >= spreads[best][c]:
+                best = lag
+        res[:, c] = tried[best][:, c]
+        lags.append(best)
     return res, lags
 
 
@@ -526,7 +535,7 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         calm = free_after if free_after.sum() >= 10 else ~faulty
         res, lags = residuals(series, calm)
         sig = ([float(s) for s in sigma] if sigma is not None else
-               [_mad_std(res[calm, c]) for c in range(N_CHANNELS)])
+               [float(v) for v in mad_std_columns(res[calm])])
         source = "given" if sigma is not None else "estimated from the fault-free samples"
         eff = effects(res, truth)
         with np.errstate(invalid="ignore"):
