@@ -14,18 +14,29 @@ def fmu_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("fmus")
 
 
-@pytest.fixture(scope="session")
-def build_block(fmu_dir):
-    """``build_block(name)`` -> path of the FMU of registered block ``name``."""
+def _builder(out, **options):
+    """``build(name)`` -> path of the FMU of registered block ``name`` in ``out``, built once."""
     from fmu.build import build_fmu
     from models.registry import make_block
     made = {}
 
     def _build(name):
         if name not in made:
-            made[name] = build_fmu(make_block(name), fmu_dir)
+            made[name] = build_fmu(make_block(name), out, **options)
         return made[name]
     return _build
+
+
+@pytest.fixture(scope="session")
+def build_block(fmu_dir):
+    """``build_block(name)`` -> path of the FMU of registered block ``name``."""
+    return _builder(fmu_dir)
+
+
+@pytest.fixture(scope="session")
+def build3(tmp_path_factory):
+    """``build3(name)`` -> path of the FMI 3 FMU of registered block ``name``."""
+    return _builder(tmp_path_factory.mktemp("fmus3"), fmi_version=3)
 
 
 @pytest.fixture(scope="session")

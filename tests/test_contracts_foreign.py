@@ -127,24 +127,10 @@ def test_pytest_plugin_runs_the_same_checks_as_items(contract_build, foreign_fmu
     assert "cpd_missing_port.fmu does not fill the controller slot: ports: no output 'tau[2]'" in out
 
 
-@pytest.fixture(scope="module")
-def fmi3_build(tmp_path_factory):
-    """``fmi3_build(block)`` -> the FMI 3 FMU of a registered block, built once per module."""
-    from fmu.build import build_fmu
-    from models.registry import make_block
-    out, made = tmp_path_factory.mktemp("fmus3"), {}
-
-    def _build(name):
-        if name not in made:
-            made[name] = build_fmu(make_block(name), out, fmi_version=3)
-        return made[name]
-    return _build
-
-
 @pytest.mark.parametrize("slot_name, block", [("controller", "pd"), ("plant", "arm2dof"), ("sensors", "sensors"),
                                               ("fdi", "fdi_model")])
-def test_our_fmi3_blocks_pass_check_block_in_fmi3_words(contract_build, fmi3_build, slot_name, block):  # noqa: F811
-    report = check_block(slot_name, fmi3_build(block))
+def test_our_fmi3_blocks_pass_check_block_in_fmi3_words(contract_build, build3, slot_name, block):  # noqa: F811
+    report = check_block(slot_name, build3(block))
     assert [r for r in report.results if r.status not in ("pass", "skip", "warn")] == [], report.format()
     for name in ("call-sequence", "illegal-calls", "state"):
         assert report.result(name).status == "pass", report.format()
@@ -152,10 +138,10 @@ def test_our_fmi3_blocks_pass_check_block_in_fmi3_words(contract_build, fmi3_bui
     assert "fmi3DoStep before initialization (Error)" in illegal and "fmi2" not in illegal
 
 
-def test_an_fmi3_description_over_an_fmi2_binary_fails_naming_the_fmi3_functions(contract_build, fmi3_build,  # noqa: F811
+def test_an_fmi3_description_over_an_fmi2_binary_fails_naming_the_fmi3_functions(contract_build, build3,  # noqa: F811
                                                                                    build_block, tmp_path):
     import zipfile
-    three, two = fmi3_build("pd"), build_block("pd")
+    three, two = build3("pd"), build_block("pd")
     broken = tmp_path / "pd_fmi2_binary.fmu"
     with zipfile.ZipFile(three) as z3, zipfile.ZipFile(two) as z2, zipfile.ZipFile(broken, "w") as out:
         so2 = next(n for n in z2.namelist() if n.startswith("binaries/") and n.endswith(".so"))

@@ -22,20 +22,6 @@ LOGGER = C.CFUNCTYPE(None, ptr, i32, C.c_char_p, C.c_char_p)
 TAG_BYTES = 48   # magic, size, 40-byte token (fmu/c/instance.c StateTag)
 
 
-@pytest.fixture(scope="session")
-def build3(tmp_path_factory):
-    """``build3(name)`` -> path of the FMI 3 FMU of registered block ``name``."""
-    from fmu.build import build_fmu
-    from models.registry import make_block
-    out, made = tmp_path_factory.mktemp("fmus3"), {}
-
-    def _build(name):
-        if name not in made:
-            made[name] = build_fmu(make_block(name), out, fmi_version=3)
-        return made[name]
-    return _build
-
-
 class Raw3:
     """The FMU's fmi3 functions through bare ctypes (statuses returned, never checked), with its log."""
 
