@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 
 from models.registry import BLOCKS
-from test_fmi3 import build3  # noqa: F401  (fixture)
 from test_sanitizers import runtime, sanitized_core, sanitized_fmu
 
 pytestmark = pytest.mark.slow
@@ -47,7 +46,7 @@ print("CLEAN fmi3 fuzz on", len(cfg["fmus"]), "FMUs and a mixed master run")
 """
 
 
-def test_fmi3_layer_under_address_sanitizer(build3, tmp_path, monkeypatch):  # noqa: F811
+def test_fmi3_layer_under_address_sanitizer(build3, tmp_path, monkeypatch):
     from test_fmi3 import _sampled
     from tiny_systems import standin_build
     root = standin_build(tmp_path / "build", names=("trajectory", "pd", "arm2dof"))
