@@ -4,7 +4,7 @@
   tables, the scenario files and the slot contracts (a changed block, scenario or contract
   without a regenerated reference fails here, with the command that fixes it);
 - every variable of every block, every scenario and every slot port appears in it;
-- no tracked file points outside the repository (a clone has no ``../shared``);
+- no tracked file points outside the repository (a clone holds only what is tracked);
 - every relative link in the README and docs/ names a file that exists.
 """
 from __future__ import annotations
