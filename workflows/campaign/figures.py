@@ -79,24 +79,35 @@ def _panels(runs):
     return dets, algs
 
 
-def roc(path: Path, runs: list, samples: Samples) -> Path:
-    """ROC curves: detection against false-alarm rate, one curve per fault size; rows detector x algorithm."""
-    plt = _plt()
+def _kind_grid(plt, runs):
+    """One row per detector x algorithm, one column per fault kind of the late single faults:
+    ``(fig, ax, pairs, kinds)``."""
     dets, algs = _panels(runs)
     kinds = sorted({r["kind"] for r in runs if _late_single(r)})
     pairs = [(d, a) for d in dets for a in algs]
     fig, ax = _axes(plt, len(pairs), max(1, len(kinds)))
+    return fig, ax, pairs, kinds
+
+
+def _sizes(runs, det, alg, kind):
+    """``(label, rows)`` per fault size of ``kind`` with finished runs of ``det`` under ``alg``."""
+    for size in sorted({r["size_noise"] for r in runs if r["kind"] == kind}):
+        rows = _ok_rows(runs, detector=det, algorithm=alg, kind=kind, size_noise=size)
+        if rows:
+            yield ("stuck" if kind == "stuck" else f"{size:g} sigma"), rows
+
+
+def roc(path: Path, runs: list, samples: Samples) -> Path:
+    """ROC curves: detection against false-alarm rate, one curve per fault size; rows detector x algorithm."""
+    plt = _plt()
+    fig, ax, pairs, kinds = _kind_grid(plt, runs)
     for row, (det, alg) in enumerate(pairs):
         thr = sweep_thresholds(samples.T[samples.of(_ok_rows(runs, detector=det, algorithm=alg))])
         for b, kind in enumerate(kinds):
             axis = ax[row][b]
-            for size in sorted({r["size_noise"] for r in runs if r["kind"] == kind}):
-                rows = _ok_rows(runs, detector=det, algorithm=alg, kind=kind, size_noise=size)
-                if not rows:
-                    continue
+            for label, rows in _sizes(runs, det, alg, kind):
                 free, faulty = samples.T[samples.free(rows)], samples.T[samples.of(rows) & (samples.truth > 0)]
                 far, hit = rates_at(free, faulty, thr)
-                label = "stuck" if kind == "stuck" else f"{size:g} sigma"
                 line, = axis.plot(np.maximum(far, FAR_FLOOR), hit, label=label)
                 limit = runs[next(iter(rows))]["T_limit"]
                 f0, d0 = rates_at(free, faulty, [limit])
@@ -215,20 +226,14 @@ def by_sensor(path: Path, fine: list, x: str = "size_noise", floor: dict | None 
 def delays(path: Path, runs: list) -> Path:
     """Distribution of detection delays: share of runs detected within a delay (missed never are)."""
     plt = _plt()
-    dets, algs = _panels(runs)
-    kinds = sorted({r["kind"] for r in runs if _late_single(r)})
-    pairs = [(d, a) for d in dets for a in algs]
-    fig, ax = _axes(plt, len(pairs), max(1, len(kinds)))
+    fig, ax, pairs, kinds = _kind_grid(plt, runs)
     for row, (det, alg) in enumerate(pairs):
         for b, kind in enumerate(kinds):
             axis = ax[row][b]
-            for size in sorted({r["size_noise"] for r in runs if r["kind"] == kind}):
-                rs = [runs[i] for i in _ok_rows(runs, detector=det, algorithm=alg, kind=kind, size_noise=size)]
-                if not rs:
-                    continue
+            for label, rows in _sizes(runs, det, alg, kind):
+                rs = [runs[i] for i in rows]
                 d = np.sort([r["delay"] for r in rs if r["delay"] is not None and np.isfinite(r["delay"])])
                 y = np.arange(1, d.size + 1) / len(rs)
-                label = "stuck" if kind == "stuck" else f"{size:g} sigma"
                 axis.step(np.concatenate([[0.0], 1000 * d]), np.concatenate([[0.0], y]), where="post",
                           label=f"{label} ({100 * d.size / len(rs):.0f} % detected)")
             _rate_axis(axis, f"{det} ({alg}), {kind}", "delay to a sustained alarm (ms)",
