@@ -5,15 +5,12 @@ native core (its FMI 3 adapters), in a child process with the ASan runtime prelo
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from models.registry import BLOCKS
-from test_sanitizers import runtime, sanitized_core, sanitized_fmu
+from test_sanitizers import run_sanitized, runtime, sanitized_core, sanitized_fmu
 
 pytestmark = pytest.mark.slow
 HERE = Path(__file__).resolve().parent
@@ -58,13 +55,5 @@ def test_fmi3_layer_under_address_sanitizer(build3, tmp_path, monkeypatch):
            "core": str(sanitized_core("address")), "tests": str(HERE), "ssd": "pd"}
     (tmp_path / "cfg.json").write_text(json.dumps(cfg))
     (tmp_path / "child.py").write_text(CHILD)
-    env = {**os.environ, "LD_PRELOAD": runtime("address"), "PYTHONMALLOC": "malloc",
-           "ASAN_OPTIONS": "detect_leaks=0:halt_on_error=1:exitcode=77",
-           "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1:exitcode=78"}
-    proc = subprocess.run([sys.executable, str(tmp_path / "child.py"), str(tmp_path / "cfg.json")],
-                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=1800)
-    report = proc.stdout + proc.stderr
-    assert proc.returncode == 0, report[-6000:]
-    for marker in ("ERROR: AddressSanitizer", "runtime error:"):
-        assert marker not in report, report[-6000:]
-    assert "CLEAN fmi3 fuzz" in proc.stdout, report[-3000:]
+    stdout, report = run_sanitized(tmp_path / "child.py", tmp_path / "cfg.json", runtime("address"), tmp_path)
+    assert "CLEAN fmi3 fuzz" in stdout, report[-3000:]

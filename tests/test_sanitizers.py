@@ -111,19 +111,29 @@ def run_driver(kind, build_block, tiny_fmus, tmp_path, **extra):
     cfg = {"sanitizer": kind, "fmus": fmus, "tiny": tiny, "core": str(sanitized_core(kind)), "build": str(root),
            "tmp": str(tmp_path), **extra}
     (tmp_path / "cfg.json").write_text(json.dumps(cfg))
-    env = {**os.environ, "LD_PRELOAD": lib, "PYTHONMALLOC": "malloc",
+    stdout, report = run_sanitized(HERE / "sanitizer_driver.py", tmp_path / "cfg.json", lib, tmp_path)
+    clean = [line for line in stdout.splitlines() if line.startswith("CLEAN ")]
+    assert clean, report[-3000:]
+    return clean[0]
+
+
+def run_sanitized(script: Path, cfg: Path, preload: str, cwd: Path) -> tuple[str, str]:
+    """Run ``script cfg`` in a child Python with the sanitizer runtime ``preload``.
+
+    Asserts that it exited 0 and that no sanitizer reported anything; returns its
+    stdout and the whole report (stdout + stderr).
+    """
+    env = {**os.environ, "LD_PRELOAD": preload, "PYTHONMALLOC": "malloc",
            "ASAN_OPTIONS": "detect_leaks=0:halt_on_error=1:exitcode=77",
            "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1:exitcode=78",
            "TSAN_OPTIONS": "halt_on_error=1:exitcode=66:report_signal_unsafe=0"}
-    proc = subprocess.run([sys.executable, str(HERE / "sanitizer_driver.py"), str(tmp_path / "cfg.json")],
-                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=1800)
+    proc = subprocess.run([sys.executable, str(script), str(cfg)],
+                          capture_output=True, text=True, env=env, cwd=cwd, timeout=1800)
     report = proc.stdout + proc.stderr
     assert proc.returncode == 0, report[-6000:]
     for marker in ("ERROR: AddressSanitizer", "runtime error:", "WARNING: ThreadSanitizer"):
         assert marker not in report, report[-6000:]
-    clean = [line for line in proc.stdout.splitlines() if line.startswith("CLEAN ")]
-    assert clean, report[-3000:]
-    return clean[0]
+    return proc.stdout, report
 
 
 def test_address_and_undefined_behaviour_sanitizers_run_clean(build_block, tiny_fmus, tmp_path):
