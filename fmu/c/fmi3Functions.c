@@ -16,7 +16,7 @@
  * same value references. The independent variable `time` gets the value
  * reference after the last variable (TIME_VR), readable with fmi3GetFloat64.
  *
- * Sampled blocks (sensors, fdi_pca, fdi_model) and the FMI 3 standard: we
+ * Sampled blocks (a Block with a sample period) and the FMI 3 standard: we
  * read a block sampled with period Ts in co-simulation as a model with time
  * events at t_start + k Ts, exposed through co-simulation's event mode
  * (hasEventMode="true", no clock variables):
