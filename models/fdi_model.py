@@ -40,6 +40,17 @@ Timing of the inputs (any master)
   transient's torque steps of 100 N.m would teach it noise; until then its
   uncertainty counts as torque noise). Measured: 0.0 under Gauss-Seidel, 1.0-1.1
   under Jacobi at a 10 ms exchange, 0.2 at 1 ms. One calibration serves all.
+- *The first samples may not be the plant's.* A master whose initialization
+  does not settle the loop plant -> sensors -> detector delivers a first
+  sample off the plant: Ecos propagates the initial outputs once (the
+  detector's first acceleration sample is computed at zero torque, 7000 noise
+  stds off), fmpy.ssp starts every connector at 0. Started from it, the
+  filters learn the error into their model unknowns and alarm for the rest of
+  the run (in Ecos ``fdi_closed_loop`` alarmed on 67 % of its fault-free
+  samples). A warm-up sample (``n_warmup``) with a channel further than
+  ``reinit_gate`` (50) std from every observer's prediction initialises the
+  observers again, from that sample. It never fires on our masters' runs
+  (their results are bit for bit those without it).
 - *Torque steps at sample instants.* A controller fed the sampled ``zhat``
   steps its torque there; each observer allows an acceleration step at the
   instant, from the torque's roughness (``jump_gain``, ``jump_max``) and from a
@@ -152,6 +163,13 @@ Known limits (measured, see benchmarks/eval_fdi_model.py)
   velocity knows; they are detected late or named as the position, and are not
   corrected (two channels of the joint in doubt). A stuck velocity there can
   destabilise the loop with raw z and ``zhat`` alike.
+- A first sample off the plant by less than ``reinit_gate`` std of the
+  observers' prediction is learnt, not forgotten: the angles are predicted
+  to within a few noise stds, so an angle error is caught, but a velocity or
+  acceleration at the first sample is predicted only within the acceleration
+  step allowed then (``jump_max``). Measured on the test lap: dq1 = 0 at the
+  first sample (126 noise stds off) alarms on 18 % of the remaining samples,
+  dq2 + 2 rad/s on 72 %, q2'' + 400 rad/s2 on 14 %.
 - Under a Jacobi master with the sampled blocks exchanging faster than they
   sample (``fdi_closed_loop``, 1 ms), the wrapper shows one sample at the
   instant (from the inputs held since the last step) and commits another (from
@@ -313,6 +331,10 @@ def _parameters():
                         "when its observer's consistency C exceeds this", "1", 10.0, tunable=True),
                Variable("n_warmup", "samples at the start with alarms suppressed", "1", 10,
                         "Integer"),
+               Variable("reinit_gate", "a warm-up sample (n_warmup) with a channel further than "
+                        "this many std from every observer's prediction initialises the "
+                        "observers again (the importer's initialization did not settle the loop)",
+                        "1", 50.0),
                Variable("accommodate", "replace channels judged faulty in zhat by their "
                         "reconstruction (false: zhat = z exactly)", "1", 1, "Boolean",
                         tunable=True),
@@ -468,19 +490,35 @@ def _robust_variance(innovation, prior_var, r, gate):
     return ca.fmax(s, innovation**2 / gate**2) - prior_var
 
 
-def _prior(j, x, P, first, zin, jump, par):
-    """Prior of the observer without channel ``j`` (0-based) at this sample.
-
-    ``jump`` (2): std of the acceleration step at the last sample instant.
-    """
+def _initial(j, zin, par):
+    """Initial state and covariance of the observer without channel ``j`` (0-based), from the
+    sample ``zin``."""
     x0 = ca.vertcat(zin, 0, 0, par["delay0"], 0, 0)
     # observer j starts from z_j too, but does not trust it: z_j may already be faulty
     p0 = [par["sigma"][c] * (par["init_factor"] if c == j else 1) for c in range(NZ)]
     P0 = ca.diag(ca.vertcat(*[v**2 for v in p0], par["d_std0"] ** 2, par["d_std0"] ** 2,
                             par["delay_std0"] ** 2, par["b_std0"] ** 2, par["b_std0"] ** 2))
-    xp, Pp = observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"], jump,
-                              par["sigma_delay"], par["sigma_b"])
-    return _select(first, x0, xp), _select(first, P0, Pp)
+    return x0, P0
+
+
+def _predict(x, P, jump, par):
+    """The observer's time update over one sample period.
+
+    ``jump`` (2): std of the acceleration step at the last sample instant.
+    """
+    return observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"], jump,
+                            par["sigma_delay"], par["sigma_b"])
+
+
+def _implausible(predicted, zin, gate, par):
+    """1 when some channel of the sample lies further than ``gate`` std from the prediction
+    ``predicted[j]`` of every observer ``j`` that uses it, else 0."""
+    worst = []
+    for c in range(NZ):
+        dist = [ca.fabs(zin[c] - xp[c]) / ca.sqrt(Pp[c, c] + par["sigma"][c] ** 2)
+                for j, (xp, Pp) in enumerate(predicted) if j != c]
+        worst.append(ca.mmin(ca.vertcat(*dist)))
+    return ca.mmax(ca.vertcat(*worst)) > gate
 
 
 def _innovations(j, x, P, zin, tau, dtau, excluded, par):
@@ -723,6 +761,8 @@ def _checks(p, P):
               "fdi_model: lambda=%g must lie in (0, 1] (1: no EWMA)", P["lambda"]),
         check("gate", P["gate"] <= 0, "fdi_model: gate=%g must be positive", P["gate"]),
         check("clip", P["clip"] <= 0, "fdi_model: clip=%g must be positive", P["clip"]),
+        check("reinit_gate", P["reinit_gate"] <= 0,
+              "fdi_model: reinit_gate=%g must be positive", P["reinit_gate"]),
         check("sigma_tau", P["sigma_tau"] <= 0, "fdi_model: sigma_tau=%g N.m must be positive",
               P["sigma_tau"]),
         check("delay_bounds", P["delay_min"] > P["delay_max"],
@@ -797,7 +837,18 @@ def fdi_model_block() -> Block:
     # enough for a lag to be told from the model's other errors (before, its uncertainty
     # counts as torque noise)
     par["learn_delay"] = k + 1 > P_["delay_start"]
-    priors = [_prior(j, *st["obs"][j], first, zin, jump, par) for j in range(NZ)]
+    predicted = [_predict(*st["obs"][j], jump, par) for j in range(NZ)]
+    # the observers start from the first sample, and start again from a sample of the warm-up
+    # that lies further than reinit_gate std from every observer's prediction on some channel:
+    # they started from values that were not the plant's. A master whose initialization does
+    # not settle the loop plant -> sensors -> detector delivers such a first sample (Ecos
+    # propagates the initial outputs once: an acceleration computed at zero torque; fmpy.ssp
+    # starts every connector at 0), which the filters would learn into their model unknowns
+    # and alarm on for the rest of the run
+    first = ca.logic_or(first, (k + 1 <= P_["n_warmup"])
+                        * _implausible(predicted, zin, P_["reinit_gate"], par))
+    priors = [(_select(first, x0, xp), _select(first, P0, Pp))
+              for (x0, P0), (xp, Pp) in zip([_initial(j, zin, par) for j in range(NZ)], predicted)]
     # the anchor on the own channel starts after the start-up: a channel faulty from the
     # start must first be found from the model alone
     anchor = ca.if_else(k + 1 > P_["anchor_start"], P_["own_weight"], 0)

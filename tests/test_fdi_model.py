@@ -272,6 +272,30 @@ def test_one_step_input_delay_keeps_the_false_alarm_rate(block, lap):
     assert delayed["alarm"][:, 50:].sum() <= bound
 
 
+#: First samples off the plant, as importers that do not settle the initial loop deliver them:
+#: (name, channels, value set or added)
+FIRST_SAMPLE_OFF = [("zero_start", slice(None), "set", 0.0), ("q1_zero", 0, "set", 0.0),
+                    ("q2_zero", 1, "set", 0.0), ("q1_plus_0.3", 0, "add", 0.3),
+                    ("q2_minus_0.5", 1, "add", -0.5)]
+
+
+@pytest.mark.parametrize("timing", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("channels, how, value", [c[1:] for c in FIRST_SAMPLE_OFF],
+                         ids=[c[0] for c in FIRST_SAMPLE_OFF])
+def test_a_first_sample_off_the_plant_is_forgotten(block, lap, fault_free, channels, how, value,
+                                                   timing):
+    """A master whose initialization does not settle the loop plant -> sensors -> detector
+    delivers a first sample far off the plant (fmpy.ssp starts every connector at 0; Ecos
+    propagates the initial outputs once). The observers start again from the first warm-up
+    sample that lies beyond ``reinit_gate`` std of every observer's prediction: after the
+    start-up the false alarms stay within the binomial bound of a 0.1 % rate (started from the
+    first sample they alarmed on 18-100 % of the remaining samples)."""
+    Z = fault_free.copy()
+    Z[:, 0, channels] = value if how == "set" else Z[:, 0, channels] + value
+    res = run(block, Z, lap["tau"], timing=timing)
+    assert res["alarm"][:, 50:].sum() <= _false_alarm_bound(Z.shape[0] * (N - 50))
+
+
 def test_the_torque_lag_is_estimated(block, lap):
     """delta (the torque lag in samples) converges to the lag put into the data."""
     names = [v.name for v in block.discrete_states]
@@ -370,6 +394,7 @@ def test_defaults_pass_the_initialization_checks(block):
     ({"lambda": 1.5}, r"lambda=1.5 must lie in \(0, 1\]"),
     ({"delay_min": 1.0, "delay_max": 0.5}, r"delay_min=1 must not exceed delay_max=0.5"),
     ({"correction_max": -1.0}, r"correction_max=-1 must not be negative"),
+    ({"reinit_gate": 0.0}, r"reinit_gate=0 must be positive"),
 ])
 def test_initialization_checks_name_the_parameter(block, params, message):
     failed = _failed_checks(block, **params)

@@ -57,10 +57,17 @@ TRACKING_BOUND_DEG, TRACKING_BOUND_REL = 0.02, 0.10
 #: connector at 0 instead of exchanging initial values, a transient that decays within the lap.
 FMPY_SSP_TRACKING_DEG = 1e-3
 #: (scenario, engine) cells not met yet. fdi_closed_loop runs to its end in libcosim since branch
-#: fdi-model made its sampled blocks exchange every 1 ms (libcosim equals our Jacobi run); Ecos
-#: (its own sampled-block timing) ends 0.035 deg off on the final e2, above the bound.
+#: fdi-model made its sampled blocks exchange every 1 ms (libcosim equals our Jacobi run). In Ecos
+#: its detector restarts from the second sample (Ecos's initialization delivers a first sample off
+#: the plant, see models/fdi_model.py): on the shipped seed every figure is then within the
+#: bounds, on other sensor seeds not (seed 4: isolation 0.059 below ours; seed 4 with raw z
+#: alarms on 54 % of the fault-free samples).
 NEEDS_FDI_MODEL = {("fdi_closed_loop", "ecos")}
-XFAIL_REASON = "fdi_closed_loop under Ecos's sampled-block timing: not matched yet (libcosim is)"
+XFAIL_REASON = ("fdi_closed_loop in Ecos: within the bounds on the shipped sensor seed, not on "
+                "seed 4 (its detector starts from Ecos's unsettled first sample)")
+#: Further sensor seeds each of these scenarios must meet the bounds on in Ecos (its result there
+#: depends on how the detector copes with Ecos's initialization, not only on the timing).
+ECOS_MORE_SEEDS = {"fdi_closed_loop": (4,)}
 
 
 @pytest.fixture(scope="module")
@@ -219,10 +226,30 @@ def test_ecos_reproduces_our_runs(scenario, request, record_property):
     for k in DETECTION:
         if k in theirs:
             assert abs(theirs[k] - gs[k]) <= DETECTION_BOUND, (k, theirs[k], gs[k])
+    for seed in ECOS_MORE_SEEDS.get(scn.name, ()):
+        _ecos_headline_within_bounds(scn, seed, scn.ssp.parent / f"{scn.name}_seed{seed}.ssp")
     note = f"= our Jacobi run to {fmt(worst)}" + (" outside the sampled blocks" if scn.sampled else "")
     if "detection" in theirs:
         note += f"; det/FA/iso {_rates(theirs)} (ours, GS: {_rates(gs)})"
     cell(record_property, "Ecos", f"{scn.name}.ssp", note)
+
+
+def _ecos_headline_within_bounds(scn, seed, path):
+    """The scenario with sensor seed ``seed``: Ecos's headline figures within the bounds of ours."""
+    ssp = cosim.load(scn.name).set("sensors.seed", seed).export(path)
+    gs, error = _simulate(cosim.load(ssp), scn.stop, "gauss-seidel")
+    assert error is None, error
+    jacobi, error = _simulate(cosim.load(ssp), scn.stop, "jacobi")
+    assert error is None, error
+    res = foreign.run("ecos", ssp, STEP, scn.stop, timeout=300)
+    assert res.complete, f"ecos stopped early on {scn.name} (seed {seed}): {res.error}"
+    theirs = headline(res, scn.stop)
+    jac, ours_gs = headline(engine_rows(jacobi), scn.stop), headline(engine_rows(gs), scn.stop)
+    for k in TRACKING:
+        bound = max(TRACKING_BOUND_DEG, TRACKING_BOUND_REL * abs(jac[k]))
+        assert abs(theirs[k] - jac[k]) <= bound, (seed, k, theirs[k], jac[k])
+    for k in DETECTION:
+        assert abs(theirs[k] - ours_gs[k]) <= DETECTION_BOUND, (seed, k, theirs[k], ours_gs[k])
 
 
 def _controller_fed_by_sampled(scn) -> bool:
