@@ -281,10 +281,49 @@ class System:
         res.meta["algorithm"] = algorithm
         return res
 
+    def initial_inputs(self) -> dict[str, dict]:
+        """Every connected input's value at the start time, as this master's initialization
+        settles the system: ``{component: {input: value}}`` (in the input's FMI type).
+
+        :meth:`export` binds them as the inputs' start values, so that a master that
+        propagates the initial outputs only a few times (Ecos: once per component, a loop
+        of more hops stays unsettled) starts from the same consistent point. Empty when the
+        system cannot be initialised (then the run says why).
+        """
+        from .errors import ModelError
+
+        d = self.loaded.description
+        steps = [c.step_size for c in self.loaded.components if c.step_size] + [d.step_size]
+        span = max(s for s in steps if s)
+        start = d.start_time or 0.0
+        try:
+            res = self.copy().simulate(start_time=start, stop_time=start + span, progress=False)
+        except (ModelError, SystemStructureError):
+            return {}
+        out: dict[str, dict] = {}
+        for c in d.connections:
+            column = f"{c.start_element}.{c.start_connector}"
+            if column not in res.columns:
+                continue
+            lc = self.loaded.components[self.loaded.index(c.end_element)]
+            var = lc.md.by_name[c.end_connector]
+            value = res[column][0]
+            if var.type == "Real":
+                value = float(value) * (1.0 if c.factor is None else c.factor) + (c.offset or 0.0)
+            out.setdefault(c.end_element, {})[c.end_connector] = coerce(
+                var, value, f"{d.origin}: initial value of {c.end_element}.{c.end_connector}")
+        return out
+
     def export(self, path) -> Path:
-        """Write the system (with this System's ``set`` values) as a self-contained ``.ssp``."""
+        """Write the system (with this System's ``set`` values) as a self-contained ``.ssp``.
+
+        Each component's parameter set holds its bindings, this System's ``set`` values and
+        the initial value of each connected input (:meth:`initial_inputs`).
+        """
         desc = copy.deepcopy(self.loaded.description)
         from .ssp import Binding, Connector
+
+        initial = self.initial_inputs()
 
         connected = {(c.end_element, c.end_connector) for c in desc.connections}
         for comp, lc in zip(desc.components, self.loaded.components):
@@ -298,7 +337,8 @@ class System:
                                     or (v.causality == "input" and (lc.name, v.name) in connected))]
             # the bindings as loaded (values converted to each variable's FMI type, so other
             # tools set them with the right fmi2Set*), then this System's set() values
-            values = {**lc.starts, **self._starts.get(self.loaded.index(lc.name), {})}
+            values = {**lc.starts, **self._starts.get(self.loaded.index(lc.name), {}),
+                      **initial.get(lc.name, {})}
             comp.bindings = [Binding(values=values)] if values else []
         return write_ssp(desc, path)
 

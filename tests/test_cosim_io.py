@@ -82,6 +82,22 @@ def test_ssp_export_is_self_contained_and_reproducible(tmp_path, tiny_fmus):  # 
     assert r2["g.y"][-1] == pytest.approx(4 * 0.5 * 0.1)
 
 
+@pytest.mark.parametrize("name", ["fdi_closed_loop", "pd"])
+def test_ssp_export_binds_each_connected_input_to_its_value_at_the_start(tmp_path, name):
+    """Every connected input's binding is its source's value at the start of our own run (factor
+    and offset applied): a master that settles the initial loop in fewer passes than it has hops
+    (Ecos) starts from the same point. Our own run of the archive is unchanged, bit for bit."""
+    s = cosim.load(name)
+    run = s.simulate(stop_time=0.01)
+    d = read_ssp(s.export(tmp_path / f"{name}.ssp"))
+    bound = {c.name: {k: v for b in c.bindings for k, v in (b.values or {}).items()} for c in d.components}
+    for c in d.connections:
+        want = run[f"{c.start_element}.{c.start_connector}"][0] * (c.factor or 1.0) + (c.offset or 0.0)
+        assert bound[c.end_element][c.end_connector] == want, (c.end_element, c.end_connector)
+    again = cosim.load(tmp_path / f"{name}.ssp").simulate(stop_time=0.5)
+    assert np.array_equal(again.data, s.simulate(stop_time=0.5).data)
+
+
 def _need_scenario_fmus():
     return cosim.load("pd")
 

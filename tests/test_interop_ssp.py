@@ -15,7 +15,14 @@ Ecos
     and inputs. Sampled blocks stepped at 10 ms see their inputs one base step
     (1 ms) before the sample instant in Ecos, against none in our Gauss-Seidel
     run and 10 ms under Jacobi: their detection figures are compared with our
-    Gauss-Seidel run within ``DETECTION_BOUND``.
+    Gauss-Seidel run within ``DETECTION_BOUND``, the tracking figures of a loop
+    closed through them with our Jacobi run within ``TRACKING_BOUND_*``. Sampled
+    blocks stepped at the base step (fdi_closed_loop) are stepped as our Jacobi
+    master steps them: every headline figure equals our Jacobi run's to
+    ``ECOS_TOL``. That needs the consistent initial inputs the export binds
+    (``System.initial_inputs``): Ecos propagates the initial outputs once per
+    component, and the loop plant -> sensors -> fdi -> controller -> plant ->
+    sensors -> fdi has one hop more.
 
 Headline figures (:func:`workflows.interop.headline`): tracking error ``qd - q``
 at the last sample and its RMS after the transient, and detection rate,
@@ -56,17 +63,9 @@ TRACKING_BOUND_DEG, TRACKING_BOUND_REL = 0.02, 0.10
 #: fmpy.ssp (given the bindings) against our Jacobi run, tracking figures (deg): it starts every
 #: connector at 0 instead of exchanging initial values, a transient that decays within the lap.
 FMPY_SSP_TRACKING_DEG = 1e-3
-#: (scenario, engine) cells not met yet. fdi_closed_loop runs to its end in libcosim since branch
-#: fdi-model made its sampled blocks exchange every 1 ms (libcosim equals our Jacobi run). In Ecos
-#: its detector restarts from the second sample (Ecos's initialization delivers a first sample off
-#: the plant, see models/fdi_model.py): on the shipped seed every figure is then within the
-#: bounds, on other sensor seeds not (seed 4: isolation 0.059 below ours; seed 4 with raw z
-#: alarms on 54 % of the fault-free samples).
-NEEDS_FDI_MODEL = {("fdi_closed_loop", "ecos")}
-XFAIL_REASON = ("fdi_closed_loop in Ecos: within the bounds on the shipped sensor seed, not on "
-                "seed 4 (its detector starts from Ecos's unsettled first sample)")
-#: Further sensor seeds each of these scenarios must meet the bounds on in Ecos (its result there
-#: depends on how the detector copes with Ecos's initialization, not only on the timing).
+#: Further sensor seeds on which these scenarios must meet the same bounds in Ecos: a detector in
+#: the loop makes the figures depend on the whole run, not on the shipped seed's luck (before the
+#: export bound the initial inputs, fdi_closed_loop met them on seed 1 and missed on seed 4).
 ECOS_MORE_SEEDS = {"fdi_closed_loop": (4,)}
 
 
@@ -131,16 +130,10 @@ def _rates(figures) -> str:
     return "/".join(f"{100 * figures[k]:.0f}" for k in DETECTION) + " %"
 
 
-def _needs_fdi_model(scn, request, engine):
-    if (scn.name, engine) in NEEDS_FDI_MODEL:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=XFAIL_REASON))
-
-
-def _engine_and_ours(engine, scn, request, record_property):
+def _engine_and_ours(engine, scn, record_property):
     """Name the cell, run the archive to its end in ``engine``: (its results, our Jacobi rows)."""
     tool = {"libcosim": "libcosim", "ecos": "Ecos", "fmpy.ssp": "fmpy.ssp"}[engine]
     cell(record_property, tool, f"{scn.name}.ssp")
-    _needs_fdi_model(scn, request, engine)
     if engine == "fmpy.ssp":
         res = foreign.run_fmpy_ssp(scn.ssp, STEP, scn.stop)
     else:
@@ -151,9 +144,9 @@ def _engine_and_ours(engine, scn, request, record_property):
     return res, engine_rows(scn.jacobi)
 
 
-def test_libcosim_reproduces_our_jacobi_run_exactly(scenario, request, record_property):
+def test_libcosim_reproduces_our_jacobi_run_exactly(scenario, record_property):
     scn = scenario
-    lc, ours = _engine_and_ours("libcosim", scn, request, record_property)
+    lc, ours = _engine_and_ours("libcosim", scn, record_property)
     assert lc.columns and set(lc.columns) <= set(ours.columns)
     for c in lc.columns:
         np.testing.assert_array_equal(lc[c], ours[c], err_msg=c)
@@ -201,9 +194,9 @@ def ecos_reevaluation(scn, comp_name, jacobi: Results, rows):
     return {c: np.asarray(v, float) for c, v in out.items()}
 
 
-def test_ecos_reproduces_our_runs(scenario, request, record_property):
+def test_ecos_reproduces_our_runs(scenario, record_property):
     scn = scenario
-    ec, ours = _engine_and_ours("ecos", scn, request, record_property)
+    ec, ours = _engine_and_ours("ecos", scn, record_property)
     # 1. components not fed by a sampled block: Jacobi's dynamics, feedthrough outputs re-evaluated
     worst = 0.0
     rows = np.arange(0, len(ec), 97)
@@ -218,52 +211,60 @@ def test_ecos_reproduces_our_runs(scenario, request, record_property):
             assert d <= ECOS_TOL, f"{c}: Ecos differs from ours by {d:.3g}"
             worst = max(worst, d)
     # 2. headline figures
-    theirs, jac, gs = headline(ec, scn.stop), headline(ours, scn.stop), headline(engine_rows(scn.gs), scn.stop)
-    plant_exact = "plant" not in scn.fed_by_sampled
-    for k in TRACKING:
-        bound = 1e-9 if plant_exact else max(TRACKING_BOUND_DEG, TRACKING_BOUND_REL * abs(jac[k]))
-        assert abs(theirs[k] - jac[k]) <= bound, (k, theirs[k], jac[k])
-    for k in DETECTION:
-        if k in theirs:
-            assert abs(theirs[k] - gs[k]) <= DETECTION_BOUND, (k, theirs[k], gs[k])
+    base_rate = _sampled_at_base_step(scn)
+    theirs = headline(ec, scn.stop)
+    _assert_ecos_headline(theirs, headline(ours, scn.stop), headline(engine_rows(scn.gs), scn.stop),
+                          scn, base_rate)
     for seed in ECOS_MORE_SEEDS.get(scn.name, ()):
-        _ecos_headline_within_bounds(scn, seed, scn.ssp.parent / f"{scn.name}_seed{seed}.ssp")
+        _assert_ecos_headline_on_seed(scn, seed, base_rate)
     note = f"= our Jacobi run to {fmt(worst)}" + (" outside the sampled blocks" if scn.sampled else "")
     if "detection" in theirs:
-        note += f"; det/FA/iso {_rates(theirs)} (ours, GS: {_rates(gs)})"
+        note += f"; det/FA/iso {_rates(theirs)}" + (" = ours (Jacobi)" if base_rate else
+                                                     f" (ours, GS: {_rates(headline(engine_rows(scn.gs), scn.stop))})")
     cell(record_property, "Ecos", f"{scn.name}.ssp", note)
 
 
-def _ecos_headline_within_bounds(scn, seed, path):
-    """The scenario with sensor seed ``seed``: Ecos's headline figures within the bounds of ours."""
-    ssp = cosim.load(scn.name).set("sensors.seed", seed).export(path)
-    gs, error = _simulate(cosim.load(ssp), scn.stop, "gauss-seidel")
-    assert error is None, error
-    jacobi, error = _simulate(cosim.load(ssp), scn.stop, "jacobi")
-    assert error is None, error
-    res = foreign.run("ecos", ssp, STEP, scn.stop, timeout=300)
-    assert res.complete, f"ecos stopped early on {scn.name} (seed {seed}): {res.error}"
-    theirs = headline(res, scn.stop)
-    jac, ours_gs = headline(engine_rows(jacobi), scn.stop), headline(engine_rows(gs), scn.stop)
+def _sampled_at_base_step(scn) -> bool:
+    """Every sampled block exchanges at the base step (Ecos then steps it as our Jacobi master)."""
+    return all(scn.component(n).step_size in (None, STEP) for n in scn.sampled)
+
+
+def _assert_ecos_headline(theirs, jac, gs, scn, base_rate, seed=None):
+    plant_exact = base_rate or "plant" not in scn.fed_by_sampled
     for k in TRACKING:
-        bound = max(TRACKING_BOUND_DEG, TRACKING_BOUND_REL * abs(jac[k]))
+        bound = ECOS_TOL if plant_exact else max(TRACKING_BOUND_DEG, TRACKING_BOUND_REL * abs(jac[k]))
         assert abs(theirs[k] - jac[k]) <= bound, (seed, k, theirs[k], jac[k])
     for k in DETECTION:
-        assert abs(theirs[k] - ours_gs[k]) <= DETECTION_BOUND, (seed, k, theirs[k], ours_gs[k])
+        if k in theirs:
+            ref, bound = (jac, ECOS_TOL) if base_rate else (gs, DETECTION_BOUND)
+            assert abs(theirs[k] - ref[k]) <= bound, (seed, k, theirs[k], ref[k])
+
+
+def _assert_ecos_headline_on_seed(scn, seed, base_rate):
+    """The scenario with sensor seed ``seed``, exported afresh: Ecos's headline figures as ours."""
+    ssp = cosim.load(scn.name).set("sensors.seed", seed).export(scn.ssp.parent / f"{scn.name}_{seed}.ssp")
+    runs = {}
+    for algorithm in ("gauss-seidel", "jacobi"):
+        res, error = _simulate(cosim.load(ssp), scn.stop, algorithm)
+        assert error is None, error
+        runs[algorithm] = headline(engine_rows(res), scn.stop)
+    ec = foreign.run("ecos", ssp, STEP, scn.stop, timeout=300)
+    assert ec.complete, f"ecos stopped early on {scn.name} (seed {seed}): {ec.error}"
+    _assert_ecos_headline(headline(ec, scn.stop), runs["jacobi"], runs["gauss-seidel"], scn, base_rate, seed)
 
 
 def _controller_fed_by_sampled(scn) -> bool:
     return "controller" in scn.fed_by_sampled
 
 
-def test_fmpy_ssp_needs_the_bindings_passed_and_then_tracks_like_our_jacobi_run(scenario, request,
+def test_fmpy_ssp_needs_the_bindings_passed_and_then_tracks_like_our_jacobi_run(scenario,
                                                                                record_property):
     """Tracking as our Jacobi run once the bindings are passed; a loop closed through a sampled block
     meets fmpy.ssp's zero start instead (:func:`_fmpy_ssp_zero_start_reaches_a_sampled_loop`)."""
     scn = scenario
     if _controller_fed_by_sampled(scn):
         return _fmpy_ssp_zero_start_reaches_a_sampled_loop(scn, record_property)
-    with_bindings, ours = _engine_and_ours("fmpy.ssp", scn, request, record_property)
+    with_bindings, ours = _engine_and_ours("fmpy.ssp", scn, record_property)
     theirs, jac = headline(with_bindings, scn.stop), headline(ours, scn.stop)
     worst = max(abs(theirs[k] - jac[k]) for k in TRACKING)
     assert worst <= FMPY_SSP_TRACKING_DEG, (theirs, jac)
