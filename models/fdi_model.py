@@ -42,15 +42,16 @@ Timing of the inputs (any master)
   under Jacobi at a 10 ms exchange, 0.2 at 1 ms. One calibration serves all.
 - *The first samples may not be the plant's.* A master whose initialization
   does not settle the loop plant -> sensors -> detector delivers a first
-  sample off the plant: Ecos propagates the initial outputs once (the
-  detector's first acceleration sample is computed at zero torque, 7000 noise
-  stds off), fmpy.ssp starts every connector at 0. Started from it, the
-  filters learn the error into their model unknowns and alarm for the rest of
-  the run (in Ecos ``fdi_closed_loop`` alarmed on 67 % of its fault-free
-  samples). A warm-up sample (``n_warmup``) with a channel further than
-  ``reinit_gate`` (50) std from every observer's prediction initialises the
-  observers again, from that sample. It never fires on our masters' runs
-  (their results are bit for bit those without it).
+  sample off the plant: Ecos settles the initial values in one pass per
+  component (on an archive without the initial inputs ``armcosim export``
+  now binds, ``fdi_closed_loop``'s detector saw a first acceleration 7000
+  noise stds off and alarmed on 67 % of its fault-free samples), fmpy.ssp
+  starts every connector at 0. Started from it, the filters learn the error
+  into their model unknowns and alarm for the rest of the run. A warm-up
+  sample (``n_warmup``) with a channel further than ``reinit_gate`` (50) std
+  from every observer's prediction initialises the observers again, from
+  that sample. It never fires on our masters' runs (their results are bit
+  for bit those without it).
 - *Torque steps at sample instants.* A controller fed the sampled ``zhat``
   steps its torque there; each observer allows an acceleration step at the
   instant, from the torque's roughness (``jump_gain``, ``jump_max``) and from a

@@ -69,4 +69,6 @@ def test_an_engine_that_fails_is_reported_with_its_last_words(tiny_ssp, tmp_path
 
 
 def test_flat_parameters_names_component_and_variable(tiny_ssp):
-    assert foreign.flat_parameters(tiny_ssp) == {"g.k": 3.0}
+    """The binding of g's parameter and the initial value of its connected input (the ramp's
+    output at the start), each named component.variable."""
+    assert foreign.flat_parameters(tiny_ssp) == {"g.k": 3.0, "g.u": 0.0}
