@@ -124,7 +124,14 @@ the start-up also within ``precision_ratio`` = 0.2 of the correction, so a
 large fault present from the start is replaced), and the correction ``zest_j -
 z_j`` is at least ``correction_min`` (50) noise std (a smaller fault costs
 the controller little, a wrong reconstruction much; kept down to half of it
-once applied). It stays trusted while the set is unchanged and its observer
+once applied). A rate channel's reconstruction may be wider than
+``reconstruction_sd_max`` while its std is within ``precision_ratio_rate``
+(0.2) of the correction and the correction holds still, within ``steady_max``
+(10) noise stds from one sample to the next: an offset such as a bias, not a
+stuck sensor, whose correction follows the motion (without it the paper's
+0.5 rad/s bias on q2' in ``fdi_closed_loop`` was isolated on every sample but
+never replaced: q2 RMS after 1 s 1.26 deg, now 0.20; the closed-loop
+evaluation, ``--full`` on both sets, fails no check it did not fail before). It stays trusted while the set is unchanged and its observer
 agrees with the other channels (``C_j <= C_trust`` = 10, ``K_j <= K_trust``
 = 25). The correction is bounded by ``correction_max`` noise std (default
 1e4: the safety rule is the agreement, not the size: a stuck angle's error
@@ -328,6 +335,11 @@ def _parameters():
                Variable("precision_ratio", "... or, for an angle channel in the faulty set since the "
                         "start-up (anchor_start), while its std is within this share of the "
                         "correction", "1", 0.2, tunable=True),
+               Variable("precision_ratio_rate", "... or, for a rate channel (velocity, "
+                        "acceleration), while its std is within this share of the correction "
+                        "(0: never), while the correction changes by at most steady_max noise stds "
+                        "per sample", "1", 0.2, tunable=True),
+               Variable("steady_max", "see precision_ratio_rate", "1", 10.0, tunable=True),
                Variable("C_trust", "a trusted reconstruction is dropped (zhat falls back to z) "
                         "when its observer's consistency C exceeds this", "1", 10.0, tunable=True),
                Variable("n_warmup", "samples at the start with alarms suppressed", "1", 10,
@@ -1001,8 +1013,14 @@ def fdi_model_block() -> Block:
     # for an angle in the set since the start-up: one excluded later whose reconstruction is that
     # wide has an observer that integrated another channel's fault, e.g. a stuck velocity)
     from_start = [k + 1 - run[c] <= P_["anchor_start"] for c in range(NZ)]
+    # (a rate channel's may be wider, within precision_ratio_rate of the correction, while the
+    # correction holds still from sample to sample, within steady_max noise stds: an offset, e.g.
+    # a bias, and not a stuck or slowly failing sensor, whose correction follows the motion)
+    steady = [ca.fabs((zest[c] - zin[c]) - (st["zest"][c] - st["z_last"][c]))
+              <= P_["steady_max"] * par["sigma"][c] for c in range(NZ)]
     precise = [recon_sd[c] <= ca.fmax(P_["reconstruction_sd_max"] * par["sigma"][c],
-                                      (c < 2) * from_start[c] * P_["precision_ratio"]
+                                      ((c < 2) * from_start[c] * P_["precision_ratio"]
+                                       + (c >= 2) * steady[c] * P_["precision_ratio_rate"])
                                       * ca.fabs(zest[c] - zin[c]))
                for c in range(NZ)]
     # (a fault far beyond the limit, e.g. a gain fault on an angle far from zero, is a step the

@@ -349,6 +349,24 @@ def test_closed_loop_on_zhat_keeps_tracking_through_a_fault(block, harness):
     assert np.degrees(np.abs(err[1000:])).max() < 1.0         # deg, after the start transient
 
 
+@pytest.mark.parametrize("channel", [2, 3], ids=["z3", "z4"])
+def test_a_velocity_bias_in_the_closed_loop_is_replaced(block, harness, channel):
+    """A 0.5 rad/s (100 noise std) velocity bias in the numpy closed loop: its reconstruction is
+    wider than reconstruction_sd_max but steady, so zhat carries it (within 10 noise std of the
+    truth on most samples of the fault) and tracking after 1 s stays within 0.5 deg RMS; with
+    the rate rule off (precision_ratio_rate = 0) it is never replaced."""
+    fault = [(channel, 0.5, 150, 255)]
+    for ratio, share_ok, rms_ok in ((None, lambda s: s >= 0.6, lambda r: r <= 0.5),
+                                    (0.0, lambda s: s == 0.0, lambda r: r > 1.0)):
+        params = None if ratio is None else {"precision_ratio_rate": ratio}
+        truth, res, err, _ = harness.simulate_closed_loop(block, params=params, faults=fault, seed=3,
+                                                          n_samples=N)
+        dev = np.abs(res["zhat"][0][170:255, channel] - np.asarray(truth)[170:255, channel])
+        share = float((dev < 10 * SIGMA[channel]).mean())
+        rms = float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2))))
+        assert share_ok(share) and rms_ok(rms), (ratio, share, rms)
+
+
 def test_limits_follow_alpha(block, lap):
     res = run(block, np.hstack([lap["q"], lap["dq"], lap["ddq"]])[None, :3], lap["tau"][None, :3],
               {"alpha": 1e-2})
