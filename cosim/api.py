@@ -293,21 +293,22 @@ class System:
         from .errors import ModelError
 
         d = self.loaded.description
-        steps = [c.step_size for c in self.loaded.components if c.step_size] + [d.step_size]
-        span = max(s for s in steps if s)
+        steps = [s for s in [d.step_size] + [c.step_size for c in self.loaded.components] if s]
+        sources = sorted({f"{c.start_element}.{c.start_connector}" for c in d.connections})
+        if not steps or not sources:
+            return {}           # no step to run on (the run will ask for one), or nothing connected
         start = d.start_time or 0.0
         try:
-            res = self.copy().simulate(start_time=start, stop_time=start + span, progress=False)
+            # one period of the slowest component: a run the grid accepts; its first row is the start
+            res = self.simulate(start_time=start, stop_time=start + max(steps), record=sources,
+                                progress=False)
         except (ModelError, SystemStructureError):
             return {}
         out: dict[str, dict] = {}
         for c in d.connections:
-            column = f"{c.start_element}.{c.start_connector}"
-            if column not in res.columns:
-                continue
             lc = self.loaded.components[self.loaded.index(c.end_element)]
             var = lc.md.by_name[c.end_connector]
-            value = res[column][0]
+            value = res[f"{c.start_element}.{c.start_connector}"][0]
             if var.type == "Real":
                 value = float(value) * (1.0 if c.factor is None else c.factor) + (c.offset or 0.0)
             out.setdefault(c.end_element, {})[c.end_connector] = coerce(

@@ -98,6 +98,29 @@ def test_ssp_export_binds_each_connected_input_to_its_value_at_the_start(tmp_pat
     assert np.array_equal(again.data, s.simulate(stop_time=0.5).data)
 
 
+def test_ssp_export_initial_inputs_apply_factor_and_offset_and_need_no_step(tmp_path, tiny_fmus):  # noqa: F811
+    """An integrator starting at x0 = 3 feeds a gain through a connection with factor 2 and
+    offset 1: the exported start value of g.u is 7. Without any step size in the system the
+    archive is still written, without initial inputs (a run then asks for a step)."""
+    from cosim.ssp import write_ssd
+    p = system_file(tmp_path / "s.ssd", tiny_fmus, {"i": "integrator", "g": "gain"}, ["i.y -> g.u"],
+                    stop=0.1, bindings={"i": {"x0": 3.0}})
+    d = read_ssd(p, base=tmp_path)
+    d.connections[0].factor, d.connections[0].offset = 2.0, 1.0
+    write_ssd(d, p)
+    s = cosim.load(p)
+    assert s.initial_inputs() == {"g": {"u": 7.0}}
+    bound = {c.name: {k: v for b in c.bindings for k, v in (b.values or {}).items()}
+             for c in read_ssp(s.export(tmp_path / "a.ssp")).components}
+    assert bound["g"]["u"] == 7.0 and bound["i"]["x0"] == 3.0
+    d.step_size = None
+    write_ssd(d, p)
+    stepless = cosim.load(p)
+    assert stepless.initial_inputs() == {}
+    assert "u" not in {k for b in read_ssp(stepless.export(tmp_path / "b.ssp")).component("g").bindings
+                       for k in (b.values or {})}
+
+
 def _need_scenario_fmus():
     return cosim.load("pd")
 
