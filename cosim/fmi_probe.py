@@ -60,6 +60,24 @@ class ProbeError(Exception):
     """A call returned a bad status (the probe's verdict is fail with this message)."""
 
 
+def _bind(lib, path, required: dict, optional: dict) -> dict:
+    """The functions of ``lib`` named in ``required`` and ``optional`` ({name: (restype,
+    argtypes)}), typed; a missing required one is a ProbeError naming the binary ``path``."""
+    functions, missing = {}, []
+    for name, (res, args) in {**required, **optional}.items():
+        try:
+            fn = getattr(lib, name)
+        except AttributeError:
+            if name in required:
+                missing.append(name)
+            continue
+        fn.restype, fn.argtypes = res, args
+        functions[name] = fn
+    if missing:
+        raise ProbeError(f"{path.name} does not export {', '.join(missing)}")
+    return functions
+
+
 class Binary:
     """The fmi2 functions of one FMU, resolved once; every call goes through :meth:`call`."""
 
@@ -68,19 +86,7 @@ class Binary:
         self.resources = (unpacked / "resources").resolve().as_uri().encode()
         path = binary_path(unpacked, md)
         self.lib = C.CDLL(str(path))
-        self.f = {}
-        missing = []
-        for name, (res, args) in {**_SIGNATURES, **_STATE_SIGNATURES}.items():
-            try:
-                fn = getattr(self.lib, name)
-            except AttributeError:
-                if name in _SIGNATURES:
-                    missing.append(name)
-                continue
-            fn.restype, fn.argtypes = res, args
-            self.f[name] = fn
-        if missing:
-            raise ProbeError(f"{path.name} does not export {', '.join(missing)}")
+        self.f = _bind(self.lib, path, _SIGNATURES, _STATE_SIGNATURES)
         self.log = RunLog()   # this binary's own log (the logger's componentEnvironment)
         self.callbacks = CallbackFunctions(self.log.logger, _CALLOC, _FREE, None, self.log.env)
         self.instances = 0
@@ -143,18 +149,7 @@ class Binary3(Binary):
         self.resources = _resource_path((unpacked / "resources").resolve().as_uri()).encode()
         path = binary_path(unpacked, md)
         self.lib = C.CDLL(str(path))
-        fn3, missing = {}, []
-        for name, (res, args) in {**_SIGNATURES3, **_STATE_SIGNATURES3}.items():
-            try:
-                fn = getattr(self.lib, name)
-            except AttributeError:
-                if name in _SIGNATURES3:
-                    missing.append(name)
-                continue
-            fn.restype, fn.argtypes = res, args
-            fn3[name] = fn
-        if missing:
-            raise ProbeError(f"{path.name} does not export {', '.join(missing)}")
+        fn3 = _bind(self.lib, path, _SIGNATURES3, _STATE_SIGNATURES3)
         self.messages: list[str] = []
         self.logger = Logger3T(self._log)
         self.times: dict[int, tuple] = {}

@@ -128,11 +128,12 @@ once applied). A rate channel's reconstruction may be wider than
 ``reconstruction_sd_max`` while its std is within ``precision_ratio_rate``
 (0.2) of the correction and the correction holds still, within ``steady_max``
 (10) noise stds from one sample to the next: an offset such as a bias, not a
-stuck sensor, whose correction follows the motion (without it the paper's
-0.5 rad/s bias on q2' in ``fdi_closed_loop`` was isolated on every sample but
+stuck sensor, whose correction follows the motion (without it the paper's 0.5
+rad/s bias on q2' in ``fdi_closed_loop`` was isolated on every sample but
 never replaced: q2 RMS after 1 s 1.26 deg, now 0.20; the closed-loop
-evaluation, ``--full`` on both sets, fails no check it did not fail before). It stays trusted while the set is unchanged and its observer
-agrees with the other channels (``C_j <= C_trust`` = 10, ``K_j <= K_trust``
+evaluation, ``--full`` on both sets, fails no check it did not fail before).
+It stays trusted while the set is unchanged and its observer agrees with the
+other channels (``C_j <= C_trust`` = 10, ``K_j <= K_trust``
 = 25). The correction is bounded by ``correction_max`` noise std (default
 1e4: the safety rule is the agreement, not the size: a stuck angle's error
 grows as the arm moves), grows by at most ``correction_rate`` noise std per
@@ -336,10 +337,11 @@ def _parameters():
                         "start-up (anchor_start), while its std is within this share of the "
                         "correction", "1", 0.2, tunable=True),
                Variable("precision_ratio_rate", "... or, for a rate channel (velocity, "
-                        "acceleration), while its std is within this share of the correction "
-                        "(0: never), while the correction changes by at most steady_max noise stds "
-                        "per sample", "1", 0.2, tunable=True),
-               Variable("steady_max", "see precision_ratio_rate", "1", 10.0, tunable=True),
+                        "acceleration) whose correction is steady (steady_max), while its std is "
+                        "within this share of the correction (0: never)", "1", 0.2, tunable=True),
+               Variable("steady_max", "a rate channel's correction is steady while it changes by "
+                        "at most this many noise stds from one sample to the next (an offset, not "
+                        "a stuck sensor)", "1", 10.0, tunable=True),
                Variable("C_trust", "a trusted reconstruction is dropped (zhat falls back to z) "
                         "when its observer's consistency C exceeds this", "1", 10.0, tunable=True),
                Variable("n_warmup", "samples at the start with alarms suppressed", "1", 10,
