@@ -388,6 +388,32 @@ def test_a_lagging_reference_is_aligned():
     assert m.channels[1].visible == N - 400
 
 
+def test_channels_share_one_lag_where_one_of_them_cannot_tell():
+    # ddq[2]'s signal barely moves between samples: alone, its noise picks the lag (either way);
+    # the channels are sampled together, so it takes the lag the others show clearly
+    ref = smooth_signals()
+    ref[:, 5] = 1e-4 * np.arange(N)
+    z = np.vstack([ref[:1], ref[:-1]]) + np.random.default_rng(11).normal(size=ref.shape) * SIGMA
+    truth = np.zeros((N, 6))
+    truth[400:, 5] = 1
+    m = evaluate(with_signals(truth, z, ref, np.zeros(N), np.zeros(N)))
+    assert m.reference_lag == [1] * 6
+
+
+def test_given_lags_are_used_and_checked():
+    ref = smooth_signals()
+    z = np.vstack([ref[:1], ref[:-1]])
+    truth = np.zeros((N, 6))
+    truth[400:, 0] = 1
+    record_ = with_signals(truth, z, ref, np.zeros(N), np.zeros(N))
+    assert evaluate(record_).reference_lag == [1] * 6
+    assert evaluate(record_, lags=[0, 1, 2, 0, 1, 2]).reference_lag == [0, 1, 2, 0, 1, 2]
+    assert evaluate(record_, lags=[0] * 6, sigma=SIGMA).channels[1].visible > 0   # misaligned motion looks faulty
+    for bad in ([1] * 5, [3] * 6, [0.5] * 6):
+        with pytest.raises(EvaluateError, match=r"evaluate: lags needs 6 whole numbers of samples in 0\.\.2"):
+            evaluate(record_, lags=bad)
+
+
 def test_without_a_reference_visibility_is_not_available():
     m = evaluate(paper_pattern())
     assert m.reference == "" and np.isnan(m.detection_rate_visible) and m.n_visible == 0

@@ -79,7 +79,8 @@ sampled: the sensors block's inputs ``<truth>.q[i]``, ``dq[i]``, ``ddq[i]`` if
 recorded, else the plant's outputs ``plant.q[i]`` ... (recorded by default).
 The reference may lag the sample by a communication step or a sample (a
 Jacobi master delivers the previous sample): the lag of 0..:data:`MAX_LAG`
-samples that fits the fault-free samples best is used, per channel. The
+samples that fits the fault-free samples best is used, one for all channels
+(they are sampled together; :func:`best_lags`), unless ``lags`` are given. The
 difference ``z_c - reference`` is the effect plus one noise draw; its centred
 moving mean over :data:`EFFECT_WINDOW` samples inside the episode estimates
 the effect (noise std down by 3). The noise std is ``sigma`` if given, else
@@ -168,6 +169,8 @@ def sample_rows(time, ts: float = SAMPLE_PERIOD) -> np.ndarray:
     time = np.asarray(time, dtype=float)
     k = np.round(time / ts)
     idx = np.flatnonzero(np.abs(time - k * ts) <= 1e-6 * ts)
+    if idx.size < 2 or np.all(k[idx[1:]] > k[idx[:-1]]):     # no repeated instant (the usual record)
+        return idx
     _, first = np.unique(k[idx], return_index=True)
     return idx[first]
 
@@ -396,12 +399,24 @@ def sustained_start(hit, m: int) -> int | None:
 
 def runs_of(mask) -> list[tuple[int, int]]:
     """``[(start, stop), ...]`` of the maximal runs of true values in a 1-d mask."""
-    edges = np.diff(np.concatenate([[0], np.asarray(mask, dtype=int), [0]]))
+    mask = np.asarray(mask, dtype=bool)
+    if not mask.any():
+        return []
+    edges = np.diff(np.concatenate([[0], mask.astype(int), [0]]))
     return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
 
 
-def windows(t, truth, rules: Rules) -> tuple[np.ndarray, np.ndarray, list]:
+def channel_runs(truth) -> list[list[tuple[int, int]]]:
+    """:func:`runs_of` each channel (column) of ``truth``: the episodes, per channel."""
+    truth = np.asarray(truth, dtype=bool)
+    active = truth.any(axis=0)
+    return [runs_of(truth[:, c]) if active[c] else [] for c in range(truth.shape[1])]
+
+
+def windows(t, truth, rules: Rules, runs=None) -> tuple[np.ndarray, np.ndarray, list]:
     """Masks of the start-up and post-fault samples, and each episode's post-fault window.
+
+    ``runs`` is :func:`channel_runs` of ``truth`` (computed if not given).
 
     Returns
     -------
@@ -419,8 +434,8 @@ def windows(t, truth, rules: Rules) -> tuple[np.ndarray, np.ndarray, list]:
     onsets = np.flatnonzero(np.diff(np.concatenate([[0], faulty.astype(int)])) == 1)
     width = int(round(rules.post_window / rules.ts))
     spans = {}
-    for c in range(truth.shape[1]):
-        for a, b in runs_of(truth[:, c]):
+    for c, episodes in enumerate(channel_runs(truth) if runs is None else runs):
+        for a, b in episodes:
             if b >= n or faulty[b]:
                 spans[(c + 1, a)] = (b, b)
                 continue
@@ -461,33 +476,60 @@ def mad_std_columns(r) -> np.ndarray:
     return np.array([_mad_std(r[:, c]) for c in range(r.shape[1])])
 
 
-def residuals(series: Series, calm) -> tuple[np.ndarray, list]:
-    """``z - reference`` per channel at the best lag (0..MAX_LAG samples), and the lags.
+def best_lags(z, reference, calm) -> list[int]:
+    """The lag (0..MAX_LAG samples) of ``reference`` behind ``z`` that fits ``calm`` best, per channel.
 
-    ``calm`` marks the fault-free samples after start-up the lag is fitted on; a
-    channel takes the first lag of least spread (robust std of its calm residuals).
+    ``calm`` marks the fault-free samples after start-up. The channels are
+    sampled together, so they share one lag: the first of least total log
+    spread (sum over the channels of the log of the robust std of the calm
+    residuals). One lag per channel would let the noise decide where a
+    sample's change is small against it (the accelerations: their lag-0 and
+    lag-1 spreads differ by a few per cent under a Jacobi master, in either
+    direction from one noise draw to the next).
+
+    Returns
+    -------
+    list of int
+        The lag, once per channel.
+    """
+    z, ref = np.asarray(z, float), np.asarray(reference, float)
+    best, best_score = 0, math.inf
+    for lag in range(MAX_LAG + 1):
+        spread = mad_std_columns((z - _lagged(ref, lag))[calm])
+        ok = np.isfinite(spread)                   # a zero spread (a noise-free record) is the best fit
+        score = float(np.sum(np.log(np.maximum(spread[ok], 1e-300)))) if ok.any() else math.inf
+        if score < best_score:
+            best, best_score = lag, score
+    return [best] * z.shape[1]
+
+
+def residuals(series: Series, calm, lags=None) -> tuple[np.ndarray, list]:
+    """``z - reference`` per channel at its lag, and the lags.
+
+    ``lags`` (six ints in 0..MAX_LAG) are used as given; default: :func:`best_lags` on ``calm``.
     """
     z, ref = np.asarray(series.z, float), np.asarray(series.reference, float)
-    tried = [z - _lagged(ref, lag) for lag in range(MAX_LAG + 1)]
-    spreads = [mad_std_columns(r[calm]) for r in tried]
-    res, lags = np.empty_like(z), []
-    for c in range(z.shape[1]):
-        best = 0
-        for lag in range(1, MAX_LAG + 1):
-            spread = spreads[lag][c]
-            if math.isfinite(spread) and not spread >= spreads[best][c]:
-                best = lag
-        res[:, c] = tried[best][:, c]
-        lags.append(best)
+    lags = best_lags(z, ref, calm) if lags is None else [int(v) for v in lags]
+    if len(lags) != z.shape[1]:
+        raise EvaluateError(f"evaluate: {len(lags)} lags for {z.shape[1]} channels")
+    if len(set(lags)) == 1:                       # the usual case: one lag for all channels
+        return z - _lagged(ref, lags[0]) if lags[0] else z - ref, lags
+    res = np.empty_like(z)
+    for lag in set(lags):
+        cols = [c for c, v in enumerate(lags) if v == lag]
+        res[:, cols] = z[:, cols] - _lagged(ref[:, cols], lag)
     return res, lags
 
 
-def effects(res, truth, width: int = EFFECT_WINDOW) -> np.ndarray:
-    """Fault effect estimates: centred moving mean of ``res`` over ``width`` samples inside each episode."""
+def effects(res, truth, width: int = EFFECT_WINDOW, runs=None) -> np.ndarray:
+    """Fault effect estimates: centred moving mean of ``res`` over ``width`` samples inside each episode.
+
+    ``runs`` is :func:`channel_runs` of ``truth`` (computed if not given).
+    """
     out = np.full(res.shape, np.nan)
     h = width // 2
-    for c in range(res.shape[1]):
-        for a, b in runs_of(truth[:, c]):
+    for c, episodes in enumerate(channel_runs(truth) if runs is None else runs):
+        for a, b in episodes:
             seg = res[a:b, c]
             ok = np.isfinite(seg)
             s = np.concatenate([[0.0], np.cumsum(np.where(ok, seg, 0.0))])
@@ -499,11 +541,11 @@ def effects(res, truth, width: int = EFFECT_WINDOW) -> np.ndarray:
     return out
 
 
-def _episodes(series, alarm, named, spans, visible, rules):
-    t, truth, ts = series.t, series.truth, rules.ts
+def _episodes(series, alarm, named, spans, visible, rules, runs):
+    t, ts = series.t, rules.ts
     out = []
-    for c in range(N_CHANNELS):
-        for a, b in runs_of(truth[:, c]):
+    for c, episodes in enumerate(runs):
+        for a, b in episodes:
             hit = sustained_start(alarm[a:b], rules.sustain)
             iso = sustained_start(alarm[a:b] & named[a:b, c], rules.sustain)
             t_end = t[b] if b < len(t) else t[b - 1] + ts
@@ -524,7 +566,7 @@ def _episodes(series, alarm, named, spans, visible, rules):
 
 
 def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *, sigma=None,
-            reference: str = "") -> Metrics:
+            reference: str = "", lags=None) -> Metrics:
     """The metrics of one sampled run (see the module docstring).
 
     Parameters
@@ -537,6 +579,9 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         Noise std of each channel (default: estimated, see the module docstring).
     reference : str
         Where ``series.reference`` came from (for the report).
+    lags : sequence of 6 ints, optional
+        Lag (samples) of the reference behind each channel (default: fitted on
+        the run's fault-free samples, :func:`best_lags`).
     """
     rules = rules or Rules()
     t, truth, alarm = series.t, np.asarray(series.truth, bool), np.asarray(series.alarm, bool)
@@ -544,7 +589,8 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
     named = named_channels(series)
     faulty = truth.any(axis=1)
     n_active = truth.sum(axis=1)
-    startup, post, spans = windows(t, truth, rules)
+    runs = channel_runs(truth)
+    startup, post, spans = windows(t, truth, rules, runs)
     free_after = (~faulty) & ~startup
     nominal = free_after & ~post
     alarmed_faulty = alarm & faulty
@@ -560,23 +606,23 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
     true_label = np.where(faulty, truth.argmax(axis=1) + 1, 0)
     np.add.at(confusion, (true_label[single], np.where(alarm, sensor, 0)[single]), 1)
 
-    visible, n_vis, sig, lags, source = None, 0, [], [], ""
+    visible, n_vis, sig, used_lags, source = None, 0, [], [], ""
     if series.z is not None and series.reference is not None:
         calm = free_after if free_after.sum() >= 10 else ~faulty
-        res, lags = residuals(series, calm)
+        res, used_lags = residuals(series, calm, lags)
         sig = ([float(s) for s in sigma] if sigma is not None else
                [float(v) for v in mad_std_columns(res[calm])])
         source = "given" if sigma is not None else "estimated from the fault-free samples"
-        eff = effects(res, truth)
+        eff = effects(res, truth, runs=runs)
         with np.errstate(invalid="ignore"):
             visible = truth & (np.abs(eff) > rules.visible_k * np.asarray(sig)[None, :])
         n_vis = int(visible.any(axis=1).sum())
 
     channels = {}
     for c in range(N_CHANNELS):
-        on = truth[:, c]
-        if not on.any():
+        if not runs[c]:
             continue
+        on = truth[:, c]
         m = ChannelMetrics(channel=c + 1, samples=int(on.sum()),
                            detection_rate=_rate((alarm & on).sum(), on.sum()),
                            isolation_accuracy=_rate((alarm & on & named[:, c]).sum(), (alarm & on).sum()))
@@ -594,7 +640,7 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         isolation_accuracy=_rate(right.sum(), alarmed_faulty.sum()),
         confusion=confusion, rules=rules, named_by="faulty[k]" if series.faulty is not None else "sensor",
         detection_rate_by_channel={c: m.detection_rate for c, m in channels.items()},
-        channels=channels, episodes=_episodes(series, alarm, named, spans, visible, rules),
+        channels=channels, episodes=_episodes(series, alarm, named, spans, visible, rules, runs),
         multi_fault_samples=int(multi.sum()),
         window_samples={"startup": int(startup.sum()), "nominal": int(nominal.sum()), "post": int(post.sum())},
         false_alarm_rate_startup=_rate((alarm & startup).sum(), startup.sum()),
@@ -607,7 +653,7 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         detection_rate_visible=_rate((alarm & vis_any).sum(), vis_any.sum()) if visible is not None else float("nan"),
         isolation_accuracy_visible=(_rate((right & vis_any).sum(), (alarm & vis_any).sum())
                                     if visible is not None else float("nan")),
-        sigma=sig, sigma_source=source, reference=reference if visible is not None else "", reference_lag=lags)
+        sigma=sig, sigma_source=source, reference=reference if visible is not None else "", reference_lag=used_lags)
 
 
 # ---------------------------------------------------------------- reading a record
@@ -674,6 +720,24 @@ def reference_columns(columns, truth: str = "sensors", reference: str | None = N
     return None
 
 
+def columns_at(results, names, rows) -> np.ndarray:
+    """``(len(rows), len(names))`` float array of the columns ``names`` at ``rows``.
+
+    One fancy index into the raw array of a :class:`cosim.observers.Results`
+    (its ``data`` and ``columns``); column by column for any other results object.
+    """
+    data, columns = getattr(results, "data", None), getattr(results, "columns", None)
+    if isinstance(data, np.ndarray) and data.ndim == 2 and columns is not None and len(columns) == data.shape[1]:
+        index = {c: i for i, c in enumerate(columns)}
+        if all(n in index for n in names):
+            rows = np.asarray(rows, dtype=np.intp)
+            cols = [index[n] for n in names]
+            if rows.size and rows[-1] - rows[0] == rows.size - 1 and np.all(rows[1:] > rows[:-1]):
+                return data[rows[0]:rows[-1] + 1, cols]       # a contiguous stretch: a slice, no row gather
+            return data[np.ix_(rows, cols)]
+    return np.column_stack([np.asarray(results[n], dtype=float)[rows] for n in names])
+
+
 def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float = SAMPLE_PERIOD,
               reference: str | None = None) -> tuple[Series, str]:
     """The :class:`Series` of a results object, and the reference component used ('' if none).
@@ -690,7 +754,6 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
     if rows.size == 0:
         raise EvaluateError(f"{origin}: no rows at the sample instants k * {ts:g} s before the end of the record")
     held = held_rows(results.time, rows, ts)
-    col = lambda n: np.asarray(results[n], dtype=float)[rows]  # noqa: E731
     verdict = lambda n: np.asarray(results[n], dtype=float)[held]  # noqa: E731
     t = np.asarray(results.time, dtype=float)[rows]
     sensor = np.rint(verdict(f"{detector}.sensor")).astype(int)
@@ -699,7 +762,7 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
         raise EvaluateError(f"{origin}: {detector}.sensor = {sensor[bad[0]]} at t = {t[bad[0]]:g} s "
                             f"is not a channel 0..{N_CHANNELS}")
     cols = set(results.columns)
-    stack = lambda names: np.column_stack([col(n) for n in names])  # noqa: E731
+    stack = lambda names: columns_at(results, names, rows)  # noqa: E731
     faulty_names = [f"{detector}.faulty[{i}]" for i in range(1, N_CHANNELS + 1)]
     z_names = [f"{truth}.z[{i}]" for i in range(1, N_CHANNELS + 1)]
     if reference and not reference_columns(cols, truth, reference):
@@ -708,7 +771,7 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
     ref = reference_columns(cols, truth, reference) if all(n in cols for n in z_names) else None
     series = Series(t=t, truth=stack([f"{truth}.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]) > 0.5,
                     alarm=verdict(f"{detector}.alarm") > 0.5, sensor=sensor,
-                    faulty=(np.column_stack([verdict(n) for n in faulty_names]) > 0.5
+                    faulty=(columns_at(results, faulty_names, held) > 0.5
                             if all(n in cols for n in faulty_names) else None),
                     z=stack(z_names) if ref else None,
                     reference=stack([f"{ref}.{s}" for s in CHANNELS]) if ref else None)
@@ -716,7 +779,7 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
 
 
 def evaluate(results, detector: str = "fdi", *, truth: str = "sensors", ts: float | None = None,
-             rules: Rules | None = None, sigma=None, reference: str | None = None) -> Metrics:
+             rules: Rules | None = None, sigma=None, reference: str | None = None, lags=None) -> Metrics:
     """Detection metrics of one run.
 
     Parameters
@@ -740,6 +803,9 @@ def evaluate(results, detector: str = "fdi", *, truth: str = "sensors", ts: floa
     reference : str, optional
         Component holding the fault-free ``q, dq, ddq`` (default: the sensors'
         inputs if recorded, else ``plant``).
+    lags : sequence of 6 ints, optional
+        Lag (samples, 0..MAX_LAG) of the reference behind each channel, e.g. fitted once on a
+        fault-free run (:func:`best_lags`); default: fitted on this run's fault-free samples.
 
     Returns
     -------
@@ -759,8 +825,13 @@ def evaluate(results, detector: str = "fdi", *, truth: str = "sensors", ts: floa
         sigma = [float(s) for s in sigma]
         if len(sigma) != N_CHANNELS or not all(math.isfinite(s) and s > 0 for s in sigma):
             raise EvaluateError(f"evaluate: --sigma needs {N_CHANNELS} positive noise stds, got {sigma}")
+    if lags is not None:
+        lags = list(lags)
+        if len(lags) != N_CHANNELS or not all(int(v) == v and 0 <= v <= MAX_LAG for v in lags):
+            raise EvaluateError(f"evaluate: lags needs {N_CHANNELS} whole numbers of samples in 0..{MAX_LAG}, "
+                                f"got {lags}")
     series, ref = series_of(results, detector, truth, rules.ts, reference)
-    return compute(series, detector, rules, sigma=sigma, reference=ref)
+    return compute(series, detector, rules, sigma=sigma, reference=ref, lags=lags)
 
 
 # ---------------------------------------------------------------- CLI
