@@ -95,12 +95,17 @@ def test_reused_instances_and_sample_rows_give_the_plain_runs_records(env):
         results = system.simulate(stop_time=spec["stop_time"], record=worker.record_columns(system),
                                   progress=False, algorithm=spec["algorithm"])
         plain = dict(worker._metrics(results, spec))
+        # the reference lap's lag (one per master: Jacobi delivers the previous sample) is the one the run
+        # itself would fit
+        assert spec["lags"] == [{"gauss-seidel": 0, "jacobi": 1}[spec["algorithm"]]] * 6
+        fitted = dict(worker._metrics(results, {k: v for k, v in spec.items() if k != "lags"}))
         assert fast["status"] == "ok", fast["error"]
         for name in plain:
             if name == "samples":
                 assert all(np.array_equal(plain[name][k], fast[name][k]) for k in plain[name]), spec["key"]
             else:
                 assert _same(plain[name], fast[name]), (spec["key"], name)
+                assert _same(plain[name], fitted[name]), (spec["key"], name)
     assert worker.sample_points(worker.system_from_bytes(data)) == 10
 
 

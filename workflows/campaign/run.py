@@ -118,7 +118,7 @@ def _reference(detector: str, data: bytes, grid: Grid) -> dict:
     from cosim.errors import CosimError
     from workflows.campaign.worker import reference_lap
     try:
-        return reference_lap(data, max(LAP, grid.stop_time), grid.skip)
+        return reference_lap(data, max(LAP, grid.stop_time), grid.skip, algorithms=grid.algorithms)
     except CosimError as err:
         raise CampaignError(f"campaign: the fault-free reference lap of {detector} (scenario "
                             f"{DETECTORS[detector]}, with the --set values) failed: {err}") from None
@@ -143,7 +143,7 @@ def make_specs(grid: Grid, systems: dict, references: dict) -> list[dict]:
                   "stop_time": grid.stop_time, "skip": grid.skip, "system": systems[point.detector][1]}
         specs.append({"key": key, "sets": sets, "stop_time": grid.stop_time, "skip": grid.skip,
                       "algorithm": point.algorithm, "channels": list(point.channels), "t_on": point.t_on,
-                      "sigma": list(ref["sigma"]), "coords": coords})
+                      "sigma": list(ref["sigma"]), "lags": list(ref["lags"][point.algorithm]), "coords": coords})
     return specs
 
 

@@ -8,11 +8,12 @@ processes on one machine share the file) and keeps the loaded system.
 
 A *spec* is a plain dict made by :mod:`workflows.campaign.run` (``key``,
 ``sets``, ``stop_time``, ``skip``, ``algorithm``, ``channels``, ``t_on``,
-``sigma`` and the grid coordinates); :func:`run_spec` returns the run's
+``sigma``, ``lags`` and the grid coordinates); :func:`run_spec` returns the run's
 *record*: the coordinates, the metrics of :func:`workflows.evaluate.evaluate`
 on the whole run (start-up window ``t < skip`` apart, noise stds ``sigma``
 for the visibility rule, the sensors' recorded inputs as the fault-free
-reference), and the per-sample arrays needed to sweep the threshold offline.
+reference at the lags ``lags`` the reference lap fitted under the run's
+algorithm, :func:`reference_lap`), and the per-sample arrays needed to sweep the threshold offline.
 A run that raises is recorded with ``status = "failed"`` and its error text;
 it never raises.
 """
@@ -30,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from models.channels import CHANNELS, N_CHANNELS, SAMPLE_PERIOD
-from workflows.evaluate import Rules, evaluate, lap_rows
+from workflows.evaluate import Rules, best_lags, columns_at, evaluate, lap_rows
 
 _SYSTEMS: dict = {}
 
@@ -42,6 +43,9 @@ RECORD = ([f"sensors.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]
           + ["fdi.alarm", "fdi.sensor", "fdi.T", "fdi.T_limit"]
           + [f"fdi.DF[{i}]" for i in range(1, N_CHANNELS + 1)])
 FAULTY = [f"fdi.faulty[{i}]" for i in range(1, N_CHANNELS + 1)]
+#: The columns :func:`samples_of` reads, in its order.
+_SAMPLED = ([f"fdi.DF[{i}]" for i in range(1, N_CHANNELS + 1)]
+            + [f"sensors.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)] + ["fdi.T", "fdi.alarm"])
 
 
 def record_columns(system) -> list[str]:
@@ -122,13 +126,12 @@ def samples_of(results) -> dict:
         ``truth`` (first faulty channel, 0 = none); ``alarm`` (the FMU's own alarm).
     """
     rows = lap_rows(results.time, SAMPLE_PERIOD)
-    col = lambda n: np.asarray(results[n], dtype=float)[rows]  # noqa: E731
-    df = np.column_stack([col(f"fdi.DF[{i}]") for i in range(1, N_CHANNELS + 1)])
-    truth = np.column_stack([col(f"sensors.fault_active[{i}]") > 0.5 for i in range(1, N_CHANNELS + 1)])
-    return {"t": np.asarray(results.time, dtype=float)[rows], "T": col("fdi.T"),
+    x = columns_at(results, _SAMPLED, rows)
+    df, truth = x[:, :N_CHANNELS], x[:, N_CHANNELS:2 * N_CHANNELS] > 0.5
+    return {"t": np.asarray(results.time, dtype=float)[rows], "T": x[:, -2],
             "isolated": (np.argmax(df, axis=1) + 1).astype(np.int8),
             "truth": np.where(truth.any(axis=1), truth.argmax(axis=1) + 1, 0).astype(np.int8),
-            "alarm": (col("fdi.alarm") > 0.5).astype(np.int8)}
+            "alarm": (x[:, -1] > 0.5).astype(np.int8)}
 
 
 def _nan(v):
@@ -138,7 +141,7 @@ def _nan(v):
 def _metrics(results, spec) -> dict:
     """The run's record fields from :func:`workflows.evaluate.evaluate` (see :mod:`workflows.campaign.store`)."""
     m = evaluate(results, detector="fdi", rules=Rules(startup=spec["skip"]), sigma=spec.get("sigma"),
-                 reference="sensors")
+                 reference="sensors", lags=spec.get("lags"))
     channels = spec["channels"]
     episode = next((e for e in m.episodes if e.channel == channels[0]
                     and e.t_on >= spec["t_on"] - 1e-9), None)
@@ -205,11 +208,17 @@ def run_chunk(data: bytes, specs: list) -> list:
     return [run_spec(spec, data) for spec in specs]
 
 
-def reference_lap(data: bytes, stop_time: float, skip: float, seed: int = 1) -> dict:
+def reference_lap(data: bytes, stop_time: float, skip: float, seed: int = 1,
+                  algorithms=("gauss-seidel",)) -> dict:
     """Per-channel noise std, fault-free RMS and std of the system ``data``, and its nominal trajectory.
 
     One fault-free lap (every slot off) with noise seed ``seed``; the
     channels ``sensors.z[1..6]`` at the sample instants ``skip <= t < stop_time``.
+    Under each of ``algorithms`` (the first gives every figure but ``lags``),
+    the lag of the sensors' inputs behind ``z`` that the metrics use
+    (:func:`workflows.evaluate.best_lags` on these samples): a run's lag is a
+    property of the system and the master, so the campaign fits it once here
+    instead of in every run.
 
     Returns
     -------
@@ -217,7 +226,7 @@ def reference_lap(data: bytes, stop_time: float, skip: float, seed: int = 1) -> 
         ``sigma``, ``rms``, ``std``: lists of six floats; ``trajectory``: the
         true ``q, dq, ddq`` (the sensors' inputs) and ``controller.tau`` at
         every sample instant (``t``, ``x`` n x 6, ``tau`` n x 2, as lists), the
-        nominal trajectory of the detectability floor.
+        nominal trajectory of the detectability floor; ``lags``: algorithm -> six ints.
     """
     system = system_from_bytes(data)
     for i in range(1, 5):
@@ -226,11 +235,19 @@ def reference_lap(data: bytes, stop_time: float, skip: float, seed: int = 1) -> 
     names = [f"sensors.z[{i}]" for i in range(1, N_CHANNELS + 1)]
     truth = [f"sensors.{s}" for s in CHANNELS]
     tau = ["controller.tau[1]", "controller.tau[2]"]
-    res = system.simulate(stop_time=stop_time, record=names + truth + tau, progress=False, timing=False)
-    rows = lap_rows(res.time, SAMPLE_PERIOD)
-    t = np.asarray(res.time)[rows]
-    stack = lambda cols: np.column_stack([np.asarray(res[n], dtype=float)[rows] for n in cols])  # noqa: E731
-    z = stack(names)[t >= skip - 1e-9]
-    sigma = [float(system.start_value(f"sensors.sigma[{i}]")) for i in range(1, N_CHANNELS + 1)]
-    return {"sigma": sigma, "rms": np.sqrt(np.mean(z**2, axis=0)).tolist(), "std": z.std(axis=0).tolist(),
-            "trajectory": {"t": t.tolist(), "x": stack(truth).tolist(), "tau": stack(tau).tolist()}}
+    out, lags = None, {}
+    for algorithm in algorithms:
+        res = system.simulate(stop_time=stop_time, record=names + truth + tau, progress=False, timing=False,
+                              algorithm=algorithm)
+        rows = lap_rows(res.time, SAMPLE_PERIOD)
+        t = np.asarray(res.time)[rows]
+        stack = lambda cols: np.column_stack([np.asarray(res[n], dtype=float)[rows] for n in cols])  # noqa: E731
+        calm = t >= skip - 1e-9
+        z = stack(names)
+        lags[algorithm] = best_lags(z, stack(truth), calm)
+        if out is None:
+            z = z[calm]
+            sigma = [float(system.start_value(f"sensors.sigma[{i}]")) for i in range(1, N_CHANNELS + 1)]
+            out = {"sigma": sigma, "rms": np.sqrt(np.mean(z**2, axis=0)).tolist(), "std": z.std(axis=0).tolist(),
+                   "trajectory": {"t": t.tolist(), "x": stack(truth).tolist(), "tau": stack(tau).tolist()}}
+    return dict(out, lags=lags)
