@@ -154,6 +154,49 @@ def reference_laps(detectors, algorithms, stop_time: float) -> dict:
     return out
 
 
+def paired_cost(grid: Grid, pairs: int) -> dict:
+    """Per detector: CPU of a campaign run in this process over the C loop's lap, measured in pairs.
+
+    Each pair is one lap of the hand-written C loop (Gauss-Seidel, benchmarks/c_loop.c) and, right
+    after it, one Gauss-Seidel campaign run (:func:`workflows.campaign.worker.run_spec`, exactly what
+    a worker runs: the system's copy, the sets, the run, the metrics) of the grid's specs in turn.
+    The two halves of a pair see the same machine load, so the median of the pairs' ratios holds
+    still where the campaign rounds' figures (the C loop measured once before the campaign) do not.
+
+    Returns
+    -------
+    dict
+        ``detector -> (ratios, metric shares)``: per pair, run CPU / C loop CPU and the share of
+        the run's CPU spent on the metrics.
+    """
+    import cosim
+    from bench_master import bench_c_loop
+    from workflows.campaign.grid import DETECTORS
+    from workflows.campaign.run import _reference, export_systems, make_specs
+    from workflows.campaign.worker import run_spec
+    out = {}
+    for det in grid.detectors:
+        one = Grid(**{**{f: getattr(grid, f) for f in grid.__dataclass_fields__}, "detectors": (det,),
+                      "algorithms": ("gauss-seidel",)})
+        systems = export_systems(one.detectors, one.sets)
+        data = systems[det][0]
+        specs = make_specs(one, systems, {det: _reference(det, data, one)})
+        system = cosim.load(DETECTORS[det])
+        h = system.loaded.description.step_size or 1e-3
+        n = round(grid.stop_time / h)
+        run_spec(specs[0], data)                                   # warm: the worker's system is loaded
+        ratios, shares = [], []
+        for i in range(pairs):
+            c_loop = bench_c_loop(system, n, h, cpu=True, repeat=1)[1] * n
+            record = run_spec(specs[(i * 7919) % len(specs)], data)    # a spread of faults, kinds, sizes
+            if record["status"] != "ok":
+                raise RuntimeError(f"{det}: {record['error']}")
+            ratios.append(record["cpu_seconds"] / c_loop)
+            shares.append(record["cpu_metrics"] / record["cpu_seconds"])
+        out[det] = (ratios, shares)
+    return out
+
+
 def _line(m: dict) -> str:
     return (f"  {m['workers']} worker(s): {m['runs']} runs in {m['seconds']:.2f} s = "
             f"{m['throughput']:.1f} runs/s ({1000 * m['seconds'] / m['runs']:.1f} ms wall per run, "
@@ -172,11 +215,20 @@ def main(argv=None) -> int:
                    help="also run a campaign of at least this many runs and report its cost per run")
     p.add_argument("--chunk", type=int, default=None, help="runs per Dask task (default: automatic)")
     p.add_argument("--repeat", type=int, default=3, help="measurements per worker count, interleaved (default 3)")
+    p.add_argument("--pairs", type=int, default=30,
+                   help="C-loop lap / campaign run pairs of the per-run cost measurement (default 30; 0: skip)")
     args = p.parse_args(argv)
     counts = [int(s) for s in args.workers.split(",") if s.strip()]
     print(f"cores: {os.cpu_count()}; build root: {os.environ.get('ARMCOSIM_BUILD', 'build')}")
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
         grid = grid_for(args.seeds, args.stop_time)
+        if args.pairs:
+            print(f"cost per run, in this process: {args.pairs} pairs of (one C-loop lap, one Gauss-Seidel "
+                  "campaign run), median and quartiles of the pairs' CPU ratios (goal <= 1.25x):")
+            for det, (ratios, shares) in paired_cost(grid, args.pairs).items():
+                q1, med, q3 = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else ratios * 3
+                print(f"  {det}: a campaign run / the C loop's lap {med:.2f}x (quartiles {q1:.2f}x .. "
+                      f"{q3:.2f}x); metrics {100 * statistics.median(shares):.0f} % of a run", flush=True)
         print(f"throughput: runs of {args.stop_time:g} s, {grid.count_text()}")
         by_count = {n: [] for n in counts}
         laps = []

@@ -134,9 +134,9 @@ def compile_c_loop():
     return lib
 
 
-def bench_c_loop(system, n, h, cpu=False):
+def bench_c_loop(system, n, h, cpu=False, repeat=None):
     """Instantiate and initialize with cosim's slaves, then step in the plain C loop: best-of-REPEAT
-    seconds per base step (with ``cpu``, also the CPU seconds of that loop, per step)."""
+    (or ``repeat``) seconds per base step (with ``cpu``, also the CPU seconds of that loop, per step)."""
     from cosim.algorithm import build_schedule, make_grid
     from cosim.execution import PythonLoop, instantiate
     from cosim.fmu_file import binary_path
@@ -196,7 +196,7 @@ def bench_c_loop(system, n, h, cpu=False):
             for s in slaves:
                 s.free()
 
-    for _ in range(REPEAT):
+    for _ in range(REPEAT if repeat is None else repeat):
         run(n)
     return (min(loop_times), min(cpu_times)) if cpu else min(loop_times)
 
