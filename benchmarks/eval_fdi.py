@@ -94,7 +94,7 @@ def make_specs(detector, data, sha, ref, algorithms, seeds):
                 specs.append({"key": run_key(sha, point, sets + [("case", name)], grid), "sets": sets,
                               "stop_time": STOP, "skip": SKIP, "algorithm": alg,
                               "channels": list(channels or (1,)), "t_on": T_ON, "sigma": list(ref["sigma"]),
-                              "coords": {"case": name, "algorithm": alg, "channels": list(channels),
+                              "lags": list(ref["lags"][alg]), "coords": {"case": name, "algorithm": alg, "channels": list(channels),
                                          "seed": seed, "detector": detector}})
     return specs
 
@@ -264,7 +264,7 @@ def main(argv=None) -> int:
     algorithms = tuple(a.strip() for a in args.algorithms.split(",") if a.strip())
     systems = export_systems((args.detector,), (), {args.detector: args.params} if args.params else None)
     data, sha = systems[args.detector]
-    ref = reference_lap(data, STOP, SKIP)
+    ref = reference_lap(data, STOP, SKIP, algorithms=algorithms)
     tr = ref["trajectory"]
     floor = bias_floor(tr["t"], tr["x"], tr["tau"], ref["sigma"]).to_dict()
     stated = args.stated
