@@ -154,7 +154,11 @@ def _fold(members) -> dict:
         start = f"{starts[0]} (each)"
     else:
         vals = [float(s) for s in starts if s != ""]
-        start = f"{_num(min(vals))} .. {_num(max(vals))}"
+        # an end within 1e-9 of the largest magnitude is rounding, not a value (a fitted inverse's
+        # zero entries come out as +-1e-13, differently on another CPU): shown as 0
+        tiny = 1e-9 * max(abs(v) for v in vals)
+        lo, hi = (0.0 if abs(v) <= tiny else v for v in (min(vals), max(vals)))
+        start = f"{_num(lo)} .. {_num(hi)}"
     common = os.path.commonprefix([m["description"] for m in members]).rstrip(" ,;:([{k")
     return dict(first, name=", ".join(fold_names([m["name"] for m in members])), start=start,
                 description=f"{common} ({len(members)} values)")
