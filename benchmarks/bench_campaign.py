@@ -5,6 +5,7 @@ Usage::
     python benchmarks/bench_campaign.py                 # throughput with 1 and 2 workers, scaling
     python benchmarks/bench_campaign.py --runs 1000     # also a campaign of >= 1000 runs
     python benchmarks/bench_campaign.py --workers 1,2,4 --seeds 3 --stop-time 6.28
+    python benchmarks/bench_campaign.py --repeat 0 --pairs 30   # only the per-run cost, in pairs
 
 Each measurement runs a fresh campaign (its own output directory, nothing to
 resume) on a local Dask cluster of N worker processes (one thread each),
@@ -23,6 +24,10 @@ detector's scenario in the hand-written C loop over the same FMUs
 it, without the metrics), in CPU time; every run records its own CPU time in
 its worker (``cpu_seconds``), so "CPU per campaign run / the C loop's lap"
 does not depend on what else the machine runs.
+
+First, the per-run cost measured in pairs (``--pairs``, :func:`paired_cost`): a C-loop lap and
+a campaign run in this process, one right after the other, so both see the same load; the
+median of the pairs' ratios is the figure to compare against the goal (1.25x).
 
 A shared 2-core machine is noisy (other jobs take a core for seconds at a
 time), so each worker count is measured ``--repeat`` times, interleaved
@@ -230,6 +235,8 @@ def main(argv=None) -> int:
                 print(f"  {det}: a campaign run / the C loop's lap {med:.2f}x (quartiles {q1:.2f}x .. "
                       f"{q3:.2f}x); metrics {100 * statistics.median(shares):.0f} % of a run", flush=True)
         print(f"throughput: runs of {args.stop_time:g} s, {grid.count_text()}")
+        if args.repeat < 1:
+            return 0
         by_count = {n: [] for n in counts}
         laps = []
         for r in range(args.repeat):
