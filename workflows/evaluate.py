@@ -633,26 +633,34 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
             m.isolation_accuracy_visible = _rate((alarm & v & named[:, c]).sum(), (alarm & v).sum())
         channels[c + 1] = m
     vis_any = visible.any(axis=1) if visible is not None else np.zeros(len(t), bool)
+    # every count in one pass: a column per sample set, its size and its alarmed samples
+    sets = np.column_stack([faulty, free_after, startup, nominal, post, right, healthy, settled,
+                            settled & np.all(named | ~truth, axis=1), settled & healthy, vis_any,
+                            right & vis_any])
+    size = sets.sum(axis=0).tolist()
+    hits = (sets & alarm[:, None]).sum(axis=0).tolist()
+    (n_faulty, n_free_after, n_startup, n_nominal, n_post, n_right, n_healthy, n_settled, _, n_settled_healthy,
+     n_vis_any, n_right_vis) = size
+    a_faulty, a_free_after, a_startup, a_nominal, a_post, _, _, _, a_all_named, _, a_vis_any, _ = hits
     return Metrics(
-        detector=detector, n_samples=len(t), n_faulty=int(faulty.sum()), n_fault_free=int((~faulty).sum()),
-        detection_rate=_rate(alarmed_faulty.sum(), faulty.sum()),
-        false_alarm_rate=_rate((alarm & free_after).sum(), free_after.sum()),
-        isolation_accuracy=_rate(right.sum(), alarmed_faulty.sum()),
+        detector=detector, n_samples=len(t), n_faulty=n_faulty, n_fault_free=len(t) - n_faulty,
+        detection_rate=_rate(a_faulty, n_faulty),
+        false_alarm_rate=_rate(a_free_after, n_free_after),
+        isolation_accuracy=_rate(n_right, a_faulty),
         confusion=confusion, rules=rules, named_by="faulty[k]" if series.faulty is not None else "sensor",
         detection_rate_by_channel={c: m.detection_rate for c, m in channels.items()},
         channels=channels, episodes=_episodes(series, alarm, named, spans, visible, rules, runs),
         multi_fault_samples=int(multi.sum()),
-        window_samples={"startup": int(startup.sum()), "nominal": int(nominal.sum()), "post": int(post.sum())},
-        false_alarm_rate_startup=_rate((alarm & startup).sum(), startup.sum()),
-        false_alarm_rate_nominal=_rate((alarm & nominal).sum(), nominal.sum()),
-        false_alarm_rate_post=_rate((alarm & post).sum(), post.sum()),
-        healthy_named=_rate(healthy.sum(), alarmed_faulty.sum()),
-        all_named_multi=_rate((settled & np.all(named | ~truth, axis=1) & alarm).sum(), settled.sum()),
-        healthy_named_multi=_rate((settled & healthy).sum(), settled.sum()),
+        window_samples={"startup": n_startup, "nominal": n_nominal, "post": n_post},
+        false_alarm_rate_startup=_rate(a_startup, n_startup),
+        false_alarm_rate_nominal=_rate(a_nominal, n_nominal),
+        false_alarm_rate_post=_rate(a_post, n_post),
+        healthy_named=_rate(n_healthy, a_faulty),
+        all_named_multi=_rate(a_all_named, n_settled),
+        healthy_named_multi=_rate(n_settled_healthy, n_settled),
         n_visible=n_vis,
-        detection_rate_visible=_rate((alarm & vis_any).sum(), vis_any.sum()) if visible is not None else float("nan"),
-        isolation_accuracy_visible=(_rate((right & vis_any).sum(), (alarm & vis_any).sum())
-                                    if visible is not None else float("nan")),
+        detection_rate_visible=_rate(a_vis_any, n_vis_any) if visible is not None else float("nan"),
+        isolation_accuracy_visible=_rate(n_right_vis, a_vis_any) if visible is not None else float("nan"),
         sigma=sig, sigma_source=source, reference=reference if visible is not None else "", reference_lag=used_lags)
 
 
@@ -754,27 +762,34 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
     if rows.size == 0:
         raise EvaluateError(f"{origin}: no rows at the sample instants k * {ts:g} s before the end of the record")
     held = held_rows(results.time, rows, ts)
-    verdict = lambda n: np.asarray(results[n], dtype=float)[held]  # noqa: E731
     t = np.asarray(results.time, dtype=float)[rows]
-    sensor = np.rint(verdict(f"{detector}.sensor")).astype(int)
+    cols = set(results.columns)
+    truth_names = [f"{truth}.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]
+    faulty_names = [f"{detector}.faulty[{i}]" for i in range(1, N_CHANNELS + 1)]
+    z_names = [f"{truth}.z[{i}]" for i in range(1, N_CHANNELS + 1)]
+    ref = reference_columns(cols, truth, reference) if all(n in cols for n in z_names) else None
+    has_faulty = all(n in cols for n in faulty_names)
+    # the measured columns at the sample rows, the verdict at the rows holding it (the same rows
+    # in a record of the sample instants only: then one read)
+    at_rows = truth_names + (z_names + [f"{ref}.{s}" for s in CHANNELS] if ref else [])
+    at_held = [f"{detector}.sensor", f"{detector}.alarm"] + (faulty_names if has_faulty else [])
+    if np.array_equal(held, rows):
+        x = columns_at(results, at_rows + at_held, rows)
+        measured, verdict = x[:, :len(at_rows)], x[:, len(at_rows):]
+    else:
+        measured, verdict = columns_at(results, at_rows, rows), columns_at(results, at_held, held)
+    sensor = np.rint(verdict[:, 0]).astype(int)
     bad = np.flatnonzero((sensor < 0) | (sensor > N_CHANNELS))
     if bad.size:
         raise EvaluateError(f"{origin}: {detector}.sensor = {sensor[bad[0]]} at t = {t[bad[0]]:g} s "
                             f"is not a channel 0..{N_CHANNELS}")
-    cols = set(results.columns)
-    stack = lambda names: columns_at(results, names, rows)  # noqa: E731
-    faulty_names = [f"{detector}.faulty[{i}]" for i in range(1, N_CHANNELS + 1)]
-    z_names = [f"{truth}.z[{i}]" for i in range(1, N_CHANNELS + 1)]
     if reference and not reference_columns(cols, truth, reference):
         raise EvaluateError(f"{origin}: --reference {reference}: the record has no columns "
                             f"{reference}.q[1..2], dq[1..2], ddq[1..2]")
-    ref = reference_columns(cols, truth, reference) if all(n in cols for n in z_names) else None
-    series = Series(t=t, truth=stack([f"{truth}.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]) > 0.5,
-                    alarm=verdict(f"{detector}.alarm") > 0.5, sensor=sensor,
-                    faulty=(columns_at(results, faulty_names, held) > 0.5
-                            if all(n in cols for n in faulty_names) else None),
-                    z=stack(z_names) if ref else None,
-                    reference=stack([f"{ref}.{s}" for s in CHANNELS]) if ref else None)
+    n = N_CHANNELS
+    series = Series(t=t, truth=measured[:, :n] > 0.5, alarm=verdict[:, 1] > 0.5, sensor=sensor,
+                    faulty=verdict[:, 2:] > 0.5 if has_faulty else None,
+                    z=measured[:, n:2 * n] if ref else None, reference=measured[:, 2 * n:] if ref else None)
     return series, ref or ""
 
 
