@@ -118,7 +118,7 @@ def cached_schedule(system: LoadedSystem, algorithm: str, record, loops: str) ->
         schedule = shared.schedules.get(key)
     if schedule is None:
         schedule = build_schedule(system, algorithm, record, loops)
-        schedule._compiled = {}          # the native loop's C ops, shared by the copies (NativeLoop)
+        schedule._compiled = {}          # the loops' C ops and value references, shared by the copies
         with shared.lock:
             shared.schedules[key] = schedule
     return copy.copy(schedule)
@@ -206,10 +206,15 @@ class PythonLoop:
         self.rows = 0
         self.buf = np.zeros(schedule.n_slots)
         self.ops = []
-        for op in schedule.ops:
-            arr = VrArray(op.vrs, op.type)
-            idx = list(op.idx)
-            self.ops.append((op, arr, idx))
+        # the value references as C arrays, made once per cached schedule (cached_schedule)
+        shared = schedule.__dict__.get("_compiled")
+        vr_arrays = shared.get("vrs") if shared is not None else None
+        if vr_arrays is None:
+            vr_arrays = [VrArray(op.vrs, op.type).vrs for op in schedule.ops]
+            if shared is not None:
+                shared["vrs"] = vr_arrays
+        for op, vrs in zip(schedule.ops, vr_arrays):
+            self.ops.append((op, VrArray(op.vrs, op.type, vrs), list(op.idx)))
         self.rec = np.array(schedule.rec_slots, dtype=np.intp)
         self.next_event = 0
         n = len(slaves)
@@ -395,6 +400,18 @@ def _c_ops(COp, ops) -> tuple:
     return out, width, keep
 
 
+#: The native core's Slave function fields, in their order after ``instance`` and ``k`` (abi.py).
+_SLAVE_FUNCTIONS = ("DoStep", "SetReal", "GetReal", "SetInteger", "GetInteger", "SetBoolean", "GetBoolean")
+
+
+def _slave_functions(lib) -> tuple:
+    """The raw addresses of ``lib``'s functions for a native Slave, resolved once per library."""
+    got = lib.__dict__.get("_slave_functions")
+    if got is None:
+        got = lib._slave_functions = tuple(lib.address(f"fmi2{name}") for name in _SLAVE_FUNCTIONS)
+    return got
+
+
 class NativeLoop:
     """The step loop in the C core; same semantics as :class:`PythonLoop`."""
 
@@ -407,11 +424,7 @@ class NativeLoop:
         n = len(slaves)
         cs = (CSlave * max(1, n))()
         for i, sl in enumerate(slaves):
-            lib = sl.lib
-            cs[i].instance = sl.instance
-            cs[i].k = grid.k[i]
-            for field in ("doStep", "setReal", "getReal", "setInteger", "getInteger", "setBoolean", "getBoolean"):
-                setattr(cs[i], field, lib.address(f"fmi2{field[0].upper()}{field[1:]}"))
+            cs[i] = CSlave(sl.instance, grid.k[i], *_slave_functions(sl.lib))
         # the ops in C: made once per cached schedule (cached_schedule), unless an event patches them
         patched = any(e.kind == EV_PATCH for e in schedule.events)
         shared = None if patched else schedule.__dict__.get("_compiled")

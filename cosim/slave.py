@@ -254,10 +254,11 @@ class FmiLibrary:
 class VrArray:
     """Preallocated value references and a value buffer of one FMI type."""
 
-    def __init__(self, vrs, type_: str):
+    def __init__(self, vrs, type_: str, vr_array=None):
         self.n = len(vrs)
         self.type = type_
-        self.vrs = (c_uint * max(self.n, 1))(*vrs)
+        # (``vr_array``: the references as a ready C array, shared with other arrays: never written)
+        self.vrs = vr_array if vr_array is not None else (c_uint * max(self.n, 1))(*vrs)
         ct = c_double if type_ == "Real" else c_int
         self.values = (ct * max(self.n, 1))()
         self._bools = None
