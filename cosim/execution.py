@@ -468,8 +468,10 @@ class NativeLoop:
         self._keep.append(a)
         return a
 
-    def sync_buffer_from(self, buf):
-        self.buf[: len(buf)] = buf[: len(self.buf)]
+    def exchange_init(self, n: int = 0):
+        """One pass of every op in initialization mode (:meth:`PythonLoop.exchange` with ``init``)."""
+        if self.core.cosim_exchange_init(ctypes.byref(self.ctx), n) != 0:
+            raise self._error(0)
 
     def run(self, n_begin, n_end, out: np.ndarray) -> int:
         if out.shape[1] == 0:
@@ -647,22 +649,25 @@ def execute(system: LoadedSystem, schedule: Schedule, grid: Grid, *, starts=None
     try:
         slaves = instantiate(system, grid, starts or {}, log=log, slaves=pooled[0] if pooled else None)
         bar = Progress(n_points, progress)
-        py = PythonLoop(system, schedule, grid, slaves, timing, record_every)
+        # the loop that will step also does the initialization exchange (the C core's is the
+        # Python loop's, with its provisional values, in one call)
+        stepper = (NativeLoop(system, schedule, grid, slaves, timing, record_every) if native else
+                   PythonLoop(system, schedule, grid, slaves, timing, record_every))
+        py = None if native else stepper
         try:
             for s in slaves:
                 s.enter_initialization_mode()
             for _ in range(schedule.init_passes):
-                py.exchange(0, init=True)
+                if native:
+                    stepper.exchange_init(0)
+                else:
+                    stepper.exchange(0, init=True)
             for s in slaves:
                 s.exit_initialization_mode()
         except ModelError as exc:
             exc.partial = partial(f"initialization failed: {exc}")
             raise
-        if native:
-            loop = NativeLoop(system, schedule, grid, slaves, timing, record_every)
-            loop.sync_buffer_from(py.buf)
-        else:
-            loop = py
+        loop = stepper
         n = 0
         chunks = _Chunks(record_every)
         t_loop = _time.perf_counter()

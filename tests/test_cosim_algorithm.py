@@ -172,6 +172,18 @@ def test_nan_output_names_variable(tmp_path, tiny_fmus, native):  # noqa: F811
     assert len(ei.value.partial) == 31
 
 
+@BOTH
+def test_a_nan_output_at_initialization_is_not_passed_on(tmp_path, tiny_fmus, native):  # noqa: F811
+    """In initialization mode the values are provisional: a NaN output is not set on its consumer
+    (the finite ones of the same set are), and the run fails at the first checked exchange,
+    naming it; the C core's initialization pass and the Python loop's agree."""
+    p = system_file(tmp_path / "i.ssd", tiny_fmus, {"s": "sqrtblk", "a": "sum2"},
+                    ["s.y -> a.u1", "s.y2 -> a.u2"], stop=0.1, step=0.01, bindings={"s": {"T2": -1.0}})
+    with pytest.raises(ModelError, match=r"^component 's': output 'y2' is nan at t=0$") as ei:
+        cosim.load(p).simulate(native=native)
+    assert ei.value.variable == "y2" and len(ei.value.partial) == 0
+
+
 def test_timing_recorded(chain):
     r = chain.simulate(timing=True)
     assert set(r.timing) == {"r", "g", "i"}

@@ -82,6 +82,7 @@ def _declare(lib) -> None:
     lib.cosim_clock_cost.restype, lib.cosim_clock_cost.argtypes = c_longlong, []
     lib.cosim_run.restype = c_longlong
     lib.cosim_run.argtypes = [POINTER(CCtx), c_longlong, c_longlong, POINTER(c_double), c_longlong]
+    lib.cosim_exchange_init.restype, lib.cosim_exchange_init.argtypes = c_int, [POINTER(CCtx), c_longlong]
     lib.cosim_fmi3_logger.restype = None
 
 

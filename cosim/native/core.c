@@ -187,7 +187,8 @@ int cosim_check(Ctx *c)
 
 /* ---- the loop --------------------------------------------------------------- */
 
-static int get_values(Ctx *c, const Slave *s, const Op *o, long long n, int oi)
+/* check: refuse a non-finite Real (not in initialization mode, where values are provisional) */
+static int get_values(Ctx *c, const Slave *s, const Op *o, long long n, int oi, int check)
 {
     int st, i;
     if (o->type == T_REAL) {
@@ -195,7 +196,7 @@ static int get_values(Ctx *c, const Slave *s, const Op *o, long long n, int oi)
         if (st > 1) return fail(c, ERR_STATUS, o->slave, st, n, oi, 0, "fmi2GetReal");
         for (i = 0; i < o->n; i++) {
             double v = c->scratch[i];
-            if (!isfinite(v)) {
+            if (check && !isfinite(v)) {
                 c->err_value = v;
                 return fail(c, ERR_NONFINITE, o->slave, 0, n, oi, i, "fmi2GetReal");
             }
@@ -341,7 +342,7 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out, lon
             if (due) {
                 long long a = c->timing ? clock_ns() : 0;
                 if (o->kind == OP_SET ? set_values(c, &c->slaves[o->slave], o, n, i)
-                                      : get_values(c, &c->slaves[o->slave], o, n, i)) return -1 - rows;
+                                      : get_values(c, &c->slaves[o->slave], o, n, i, 1)) return -1 - rows;
                 if (c->timing) charge(c, o->slave, a);
             } else if (o->kind == OP_PREFETCH) {
                 int j;
@@ -367,6 +368,55 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out, lon
             if (c->due[i] && step_slave(c, i, n)) return -1 - rows;
     }
     return rows;
+}
+
+/* One pass of every op at point n in initialization mode (cosim.execution.PythonLoop.exchange with
+ * init): every op is due, the values got are provisional (not checked), and a Real set passes on
+ * only its finite values (an input whose source is not finite yet keeps its start value; the FMU
+ * reports its own problem when leaving initialization mode).  No timing.  Returns 0, or -1 on
+ * error (details in the ctx err_* fields). */
+int cosim_exchange_init(Ctx *c, long long n)
+{
+    unsigned iteration = 0;
+    int i;
+    c->err_code = ERR_NONE;
+    for (i = 0; i < c->n_ops; i++) {
+        const Op *o = &c->ops[i];
+        const Slave *s = &c->slaves[o->slave];
+        if (o->kind == OP_ITER_BEGIN) {
+            int j;
+            for (j = 0; j < o->n; j++) c->buf[o->held[j]] = c->buf[o->idx[j]];
+            iteration = 0;
+            continue;
+        }
+        if (o->kind == OP_ITER_END) {
+            int r = iteration_end(c, o, &iteration, n, i);
+            if (r < 0) return -1;
+            if (r > 0) i = o->begin;
+            continue;
+        }
+        if (o->kind != OP_SET) {
+            if (get_values(c, s, o, n, i, 0)) return -1;
+            continue;
+        }
+        if (o->type == T_REAL) {
+            int j, finite = 1;
+            for (j = 0; j < o->n; j++) finite = finite && isfinite(c->buf[o->idx[j]]);
+            if (!finite) {   /* the finite ones, one by one (rare: a provisional non-finite output) */
+                for (j = 0; j < o->n; j++) {
+                    double v = c->buf[o->idx[j]];
+                    int st;
+                    if (!isfinite(v)) continue;
+                    if (o->factor) v = v * o->factor[j] + o->offset[j];
+                    st = s->setReal(s->instance, &o->vrs[j], 1, &v);
+                    if (st > 1) return fail(c, ERR_STATUS, o->slave, st, n, i, 0, "fmi2SetReal");
+                }
+                continue;
+            }
+        }
+        if (set_values(c, s, o, n, i)) return -1;
+    }
+    return 0;
 }
 
 /* ---- FMU logger (fmi2CallbackLogger): formats varargs into the run's Log ---- */
