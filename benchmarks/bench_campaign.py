@@ -232,8 +232,10 @@ def main(argv=None) -> int:
                   "campaign run), median and quartiles of the pairs' CPU ratios (goal <= 1.25x):")
             for det, (ratios, shares) in paired_cost(grid, args.pairs).items():
                 q1, med, q3 = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else ratios * 3
+                bare = statistics.median(r * (1 - f) for r, f in zip(ratios, shares))
                 print(f"  {det}: a campaign run / the C loop's lap {med:.2f}x (quartiles {q1:.2f}x .. "
-                      f"{q3:.2f}x); metrics {100 * statistics.median(shares):.0f} % of a run", flush=True)
+                      f"{q3:.2f}x); metrics {100 * statistics.median(shares):.0f} % of a run "
+                      f"(without them {bare:.2f}x)", flush=True)
         print(f"throughput: runs of {args.stop_time:g} s, {grid.count_text()}")
         if args.repeat < 1:
             return 0

@@ -440,8 +440,12 @@ def _recording(em: _Emitter, record) -> tuple[list, list, list]:
         columns.append(f"{names[ci]}.{var.name}")
         types.append(var.type)
         rec.append(em.slot[key])
+    # one get per component (and type) for what only the record reads, not one per variable
+    by_component: dict = {}
     for ci, var in extra:
-        em.ops.extend(_group(ci, OP_GET, [(var.name, var, em.slot[(ci, var.name)])]))
+        by_component.setdefault(ci, []).append((var.name, var, em.slot[(ci, var.name)]))
+    for ci, items in by_component.items():
+        em.ops.extend(_group(ci, OP_GET, items))
     return columns, types, rec
 
 

@@ -309,16 +309,19 @@ static int step_slave(Ctx *c, int i, long long n)
  * -1 - rows on error (details in the ctx err_* fields). */
 long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out, long long out_rows)
 {
-    long long n, rows = 0;
+    long long n, rows = 0, next_rec;
     unsigned iteration = 0;
     c->err_code = ERR_NONE;
     if (n_begin < 0 || n_end > c->n_total + 1 || n_begin > n_end) {
         bad_index(c, -1, 0, "the range of points");
         return -1;
     }
+    /* the next recorded point: a multiple of rec_every (the last point is recorded too) */
+    next_rec = (n_begin + c->rec_every - 1) / c->rec_every * c->rec_every;
     for (n = n_begin; n < n_end; n++) {
         int i;
-        for (i = 0; i < c->n_slaves; i++) c->due[i] = (n % c->slaves[i].k) == 0;
+        /* (no division for a slave stepping at the base step: most of them) */
+        for (i = 0; i < c->n_slaves; i++) c->due[i] = c->slaves[i].k == 1 || (n % c->slaves[i].k) == 0;
         while (c->next_event < c->n_events && c->events[c->next_event].step <= n) {
             if (apply_event(c, &c->events[c->next_event], n)) return -1 - rows;
             c->next_event++;
@@ -349,8 +352,9 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out, lon
                 for (j = 0; j < o->n; j++) c->buf[o->idx[j]] = c->buf[o->held[j]];
             }
         }
-        if (n % c->rec_every == 0 || n == c->n_total) {
+        if (n == next_rec || n == c->n_total) {
             double *row;
+            if (n == next_rec) next_rec += c->rec_every;
             if (rows >= out_rows) {
                 fail(c, ERR_CAPACITY, -1, 0, n, -1, 0, "out");
                 return -1 - rows;
