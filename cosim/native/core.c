@@ -281,6 +281,25 @@ static int iteration_end(Ctx *c, const Op *o, unsigned *iteration, long long n, 
     return 1;
 }
 
+/* An ITER_BEGIN or ITER_END op at index *i: 1 when it is one (handled; *i may go back to the
+ * loop's start), 0 for any other op, -1 on error. */
+static int iteration_op(Ctx *c, const Op *o, unsigned *iteration, long long n, int *i)
+{
+    if (o->kind == OP_ITER_BEGIN) {
+        int j;
+        for (j = 0; j < o->n; j++) c->buf[o->held[j]] = c->buf[o->idx[j]];
+        *iteration = 0;
+        return 1;
+    }
+    if (o->kind == OP_ITER_END) {
+        int r = iteration_end(c, o, iteration, n, *i);
+        if (r < 0) return -1;
+        if (r > 0) *i = o->begin; /* the loop's ops follow its ITER_BEGIN */
+        return 1;
+    }
+    return 0;
+}
+
 static int step_slave(Ctx *c, int i, long long n)
 {
     const Slave *s = &c->slaves[i];
@@ -328,19 +347,9 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out, lon
         }
         for (i = 0; i < c->n_ops; i++) {
             const Op *o = &c->ops[i];
-            int due;
-            if (o->kind == OP_ITER_BEGIN) {
-                int j;
-                for (j = 0; j < o->n; j++) c->buf[o->held[j]] = c->buf[o->idx[j]];
-                iteration = 0;
-                continue;
-            }
-            if (o->kind == OP_ITER_END) {
-                int r = iteration_end(c, o, &iteration, n, i);
-                if (r < 0) return -1 - rows;
-                if (r > 0) i = o->begin; /* the loop's ops follow its ITER_BEGIN */
-                continue;
-            }
+            int due, it = iteration_op(c, o, &iteration, n, &i);
+            if (it < 0) return -1 - rows;
+            if (it) continue;
             due = c->due[o->slave];
             if (due) {
                 long long a = c->timing ? clock_ns() : 0;
@@ -387,18 +396,9 @@ int cosim_exchange_init(Ctx *c, long long n)
     for (i = 0; i < c->n_ops; i++) {
         const Op *o = &c->ops[i];
         const Slave *s = &c->slaves[o->slave];
-        if (o->kind == OP_ITER_BEGIN) {
-            int j;
-            for (j = 0; j < o->n; j++) c->buf[o->held[j]] = c->buf[o->idx[j]];
-            iteration = 0;
-            continue;
-        }
-        if (o->kind == OP_ITER_END) {
-            int r = iteration_end(c, o, &iteration, n, i);
-            if (r < 0) return -1;
-            if (r > 0) i = o->begin;
-            continue;
-        }
+        int it = iteration_op(c, o, &iteration, n, &i);
+        if (it < 0) return -1;
+        if (it) continue;
         if (o->kind != OP_SET) {
             if (get_values(c, s, o, n, i, 0)) return -1;
             continue;
