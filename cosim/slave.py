@@ -239,16 +239,11 @@ class FmiLibrary:
 
     def address(self, name: str) -> int:
         """Raw address of ``fmi2<name>`` (for the native core); of an FMI 3 binary, the core's
-        fmi2-shaped adapter ``cosim_fmi3_<name>`` over its fmi3 function. Resolved once per name."""
-        cache = self.__dict__.setdefault("_addresses", {})
-        if name not in cache:
-            if self.version == 3:
-                from .native.build import load_core
-                f = getattr(load_core(), f"cosim_fmi3_{name[4].lower()}{name[5:]}")
-            else:
-                f = getattr(self.dll, name)
-            cache[name] = ctypes.cast(f, c_void_p).value
-        return cache[name]
+        fmi2-shaped adapter ``cosim_fmi3_<name>`` over its fmi3 function."""
+        if self.version == 3:
+            from .native.build import load_core
+            return ctypes.cast(getattr(load_core(), f"cosim_fmi3_{name[4].lower()}{name[5:]}"), c_void_p).value
+        return ctypes.cast(getattr(self.dll, name), c_void_p).value
 
 
 class VrArray:
