@@ -45,6 +45,7 @@ scenarios use.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import statistics
@@ -181,8 +182,7 @@ def paired_cost(grid: Grid, pairs: int) -> dict:
     from workflows.campaign.worker import run_spec
     out = {}
     for det in grid.detectors:
-        one = Grid(**{**{f: getattr(grid, f) for f in grid.__dataclass_fields__}, "detectors": (det,),
-                      "algorithms": ("gauss-seidel",)})
+        one = dataclasses.replace(grid, detectors=(det,), algorithms=("gauss-seidel",))
         systems = export_systems(one.detectors, one.sets)
         data = systems[det][0]
         specs = make_specs(one, systems, {det: _reference(det, data, one)})

@@ -109,6 +109,19 @@ def test_reused_instances_and_sample_rows_give_the_plain_runs_records(env):
     assert worker.sample_points(worker.system_from_bytes(data)) == 10
 
 
+def test_the_reference_lap_sizes_faults_from_gauss_seidel_whatever_the_masters(env):
+    """A grid of Jacobi runs only sizes its faults as any other (the figures of the Gauss-Seidel
+    lap); the lag is fitted under each of its masters."""
+    from workflows.campaign.run import export_systems
+    from workflows.campaign.worker import reference_lap
+    data = export_systems(("fdi_pca",))["fdi_pca"][0]
+    both = reference_lap(data, 2.0, 0.5, algorithms=("gauss-seidel", "jacobi"))
+    jacobi = reference_lap(data, 2.0, 0.5, algorithms=("jacobi",))
+    assert both["lags"] == {"gauss-seidel": [0] * 6, "jacobi": [1] * 6}
+    assert jacobi["lags"] == {"jacobi": [1] * 6}
+    assert {k: v for k, v in jacobi.items() if k != "lags"} == {k: v for k, v in both.items() if k != "lags"}
+
+
 def test_existing_scheduler(env, tmp_path):
     from distributed import LocalCluster
     grid = Grid(**dict(TINY, seeds=(1,), kinds=("bias",), detectors=("fdi_pca",)))

@@ -214,8 +214,8 @@ def reference_lap(data: bytes, stop_time: float, skip: float, seed: int = 1,
 
     One fault-free lap (every slot off) with noise seed ``seed``; the
     channels ``sensors.z[1..6]`` at the sample instants ``skip <= t < stop_time``.
-    Under each of ``algorithms`` (the first gives every figure but ``lags``),
-    the lag of the sensors' inputs behind ``z`` that the metrics use
+    The figures come from the Gauss-Seidel lap; under each of ``algorithms``
+    (one more lap per other master), the lag of the sensors' inputs behind ``z`` that the metrics use
     (:func:`workflows.evaluate.best_lags` on these samples): a run's lag is a
     property of the system and the master, so the campaign fits it once here
     instead of in every run.
@@ -235,19 +235,26 @@ def reference_lap(data: bytes, stop_time: float, skip: float, seed: int = 1,
     names = [f"sensors.z[{i}]" for i in range(1, N_CHANNELS + 1)]
     truth = [f"sensors.{s}" for s in CHANNELS]
     tau = ["controller.tau[1]", "controller.tau[2]"]
-    out, lags = None, {}
+    laps = {}
+
+    def lap(algorithm):           # the sample instants and the recorded columns, one run per master
+        if algorithm not in laps:
+            res = system.simulate(stop_time=stop_time, record=names + truth + tau, progress=False, timing=False,
+                                  algorithm=algorithm)
+            rows = lap_rows(res.time, SAMPLE_PERIOD)
+            laps[algorithm] = np.asarray(res.time)[rows], columns_at(res, names + truth + tau, rows)
+        return laps[algorithm]
+
+    # the figures come from the Gauss-Seidel lap whatever the grid's masters (they size the faults)
+    t, x = lap("gauss-seidel")
+    n = N_CHANNELS
+    calm = t >= skip - 1e-9
+    z = x[calm, :n]
+    sigma = [float(system.start_value(f"sensors.sigma[{i}]")) for i in range(1, n + 1)]
+    out = {"sigma": sigma, "rms": np.sqrt(np.mean(z**2, axis=0)).tolist(), "std": z.std(axis=0).tolist(),
+           "trajectory": {"t": t.tolist(), "x": x[:, n:2 * n].tolist(), "tau": x[:, 2 * n:].tolist()}}
+    lags = {}
     for algorithm in algorithms:
-        res = system.simulate(stop_time=stop_time, record=names + truth + tau, progress=False, timing=False,
-                              algorithm=algorithm)
-        rows = lap_rows(res.time, SAMPLE_PERIOD)
-        t = np.asarray(res.time)[rows]
-        stack = lambda cols: np.column_stack([np.asarray(res[n], dtype=float)[rows] for n in cols])  # noqa: E731
-        calm = t >= skip - 1e-9
-        z = stack(names)
-        lags[algorithm] = best_lags(z, stack(truth), calm)
-        if out is None:
-            z = z[calm]
-            sigma = [float(system.start_value(f"sensors.sigma[{i}]")) for i in range(1, N_CHANNELS + 1)]
-            out = {"sigma": sigma, "rms": np.sqrt(np.mean(z**2, axis=0)).tolist(), "std": z.std(axis=0).tolist(),
-                   "trajectory": {"t": t.tolist(), "x": stack(truth).tolist(), "tau": stack(tau).tolist()}}
+        t, x = lap(algorithm)
+        lags[algorithm] = best_lags(x[:, :n], x[:, n:2 * n], t >= skip - 1e-9)
     return dict(out, lags=lags)
