@@ -237,6 +237,24 @@ def test_fmu_refuses_unreachable_path_at_initialization(trajectory_fmu, values, 
                         + reason + r"; shrink a/b or move xc/yc", logged), logged
 
 
+def test_the_checks_run_again_whenever_a_parameter_changed_after_they_passed(trajectory_fmu):
+    # the wrapper skips checks on the parameters they last passed on (fmi2Reset, then other values set)
+    from fmi_harness import harness
+    with harness(trajectory_fmu) as h:
+        h.setup()
+        for values, fails in [({}, False), ({"b": 2.2}, True), ({"b": 2.2}, True), ({}, False),
+                              ({"b": 1.9}, False), ({"b": 2.2}, True), ({"l2": 0.3, "a": 1.2, "b": 0.6}, True)]:
+            h.fmu.reset()
+            h.fmu.setupExperiment(startTime=0.0)
+            h.fmu.enterInitializationMode()
+            h.set_values(values)
+            if fails:
+                assert "path leaves the workspace" in h.expect_error(h.fmu.exitInitializationMode)
+            else:
+                h.fmu.exitInitializationMode()
+                h.fmu.doStep(0.0, 0.01)
+
+
 def test_fmu_refuses_unreachable_path_in_fmpy_simulate(trajectory_fmu):
     # (the logged reason is pinned through the harness above: fmpy's simulate_fmu(logger=...)
     # re-targets fmpy's process-wide logger proxy at a callback that dies with the call,

@@ -605,10 +605,14 @@ static void check_message(const CheckMessage *m, const double *values, char *out
 }
 #endif
 
+/* The checks are functions of the parameters alone: on the parameters they last passed on
+ * (every run of a campaign that resets the instance and sets other blocks' values) they pass
+ * again, so they run only when a parameter differs bit for bit. */
 static Status run_checks(Instance *c, const char *function) {
 #if NCHECKS > 0
     double out[CHECK_WIDTH * NCHECKS];
     int i;
+    if (c->checks_passed && memcmp(c->checked_p, c->s.p, sizeof c->checked_p) == 0) return StatusOK;
     c->arg[0] = c->s.p;
     c->res[0] = out;
     if (mdl_checks(c->arg, c->res, c->iw, c->w, 0)) return model_failed(c, function, "mdl_checks");
@@ -617,9 +621,12 @@ static Status run_checks(Instance *c, const char *function) {
             char msg[512];
             check_message(&CHECK_MESSAGES[i], &out[CHECK_WIDTH * i + 1], msg, sizeof msg);
             c->s.state = ErrorState;
+            c->checks_passed = 0;
             return FAIL(c, "%s: %s", function, msg);
         }
     }
+    memcpy(c->checked_p, c->s.p, sizeof c->checked_p);
+    c->checks_passed = 1;
 #else
     (void)c; (void)function;
 #endif

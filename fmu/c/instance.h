@@ -70,6 +70,8 @@ typedef struct {
     double xdot[NX_A];
     double z_eval[NZ_A];        /* the update at the current sample instant (committed by a step) */
     double derived[NW_A];       /* mdl_derived(p): the parameter-only work, once per parameter change */
+    double checked_p[NP_A];     /* parameters on which every check last passed (checks_passed) */
+    int checks_passed;
     int valid;                  /* VALID_* bits: what is up to date with time, states, inputs, parameters */
     int logging;
     InterfaceType type;
