@@ -137,15 +137,15 @@ def _start_arrays(c, starts: dict) -> list[VrArray]:
 
 
 def _starts_of(system: LoadedSystem, ci: int, override: dict | None) -> list[VrArray]:
+    """The value arrays to set on component ``ci``: its start values (made once per system), then
+    the run's ``override`` (set after them, so an overridden value ends as the override)."""
     c = system.components[ci]
-    if override:
-        return _start_arrays(c, {**c.starts, **override})
     shared = _shared(system)
     with shared.lock:
         arrays = shared.starts.get(ci)
         if arrays is None:
             arrays = shared.starts[ci] = _start_arrays(c, c.starts)
-    return arrays
+    return arrays + _start_arrays(c, override) if override else arrays
 
 
 def instantiate(system: LoadedSystem, grid: Grid, starts_override: dict, logging=False,

@@ -124,6 +124,20 @@ class Results:
         """The raw float64 array (rows x columns, without time)."""
         return self._data
 
+    def column_numbers(self, names) -> list[int]:
+        """The columns of :attr:`data` that hold ``names``.
+
+        Raises
+        ------
+        KeyError
+            A name that was not recorded (the first one).
+        """
+        index = self._index
+        try:
+            return [index[n] for n in names]
+        except KeyError as err:
+            raise KeyError(f"no recorded column {err.args[0]!r}") from None
+
     # ---------------------------------------------------------------- files
     def to_csv(self, path) -> Path:
         """Write the CSV format of the module docstring (atomically, see :mod:`cosim.outputs`)."""

@@ -52,6 +52,14 @@ def test_read_results_errors(tmp_path):
         _results()["a.y"]
 
 
+def test_column_numbers_index_the_raw_data():
+    r = _results()
+    numbers = r.column_numbers(list(reversed(r.columns)))
+    np.testing.assert_array_equal(r.data[:, numbers], np.column_stack([r[c] for c in reversed(r.columns)]))
+    with pytest.raises(KeyError, match=r"no recorded column 'a\.nope'"):
+        r.column_numbers([r.columns[0], "a.nope"])
+
+
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_ssd_write_read_identity(tmp_path, name):
     from cosim.api import SCENARIO_DIR
