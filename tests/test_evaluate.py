@@ -100,6 +100,8 @@ def test_held_rows_are_the_last_row_before_the_next_instant():
     np.testing.assert_array_equal(held_rows(repeated, rows), rows)
     # the last sample of a record ending between instants holds until the record ends
     np.testing.assert_array_equal(held_rows(np.arange(26) * 0.001, [0, 10, 20]), [9, 19, 25])
+    # a record at the sample rate ending inside the last interval: that row holds its verdict
+    np.testing.assert_array_equal(held_rows(np.array([0.0, 0.01, 0.02, 0.025]), [0, 1, 2]), [0, 1, 3])
 
 
 def jacobi_like(res):
@@ -546,3 +548,54 @@ def test_robust_spread_of_all_columns_at_once_equals_column_by_column():
     r[:3, 2], r[7, 4] = np.nan, np.inf            # a lagged start, a broken sample: column by column
     got = mad_std_columns(r)
     assert got.tolist() == [_mad_std(r[:, c]) for c in range(6)] and np.isfinite(got).all()
+
+
+def test_set_figures_equal_their_sample_by_sample_definitions():
+    """compute compares the faulty and the named sets as bytes; here the definitions, sample by sample."""
+    rng = np.random.default_rng(11)
+    n = 400
+    truth = np.zeros((n, 6), bool)
+    for _ in range(7):                                     # overlapping episodes: one, two, three channels
+        c, a = rng.integers(6), rng.integers(n - 20)
+        truth[a:a + rng.integers(5, 80), c] = True
+    alarm = rng.random(n) < 0.6
+    faulty = (rng.random((n, 6)) < 0.3) | (truth & (rng.random((n, 6)) < 0.7))
+    sensor = rng.integers(0, 7, n)
+    rules = Rules(startup=0.3, settle=0.05)
+    for given in (faulty, None):
+        m = compute(series(n, truth, alarm, sensor, given), rules=rules)
+        named = [set(np.flatnonzero(given[k]) + 1) if given is not None else ({sensor[k]} if sensor[k] else set())
+                 for k in range(n)]
+        named = [v if alarm[k] else set() for k, v in enumerate(named)]
+        true = [set(np.flatnonzero(truth[k]) + 1) for k in range(n)]
+        hit = [k for k in range(n) if true[k] and alarm[k]]
+        assert m.n_faulty == sum(1 for v in true if v)
+        assert m.isolation_accuracy == pytest.approx(sum(named[k] == true[k] for k in hit) / len(hit))
+        assert m.healthy_named == pytest.approx(sum(bool(named[k] - true[k]) for k in hit) / len(hit))
+        t = np.arange(n) * 0.01
+        multi = [len(v) >= 2 for v in true]
+        start = [k if multi[k] and (k == 0 or not multi[k - 1]) else None for k in range(n)]
+        first, settled = None, []
+        for k in range(n):
+            first = start[k] if start[k] is not None else (first if multi[k] else None)
+            if multi[k] and t[k] >= t[first] + rules.settle - 1e-9:
+                settled.append(k)
+        assert m.all_named_multi == pytest.approx(sum(alarm[k] and true[k] <= named[k] for k in settled) / len(settled))
+        assert m.healthy_named_multi == pytest.approx(sum(bool(named[k] - true[k]) for k in settled) / len(settled))
+        confusion = np.zeros((7, 7), int)
+        for k in range(n):
+            if len(true[k]) <= 1:
+                confusion[min(true[k]) if true[k] else 0, sensor[k] if alarm[k] else 0] += 1
+        np.testing.assert_array_equal(m.confusion, confusion)
+        for c, ch in m.channels.items():
+            on = truth[:, c - 1]
+            assert ch.samples == on.sum() and ch.detection_rate == pytest.approx((alarm & on).sum() / on.sum())
+            assert ch.isolation_accuracy == pytest.approx(sum(c in named[k] for k in np.flatnonzero(alarm & on))
+                                                          / (alarm & on).sum())
+
+
+def test_first_channel_and_runs():
+    from workflows.evaluate import first_channel, runs_of
+    mask = np.array([[0, 0, 0, 0, 0, 0], [0, 1, 0, 1, 0, 0], [0, 0, 0, 0, 0, 1], [1, 1, 1, 1, 1, 1]], bool)
+    assert first_channel(mask).tolist() == [0, 2, 6, 1]
+    assert runs_of([1, 1, 0, 1, 0, 0, 1]) == [(0, 2), (3, 4), (6, 7)] and runs_of([0, 0]) == [] and runs_of([]) == []

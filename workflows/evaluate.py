@@ -185,6 +185,9 @@ def held_rows(time, rows, ts: float = SAMPLE_PERIOD) -> np.ndarray:
     rows = np.asarray(rows, dtype=int)
     if rows.size == 0:
         return rows
+    if (rows.size == time.size - 1 and rows[-1] - rows[0] == rows.size - 1
+            and time[-1] >= time[rows[-1]] + ts - 1e-6 * ts):
+        return rows              # a record of the sample instants and the end point: nothing in between
     t_k = time[rows]
     last = np.searchsorted(time, t_k + ts - 1e-6 * ts, side="left") - 1
     inside = time[np.maximum(last, 0)] > t_k + 1e-6 * ts
@@ -392,9 +395,17 @@ def sustained_start(hit, m: int) -> int | None:
     need = min(int(m), hit.size)
     if need == 0:
         return None
-    run = np.convolve(hit.astype(int), np.ones(need, dtype=int), mode="valid")
-    first = np.flatnonzero(run == need)
-    return int(first[0]) if first.size else None
+    starts, stops = _run_edges(hit)
+    long = np.flatnonzero(stops - starts >= need)
+    return int(starts[long[0]]) if long.size else None
+
+
+def _run_edges(mask) -> tuple[np.ndarray, np.ndarray]:
+    """Starts and stops of the maximal runs of true values in a 1-d bool mask."""
+    padded = np.zeros(mask.size + 2, bool)
+    padded[1:-1] = mask
+    edges = np.flatnonzero(padded[1:] != padded[:-1])        # start, stop, start, stop, ...
+    return edges[::2], edges[1::2]
 
 
 def runs_of(mask) -> list[tuple[int, int]]:
@@ -402,18 +413,37 @@ def runs_of(mask) -> list[tuple[int, int]]:
     mask = np.asarray(mask, dtype=bool)
     if not mask.any():
         return []
-    edges = np.diff(np.concatenate([[0], mask.astype(int), [0]]))
-    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
+    starts, stops = _run_edges(mask)
+    return list(zip(starts.tolist(), stops.tolist()))
 
 
 def channel_runs(truth) -> list[list[tuple[int, int]]]:
     """:func:`runs_of` each channel (column) of ``truth``: the episodes, per channel."""
     truth = np.asarray(truth, dtype=bool)
-    active = truth.any(axis=0)
+    active = truth.any(axis=0).tolist()
     return [runs_of(truth[:, c]) if active[c] else [] for c in range(truth.shape[1])]
 
 
-def windows(t, truth, rules: Rules, runs=None) -> tuple[np.ndarray, np.ndarray, list]:
+#: A row of six channel flags as one byte (bit c: channel c + 1), its number of set bits and its lowest one.
+_POPCOUNT = np.array([bin(i).count("1") for i in range(1 << N_CHANNELS)], dtype=np.int64)
+_LOWEST = np.array([(i & -i).bit_length() - 1 if i else 0 for i in range(1 << N_CHANNELS)], dtype=np.int64)
+
+
+_BITS = (1 << np.arange(N_CHANNELS)).astype(np.uint8)
+
+
+def _codes(mask) -> np.ndarray:
+    """One byte per row of an (n, 6) bool mask: bit c set where column c is true."""
+    return np.asarray(mask, dtype=bool).view(np.uint8) @ _BITS
+
+
+def first_channel(mask) -> np.ndarray:
+    """The first true channel (1-based) of each row of an (n, 6) bool mask; 0 where none is."""
+    codes = _codes(mask)
+    return np.where(codes != 0, _LOWEST[codes] + 1, 0)
+
+
+def windows(t, truth, rules: Rules, runs=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Masks of the start-up and post-fault samples, and each episode's post-fault window.
 
     ``runs`` is :func:`channel_runs` of ``truth`` (computed if not given).
@@ -427,19 +457,26 @@ def windows(t, truth, rules: Rules, runs=None) -> tuple[np.ndarray, np.ndarray, 
         ``(channel, start) -> (b, e)``: the post-fault window of the episode of
         ``channel`` starting at sample ``start`` is samples ``b .. e-1``.
     """
+    truth = np.asarray(truth, dtype=bool)
+    return _windows(np.asarray(t, dtype=float), truth.any(axis=1), rules,
+                    channel_runs(truth) if runs is None else runs)
+
+
+def _windows(t, faulty, rules, runs):
     n = len(t)
-    faulty = truth.any(axis=1)
     startup = (~faulty) & (t < rules.startup - 1e-9)
     post = np.zeros(n, bool)
-    onsets = np.flatnonzero(np.diff(np.concatenate([[0], faulty.astype(int)])) == 1)
+    onsets = np.flatnonzero(faulty[1:] & ~faulty[:-1]) + 1
+    if n and faulty[0]:
+        onsets = np.concatenate([[0], onsets])
     width = int(round(rules.post_window / rules.ts))
     spans = {}
-    for c, episodes in enumerate(channel_runs(truth) if runs is None else runs):
+    for c, episodes in enumerate(runs):
         for a, b in episodes:
             if b >= n or faulty[b]:
                 spans[(c + 1, a)] = (b, b)
                 continue
-            nxt = onsets[onsets > b]
+            nxt = onsets[np.searchsorted(onsets, b, side="right"):]
             e = min(b + width, n, int(nxt[0]) if nxt.size else n)
             spans[(c + 1, a)] = (b, e)
             post[b:e] = True
@@ -531,11 +568,16 @@ def effects(res, truth, width: int = EFFECT_WINDOW, runs=None) -> np.ndarray:
     for c, episodes in enumerate(channel_runs(truth) if runs is None else runs):
         for a, b in episodes:
             seg = res[a:b, c]
-            ok = np.isfinite(seg)
-            s = np.concatenate([[0.0], np.cumsum(np.where(ok, seg, 0.0))])
-            k = np.concatenate([[0], np.cumsum(ok)])
             i = np.arange(b - a)
             lo, hi = np.maximum(i - h, 0), np.minimum(i + h + 1, b - a)
+            s = np.zeros(b - a + 1)
+            if np.isfinite(seg).all():        # the usual case: every window counts all its samples
+                np.cumsum(seg, out=s[1:])
+                out[a:b, c] = (s[hi] - s[lo]) / (hi - lo)
+                continue
+            ok = np.isfinite(seg)
+            np.cumsum(np.where(ok, seg, 0.0), out=s[1:])
+            k = np.concatenate([[0], np.cumsum(ok)])
             cnt = k[hi] - k[lo]
             out[a:b, c] = np.where(cnt > 0, (s[hi] - s[lo]) / np.maximum(cnt, 1), np.nan)
     return out
@@ -584,31 +626,34 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         the run's fault-free samples, :func:`best_lags`).
     """
     rules = rules or Rules()
-    t, truth, alarm = series.t, np.asarray(series.truth, bool), np.asarray(series.alarm, bool)
+    t, truth, alarm = np.asarray(series.t, float), np.asarray(series.truth, bool), np.asarray(series.alarm, bool)
     sensor = np.asarray(series.sensor, int)
     named = named_channels(series)
-    faulty = truth.any(axis=1)
-    n_active = truth.sum(axis=1)
-    runs = channel_runs(truth)
-    startup, post, spans = windows(t, truth, rules, runs)
-    free_after = (~faulty) & ~startup
+    # the faulty and the named set of each sample as one byte: set comparisons are byte comparisons
+    true_set, named_set = _codes(truth), _codes(named)
+    faulty = true_set != 0
+    n_active = _POPCOUNT[true_set]
+    active = int(np.bitwise_or.reduce(true_set)) if true_set.size else 0
+    runs = [runs_of(truth[:, c]) if active >> c & 1 else [] for c in range(truth.shape[1])]
+    startup, post, spans = _windows(t, faulty, rules, runs)
+    free_after = ~(faulty | startup)
     nominal = free_after & ~post
     alarmed_faulty = alarm & faulty
-    right = alarmed_faulty & np.all(named == truth, axis=1)
-    healthy = alarmed_faulty & np.any(named & ~truth, axis=1)
+    right = alarmed_faulty & (named_set == true_set)
+    healthy = alarmed_faulty & ((named_set & ~true_set) != 0)
     multi = n_active >= 2
     settled = np.zeros(len(t), bool)
     for a, b in runs_of(multi):
         settled[a:b] = t[a:b] >= t[a] + rules.settle - 1e-9
 
-    confusion = np.zeros((N_CHANNELS + 1, N_CHANNELS + 1), dtype=int)
     single = n_active <= 1
-    true_label = np.where(faulty, truth.argmax(axis=1) + 1, 0)
-    np.add.at(confusion, (true_label[single], np.where(alarm, sensor, 0)[single]), 1)
+    true_label = np.where(faulty, _LOWEST[true_set] + 1, 0)    # first_channel(truth)
+    cells = (N_CHANNELS + 1) * true_label[single] + np.where(alarm, sensor, 0)[single]
+    confusion = np.bincount(cells, minlength=(N_CHANNELS + 1) ** 2).reshape(N_CHANNELS + 1, N_CHANNELS + 1)
 
     visible, n_vis, sig, used_lags, source = None, 0, [], [], ""
     if series.z is not None and series.reference is not None:
-        calm = free_after if free_after.sum() >= 10 else ~faulty
+        calm = free_after if np.count_nonzero(free_after) >= 10 else ~faulty
         res, used_lags = residuals(series, calm, lags)
         sig = ([float(s) for s in sigma] if sigma is not None else
                [float(v) for v in mad_std_columns(res[calm])])
@@ -616,29 +661,29 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         eff = effects(res, truth, runs=runs)
         with np.errstate(invalid="ignore"):
             visible = truth & (np.abs(eff) > rules.visible_k * np.asarray(sig)[None, :])
-        n_vis = int(visible.any(axis=1).sum())
+        n_vis = int(np.count_nonzero(_codes(visible)))
 
+    vis_any = _codes(visible) != 0 if visible is not None else np.zeros(len(t), bool)
     channels = {}
     for c in range(N_CHANNELS):
         if not runs[c]:
             continue
         on = truth[:, c]
-        m = ChannelMetrics(channel=c + 1, samples=int(on.sum()),
-                           detection_rate=_rate((alarm & on).sum(), on.sum()),
-                           isolation_accuracy=_rate((alarm & on & named[:, c]).sum(), (alarm & on).sum()))
+        alarmed, naming = alarm & on, alarm & named[:, c]
+        n_on, n_alarmed = int(np.count_nonzero(on)), int(np.count_nonzero(alarmed))
+        m = ChannelMetrics(channel=c + 1, samples=n_on, detection_rate=_rate(n_alarmed, n_on),
+                           isolation_accuracy=_rate(np.count_nonzero(naming & on), n_alarmed))
         if visible is not None:
             v = visible[:, c]
-            m.visible = int(v.sum())
-            m.detection_rate_visible = _rate((alarm & v).sum(), v.sum())
-            m.isolation_accuracy_visible = _rate((alarm & v & named[:, c]).sum(), (alarm & v).sum())
+            m.visible, n_alarmed_v = int(np.count_nonzero(v)), int(np.count_nonzero(alarm & v))
+            m.detection_rate_visible = _rate(n_alarmed_v, m.visible)
+            m.isolation_accuracy_visible = _rate(np.count_nonzero(naming & v), n_alarmed_v)
         channels[c + 1] = m
-    vis_any = visible.any(axis=1) if visible is not None else np.zeros(len(t), bool)
-    # every count in one pass: a column per sample set, its size and its alarmed samples
-    sets = np.column_stack([faulty, free_after, startup, nominal, post, right, healthy, settled,
-                            settled & np.all(named | ~truth, axis=1), settled & healthy, vis_any,
-                            right & vis_any])
-    size = sets.sum(axis=0).tolist()
-    hits = (sets & alarm[:, None]).sum(axis=0).tolist()
+    # every count in one pass: a row per sample set, its size and its alarmed samples
+    sets = np.array([faulty, free_after, startup, nominal, post, right, healthy, settled,
+                     settled & ((true_set & ~named_set) == 0), settled & healthy, vis_any, right & vis_any])
+    size = np.count_nonzero(sets, axis=1).tolist()
+    hits = np.count_nonzero(sets & alarm, axis=1).tolist()
     (n_faulty, n_free_after, n_startup, n_nominal, n_post, n_right, n_healthy, n_settled, _, n_settled_healthy,
      n_vis_any, n_right_vis) = size
     a_faulty, a_free_after, a_startup, a_nominal, a_post, _, _, _, a_all_named, _, a_vis_any, _ = hits
@@ -650,7 +695,7 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         confusion=confusion, rules=rules, named_by="faulty[k]" if series.faulty is not None else "sensor",
         detection_rate_by_channel={c: m.detection_rate for c, m in channels.items()},
         channels=channels, episodes=_episodes(series, alarm, named, spans, visible, rules, runs),
-        multi_fault_samples=int(multi.sum()),
+        multi_fault_samples=int(np.count_nonzero(multi)),
         window_samples={"startup": n_startup, "nominal": n_nominal, "post": n_post},
         false_alarm_rate_startup=_rate(a_startup, n_startup),
         false_alarm_rate_nominal=_rate(a_nominal, n_nominal),
@@ -700,8 +745,7 @@ def _components(columns) -> str:
     return ", ".join(comps) if comps else "none"
 
 
-def _check_columns(results, detector, truth, origin):
-    cols = set(results.columns)
+def _check_columns(cols, columns, detector, truth, origin):
     problems = []
     if f"{truth}.fault_active[1]" not in cols:
         problems.append(f"no column '{truth}.fault_active[1]' (the fault truth: record the sensors "
@@ -712,7 +756,7 @@ def _check_columns(results, detector, truth, origin):
                         "detector's component with --detector)")
     if problems:
         raise EvaluateError(f"{origin}: " + "; ".join(problems) + f"; components in the file: "
-                            f"{_components(results.columns)}")
+                            f"{_components(columns)}")
     more = [f"{truth}.fault_active[{i}]" for i in range(2, N_CHANNELS + 1)
             if f"{truth}.fault_active[{i}]" not in cols]
     if more:
@@ -731,24 +775,34 @@ def reference_columns(columns, truth: str = "sensors", reference: str | None = N
 def columns_at(results, names, rows) -> np.ndarray:
     """``(len(rows), len(names))`` float array of the columns ``names`` at ``rows``.
 
-    One fancy index into the raw array of a :class:`cosim.observers.Results`
-    (its ``data`` and ``columns``); column by column for any other results object.
+    One slice or fancy index into the raw array of a :class:`cosim.observers.Results`
+    (its ``data`` and ``column_numbers``): a read-only view when the rows and the columns are
+    each a contiguous stretch; column by column for any other results object.
     """
-    data, columns = getattr(results, "data", None), getattr(results, "columns", None)
-    if isinstance(data, np.ndarray) and data.ndim == 2 and columns is not None and len(columns) == data.shape[1]:
-        index = {c: i for i, c in enumerate(columns)}
-        if all(n in index for n in names):
+    data, numbers = getattr(results, "data", None), getattr(results, "column_numbers", None)
+    if isinstance(data, np.ndarray) and data.ndim == 2 and callable(numbers):
+        try:
+            cols = numbers(names)
+        except KeyError:
+            cols = None
+        if cols is not None:
             rows = np.asarray(rows, dtype=np.intp)
-            cols = [index[n] for n in names]
             if rows.size and rows[-1] - rows[0] == rows.size - 1 and np.all(rows[1:] > rows[:-1]):
-                return data[rows[0]:rows[-1] + 1, cols]       # a contiguous stretch: a slice, no row gather
+                block = data[rows[0]:rows[-1] + 1]            # a contiguous stretch of rows: a slice
+                if cols and cols == list(range(cols[0], cols[0] + len(cols))):
+                    view = block[:, cols[0]:cols[0] + len(cols)]
+                    view.flags.writeable = False
+                    return view
+                return block[:, cols]
             return data[np.ix_(rows, cols)]
     return np.column_stack([np.asarray(results[n], dtype=float)[rows] for n in names])
 
 
 def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float = SAMPLE_PERIOD,
-              reference: str | None = None) -> tuple[Series, str]:
+              reference: str | None = None, rows=None) -> tuple[Series, str]:
     """The :class:`Series` of a results object, and the reference component used ('' if none).
+
+    ``rows`` are the record's :func:`lap_rows` if the caller has them already.
 
     Raises
     ------
@@ -757,30 +811,25 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
         ``sensor`` value outside 0..6.
     """
     origin = str(getattr(results, "path", "results"))
-    _check_columns(results, detector, truth, origin)
-    rows = lap_rows(results.time, ts)
+    cols = set(results.columns)
+    _check_columns(cols, results.columns, detector, truth, origin)
+    rows = lap_rows(results.time, ts) if rows is None else np.asarray(rows, dtype=int)
     if rows.size == 0:
         raise EvaluateError(f"{origin}: no rows at the sample instants k * {ts:g} s before the end of the record")
     held = held_rows(results.time, rows, ts)
     t = np.asarray(results.time, dtype=float)[rows]
-    cols = set(results.columns)
     truth_names = [f"{truth}.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]
     faulty_names = [f"{detector}.faulty[{i}]" for i in range(1, N_CHANNELS + 1)]
     z_names = [f"{truth}.z[{i}]" for i in range(1, N_CHANNELS + 1)]
     ref = reference_columns(cols, truth, reference) if all(n in cols for n in z_names) else None
     has_faulty = all(n in cols for n in faulty_names)
-    # the measured columns at the sample rows, the verdict at the rows holding it (the same rows
-    # in a record of the sample instants only: then one read)
+    # the measured columns at the sample rows, the verdict at the rows holding it
     at_rows = truth_names + (z_names + [f"{ref}.{s}" for s in CHANNELS] if ref else [])
     at_held = [f"{detector}.sensor", f"{detector}.alarm"] + (faulty_names if has_faulty else [])
-    if np.array_equal(held, rows):
-        x = columns_at(results, at_rows + at_held, rows)
-        measured, verdict = x[:, :len(at_rows)], x[:, len(at_rows):]
-    else:
-        measured, verdict = columns_at(results, at_rows, rows), columns_at(results, at_held, held)
+    measured, verdict = columns_at(results, at_rows, rows), columns_at(results, at_held, held)
     sensor = np.rint(verdict[:, 0]).astype(int)
-    bad = np.flatnonzero((sensor < 0) | (sensor > N_CHANNELS))
-    if bad.size:
+    if sensor.size and (sensor.min() < 0 or sensor.max() > N_CHANNELS):
+        bad = np.flatnonzero((sensor < 0) | (sensor > N_CHANNELS))
         raise EvaluateError(f"{origin}: {detector}.sensor = {sensor[bad[0]]} at t = {t[bad[0]]:g} s "
                             f"is not a channel 0..{N_CHANNELS}")
     if reference and not reference_columns(cols, truth, reference):
@@ -794,7 +843,8 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
 
 
 def evaluate(results, detector: str = "fdi", *, truth: str = "sensors", ts: float | None = None,
-             rules: Rules | None = None, sigma=None, reference: str | None = None, lags=None) -> Metrics:
+             rules: Rules | None = None, sigma=None, reference: str | None = None, lags=None,
+             rows=None) -> Metrics:
     """Detection metrics of one run.
 
     Parameters
@@ -821,6 +871,9 @@ def evaluate(results, detector: str = "fdi", *, truth: str = "sensors", ts: floa
     lags : sequence of 6 ints, optional
         Lag (samples, 0..MAX_LAG) of the reference behind each channel, e.g. fitted once on a
         fault-free run (:func:`best_lags`); default: fitted on this run's fault-free samples.
+    rows : array of int, optional
+        The record's sample rows, :func:`lap_rows` of its time at ``ts``, when the caller has
+        them already (a campaign worker reads more from the same record); default: found here.
 
     Returns
     -------
@@ -845,7 +898,7 @@ def evaluate(results, detector: str = "fdi", *, truth: str = "sensors", ts: floa
         if len(lags) != N_CHANNELS or not all(int(v) == v and 0 <= v <= MAX_LAG for v in lags):
             raise EvaluateError(f"evaluate: lags needs {N_CHANNELS} whole numbers of samples in 0..{MAX_LAG}, "
                                 f"got {lags}")
-    series, ref = series_of(results, detector, truth, rules.ts, reference)
+    series, ref = series_of(results, detector, truth, rules.ts, reference, rows)
     return compute(series, detector, rules, sigma=sigma, reference=ref, lags=lags)
 
 

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from models.channels import CHANNELS, N_CHANNELS, SAMPLE_PERIOD
-from workflows.evaluate import Rules, best_lags, columns_at, evaluate, lap_rows
+from workflows.evaluate import Rules, best_lags, columns_at, evaluate, first_channel, lap_rows
 
 _SYSTEMS: dict = {}
 
@@ -115,8 +115,10 @@ def run_settings(data: bytes) -> tuple[list[str], int]:
     return _loaded(data)[1:]
 
 
-def samples_of(results) -> dict:
+def samples_of(results, rows=None) -> dict:
     """Per-sample arrays for the offline threshold sweep (every sample of the run).
+
+    ``rows`` are the record's :func:`workflows.evaluate.lap_rows` if the caller has them.
 
     Returns
     -------
@@ -125,12 +127,12 @@ def samples_of(results) -> dict:
         1-based: the channel the detector names whenever it alarms);
         ``truth`` (first faulty channel, 0 = none); ``alarm`` (the FMU's own alarm).
     """
-    rows = lap_rows(results.time, SAMPLE_PERIOD)
+    rows = lap_rows(results.time, SAMPLE_PERIOD) if rows is None else rows
     x = columns_at(results, _SAMPLED, rows)
     df, truth = x[:, :N_CHANNELS], x[:, N_CHANNELS:2 * N_CHANNELS] > 0.5
     return {"t": np.asarray(results.time, dtype=float)[rows], "T": x[:, -2],
             "isolated": (np.argmax(df, axis=1) + 1).astype(np.int8),
-            "truth": np.where(truth.any(axis=1), truth.argmax(axis=1) + 1, 0).astype(np.int8),
+            "truth": first_channel(truth).astype(np.int8),
             "alarm": (x[:, -1] > 0.5).astype(np.int8)}
 
 
@@ -140,13 +142,14 @@ def _nan(v):
 
 def _metrics(results, spec) -> dict:
     """The run's record fields from :func:`workflows.evaluate.evaluate` (see :mod:`workflows.campaign.store`)."""
+    rows = lap_rows(results.time, SAMPLE_PERIOD)
     m = evaluate(results, detector="fdi", rules=Rules(startup=spec["skip"]), sigma=spec.get("sigma"),
-                 reference="sensors", lags=spec.get("lags"))
+                 reference="sensors", lags=spec.get("lags"), rows=rows)
     channels = spec["channels"]
     episode = next((e for e in m.episodes if e.channel == channels[0]
                     and e.t_on >= spec["t_on"] - 1e-9), None)
     ch = [m.channels.get(c) for c in channels] + [None] * (2 - len(channels))
-    samples = samples_of(results)
+    samples = samples_of(results, rows)
     t_limit = np.asarray(results["fdi.T_limit"], dtype=float)
     T, alarm = samples["T"], samples["alarm"].astype(bool)
     limit = float(t_limit[-1]) if t_limit.size else float("nan")
