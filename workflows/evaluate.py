@@ -427,8 +427,6 @@ def channel_runs(truth) -> list[list[tuple[int, int]]]:
 #: A row of six channel flags as one byte (bit c: channel c + 1), its number of set bits and its lowest one.
 _POPCOUNT = np.array([bin(i).count("1") for i in range(1 << N_CHANNELS)], dtype=np.int64)
 _LOWEST = np.array([(i & -i).bit_length() - 1 if i else 0 for i in range(1 << N_CHANNELS)], dtype=np.int64)
-
-
 _BITS = (1 << np.arange(N_CHANNELS)).astype(np.uint8)
 
 
