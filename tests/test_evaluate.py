@@ -599,3 +599,21 @@ def test_first_channel_and_runs():
     mask = np.array([[0, 0, 0, 0, 0, 0], [0, 1, 0, 1, 0, 0], [0, 0, 0, 0, 0, 1], [1, 1, 1, 1, 1, 1]], bool)
     assert first_channel(mask).tolist() == [0, 2, 6, 1]
     assert runs_of([1, 1, 0, 1, 0, 0, 1]) == [(0, 2), (3, 4), (6, 7)] and runs_of([0, 0]) == [] and runs_of([]) == []
+
+
+@pytest.mark.parametrize("rows_per_sample", [1, 10])
+def test_given_sample_rows_give_the_same_metrics(rows_per_sample):
+    res = paper_pattern(rows_per_sample)
+    assert same(evaluate(res, rows=lap_rows(res.time)), evaluate(res))
+
+
+def test_held_rows_shortcut_equals_the_search():
+    """A record of the sample instants and its end point takes the shortcut; the search agrees."""
+    from workflows.evaluate import held_rows as held
+    for end in (0.0, 0.004, 0.01):                     # end point at, inside or after the next instant
+        time = np.concatenate([np.arange(50) * 0.01, [0.49 + end]]) if end else np.arange(51) * 0.01
+        rows = lap_rows(time)
+        t_k = time[rows]
+        last = np.searchsorted(time, t_k + 0.01 - 1e-8, side="left") - 1
+        expected = np.where((time[np.maximum(last, 0)] > t_k + 1e-8) & (last > rows), last, rows)
+        np.testing.assert_array_equal(held(time, rows), expected)
