@@ -184,6 +184,38 @@ def test_a_nan_output_at_initialization_is_not_passed_on(tmp_path, tiny_fmus, na
     assert ei.value.variable == "y2" and len(ei.value.partial) == 0
 
 
+@BOTH
+def test_the_initialization_pass_sets_the_finite_values_of_a_partly_nan_set(tmp_path, tiny_fmus,  # noqa: F811
+                                                                              native):
+    """s.y2 = sqrt(-1) is not finite at initialization, g.y = x0 = 2.5 is: one set op carries both
+    to a.u1 and a.u2; a.u1 keeps its start value (0), a.u2 gets 2.5, in either loop."""
+    from cosim.algorithm import build_schedule, make_grid
+    from cosim.execution import NativeLoop, PythonLoop, instantiate
+    from cosim.slave import VrArray
+    p = system_file(tmp_path / "i.ssd", tiny_fmus, {"s": "sqrtblk", "g": "integrator", "a": "sum2"},
+                    ["s.y2 -> a.u1", "g.y -> a.u2"], stop=0.1, step=0.01,
+                    bindings={"s": {"T2": -1.0}, "g": {"x0": 2.5}})
+    loaded = cosim.load(p).loaded
+    grid = make_grid(loaded, None, None, None)
+    schedule = build_schedule(loaded, "gauss-seidel")
+    a = loaded.index("a")
+    assert any(op.slave == a and op.kind == 0 and len(op.vrs) == 2 for op in schedule.ops)  # one set
+    slaves = instantiate(loaded, grid, {})
+    try:
+        for s in slaves:
+            s.enter_initialization_mode()
+        if native:
+            NativeLoop(loaded, schedule, grid, slaves).exchange_init(0)
+        else:
+            PythonLoop(loaded, schedule, grid, slaves).exchange(0, init=True)
+        u = VrArray([loaded.components[a].md.by_name[n].vr for n in ("u1", "u2")], "Real")
+        slaves[a].get(u)
+        assert list(u.values) == [0.0, 2.5]
+    finally:
+        for s in slaves:
+            s.free()
+
+
 def test_timing_recorded(chain):
     r = chain.simulate(timing=True)
     assert set(r.timing) == {"r", "g", "i"}

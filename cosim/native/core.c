@@ -222,16 +222,27 @@ static int to_int(Ctx *c, double v, int *out)
     return 0;
 }
 
-static int set_values(Ctx *c, const Slave *s, const Op *o, long long n, int oi)
+/* finite_only (initialization mode): a Real set passes on only its finite values, with their
+ * value references gathered in iscratch (unused by a Real set otherwise); an input whose source
+ * is not finite yet keeps its start value, the FMU reports its own problem when leaving
+ * initialization mode */
+static int set_values(Ctx *c, const Slave *s, const Op *o, long long n, int oi, int finite_only)
 {
     int st, i;
     if (o->type == T_REAL) {
+        unsigned int *kept = (unsigned int *)c->iscratch;
+        int m = 0;
         for (i = 0; i < o->n; i++) {
             double v = c->buf[o->idx[i]];
+            if (finite_only) {
+                if (!isfinite(v)) continue;
+                kept[m] = o->vrs[i];
+            }
             if (o->factor) v = v * o->factor[i] + o->offset[i];
-            c->scratch[i] = v;
+            c->scratch[m++] = v;
         }
-        st = s->setReal(s->instance, o->vrs, (size_t)o->n, c->scratch);
+        if (m == 0 && o->n > 0) return 0;   /* (finite_only, none finite: nothing to set) */
+        st = s->setReal(s->instance, finite_only ? kept : o->vrs, (size_t)m, c->scratch);
         if (st > 1) return fail(c, ERR_STATUS, o->slave, st, n, oi, 0, "fmi2SetReal");
     } else {
         for (i = 0; i < o->n; i++) {
@@ -353,7 +364,7 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out, lon
             due = c->due[o->slave];
             if (due) {
                 long long a = c->timing ? clock_ns() : 0;
-                if (o->kind == OP_SET ? set_values(c, &c->slaves[o->slave], o, n, i)
+                if (o->kind == OP_SET ? set_values(c, &c->slaves[o->slave], o, n, i, 0)
                                       : get_values(c, &c->slaves[o->slave], o, n, i, 1)) return -1 - rows;
                 if (c->timing) charge(c, o->slave, a);
             } else if (o->kind == OP_PREFETCH) {
@@ -385,9 +396,8 @@ long long cosim_run(Ctx *c, long long n_begin, long long n_end, double *out, lon
 
 /* One pass of every op at point n in initialization mode (cosim.execution.PythonLoop.exchange with
  * init): every op is due, the values got are provisional (not checked), and a Real set passes on
- * only its finite values (an input whose source is not finite yet keeps its start value; the FMU
- * reports its own problem when leaving initialization mode).  No timing.  Returns 0, or -1 on
- * error (details in the ctx err_* fields). */
+ * only its finite values (set_values).  No timing.  Returns 0, or -1 on error (details in the ctx
+ * err_* fields). */
 int cosim_exchange_init(Ctx *c, long long n)
 {
     unsigned iteration = 0;
@@ -399,26 +409,7 @@ int cosim_exchange_init(Ctx *c, long long n)
         int it = iteration_op(c, o, &iteration, n, &i);
         if (it < 0) return -1;
         if (it) continue;
-        if (o->kind != OP_SET) {
-            if (get_values(c, s, o, n, i, 0)) return -1;
-            continue;
-        }
-        if (o->type == T_REAL) {
-            int j, finite = 1;
-            for (j = 0; j < o->n; j++) finite = finite && isfinite(c->buf[o->idx[j]]);
-            if (!finite) {   /* the finite ones, one by one (rare: a provisional non-finite output) */
-                for (j = 0; j < o->n; j++) {
-                    double v = c->buf[o->idx[j]];
-                    int st;
-                    if (!isfinite(v)) continue;
-                    if (o->factor) v = v * o->factor[j] + o->offset[j];
-                    st = s->setReal(s->instance, &o->vrs[j], 1, &v);
-                    if (st > 1) return fail(c, ERR_STATUS, o->slave, st, n, i, 0, "fmi2SetReal");
-                }
-                continue;
-            }
-        }
-        if (set_values(c, s, o, n, i)) return -1;
+        if (o->kind == OP_SET ? set_values(c, s, o, n, i, 1) : get_values(c, s, o, n, i, 0)) return -1;
     }
     return 0;
 }
