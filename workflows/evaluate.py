@@ -437,7 +437,10 @@ def _codes(mask) -> np.ndarray:
 
 def first_channel(mask) -> np.ndarray:
     """The first true channel (1-based) of each row of an (n, 6) bool mask; 0 where none is."""
-    codes = _codes(mask)
+    return _first_of(_codes(mask))
+
+
+def _first_of(codes) -> np.ndarray:
     return np.where(codes != 0, _LOWEST[codes] + 1, 0)
 
 
@@ -631,8 +634,7 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
     true_set, named_set = _codes(truth), _codes(named)
     faulty = true_set != 0
     n_active = _POPCOUNT[true_set]
-    active = int(np.bitwise_or.reduce(true_set)) if true_set.size else 0
-    runs = [runs_of(truth[:, c]) if active >> c & 1 else [] for c in range(truth.shape[1])]
+    runs = channel_runs(truth)
     startup, post, spans = _windows(t, faulty, rules, runs)
     free_after = ~(faulty | startup)
     nominal = free_after & ~post
@@ -645,11 +647,11 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         settled[a:b] = t[a:b] >= t[a] + rules.settle - 1e-9
 
     single = n_active <= 1
-    true_label = np.where(faulty, _LOWEST[true_set] + 1, 0)    # first_channel(truth)
+    true_label = _first_of(true_set)
     cells = (N_CHANNELS + 1) * true_label[single] + np.where(alarm, sensor, 0)[single]
     confusion = np.bincount(cells, minlength=(N_CHANNELS + 1) ** 2).reshape(N_CHANNELS + 1, N_CHANNELS + 1)
 
-    visible, n_vis, sig, used_lags, source = None, 0, [], [], ""
+    visible, sig, used_lags, source = None, [], [], ""
     if series.z is not None and series.reference is not None:
         calm = free_after if np.count_nonzero(free_after) >= 10 else ~faulty
         res, used_lags = residuals(series, calm, lags)
@@ -659,8 +661,6 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         eff = effects(res, truth, runs=runs)
         with np.errstate(invalid="ignore"):
             visible = truth & (np.abs(eff) > rules.visible_k * np.asarray(sig)[None, :])
-        n_vis = int(np.count_nonzero(_codes(visible)))
-
     vis_any = _codes(visible) != 0 if visible is not None else np.zeros(len(t), bool)
     channels = {}
     for c in range(N_CHANNELS):
@@ -701,7 +701,7 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
         healthy_named=_rate(n_healthy, a_faulty),
         all_named_multi=_rate(a_all_named, n_settled),
         healthy_named_multi=_rate(n_settled_healthy, n_settled),
-        n_visible=n_vis,
+        n_visible=n_vis_any,
         detection_rate_visible=_rate(a_vis_any, n_vis_any) if visible is not None else float("nan"),
         isolation_accuracy_visible=_rate(n_right_vis, a_vis_any) if visible is not None else float("nan"),
         sigma=sig, sigma_source=source, reference=reference if visible is not None else "", reference_lag=used_lags)
