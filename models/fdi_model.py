@@ -95,6 +95,17 @@ start-up), it restarts from the others' last estimate (a transient threw it
 off). While an alarm names a channel with a consistent observer, every
 inconsistent observer restarts from that one.
 
+A derivative's fault seen in its integral: the observer without an angle
+integrates a slowly drifting velocity of its joint into its angle (an
+acceleration into both), so the healthy angle may look faulty before the
+velocity does. When a channel and a derivative of its coordinate (same joint,
+higher order) are both in the set and either has just entered, the lower one's
+observer adopts the derivative's observer, which never used the derivative: the
+lower channel is then tested against an estimate free of the fault, and leaves
+unless its residual is large on its own. Not while the lower channel has been
+clearly beyond the limit (``strong``): two faults on one joint (z2 + z4
+biases) keep their own evidence.
+
 Recovery (no latching)
 ----------------------
 A channel leaves the set as soon as its ``DF`` falls below the limit (the
@@ -656,6 +667,29 @@ def _adopt(post, entered):
     return out
 
 
+def _derivatives(j):
+    """Channels (0-based) that measure a derivative of channel ``j``'s coordinate: the
+    velocity and acceleration of an angle's joint, the acceleration of a velocity's."""
+    return [c for c in range(NZ) if c % 2 == j % 2 and c // 2 > j // 2]
+
+
+def _adopt_from_derivative(post, faulty, entered, strong):
+    """An observer of a channel in the faulty set adopts the state of the observer of a
+    derivative of the same joint's coordinate in the set too, when either has just entered.
+
+    Observer ``j`` used the derivative channel ``c`` until ``c`` entered the set: a slow
+    fault of ``c`` (a velocity drift) was integrated into its estimate of channel ``j``
+    (the angle), which then looks faulty too. Observer ``c`` never used ``c``: its estimate
+    of channel ``j`` is the one to test ``j`` against.
+    """
+    out = list(post)
+    for j in range(NZ):
+        for c in _derivatives(j):
+            now = faulty[j] * faulty[c] * ca.logic_or(entered[j], entered[c]) * (1 - strong[j])
+            out[j] = (_select(now, post[c][0], out[j][0]), _select(now, post[c][1], out[j][1]))
+    return out
+
+
 def _restart_inconsistent(post, consistent, calm, alarm, sensor):
     """Restart inconsistent observers from the isolated channel's (consistent) observer.
 
@@ -967,6 +1001,7 @@ def fdi_model_block() -> Block:
     post = _adopt(post, source)
     post = _hand_over(post, priors, [entered[c] * (1 - consistent[c]) * started
                                      for c in range(NZ)])
+    post = _adopt_from_derivative(post, faulty, entered, strong)
     # the observers' disturbance estimates may have absorbed part of a fault before it was
     # isolated (or part of the reconstruction error after): let them settle again
     free_d = changed * P_["d_release"] ** 2

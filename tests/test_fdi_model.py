@@ -234,6 +234,63 @@ def test_two_faults_that_clear_leave_no_alarm_200_ms_later(two_faults, request):
         assert _no_latched_alarm(res["alarm"][r, OFF + RECOVERY:])
 
 
+#: slow drifts on a velocity channel (channel, rate in noise stds per second, window in
+#: samples) on a longer lap; the cases whose alarm still outlasts the fault are marked
+DRIFT_N = 600
+VELOCITY_DRIFTS = [(c, rate, window) for c in (2, 3) for rate in (5.0, 10.0)
+                   for window in ((100, 250), (300, 450))]
+DRIFT_LATCHES = {(2, 5.0, (100, 250)): "seed 906", (2, 10.0, (100, 250)): "seed 900",
+                 (3, 5.0, (300, 450)): "seeds 900-902", (3, 10.0, (300, 450)): "seed 902"}
+
+
+@pytest.fixture(scope="module")
+def velocity_drifts(block, harness):
+    """Eight seeds of every case of VELOCITY_DRIFTS, run at once."""
+    lap = harness.simulate_lap(n_samples=DRIFT_N)
+    t = np.arange(DRIFT_N) * harness.TS
+    Z = []
+    for c, rate, (on, off) in VELOCITY_DRIFTS:
+        for seed in range(900, 908):
+            z = _noisy(lap, harness, seed)[0]
+            z[on:off, c] += rate * SIGMA[c] * (t[on:off] - t[on])
+            Z.append(z)
+    res = run(block, np.stack(Z), lap["tau"])
+    return {case: {k: res[k][8 * i:8 * i + 8] for k in ("alarm", "faulty")}
+            for i, case in enumerate(VELOCITY_DRIFTS)}
+
+
+@pytest.mark.parametrize("case", VELOCITY_DRIFTS, ids=lambda c: f"z{c[0] + 1}-{c[1]:g}sd/s-{c[2][0]}")
+def test_a_velocity_drift_is_not_blamed_on_its_angle(velocity_drifts, case):
+    """The observer without the angle integrates a drifting velocity into its angle, which
+    then looks faulty first; once the velocity is in the set too, the angle is tested again
+    against the observer that never used the velocity. Before that rule healthy channels
+    were named in 49-61 % of the alarmed samples in 3 of these 8 cases; with it in 0-38 %.
+    The bound says the angle is no longer kept for the whole fault, not the issue's 95 %
+    isolation, which slow drifts still miss (docs/NOTES.md)."""
+    c, _, (on, off) = case
+    faulty = velocity_drifts[case]["faulty"][:, on:off]
+    alarmed = faulty.any(axis=2)
+    healthy = np.delete(faulty, c, axis=2).any(axis=2)
+    assert alarmed.mean() > 0.5
+    assert healthy[alarmed].mean() < 0.5
+
+
+@pytest.mark.parametrize("case", VELOCITY_DRIFTS, ids=lambda c: f"z{c[0] + 1}-{c[1]:g}sd/s-{c[2][0]}")
+def test_a_velocity_drift_that_ends_leaves_no_alarm_200_ms_later(velocity_drifts, case, request):
+    """The issue's latching contract on slow velocity drifts. With the angle no longer kept
+    in the set for the whole fault, 6 of 8 seeds of a 5 sd/s drift on q2' from sample 100
+    no longer keep an alarm for 0.3-0.5 s after it; in the cases marked, one to three seeds
+    still do (the angle's exclusion outlives the drift)."""
+    if case in DRIFT_LATCHES:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=(
+            "known limit (docs/NOTES.md): the alarm outlasts the drift in "
+            + DRIFT_LATCHES[case] + " of the 8")))
+    off = case[2][1]
+    alarm = velocity_drifts[case]["alarm"]
+    for r in range(alarm.shape[0]):
+        assert _no_latched_alarm(alarm[r, off + RECOVERY:]), f"seed {900 + r}"
+
+
 def test_no_alarm_under_unknown_constant_disturbance(block, harness):
     """d = [3, -2] N.m unknown to the detector, no fault: no alarm, noise-free or noisy."""
     lap = harness.simulate_lap(n_samples=N, d=(3.0, -2.0))
