@@ -21,8 +21,8 @@ from scipy.stats import binom
 
 from models import arm
 from models.channels import SIGMA_DEFAULT
-from models.fdi_model import (CalibrationError, analytic_residuals, calibrate_fdi_model,
-                              fdi_model_block, parameter_vector, run)
+from models.fdi_model import (CalibrationError, _adopt_from_derivative, analytic_residuals,
+                              calibrate_fdi_model, fdi_model_block, parameter_vector, run)
 
 SIGMA = np.array(SIGMA_DEFAULT)
 MODEL = [arm.NOMINAL[k] for k in ("m1", "m2", "l1", "l2", "g")]
@@ -289,6 +289,25 @@ def test_a_velocity_drift_that_ends_leaves_no_alarm_200_ms_later(velocity_drifts
     alarm = velocity_drifts[case]["alarm"]
     for r in range(alarm.shape[0]):
         assert _no_latched_alarm(alarm[r, off + RECOVERY:]), f"seed {900 + r}"
+
+
+def _observers(n_states=8):
+    """Six distinguishable observer states: observer j holds j + 1 everywhere."""
+    return [(ca.DM.ones(n_states) * (j + 1), ca.DM.eye(n_states) * (j + 1)) for j in range(6)]
+
+
+def test_an_angle_in_the_set_with_its_velocity_adopts_the_velocity_observer():
+    """An angle in the set with its velocity takes the velocity observer's state, unless
+    its own residual has been clearly beyond the limit (strong); nobody else changes."""
+    faulty = [0, 1, 0, 1, 0, 0]                       # z2 and z4 (joint 2)
+    entered = [0, 0, 0, 1, 0, 0]                      # z4 entering
+    post = _adopt_from_derivative(_observers(), faulty, entered, [0] * 6)
+    assert [float(x[0]) for x, _ in post] == [1, 4, 3, 4, 5, 6]
+    assert [float(P[0, 0]) for _, P in post] == [1, 4, 3, 4, 5, 6]
+    post = _adopt_from_derivative(_observers(), faulty, entered, [0, 1, 0, 0, 0, 0])
+    assert [float(x[0]) for x, _ in post] == [1, 2, 3, 4, 5, 6]
+    post = _adopt_from_derivative(_observers(), [0, 1, 0, 0, 0, 1], [0, 0, 0, 0, 0, 1], [0] * 6)
+    assert [float(x[0]) for x, _ in post] == [1, 6, 3, 4, 5, 6]     # z6 is a derivative of z2 too
 
 
 def test_no_alarm_under_unknown_constant_disturbance(block, harness):
