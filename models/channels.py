@@ -17,6 +17,10 @@ from __future__ import annotations
 CHANNELS = ("q[1]", "q[2]", "dq[1]", "dq[2]", "ddq[1]", "ddq[2]")
 #: Number of measured channels (``len(CHANNELS)``).
 N_CHANNELS = len(CHANNELS)
+#: Joint (0-based) whose coordinate each channel measures.
+JOINT = tuple(int(name[name.index("[") + 1:-1]) - 1 for name in CHANNELS)
+#: Time-derivative order of each channel's coordinate (0 angle, 1 velocity, 2 acceleration).
+ORDER = tuple(name.count("d") for name in CHANNELS)
 #: SI unit of each channel.
 UNITS = ("rad", "rad", "rad/s", "rad/s", "rad/s2", "rad/s2")
 #: Default noise standard deviation of each channel, in its unit.
@@ -28,4 +32,4 @@ LAP_SAMPLES = 628
 #: One lap (s): 628 samples at 10 ms (the path takes 2 pi s; runs stop at 6.28 s).
 LAP = 6.28
 
-__all__ = ["CHANNELS", "N_CHANNELS", "UNITS", "SIGMA_DEFAULT", "SAMPLE_PERIOD", "LAP_SAMPLES", "LAP"]
+__all__ = ["CHANNELS", "N_CHANNELS", "JOINT", "ORDER", "UNITS", "SIGMA_DEFAULT", "SAMPLE_PERIOD", "LAP_SAMPLES", "LAP"]

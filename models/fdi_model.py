@@ -213,7 +213,7 @@ import numpy as np
 
 from models import arm, observer
 from models.block import Block, Check, Named, Variable, make_functions, symbols, vector_variables
-from models.channels import CHANNELS, SAMPLE_PERIOD, SIGMA_DEFAULT, UNITS
+from models.channels import CHANNELS, JOINT, ORDER, SAMPLE_PERIOD, SIGMA_DEFAULT, UNITS
 
 NZ = observer.NZ
 NX = observer.NX_FULL
@@ -657,20 +657,30 @@ def _adopt(post, entered):
     replace every other observer's (their own channels' histories, which it
     used, are still trusted). With several entering at once the last one wins.
     """
+    return _take_states(post, [[(c, entered[c]) for c in range(NZ) if c != j] for j in range(NZ)])
+
+
+def _take_states(post, takes):
+    """Observer ``j`` takes observer ``c``'s state and covariance (from ``post``) for each
+    ``(c, when)`` of ``takes[j]`` whose ``when`` is 1, the last of them winning."""
     out = []
-    for j, (xj, Pj) in enumerate(post):
-        for c in range(NZ):
-            if c != j:
-                xj = _select(entered[c], post[c][0], xj)
-                Pj = _select(entered[c], post[c][1], Pj)
+    for (xj, Pj), take in zip(post, takes):
+        for c, when in take:
+            xj = _select(when, post[c][0], xj)
+            Pj = _select(when, post[c][1], Pj)
         out.append((xj, Pj))
     return out
+
+
+def _same_joint(j):
+    """The other channels (0-based) of channel ``j``'s joint."""
+    return [c for c in range(NZ) if JOINT[c] == JOINT[j] and c != j]
 
 
 def _derivatives(j):
     """Channels (0-based) that measure a derivative of channel ``j``'s coordinate: the
     velocity and acceleration of an angle's joint, the acceleration of a velocity's."""
-    return [c for c in range(NZ) if c % 2 == j % 2 and c // 2 > j // 2]
+    return [c for c in _same_joint(j) if ORDER[c] > ORDER[j]]
 
 
 def _adopt_from_derivative(post, faulty, entered, strong):
@@ -682,12 +692,8 @@ def _adopt_from_derivative(post, faulty, entered, strong):
     (the angle), which then looks faulty too. Observer ``c`` never used ``c``: its estimate
     of channel ``j`` is the one to test ``j`` against.
     """
-    out = list(post)
-    for j in range(NZ):
-        for c in _derivatives(j):
-            now = faulty[j] * faulty[c] * ca.logic_or(entered[j], entered[c]) * (1 - strong[j])
-            out[j] = (_select(now, post[c][0], out[j][0]), _select(now, post[c][1], out[j][1]))
-    return out
+    return _take_states(post, [[(c, faulty[j] * faulty[c] * ca.logic_or(entered[j], entered[c])
+                                 * (1 - strong[j])) for c in _derivatives(j)] for j in range(NZ)])
 
 
 def _restart_inconsistent(post, consistent, calm, alarm, sensor):
@@ -1056,8 +1062,8 @@ def fdi_model_block() -> Block:
     steady = [ca.fabs((zest[c] - zin[c]) - (st["zest"][c] - st["z_last"][c]))
               <= P_["steady_max"] * par["sigma"][c] for c in range(NZ)]
     precise = [recon_sd[c] <= ca.fmax(P_["reconstruction_sd_max"] * par["sigma"][c],
-                                      ((c < 2) * from_start[c] * P_["precision_ratio"]
-                                       + (c >= 2) * steady[c] * P_["precision_ratio_rate"])
+                                      ((ORDER[c] == 0) * from_start[c] * P_["precision_ratio"]
+                                       + (ORDER[c] > 0) * steady[c] * P_["precision_ratio_rate"])
                                       * ca.fabs(zest[c] - zin[c]))
                for c in range(NZ)]
     # (a fault far beyond the limit, e.g. a gain fault on an angle far from zero, is a step the
@@ -1067,7 +1073,7 @@ def fdi_model_block() -> Block:
     # velocity both out, the angle is known from the dynamics only, and which of the two is
     # faulty is exactly what is in doubt; nor, once trusted, across a change of the set: a
     # channel entering is new evidence, and the trust is earned again)
-    alone = [1 - sum(faulty[o] for o in range(c % 2, NZ, 2) if o != c) for c in range(NZ)]
+    alone = [1 - sum(faulty[o] for o in _same_joint(c)) for c in range(NZ)]
     trusted = [few * faulty[c] * precise[c] * (alone[c] > 0) * ca.logic_or(
         ca.logic_or((run[c] >= P_["n_confirm"]) * (stable >= P_["n_confirm"]), clear[c])
         * consistent[c],

@@ -296,6 +296,15 @@ def _observers(n_states=8):
     return [(ca.DM.ones(n_states) * (j + 1), ca.DM.eye(n_states) * (j + 1)) for j in range(6)]
 
 
+def test_the_channel_layout_gives_each_channel_its_joint_and_its_derivatives():
+    """z = [q1, q2, q1', q2', q1'', q2'']: joint and derivative order come from the names."""
+    from models.channels import JOINT, ORDER
+    from models.fdi_model import _derivatives, _same_joint
+    assert JOINT == (0, 1, 0, 1, 0, 1) and ORDER == (0, 0, 1, 1, 2, 2)
+    assert [_derivatives(j) for j in range(6)] == [[2, 4], [3, 5], [4], [5], [], []]
+    assert [_same_joint(j) for j in range(6)] == [[2, 4], [3, 5], [0, 4], [1, 5], [0, 2], [1, 3]]
+
+
 def test_an_angle_in_the_set_with_its_velocity_adopts_the_velocity_observer():
     """An angle in the set with its velocity takes the velocity observer's state, unless
     its own residual has been clearly beyond the limit (strong); nobody else changes."""
