@@ -703,7 +703,8 @@ def simulate_closed_loop(block, params=None, faults=(), seed=0, n_samples=N_LAP,
     (the acceleration before the controller's step response to the new zhat), the
     detector gets that same torque (its torque input is where the master breaks the
     algebraic loop), and the controller's new torque acts from the instant on.
-    ``faults`` are ``(channel 0..5, size, k_on, k_off)`` biases. Returns the sampled
+    ``faults`` are ``(channel 0..5, size, k_on, k_off[, kind])``: biases, or with kind
+    ``"stuck"`` the channel's reading at ``k_on`` held (size unused). Returns the sampled
     truth, the detector's outputs (``run`` layout, one run), the joint errors ``qd - q``
     (rad) at every 1 ms step and the truth mask.
     """
@@ -722,16 +723,19 @@ def simulate_closed_loop(block, params=None, faults=(), seed=0, n_samples=N_LAP,
     ys, truth, errors, active, states = [], [], [], [], []
     uc0 = np.concatenate([qd_all[:, 0], dqd_all[:, 0], ddqd_all[:, 0], x])
     tau = np.array(adaptive(theta, uc0)[0]).ravel()
-    zhat = None
+    zhat, held = None, {}
     for n in range(n_steps):
         if n % per == 0:
             k = n // per
             clean = np.concatenate([x, np.array(f(x, np.concatenate([tau, dist]))).ravel()[2:4]])
             z = clean + rng.standard_normal(6) * np.asarray(sigma)
             act = np.zeros(6, bool)
-            for c, size, k_on, k_off in faults:
+            for c, size, k_on, k_off, *kind in faults:
                 if k_on <= k < k_off:
-                    z[c] += size
+                    if kind == ["stuck"]:
+                        z[c] = held.setdefault(c, z[c])
+                    else:
+                        z[c] += size
                     act[c] = True
             u = np.concatenate([z, tau])
             zs = np.array(block.update(k * TS, [], zs, u, p)).ravel()

@@ -106,6 +106,20 @@ unless its residual is large on its own. Not while the lower channel has been
 clearly beyond the limit (``strong``): two faults on one joint (z2 + z4
 biases) keep their own evidence.
 
+Frozen readings: a channel whose reading repeats its last value exactly at
+``n_frozen`` (3) consecutive samples while other channels deliver new ones is
+frozen. A stuck sensor holds one noisy reading; a healthy one's noise never
+repeats it. A frozen channel is in the set whatever its residual (small while
+the motion passes the held value: a stuck velocity used to enter late, named
+as its angle first), it is the most likely channel, and neither the end rule
+nor ``max_exclusion`` re-tests it while it stays frozen. Accommodation replaces
+it without the confirmation wait, ``correction_min`` or the rate channels'
+steadiness (its correction follows the motion), while its observer agrees with
+the others and its reconstruction is within its precision ratio of the
+correction. ``n_frozen`` = 0 switches the rule off: a quantized sensor (an
+encoder on a slow joint) repeats healthy readings, and so does noise-free data
+where a channel holds still (a constant acceleration).
+
 Recovery (no latching)
 ----------------------
 A channel leaves the set as soon as its ``DF`` falls below the limit (the
@@ -181,8 +195,9 @@ Known limits (measured, see benchmarks/eval_fdi_model.py)
 - In the closed loop on ``zhat`` (controller steps at every sample) velocity
   faults of 10 sigma are near the noise of what the observer without that
   velocity knows; they are detected late or named as the position, and are not
-  corrected (two channels of the joint in doubt). A stuck velocity there can
-  destabilise the loop with raw z and ``zhat`` alike.
+  corrected (two channels of the joint in doubt). A stuck velocity, which
+  destabilises that loop on raw z, is replaced (frozen readings, above); a
+  velocity stuck with noise still on it would not be.
 - A first sample off the plant by less than ``reinit_gate`` std of the
   observers' prediction is learnt, not forgotten: the angles are predicted
   to within a few noise stds, so an angle error is caught, but a velocity or
@@ -313,6 +328,11 @@ def _parameters():
                Variable("retest", "as max_exclusion, for a channel whose residual has not been "
                         "beyond twice the limit (in std) since it entered the set", "1", 150,
                         "Integer", tunable=True),
+               Variable("n_frozen", "a channel whose reading repeats exactly at this many "
+                        "consecutive samples (while others deliver new ones) is frozen: judged "
+                        "faulty, whatever its residual (0: never; a quantized sensor, or "
+                        "noise-free data, repeats healthy readings)", "1", 3, "Integer",
+                        tunable=True),
                Variable("overfull_hold", "samples a faulty set of more than two channels may stay "
                         "unchanged before every exclusion is re-tested", "1", 1, "Integer",
                         tunable=True),
@@ -430,6 +450,8 @@ def _discrete_states():
                                "it entered the faulty set")
     states += vector_variables("trusted", NZ, "observer {i}'s reconstruction may replace channel "
                                "{i} (before the accommodate switch and the bound)")
+    states += vector_variables("repeats", NZ, "consecutive samples at which channel {i}'s reading "
+                               "repeated the last one exactly")
     states += [Variable("stable", "samples since the faulty set last changed"),
                Variable("T", "detection statistic"), Variable("Q", "sum of decision functions"),
                Variable("alarm", "fault detected"), Variable("sensor", "isolated channel, 0 = none")]
@@ -739,7 +761,7 @@ def _argmax(values):
     return best
 
 
-def _isolate(DF, consistent, J, excluded, strong, T_limit, T_candidate, T_stay, alarm):
+def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, T_stay, alarm):
     """The faulty set and the most likely channel.
 
     The most likely channel is the hypothesis that explains the data best:
@@ -761,7 +783,9 @@ def _isolate(DF, consistent, J, excluded, strong, T_limit, T_candidate, T_stay, 
     less well, e.g. an angle whose velocity is out too only through the
     dynamics, and a clear fault is kept on weaker evidence than it took to
     raise it; it ends with the step back, see "Recovery"); while one does,
-    the most likely channel is chosen among those.
+    the most likely channel is chosen among those. A frozen channel (its reading
+    repeats exactly) is in the set, and is the most likely one (the frozen one
+    with the largest DF, if several are).
     """
     above = [DF[j] > T_limit for j in range(NZ)]
     kept = [excluded[j] * (DF[j] > ca.if_else(strong[j], T_stay, T_limit)) for j in range(NZ)]
@@ -770,9 +794,10 @@ def _isolate(DF, consistent, J, excluded, strong, T_limit, T_candidate, T_stay, 
     cost = [ca.if_else(ca.if_else(held, kept[j], DF[j] > T_candidate), J[j], 1e30)
             for j in range(NZ)]
     any_candidate = ca.mmin(ca.vertcat(*cost)) < 1e29
-    best = alarm * _argmax([ca.if_else(any_candidate, -cost[j], DF[j]) for j in range(NZ)])
+    best = alarm * ca.if_else(sum(frozen) > 0, _argmax([frozen[j] * (1 + DF[j]) for j in range(NZ)]),
+                              _argmax([ca.if_else(any_candidate, -cost[j], DF[j]) for j in range(NZ)]))
     best_in = sum((best == j + 1) * excluded[j] for j in range(NZ))
-    faulty = [alarm * ca.logic_or(ca.logic_or(best == j + 1, kept[j]),
+    faulty = [alarm * ca.logic_or(ca.logic_or(ca.logic_or(best == j + 1, kept[j]), frozen[j]),
                                   above[j] * consistent[j] * best_in) for j in range(NZ)]
     return faulty, best
 
@@ -795,7 +820,7 @@ def _unpack(zs):
         obs.append((x, ca.reshape(take(NX * NX), NX, NX)))
     out = {"k": k, "z_last": z_last, "obs": obs}
     for name, n in (("e", NZ), ("r", NZ), ("nu", NZ), ("ze", NZ), ("g", NZ * NG), ("correction_prev", NZ), ("correction", NZ), ("zest", NZ), ("DF", NZ), ("C", NZ), ("tau1", 2), ("tau2", 2),
-                    ("rough", 2), ("faulty", NZ), ("run", NZ), ("peak", NZ), ("trusted", NZ), ("stable", 1),
+                    ("rough", 2), ("faulty", NZ), ("run", NZ), ("peak", NZ), ("trusted", NZ), ("repeats", NZ), ("stable", 1),
                     ("T", 1), ("Q", 1), ("alarm", 1), ("sensor", 1)):
         out[name] = take(n)
     assert i == zs.numel()
@@ -858,6 +883,12 @@ def fdi_model_block() -> Block:
     # sets the inputs after reading the outputs at a sample instant): it changes nothing
     fresh = ca.logic_or(first, sum(zin[c] != st["z_last"][c] for c in range(NZ)) > 0)
     excluded = st["faulty"]
+    # a frozen reading: a channel repeating its last value exactly while others deliver new
+    # samples (a stuck sensor holds one noisy reading; a healthy one's noise never repeats it)
+    # is faulty whatever its residual, which is small while the motion passes the held value
+    repeats = [ca.if_else(first, 0, (zin[c] == st["z_last"][c]) * (st["repeats"][c] + 1))
+               for c in range(NZ)]
+    frozen = [(P_["n_frozen"] > 0) * (repeats[c] >= P_["n_frozen"]) for c in range(NZ)]
     # torque roughness at the sample rate: a controller fed sampled measurements steps its
     # torque at every sample instant, so the acceleration over the interval is not the
     # one sampled at its ends; the steps show as second differences of the sampled torque
@@ -952,7 +983,8 @@ def fdi_model_block() -> Block:
         # integrated into its joint's velocity and angle): every exclusion is re-tested
         end = ca.logic_or(end, excluded[j] * (ca.sum1(excluded) > 2)
                           * (st["stable"] >= P_["overfull_hold"]))
-        ended.append(end)
+        # (a frozen channel's fault has not ended, however long it lasts)
+        ended.append(end * (1 - frozen[j]))
         r_new.append(ca.if_else(first, 0, r_raw))
         ej = ca.if_else(first, 0, ca.if_else(end, lam * nu, (1 - lam) * st["e"][j] + lam * nu))
         e_new.append(ej)
@@ -970,11 +1002,12 @@ def fdi_model_block() -> Block:
     # a channel of the set is a clear fault once its residual has been beyond twice the limit
     # (in std) since it entered
     strong = [st["peak"][j] ** 2 > 4 * T_limit for j in range(NZ)]
-    alarm = (k + 1 > P_["n_warmup"]) * ca.logic_or(
-        T > T_limit, sum(excluded[j] * strong[j] * (DF[j] > T_stay) for j in range(NZ)) > 0)
+    alarm = (k + 1 > P_["n_warmup"]) * ca.logic_or(ca.logic_or(
+        T > T_limit, sum(excluded[j] * strong[j] * (DF[j] > T_stay) for j in range(NZ)) > 0),
+        sum(frozen) > 0)
     consistent = [ca.logic_and(C[j] <= P_["C_limit"], K[j] <= P_["K_limit"]) for j in range(NZ)]
-    faulty, sensor = _isolate(DF, consistent, J, excluded, strong, T_limit, P_["T_candidate"],
-                              T_stay, alarm)
+    faulty, sensor = _isolate(DF, consistent, J, excluded, strong, frozen, T_limit,
+                              P_["T_candidate"], T_stay, alarm)
     # 3. the channels, without those judged faulty now (a fault found on this sample does not
     #    enter any observer)
     post = []
@@ -1061,9 +1094,14 @@ def fdi_model_block() -> Block:
     # a bias, and not a stuck or slowly failing sensor, whose correction follows the motion)
     steady = [ca.fabs((zest[c] - zin[c]) - (st["zest"][c] - st["z_last"][c]))
               <= P_["steady_max"] * par["sigma"][c] for c in range(NZ)]
+    # (a frozen channel is faulty beyond doubt, and its correction follows the motion: its
+    # reconstruction is precise within its ratio of the correction, steady or not, whenever
+    # the channel froze)
     precise = [recon_sd[c] <= ca.fmax(P_["reconstruction_sd_max"] * par["sigma"][c],
-                                      ((ORDER[c] == 0) * from_start[c] * P_["precision_ratio"]
-                                       + (ORDER[c] > 0) * steady[c] * P_["precision_ratio_rate"])
+                                      ca.fmax(frozen[c], from_start[c] if ORDER[c] == 0
+                                              else steady[c])
+                                      * (P_["precision_ratio"] if ORDER[c] == 0
+                                         else P_["precision_ratio_rate"])
                                       * ca.fabs(zest[c] - zin[c]))
                for c in range(NZ)]
     # (a fault far beyond the limit, e.g. a gain fault on an angle far from zero, is a step the
@@ -1074,10 +1112,12 @@ def fdi_model_block() -> Block:
     # faulty is exactly what is in doubt; nor, once trusted, across a change of the set: a
     # channel entering is new evidence, and the trust is earned again)
     alone = [1 - sum(faulty[o] for o in _same_joint(c)) for c in range(NZ)]
-    trusted = [few * faulty[c] * precise[c] * (alone[c] > 0) * ca.logic_or(
+    # (a frozen channel needs no confirmation: only its observer's agreement with the others)
+    agrees = [(C[c] <= P_["C_trust"]) * (K[c] <= P_["K_trust"]) for c in range(NZ)]
+    trusted = [few * faulty[c] * precise[c] * (alone[c] > 0) * ca.logic_or(ca.logic_or(
         ca.logic_or((run[c] >= P_["n_confirm"]) * (stable >= P_["n_confirm"]), clear[c])
         * consistent[c],
-        st["trusted"][c] * (1 - changed) * (C[c] <= P_["C_trust"]) * (K[c] <= P_["K_trust"]))
+        st["trusted"][c] * (1 - changed) * agrees[c]), frozen[c] * agrees[c])
         for c in range(NZ)]
     # the correction: bounded, grown at a bounded rate, dropped at once when not trusted
     bound = P_["correction_max"] * par["sigma"]
@@ -1094,6 +1134,8 @@ def fdi_model_block() -> Block:
         # that drifts away from the measurement long after, e.g. an angle whose observer
         # integrates a biased velocity named as the angle, is no fault the set saw)
         worth = worth * ca.logic_or(prev != 0, run[c] <= P_["trust_window"])
+        # (a frozen reading is wrong at any size, and for as long as it stays frozen)
+        worth = ca.logic_or(worth, frozen[c])
         target = trusted[c] * worth * ca.fmin(ca.fmax(wanted, -bound[c]), bound[c])
         shrink = ca.logic_and(ca.fabs(target) <= ca.fabs(prev), target * prev >= 0)
         new = ca.if_else(shrink, target, prev + ca.fmin(ca.fmax(target - prev, -rate[c]), rate[c]))
@@ -1105,7 +1147,7 @@ def fdi_model_block() -> Block:
         corr.append(ca.if_else(fading, P_["correction_fade"] * prev, new))
     z_next = ca.vertcat(k + 1, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
                         *e_new, *r_new, *nu_new, *ze_new, *g_new, st["correction"], *corr, *zest, *DF, *C, tau, st["tau1"], rough, *faulty, *run, *peak, *trusted,
-                        stable, T, sum(DF), alarm, sensor)
+                        *repeats, stable, T, sum(DF), alarm, sensor)
     z_next = _select(fresh, z_next, zs)
 
     # outputs read the (updated) discrete state; zhat needs the current input
