@@ -113,9 +113,10 @@ repeats it. A frozen channel is in the set whatever its residual (small while
 the motion passes the held value: a stuck velocity used to enter late, named
 as its angle first), it is the most likely channel, and neither the end rule
 nor ``max_exclusion`` re-tests it while it stays frozen. Accommodation replaces
-it without the confirmation wait, ``correction_min`` or the rate channels'
-steadiness (its correction follows the motion), while its observer agrees with
-the others and its reconstruction is within its precision ratio of the
+it without the confirmation wait, ``correction_min``, the rate channels'
+steadiness (its correction follows the motion) or another channel of its joint
+being out of the set (its own fault is not in doubt), while its observer agrees
+with the others and its reconstruction is within its precision ratio of the
 correction. ``n_frozen`` = 0 switches the rule off: a quantized sensor (an
 encoder on a slow joint) repeats healthy readings, and so does noise-free data
 where a channel holds still (a constant acceleration).
@@ -1114,7 +1115,9 @@ def fdi_model_block() -> Block:
     alone = [1 - sum(faulty[o] for o in _same_joint(c)) for c in range(NZ)]
     # (a frozen channel needs no confirmation: only its observer's agreement with the others)
     agrees = [(C[c] <= P_["C_trust"]) * (K[c] <= P_["K_trust"]) for c in range(NZ)]
-    trusted = [few * faulty[c] * precise[c] * (alone[c] > 0) * ca.logic_or(ca.logic_or(
+    # (nor is a frozen one in doubt beside another channel of its joint: its own fault is
+    # certain, and its reconstruction's precision is what still guards it)
+    trusted = [few * faulty[c] * precise[c] * ca.logic_or(alone[c] > 0, frozen[c]) * ca.logic_or(ca.logic_or(
         ca.logic_or((run[c] >= P_["n_confirm"]) * (stable >= P_["n_confirm"]), clear[c])
         * consistent[c],
         st["trusted"][c] * (1 - changed) * agrees[c]), frozen[c] * agrees[c])

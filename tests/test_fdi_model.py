@@ -347,6 +347,18 @@ def test_a_stuck_velocity_in_the_closed_loop_is_replaced(block, harness, channel
     assert rms <= 2 * free, (rms, free)
 
 
+@pytest.mark.parametrize("pair", [(0, 2), (1, 3), (2, 3)], ids=["z1+z3", "z2+z4", "z3+z4"])
+def test_two_stuck_readings_in_the_closed_loop_never_diverge(block, harness, pair):
+    """Two readings stuck at once, an angle and its velocity among them: both are frozen,
+    so neither is in doubt, and each is replaced (a frozen channel needs no other channel of
+    its joint out of the set). Measured (seeds 3, 4): 0.28-0.99 deg after 1 s, fault-free
+    0.23; without the rule all six runs diverge."""
+    _, _, err, _ = harness.simulate_closed_loop(block, faults=[(c, 0.0, 150, 250, "stuck") for c in pair],
+                                                seed=3, n_samples=N)
+    assert len(err) == N * 10, f"diverged at step {len(err)}"
+    assert float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2)))) < 1.0
+
+
 def _observers(n_states=8):
     """Six distinguishable observer states: observer j holds j + 1 everywhere."""
     return [(ca.DM.ones(n_states) * (j + 1), ca.DM.eye(n_states) * (j + 1)) for j in range(6)]
