@@ -116,8 +116,8 @@ nor ``max_exclusion`` re-tests it while it stays frozen. Accommodation replaces
 it without the confirmation wait, ``correction_min``, the rate channels'
 steadiness (its correction follows the motion) or another channel of its joint
 being out of the set (its own fault is not in doubt), while its observer agrees
-with the others and its reconstruction is within its precision ratio of the
-correction. ``n_frozen`` = 0 switches the rule off: a quantized sensor (an
+with the others and its reconstruction's std is below the correction (it is
+expected nearer the truth than the held reading). ``n_frozen`` = 0 switches the rule off: a quantized sensor (an
 encoder on a slow joint) repeats healthy readings, and so does noise-free data
 where a channel holds still (a constant acceleration).
 
@@ -1096,13 +1096,15 @@ def fdi_model_block() -> Block:
     steady = [ca.fabs((zest[c] - zin[c]) - (st["zest"][c] - st["z_last"][c]))
               <= P_["steady_max"] * par["sigma"][c] for c in range(NZ)]
     # (a frozen channel is faulty beyond doubt, and its correction follows the motion: its
-    # reconstruction is precise within its ratio of the correction, steady or not, whenever
-    # the channel froze)
+    # reconstruction replaces it, steady or not, while its std is below the correction, i.e.
+    # while it is expected nearer the truth than the held reading; with an angle and its
+    # velocity both frozen the joint is known from its acceleration alone, and a tighter
+    # ratio let fdi_closed_loop diverge)
     precise = [recon_sd[c] <= ca.fmax(P_["reconstruction_sd_max"] * par["sigma"][c],
-                                      ca.fmax(frozen[c], from_start[c] if ORDER[c] == 0
-                                              else steady[c])
+                                      ca.if_else(frozen[c], 1,
+                                      (from_start[c] if ORDER[c] == 0 else steady[c])
                                       * (P_["precision_ratio"] if ORDER[c] == 0
-                                         else P_["precision_ratio_rate"])
+                                         else P_["precision_ratio_rate"]))
                                       * ca.fabs(zest[c] - zin[c]))
                for c in range(NZ)]
     # (a fault far beyond the limit, e.g. a gain fault on an angle far from zero, is a step the

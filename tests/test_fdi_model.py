@@ -335,7 +335,7 @@ def test_without_the_frozen_rule_a_held_reading_is_found_later(frozen):
 def test_a_stuck_velocity_in_the_closed_loop_is_replaced(block, harness, channel):
     """A velocity stuck for 1 s in the numpy closed loop (the adaptive controller fed zhat):
     the frozen reading is excluded and replaced by its reconstruction, which follows the
-    motion, and tracking after 1 s stays within twice the fault-free RMS. Measured: 0.22-0.27
+    motion, and tracking after 1 s stays within twice the fault-free RMS. Measured: 0.20-0.23
     deg against 0.23 fault-free (seeds 3, 4); without the rule (n_frozen = 0), and on raw z,
     the same four runs diverge."""
     _, _, err, _ = harness.simulate_closed_loop(block, seed=3, n_samples=N)
@@ -351,7 +351,7 @@ def test_a_stuck_velocity_in_the_closed_loop_is_replaced(block, harness, channel
 def test_two_stuck_readings_in_the_closed_loop_never_diverge(block, harness, pair):
     """Two readings stuck at once, an angle and its velocity among them: both are frozen,
     so neither is in doubt, and each is replaced (a frozen channel needs no other channel of
-    its joint out of the set). Measured (seeds 3, 4): 0.28-0.99 deg after 1 s, fault-free
+    its joint out of the set). Measured (seeds 3, 4): 0.18-0.90 deg after 1 s, fault-free
     0.23; without the rule all six runs diverge."""
     _, _, err, _ = harness.simulate_closed_loop(block, faults=[(c, 0.0, 150, 250, "stuck") for c in pair],
                                                 seed=3, n_samples=N)
