@@ -1100,13 +1100,10 @@ def fdi_model_block() -> Block:
     # while it is expected nearer the truth than the held reading; with an angle and its
     # velocity both frozen the joint is known from its acceleration alone, and a tighter
     # ratio let fdi_closed_loop diverge)
+    ratio = [ca.if_else(frozen[c], 1, from_start[c] * P_["precision_ratio"] if ORDER[c] == 0
+                        else steady[c] * P_["precision_ratio_rate"]) for c in range(NZ)]
     precise = [recon_sd[c] <= ca.fmax(P_["reconstruction_sd_max"] * par["sigma"][c],
-                                      ca.if_else(frozen[c], 1,
-                                      (from_start[c] if ORDER[c] == 0 else steady[c])
-                                      * (P_["precision_ratio"] if ORDER[c] == 0
-                                         else P_["precision_ratio_rate"]))
-                                      * ca.fabs(zest[c] - zin[c]))
-               for c in range(NZ)]
+                                      ratio[c] * ca.fabs(zest[c] - zin[c])) for c in range(NZ)]
     # (a fault far beyond the limit, e.g. a gain fault on an angle far from zero, is a step the
     # controller feels at once: it is confirmed by its first sample)
     clear = [ca.fabs(nu_new[c]) >= P_["confirm_now"] for c in range(NZ)]
@@ -1115,15 +1112,16 @@ def fdi_model_block() -> Block:
     # faulty is exactly what is in doubt; nor, once trusted, across a change of the set: a
     # channel entering is new evidence, and the trust is earned again)
     alone = [1 - sum(faulty[o] for o in _same_joint(c)) for c in range(NZ)]
-    # (a frozen channel needs no confirmation: only its observer's agreement with the others)
+    confirmed = [ca.logic_or((run[c] >= P_["n_confirm"]) * (stable >= P_["n_confirm"]), clear[c])
+                 * consistent[c] for c in range(NZ)]
+    # (trust is kept while the set is unchanged; a frozen channel needs no confirmation, only
+    # its observer's agreement with the others)
     agrees = [(C[c] <= P_["C_trust"]) * (K[c] <= P_["K_trust"]) for c in range(NZ)]
+    keeps_trust = [ca.logic_or(st["trusted"][c] * (1 - changed), frozen[c]) * agrees[c] for c in range(NZ)]
     # (nor is a frozen one in doubt beside another channel of its joint: its own fault is
     # certain, and its reconstruction's precision is what still guards it)
-    trusted = [few * faulty[c] * precise[c] * ca.logic_or(alone[c] > 0, frozen[c]) * ca.logic_or(ca.logic_or(
-        ca.logic_or((run[c] >= P_["n_confirm"]) * (stable >= P_["n_confirm"]), clear[c])
-        * consistent[c],
-        st["trusted"][c] * (1 - changed) * agrees[c]), frozen[c] * agrees[c])
-        for c in range(NZ)]
+    trusted = [few * faulty[c] * precise[c] * ca.logic_or(alone[c] > 0, frozen[c])
+               * ca.logic_or(confirmed[c], keeps_trust[c]) for c in range(NZ)]
     # the correction: bounded, grown at a bounded rate, dropped at once when not trusted
     bound = P_["correction_max"] * par["sigma"]
     rate = P_["correction_rate"] * par["sigma"]
