@@ -704,7 +704,8 @@ def simulate_closed_loop(block, params=None, faults=(), seed=0, n_samples=N_LAP,
     detector gets that same torque (its torque input is where the master breaks the
     algebraic loop), and the controller's new torque acts from the instant on.
     ``faults`` are ``(channel 0..5, size, k_on, k_off[, kind])``: biases, or with kind
-    ``"stuck"`` the channel's reading at ``k_on`` held (size unused). Returns the sampled
+    ``"stuck"`` the channel's reading at ``k_on`` held (size unused), with ``"value"`` the
+    reading replaced by ``size`` (e.g. NaN: a dead sensor's driver). Returns the sampled
     truth, the detector's outputs (``run`` layout, one run), the joint errors ``qd - q``
     (rad) at every 1 ms step and the truth mask.
     """
@@ -734,6 +735,8 @@ def simulate_closed_loop(block, params=None, faults=(), seed=0, n_samples=N_LAP,
                 if k_on <= k < k_off:
                     if kind == ["stuck"]:
                         z[c] = held.setdefault(c, z[c])
+                    elif kind == ["value"]:
+                        z[c] = size
                     else:
                         z[c] += size
                     act[c] = True

@@ -121,6 +121,24 @@ expected nearer the truth than the held reading). ``n_frozen`` = 0 switches the 
 encoder on a slow joint) repeats healthy readings, and so does noise-free data
 where a channel holds still (a constant acceleration).
 
+Readings that are not numbers, and a dead bus: a NaN or infinite reading is
+faulty at once (frozen, whatever ``n_frozen``), its last finite reading stands
+in for it inside the detector, and with accommodation zhat never passes it on
+(a non-finite torque input is taken as the last finite one). The FMU refuses
+non-finite inputs at ``fmi2SetReal`` (an error naming the variable), so this
+guards the block's own functions (``run``, a CasADi import). A sample
+identical to the last one processed is that sample seen again (a master that
+reads the outputs before it sets the inputs) and changes nothing, unless a
+sample instant has passed without a new one: with every reading held (a dead
+bus) the sample is taken, the observers predict over the time since the last
+one taken (``t_last``), ``repeats`` counts sample periods, and every channel
+is frozen within ``2 n_frozen`` samples. With nothing measured, zhat is the
+observers' model-only estimate in full; after the bus comes back the
+channels are tested again at once. Measured in the numpy closed loop: a
+200 ms outage costs 0.36-0.38 deg RMS against 0.23 (raw z: the held readings
+make the loop diverge); the model's prediction drifts, so 300 ms costs 1.2 deg,
+500 ms 5.5 deg, and 1 s diverges either way.
+
 Recovery (no latching)
 ----------------------
 A channel leaves the set as soon as its ``DF`` falls below the limit (the
@@ -417,6 +435,7 @@ def _parameters():
 
 def _discrete_states():
     states = [Variable("k", "samples processed so far", "1")]
+    states += [Variable("t_last", "sample instant of the last processed sample", "s")]
     states += vector_variables("z_last", NZ, "channel {i} of the last processed sample")
     for j in range(1, NZ + 1):
         states += vector_variables(f"obs[{j}].x", NX, f"observer {j} (without channel {j}): "
@@ -451,8 +470,8 @@ def _discrete_states():
                                "it entered the faulty set")
     states += vector_variables("trusted", NZ, "observer {i}'s reconstruction may replace channel "
                                "{i} (before the accommodate switch and the bound)")
-    states += vector_variables("repeats", NZ, "consecutive samples at which channel {i}'s reading "
-                               "repeated the last one exactly")
+    states += vector_variables("repeats", NZ, "sample periods over which channel {i}'s reading "
+                               "has repeated the last one exactly")
     states += [Variable("stable", "samples since the faulty set last changed"),
                Variable("T", "detection statistic"), Variable("Q", "sum of decision functions"),
                Variable("alarm", "fault detected"), Variable("sensor", "isolated channel, 0 = none")]
@@ -521,6 +540,11 @@ def erfinv(y):
     return x
 
 
+def _finite(v):
+    """1 where ``v`` is a finite number, 0 where it is NaN or infinite."""
+    return ca.fabs(v) < ca.inf
+
+
 def _select(w, a, b):
     """``a`` where ``w`` is 1, ``b`` where it is 0, as arithmetic (exact for finite values):
     a branch-free select, which keeps the generated C (and its compile time) small."""
@@ -551,12 +575,15 @@ def _initial(j, zin, par):
 
 
 def _predict(x, P, jump, par):
-    """The observer's time update over one sample period.
+    """The observer's time update over the time since the last processed sample
+    (``par["elapsed"]`` sample periods, 1 unless a sample instant passed without one).
 
     ``jump`` (2): std of the acceleration step at the last sample instant.
     """
-    return observer.predict(x, P, par["Ts"], par["sigma_jerk"], par["sigma_d"], jump,
-                            par["sigma_delay"], par["sigma_b"])
+    n = par["elapsed"]
+    return observer.predict(x, P, n * par["Ts"], par["sigma_jerk"],
+                            ca.sqrt(n) * par["sigma_d"], jump, ca.sqrt(n) * par["sigma_delay"],
+                            ca.sqrt(n) * par["sigma_b"])
 
 
 def _implausible(predicted, zin, gate, par):
@@ -814,12 +841,13 @@ def _unpack(zs):
         return v
 
     k = take(1)
+    t_last = take(1)
     z_last = take(NZ)
     obs = []
     for _ in range(NZ):
         x = take(NX)
         obs.append((x, ca.reshape(take(NX * NX), NX, NX)))
-    out = {"k": k, "z_last": z_last, "obs": obs}
+    out = {"k": k, "t_last": t_last, "z_last": z_last, "obs": obs}
     for name, n in (("e", NZ), ("r", NZ), ("nu", NZ), ("ze", NZ), ("g", NZ * NG), ("correction_prev", NZ), ("correction", NZ), ("zest", NZ), ("DF", NZ), ("C", NZ), ("tau1", 2), ("tau2", 2),
                     ("rough", 2), ("faulty", NZ), ("run", NZ), ("peak", NZ), ("trusted", NZ), ("repeats", NZ), ("stable", 1),
                     ("T", 1), ("Q", 1), ("alarm", 1), ("sensor", 1)):
@@ -875,21 +903,33 @@ def fdi_model_block() -> Block:
     par["model"] = tuple(P_[n] for n in ("m1", "m2", "l1", "l2", "g"))
     scale, lam, alpha = P_.vector("scale", NZ), P_["lambda"], P_["alpha"]
     scale_e = P_.vector("scale_e", NZ)
-    zin, tau = U.vector("z", NZ), U.vector("tau", 2)
+    z_raw, tau_raw = U.vector("z", NZ), U.vector("tau", 2)
 
     st = _unpack(zs)
     k = st["k"]
     first = k < 0.5
+    # a reading that is not a finite number (NaN, inf: a dead sensor's driver, an overflow) is
+    # wrong beyond doubt: the channel is faulty at once and its last finite reading stands in
+    # for it, so nothing non-finite enters the observers (a non-finite torque: the last one)
+    invalid = [1 - _finite(z_raw[c]) for c in range(NZ)]
+    zin = ca.vertcat(*[ca.if_else(invalid[c], st["z_last"][c], z_raw[c]) for c in range(NZ)])
+    tau = ca.vertcat(*[ca.if_else(_finite(tau_raw[i]), tau_raw[i], st["tau1"][i]) for i in range(2)])
     # a sample identical to the last one processed is that sample seen again (a master that
-    # sets the inputs after reading the outputs at a sample instant): it changes nothing
-    fresh = ca.logic_or(first, sum(zin[c] != st["z_last"][c] for c in range(NZ)) > 0)
+    # sets the inputs after reading the outputs at a sample instant): it changes nothing. Not
+    # when a sample instant has passed without one (a dead bus, every reading frozen): that
+    # sample is taken, and the observers predict over the time since the last one taken
+    gap = (t - st["t_last"]) / P_["Ts"]
+    fresh = ca.logic_or(ca.logic_or(first, sum(zin[c] != st["z_last"][c] for c in range(NZ)) > 0),
+                        gap > 1.5)
+    par["elapsed"] = ca.if_else(first, 1, ca.fmax(ca.floor(gap + 0.5), 1))
     excluded = st["faulty"]
     # a frozen reading: a channel repeating its last value exactly while others deliver new
     # samples (a stuck sensor holds one noisy reading; a healthy one's noise never repeats it)
     # is faulty whatever its residual, which is small while the motion passes the held value
-    repeats = [ca.if_else(first, 0, (zin[c] == st["z_last"][c]) * (st["repeats"][c] + 1))
+    repeats = [ca.if_else(first, 0, (zin[c] == st["z_last"][c]) * (st["repeats"][c] + par["elapsed"]))
                for c in range(NZ)]
-    frozen = [(P_["n_frozen"] > 0) * (repeats[c] >= P_["n_frozen"]) for c in range(NZ)]
+    frozen = [ca.logic_or((P_["n_frozen"] > 0) * (repeats[c] >= P_["n_frozen"]), invalid[c])
+              for c in range(NZ)]
     # torque roughness at the sample rate: a controller fed sampled measurements steps its
     # torque at every sample instant, so the acceleration over the interval is not the
     # one sampled at its ends; the steps show as second differences of the sampled torque
@@ -1081,6 +1121,7 @@ def fdi_model_block() -> Block:
     # no safety rule (a stuck angle's error grows without bound as the arm moves): its
     # agreement with the other channels and the model is
     few = sum(faulty) <= 2
+    blind = sum(frozen) >= NZ
     recon_sd = [ca.sqrt(post[c][1][c, c]) for c in range(NZ)]
     # (precise: its std within reconstruction_sd_max noise stds, or within precision_ratio of the
     # correction it implies: a large fault present from the start is replaced by an estimate
@@ -1147,8 +1188,11 @@ def fdi_model_block() -> Block:
         # far off (a stuck angle): that step is one the loop may not survive. It is dropped at
         # once when the channel leaves the set or its fault ends (the measurement is good)
         fading = (target == 0) * (prev != 0) * faulty[c] * (1 - ended[c])
-        corr.append(ca.if_else(fading, P_["correction_fade"] * prev, new))
-    z_next = ca.vertcat(k + 1, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
+        # (with every reading frozen nothing is measured: a dead bus. The observers then run on
+        # the model and the torque alone, and their estimates replace the held readings in full,
+        # however far the arm has moved from them)
+        corr.append(ca.if_else(blind, wanted, ca.if_else(fading, P_["correction_fade"] * prev, new)))
+    z_next = ca.vertcat(k + 1, t, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
                         *e_new, *r_new, *nu_new, *ze_new, *g_new, st["correction"], *corr, *zest, *DF, *C, tau, st["tau1"], rough, *faulty, *run, *peak, *trusted,
                         *repeats, stable, T, sum(DF), alarm, sensor)
     z_next = _select(fresh, z_next, zs)
@@ -1166,7 +1210,9 @@ def fdi_model_block() -> Block:
     applied = [ca.if_else(c0[j] != 0, c0[j], ca.if_else(
         ca.fabs(zin[j] + c1[j] - zest_k[j]) < ca.fabs(zin[j] - zest_k[j]), c1[j], 0))
         for j in range(NZ)]
-    zhat = [ca.if_else(P_["accommodate"] > 0.5, zin[j] + applied[j], zin[j]) for j in range(NZ)]
+    # (a non-finite reading is never passed on while accommodating: its estimate replaces it
+    # when trusted, else its last finite reading)
+    zhat = [ca.if_else(P_["accommodate"] > 0.5, zin[j] + applied[j], z_raw[j]) for j in range(NZ)]
     y = ca.vertcat(st["alarm"], st["sensor"], st["T"], T_lim, st["Q"], Q_lim, st["DF"], *zhat,
                    st["faulty"])
 

@@ -359,6 +359,120 @@ def test_two_stuck_readings_in_the_closed_loop_never_diverge(block, harness, pai
     assert float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2)))) < 1.0
 
 
+
+# ---------------------------------------------------------------- hostile readings
+@pytest.fixture(scope="module")
+def non_finite(block, lap, harness):
+    """NaN on z4, +inf on z2, -inf on z6 (one run each) in samples [ON, OFF), under both
+    timings, with accommodation on and off."""
+    Z = []
+    for c, value in ((3, np.nan), (1, np.inf), (5, -np.inf)):
+        z = _noisy(lap, harness, 500 + c)[0]
+        z[ON:OFF, c] = value
+        Z.append(z)
+    Z = np.stack(Z)
+    return Z, {(timing, acc): run(block, Z, lap["tau"], {"accommodate": acc}, timing=timing)
+               for timing in ("gauss-seidel", "jacobi") for acc in (True, False)}
+
+
+@pytest.mark.parametrize("timing", ["gauss-seidel", "jacobi"])
+def test_a_non_finite_reading_is_faulty_at_once_and_never_passed_on(non_finite, timing):
+    """A NaN or infinite reading is a fault beyond doubt: the channel is in the set, alone and
+    named, from its first such sample to its last; with accommodation zhat stays finite
+    everywhere (the reconstruction or the last finite reading stands in), without it zhat is
+    z exactly, NaN included; the alarm is over 200 ms after the readings are finite again."""
+    Z, runs = non_finite
+    first = ON + (timing == "jacobi")      # (Jacobi reads the outputs one sample late)
+    for r, c in enumerate((3, 1, 5)):
+        res = runs[timing, True]
+        expected = np.zeros(6, bool)
+        expected[c] = True
+        assert (res["faulty"][r, first:OFF] == expected).all(), (r, c)
+        assert (res["sensor"][r, first:OFF] == c + 1).all()
+        assert np.isfinite(res["zhat"][r]).all()
+        assert not res["alarm"][r, OFF + RECOVERY:].any()
+    raw = runs[timing, False]["zhat"]
+    expected = Z if timing == "gauss-seidel" else np.concatenate([Z[:, :1], Z[:, :-1]], axis=1)
+    np.testing.assert_array_equal(raw, expected)
+
+
+@pytest.mark.parametrize("timing", ["gauss-seidel", "jacobi"])
+def test_a_dead_bus_is_detected_and_forgotten(block, lap, harness, timing):
+    """Every reading held at once (a dead bus: the detector is handed the same sample at every
+    instant, which it must not take for the last one seen again): all six channels are in the
+    set within 60 ms and stay there, zhat follows the model instead of the held readings, and
+    the alarm is over 200 ms after the bus comes back."""
+    z = _noisy(lap, harness, 600)[0]
+    truth = np.hstack([lap["q"], lap["dq"], lap["ddq"]])
+    z[ON:OFF] = z[ON]
+    res = run(block, z[None], lap["tau"], timing=timing)
+    assert res["faulty"][0, ON + 6:OFF].all()
+    assert res["alarm"][0, ON + 6:OFF].all()
+    assert not res["alarm"][0, OFF + RECOVERY:].any()
+    late = slice(OFF - 20, OFF)              # the last 200 ms of the outage
+    held_error = np.abs(z[late] - truth[late]).mean(axis=0)
+    model_error = np.abs(res["zhat"][0, late] - truth[late]).mean(axis=0)
+    assert (model_error < held_error).all(), (model_error, held_error)
+
+
+
+def test_the_fmu_takes_a_dead_bus_as_the_block_does(block, lap, harness):
+    """The FMU (its instants at t_start + k Ts, here from 0.5 s) under a dead bus, driven as a
+    Gauss-Seidel master does (inputs set, outputs read, step): the same alarm, set and zhat,
+    bit for bit, as the block's own functions, the instants measured from 0."""
+    from fmi_harness import harness as fmu_harness
+    from workflows.artifacts import ensure_fmus
+    z = _noisy(lap, harness, 601)[0][:260]
+    z[ON:OFF] = z[ON]
+    tau = lap["tau"][:260]
+    expected = run(block, z[None], tau)
+    names = ["alarm", "sensor"] + [f"faulty[{i}]" for i in range(1, 7)] + [f"zhat[{i}]" for i in range(1, 7)]
+    got = []
+    with fmu_harness(ensure_fmus(["fdi_model"], quiet=True)["fdi_model"]) as h:
+        h.setup(start=0.5)
+        for k in range(len(z)):
+            h.set_values({**{f"z[{i + 1}]": z[k, i] for i in range(6)}, "tau[1]": tau[k, 0], "tau[2]": tau[k, 1]})
+            got.append(h.get(*names))
+            h.fmu.doStep(currentCommunicationPoint=0.5 + k * 0.01, communicationStepSize=0.01)
+    got = np.array(got, float)
+    assert expected["faulty"][0, ON + 6:OFF].all()
+    np.testing.assert_array_equal(got[:, 0], expected["alarm"][0])
+    np.testing.assert_array_equal(got[:, 1], expected["sensor"][0])
+    np.testing.assert_array_equal(got[:, 2:8], expected["faulty"][0])
+    np.testing.assert_array_equal(got[:, 8:], expected["zhat"][0])
+
+def test_a_non_finite_reading_in_the_closed_loop_is_replaced(block, harness):
+    """NaN on the angle z1 and on the velocity z4 for 1 s in the numpy closed loop: tracking
+    after 1 s stays within twice the fault-free RMS. Measured (seeds 3, 4): 0.22-0.25 deg
+    against 0.23 fault-free; on raw z the controller is fed NaN and the loop fails at once."""
+    _, _, err, _ = harness.simulate_closed_loop(block, seed=3, n_samples=N)
+    free = float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2))))
+    for c in (0, 3):
+        _, _, err, _ = harness.simulate_closed_loop(block, faults=[(c, np.nan, 150, 250, "value")],
+                                                    seed=3, n_samples=N)
+        assert len(err) == N * 10, f"z{c + 1}: diverged at step {len(err)}"
+        assert float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2)))) <= 2 * free
+    _, _, err, _ = harness.simulate_closed_loop(block, params={"accommodate": False},
+                                                faults=[(3, np.nan, 150, 250, "value")], seed=3, n_samples=N)
+    assert len(err) < N * 10
+
+
+def test_a_dead_bus_of_200_ms_in_the_closed_loop_is_carried_by_the_model(block, harness):
+    """Every reading held for 200 ms in the numpy closed loop: the observers run on the model
+    and the torque, their estimates feed the controller, and tracking after 1 s stays within
+    twice the fault-free RMS. Measured (seeds 3, 4): 0.36-0.38 deg against 0.23; on raw z
+    (the held readings) the loop diverges. (The model's open-loop prediction drifts: a 300 ms
+    outage costs 1.2 deg, 500 ms 5.5 deg, and 1 s diverges either way.)"""
+    _, _, err, _ = harness.simulate_closed_loop(block, seed=3, n_samples=N)
+    free = float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2))))
+    dead = [(c, 0.0, 150, 170, "stuck") for c in range(6)]
+    _, _, err, _ = harness.simulate_closed_loop(block, faults=dead, seed=3, n_samples=N)
+    assert len(err) == N * 10, f"diverged at step {len(err)}"
+    assert float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2)))) <= 2 * free
+    _, _, err, _ = harness.simulate_closed_loop(block, params={"accommodate": False}, faults=dead, seed=3,
+                                                n_samples=N)
+    assert len(err) < N * 10
+
 def _observers(n_states=8):
     """Six distinguishable observer states: observer j holds j + 1 everywhere."""
     return [(ca.DM.ones(n_states) * (j + 1), ca.DM.eye(n_states) * (j + 1)) for j in range(6)]
