@@ -127,17 +127,23 @@ in for it inside the detector, and with accommodation zhat never passes it on
 (a non-finite torque input is taken as the last finite one). The FMU refuses
 non-finite inputs at ``fmi2SetReal`` (an error naming the variable), so this
 guards the block's own functions (``run``, a CasADi import). A sample
-identical to the last one processed is that sample seen again (a master that
-reads the outputs before it sets the inputs) and changes nothing, unless a
-sample instant has passed without a new one: with every reading held (a dead
-bus) the sample is taken, the observers predict over the time since the last
-one taken (``t_last``), ``repeats`` counts sample periods, and every channel
-is frozen within ``2 n_frozen`` samples. With nothing measured, zhat is the
-observers' model-only estimate in full; after the bus comes back the
-channels are tested again at once. Measured in the numpy closed loop: a
-200 ms outage costs 0.36-0.38 deg RMS against 0.23 (raw z: the held readings
-make the loop diverge); the model's prediction drifts, so 300 ms costs 1.2 deg,
-500 ms 5.5 deg, and 1 s diverges either way.
+identical to the last one processed, at its own instant, is that sample seen
+again (a master that reads the outputs before it sets the inputs) and changes
+nothing. At a later instant it is no new measurement either: a master that
+steps the detector over two sample periods holds its inputs over the second,
+and so does a dead bus. The observers then only advance in time (their
+predictions replace their states; ``t_last`` is the instant they are at) and
+``repeats`` counts the sample periods. Once every reading has repeated for
+``n_frozen`` periods the bus is dead: every channel is frozen, every instant
+is taken, and zhat is the observers' model-only estimate in full; after the
+bus comes back the channels are tested again at once. Measured in the numpy
+closed loop (seeds 3, 4): a 200 ms outage costs 0.30-0.32 deg RMS against
+0.23, 300 ms 0.75-0.81 deg, 500 ms 3.1-3.2 deg (raw z, the held readings,
+diverges from 200 ms), 1 s diverges either way: the prediction drifts. Stepped
+at 2 Ts the detector takes every other sample (`fdi_model` with its component
+at 20 ms: false alarms after start-up 0.64 % Gauss-Seidel, 2.55 % Jacobi;
+100 % before); 3 Ts or more is outside what its torque model assumes (20-100 %
+false alarms), so step it at ``Ts``.
 
 Recovery (no latching)
 ----------------------
@@ -830,6 +836,13 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
     return faulty, best
 
 
+#: The discrete state after the observers, in order: (name, size).
+_STATE_TAIL = (("e", NZ), ("r", NZ), ("nu", NZ), ("ze", NZ), ("g", NZ * NG), ("correction_prev", NZ),
+               ("correction", NZ), ("zest", NZ), ("DF", NZ), ("C", NZ), ("tau1", 2), ("tau2", 2),
+               ("rough", 2), ("faulty", NZ), ("run", NZ), ("peak", NZ), ("trusted", NZ), ("repeats", NZ),
+               ("stable", 1), ("T", 1), ("Q", 1), ("alarm", 1), ("sensor", 1))
+
+
 def _unpack(zs):
     """Split the discrete-state vector into named pieces."""
     i = 0
@@ -848,12 +861,17 @@ def _unpack(zs):
         x = take(NX)
         obs.append((x, ca.reshape(take(NX * NX), NX, NX)))
     out = {"k": k, "t_last": t_last, "z_last": z_last, "obs": obs}
-    for name, n in (("e", NZ), ("r", NZ), ("nu", NZ), ("ze", NZ), ("g", NZ * NG), ("correction_prev", NZ), ("correction", NZ), ("zest", NZ), ("DF", NZ), ("C", NZ), ("tau1", 2), ("tau2", 2),
-                    ("rough", 2), ("faulty", NZ), ("run", NZ), ("peak", NZ), ("trusted", NZ), ("repeats", NZ), ("stable", 1),
-                    ("T", 1), ("Q", 1), ("alarm", 1), ("sensor", 1)):
+    for name, n in _STATE_TAIL:
         out[name] = take(n)
     assert i == zs.numel()
     return out
+
+
+def _pack(parts):
+    """The discrete-state vector of the named pieces (the inverse of :func:`_unpack`)."""
+    return ca.vertcat(parts["k"], parts["t_last"], parts["z_last"],
+                      *[ca.vertcat(x, ca.vec(P)) for x, P in parts["obs"]],
+                      *[parts[name] for name, _ in _STATE_TAIL])
 
 
 def _checks(p, P):
@@ -919,8 +937,7 @@ def fdi_model_block() -> Block:
     # when a sample instant has passed without one (a dead bus, every reading frozen): that
     # sample is taken, and the observers predict over the time since the last one taken
     gap = (t - st["t_last"]) / P_["Ts"]
-    fresh = ca.logic_or(ca.logic_or(first, sum(zin[c] != st["z_last"][c] for c in range(NZ)) > 0),
-                        gap > 1.5)
+    changed = sum(zin[c] != st["z_last"][c] for c in range(NZ)) > 0
     par["elapsed"] = ca.if_else(first, 1, ca.fmax(ca.floor(gap + 0.5), 1))
     excluded = st["faulty"]
     # a frozen reading: a channel repeating its last value exactly while others deliver new
@@ -930,6 +947,14 @@ def fdi_model_block() -> Block:
                for c in range(NZ)]
     frozen = [ca.logic_or((P_["n_frozen"] > 0) * (repeats[c] >= P_["n_frozen"]), invalid[c])
               for c in range(NZ)]
+    # a sample identical to the last one processed, at a later instant, is no new measurement:
+    # a master that steps the detector over several sample periods holds its inputs, and so
+    # does a dead bus. The observers only advance in time on it (their predictions replace their
+    # states), until every reading has been frozen long enough: then it is a dead bus
+    stale = (1 - first) * (1 - changed) * (gap > 1.5)
+    # (from then on every instant is taken: the model and the torque are all there is)
+    dead = (1 - first) * (1 - changed) * (gap > 0.5) * (sum(frozen) >= NZ)
+    fresh = ca.logic_or(ca.logic_or(first, changed), dead)
     # torque roughness at the sample rate: a controller fed sampled measurements steps its
     # torque at every sample instant, so the acceleration over the interval is not the
     # one sampled at its ends; the steps show as second differences of the sampled torque
@@ -1195,7 +1220,8 @@ def fdi_model_block() -> Block:
     z_next = ca.vertcat(k + 1, t, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
                         *e_new, *r_new, *nu_new, *ze_new, *g_new, st["correction"], *corr, *zest, *DF, *C, tau, st["tau1"], rough, *faulty, *run, *peak, *trusted,
                         *repeats, stable, T, sum(DF), alarm, sensor)
-    z_next = _select(fresh, z_next, zs)
+    advanced = _pack({**st, "t_last": t, "obs": predicted, "repeats": ca.vertcat(*repeats)})
+    z_next = _select(fresh, z_next, _select(stale, advanced, zs))
 
     # outputs read the (updated) discrete state; zhat needs the current input
     st = _unpack(zs)

@@ -400,7 +400,7 @@ def test_a_non_finite_reading_is_faulty_at_once_and_never_passed_on(non_finite, 
 def test_a_dead_bus_is_detected_and_forgotten(block, lap, harness, timing):
     """Every reading held at once (a dead bus: the detector is handed the same sample at every
     instant, which it must not take for the last one seen again): all six channels are in the
-    set within 60 ms and stay there, zhat follows the model instead of the held readings, and
+    set within 60 ms (measured: 30 ms) and stay there, zhat follows the model instead of the held readings, and
     the alarm is over 200 ms after the bus comes back."""
     z = _noisy(lap, harness, 600)[0]
     truth = np.hstack([lap["q"], lap["dq"], lap["ddq"]])
@@ -441,6 +441,27 @@ def test_the_fmu_takes_a_dead_bus_as_the_block_does(block, lap, harness):
     np.testing.assert_array_equal(got[:, 2:8], expected["faulty"][0])
     np.testing.assert_array_equal(got[:, 8:], expected["zhat"][0])
 
+
+@pytest.mark.parametrize("timing", ["gauss-seidel", "jacobi"])
+def test_a_detector_stepped_over_two_sample_periods_takes_every_other_sample(block, lap, harness, timing):
+    """A master that steps the detector at 2 Ts holds its inputs over the second sample instant
+    of each step: that repeated sample is no measurement (the observers only advance in time
+    on it) and no dead bus, and the next one is taken 2 Ts after the last. Fault-free laps do
+    not alarm after the start-up, a 10-sigma bias is isolated as before, and its alarm ends.
+    (Before, the repeated instant was skipped and the observers predicted Ts where 2 Ts had
+    passed: `armcosim run` with the fdi component stepped at 20 ms alarmed on 100 % of the
+    fault-free samples, now 0.64 %.)"""
+    hold = np.arange(N) // 2 * 2
+    Z = [_noisy(lap, harness, 700 + r)[0] for r in range(2)]
+    Z += [_noisy(lap, harness, 710 + c, [(c, 10 * SIGMA[c], ON, OFF)])[0] for c in range(6)]
+    res = run(block, np.stack(Z)[:, hold], lap["tau"][hold], timing=timing)
+    assert not res["alarm"][:2, 50:].any()
+    for c in range(6):
+        expected = np.zeros(6, bool)
+        expected[c] = True
+        assert (res["faulty"][2 + c, ON + 4:OFF] == expected).all(), c
+        assert not res["alarm"][2 + c, OFF + RECOVERY:].any()
+
 def test_a_non_finite_reading_in_the_closed_loop_is_replaced(block, harness):
     """NaN on the angle z1 and on the velocity z4 for 1 s in the numpy closed loop: tracking
     after 1 s stays within twice the fault-free RMS. Measured (seeds 3, 4): 0.22-0.25 deg
@@ -460,9 +481,9 @@ def test_a_non_finite_reading_in_the_closed_loop_is_replaced(block, harness):
 def test_a_dead_bus_of_200_ms_in_the_closed_loop_is_carried_by_the_model(block, harness):
     """Every reading held for 200 ms in the numpy closed loop: the observers run on the model
     and the torque, their estimates feed the controller, and tracking after 1 s stays within
-    twice the fault-free RMS. Measured (seeds 3, 4): 0.36-0.38 deg against 0.23; on raw z
+    twice the fault-free RMS. Measured (seeds 3, 4): 0.30-0.32 deg against 0.23; on raw z
     (the held readings) the loop diverges. (The model's open-loop prediction drifts: a 300 ms
-    outage costs 1.2 deg, 500 ms 5.5 deg, and 1 s diverges either way.)"""
+    outage costs 0.75-0.81 deg, 500 ms 3.1-3.2 deg.)"""
     _, _, err, _ = harness.simulate_closed_loop(block, seed=3, n_samples=N)
     free = float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2))))
     dead = [(c, 0.0, 150, 170, "stuck") for c in range(6)]
