@@ -400,8 +400,8 @@ def test_a_non_finite_reading_is_faulty_at_once_and_never_passed_on(non_finite, 
 def test_a_dead_bus_is_detected_and_forgotten(block, lap, harness, timing):
     """Every reading held at once (a dead bus: the detector is handed the same sample at every
     instant, which it must not take for the last one seen again): all six channels are in the
-    set within 60 ms (measured: 30 ms) and stay there, zhat follows the model instead of the held readings, and
-    the alarm is over 200 ms after the bus comes back."""
+    set within 60 ms (measured: 30 ms) and stay there, zhat follows the model instead of the
+    held readings, and the alarm is over 200 ms after the bus comes back."""
     z = _noisy(lap, harness, 600)[0]
     truth = np.hstack([lap["q"], lap["dq"], lap["ddq"]])
     z[ON:OFF] = z[ON]
