@@ -1220,8 +1220,12 @@ def fdi_model_block() -> Block:
     z_next = ca.vertcat(k + 1, t, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
                         *e_new, *r_new, *nu_new, *ze_new, *g_new, st["correction"], *corr, *zest, *DF, *C, tau, st["tau1"], rough, *faulty, *run, *peak, *trusted,
                         *repeats, stable, T, sum(DF), alarm, sensor)
-    advanced = _pack({**st, "t_last": t, "obs": predicted, "repeats": ca.vertcat(*repeats)})
-    z_next = _select(fresh, z_next, _select(stale, advanced, zs))
+    # (only the pieces the time update changes are selected: the rest stays as it was)
+    advanced = _pack({**st, "t_last": _select(stale, t, st["t_last"]),
+                      "obs": [(_select(stale, xp, x), _select(stale, Pp, P))
+                              for (xp, Pp), (x, P) in zip(predicted, st["obs"])],
+                      "repeats": _select(stale, ca.vertcat(*repeats), st["repeats"])})
+    z_next = _select(fresh, z_next, advanced)
 
     # outputs read the (updated) discrete state; zhat needs the current input
     st = _unpack(zs)
