@@ -131,19 +131,19 @@ identical to the last one processed, at its own instant, is that sample seen
 again (a master that reads the outputs before it sets the inputs) and changes
 nothing. At a later instant it is no new measurement either: a master that
 steps the detector over two sample periods holds its inputs over the second,
-and so does a dead bus. The observers then only advance in time (their
-predictions replace their states; ``t_last`` is the instant they are at) and
-``repeats`` counts the sample periods. Once every reading has repeated for
-``n_frozen`` periods the bus is dead: every channel is frozen, every instant
-is taken, and zhat is the observers' model-only estimate in full; after the
-bus comes back the channels are tested again at once. Measured in the numpy
-closed loop (seeds 3, 4): a 200 ms outage costs 0.30-0.32 deg RMS against
-0.23, 300 ms 0.75-0.81 deg, 500 ms 3.1-3.2 deg (raw z, the held readings,
-diverges from 200 ms), 1 s diverges either way: the prediction drifts. Stepped
-at 2 Ts the detector takes every other sample (`fdi_model` with its component
-at 20 ms: false alarms after start-up 0.64 % Gauss-Seidel, 2.55 % Jacobi;
-100 % before); 3 Ts or more is outside what its torque model assumes (20-100 %
-false alarms), so step it at ``Ts``.
+and so does a dead bus. It is skipped too, and the next sample taken is
+predicted over the whole time since the last one (``t_last``); ``repeats``
+counts sample periods. Once every reading has repeated for ``n_frozen``
+periods the bus is dead: every channel is frozen, every instant is taken, and
+zhat is the observers' model-only estimate in full; after the bus comes back
+the channels are tested again at once. Measured in the numpy closed loop
+(seeds 3, 4): a 100 ms outage costs nothing (0.22-0.23 deg RMS, fault-free
+0.23; raw z, the held readings, 0.98-1.01), 200 ms 0.48 deg (raw z diverges),
+300 ms 1.2 deg, 500 ms 4.0 deg, 1 s diverges either way: the prediction
+drifts. Stepped at 2 Ts the detector takes every other sample (``fdi_model``
+with its component at 20 ms: false alarms after start-up 0.64 % Gauss-Seidel,
+2.55 % Jacobi; 100 % before); 3 Ts or more is outside what its torque model
+assumes (58-100 % false alarms), so step it at ``Ts``.
 
 Recovery (no latching)
 ----------------------
@@ -867,13 +867,6 @@ def _unpack(zs):
     return out
 
 
-def _pack(parts):
-    """The discrete-state vector of the named pieces (the inverse of :func:`_unpack`)."""
-    return ca.vertcat(parts["k"], parts["t_last"], parts["z_last"],
-                      *[ca.vertcat(x, ca.vec(P)) for x, P in parts["obs"]],
-                      *[parts[name] for name, _ in _STATE_TAIL])
-
-
 def _checks(p, P):
     """Initialization checks: the parameters the filters divide by or take roots of."""
     def check(name, violated, message, *values):
@@ -947,12 +940,12 @@ def fdi_model_block() -> Block:
                for c in range(NZ)]
     frozen = [ca.logic_or((P_["n_frozen"] > 0) * (repeats[c] >= P_["n_frozen"]), invalid[c])
               for c in range(NZ)]
-    # a sample identical to the last one processed, at a later instant, is no new measurement:
-    # a master that steps the detector over several sample periods holds its inputs, and so
-    # does a dead bus. The observers only advance in time on it (their predictions replace their
-    # states), until every reading has been frozen long enough: then it is a dead bus
-    stale = (1 - first) * (1 - changed) * (gap > 1.5)
-    # (from then on every instant is taken: the model and the torque are all there is)
+    # a sample identical to the last one processed, at a later instant, is no new measurement
+    # either: a master that steps the detector over several sample periods holds its inputs,
+    # and so does a dead bus. It is skipped too; the next sample taken is predicted over the
+    # whole time since the last one (elapsed), until every reading has repeated for n_frozen
+    # sample periods: then the bus is dead, and every instant is taken (the model and the
+    # torque are all there is)
     dead = (1 - first) * (1 - changed) * (gap > 0.5) * (sum(frozen) >= NZ)
     fresh = ca.logic_or(ca.logic_or(first, changed), dead)
     # torque roughness at the sample rate: a controller fed sampled measurements steps its
@@ -1220,12 +1213,7 @@ def fdi_model_block() -> Block:
     z_next = ca.vertcat(k + 1, t, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
                         *e_new, *r_new, *nu_new, *ze_new, *g_new, st["correction"], *corr, *zest, *DF, *C, tau, st["tau1"], rough, *faulty, *run, *peak, *trusted,
                         *repeats, stable, T, sum(DF), alarm, sensor)
-    # (only the pieces the time update changes are selected: the rest stays as it was)
-    advanced = _pack({**st, "t_last": _select(stale, t, st["t_last"]),
-                      "obs": [(_select(stale, xp, x), _select(stale, Pp, P))
-                              for (xp, Pp), (x, P) in zip(predicted, st["obs"])],
-                      "repeats": _select(stale, ca.vertcat(*repeats), st["repeats"])})
-    z_next = _select(fresh, z_next, advanced)
+    z_next = _select(fresh, z_next, zs)
 
     # outputs read the (updated) discrete state; zhat needs the current input
     st = _unpack(zs)
