@@ -353,10 +353,10 @@ def _parameters():
                Variable("retest", "as max_exclusion, for a channel whose residual has not been "
                         "beyond twice the limit (in std) since it entered the set", "1", 150,
                         "Integer", tunable=True),
-               Variable("n_frozen", "a channel whose reading repeats exactly at this many "
-                        "consecutive samples (while others deliver new ones) is frozen: judged "
-                        "faulty, whatever its residual (0: never; a quantized sensor, or "
-                        "noise-free data, repeats healthy readings)", "1", 3, "Integer",
+               Variable("n_frozen", "a channel whose reading repeats exactly over this many "
+                        "consecutive sample periods is frozen: judged faulty, whatever its "
+                        "residual; every channel frozen is a dead bus (0: never; a quantized "
+                        "sensor, or noise-free data, repeats healthy readings)", "1", 3, "Integer",
                         tunable=True),
                Variable("overfull_hold", "samples a faulty set of more than two channels may stay "
                         "unchanged before every exclusion is re-tested", "1", 1, "Integer",
