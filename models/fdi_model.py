@@ -142,8 +142,10 @@ the channels are tested again at once. Measured in the numpy closed loop
 300 ms 1.2 deg, 500 ms 4.0 deg, 1 s diverges either way: the prediction
 drifts. Stepped at 2 Ts the detector takes every other sample (``fdi_model``
 with its component at 20 ms: false alarms after start-up 0.64 % Gauss-Seidel,
-2.55 % Jacobi; 100 % before); 3 Ts or more is outside what its torque model
-assumes (58-100 % false alarms), so step it at ``Ts``.
+2.55 % Jacobi; 100 % before). 3 Ts or more is not supported (the torque model
+assumes one sample period between samples): under Jacobi it alarms on every
+sample, under Gauss-Seidel on 58 % at 3 Ts and 1.9 % at 4 Ts, and from 5 Ts the
+held inputs are a dead bus. Step it at ``Ts``.
 
 Recovery (no latching)
 ----------------------
