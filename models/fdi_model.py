@@ -589,9 +589,9 @@ def _predict(x, P, jump, par):
     ``jump`` (2): std of the acceleration step at the last sample instant.
     """
     n = par["elapsed"]
-    return observer.predict(x, P, n * par["Ts"], par["sigma_jerk"],
-                            ca.sqrt(n) * par["sigma_d"], jump, ca.sqrt(n) * par["sigma_delay"],
-                            ca.sqrt(n) * par["sigma_b"])
+    root = ca.sqrt(n)          # (the random walks' std grows with the root of the time)
+    return observer.predict(x, P, n * par["Ts"], par["sigma_jerk"], root * par["sigma_d"], jump,
+                            root * par["sigma_delay"], root * par["sigma_b"])
 
 
 def _implausible(predicted, zin, gate, par):
@@ -927,28 +927,28 @@ def fdi_model_block() -> Block:
     invalid = [1 - _finite(z_raw[c]) for c in range(NZ)]
     zin = ca.vertcat(*[ca.if_else(invalid[c], st["z_last"][c], z_raw[c]) for c in range(NZ)])
     tau = ca.vertcat(*[ca.if_else(_finite(tau_raw[i]), tau_raw[i], st["tau1"][i]) for i in range(2)])
-    # a sample identical to the last one processed is that sample seen again (a master that
-    # sets the inputs after reading the outputs at a sample instant): it changes nothing. Not
-    # when a sample instant has passed without one (a dead bus, every reading frozen): that
-    # sample is taken, and the observers predict over the time since the last one taken
+    # the sample periods since the last sample processed (1 but after a skipped instant)
     gap = (t - st["t_last"]) / P_["Ts"]
-    changed = sum(zin[c] != st["z_last"][c] for c in range(NZ)) > 0
     par["elapsed"] = ca.if_else(first, 1, ca.fmax(ca.floor(gap + 0.5), 1))
     excluded = st["faulty"]
     # a frozen reading: a channel repeating its last value exactly while others deliver new
     # samples (a stuck sensor holds one noisy reading; a healthy one's noise never repeats it)
     # is faulty whatever its residual, which is small while the motion passes the held value
-    repeats = [ca.if_else(first, 0, (zin[c] == st["z_last"][c]) * (st["repeats"][c] + par["elapsed"]))
-               for c in range(NZ)]
+    same = [zin[c] == st["z_last"][c] for c in range(NZ)]
+    repeats = [ca.if_else(first, 0, same[c] * (st["repeats"][c] + par["elapsed"])) for c in range(NZ)]
     frozen = [ca.logic_or((P_["n_frozen"] > 0) * (repeats[c] >= P_["n_frozen"]), invalid[c])
               for c in range(NZ)]
-    # a sample identical to the last one processed, at a later instant, is no new measurement
-    # either: a master that steps the detector over several sample periods holds its inputs,
-    # and so does a dead bus. It is skipped too; the next sample taken is predicted over the
-    # whole time since the last one (elapsed), until every reading has repeated for n_frozen
-    # sample periods: then the bus is dead, and every instant is taken (the model and the
+    # every reading frozen: nothing is measured (a dead bus)
+    blind = sum(frozen) >= NZ
+    # a sample identical to the last one processed changes nothing: at its own instant it is
+    # that sample seen again (a master that reads the outputs before it sets the inputs), at a
+    # later one no new measurement either (a master that steps the detector over several
+    # sample periods holds its inputs; so does a dead bus), and the next sample taken is
+    # predicted over the whole time since the last one. Once every reading has repeated for
+    # n_frozen sample periods the bus is dead, and every instant is taken (the model and the
     # torque are all there is)
-    dead = (1 - first) * (1 - changed) * (gap > 0.5) * (sum(frozen) >= NZ)
+    changed = sum(same) < NZ
+    dead = (1 - first) * (1 - changed) * (gap > 0.5) * blind
     fresh = ca.logic_or(ca.logic_or(first, changed), dead)
     # torque roughness at the sample rate: a controller fed sampled measurements steps its
     # torque at every sample instant, so the acceleration over the interval is not the
@@ -1141,7 +1141,6 @@ def fdi_model_block() -> Block:
     # no safety rule (a stuck angle's error grows without bound as the arm moves): its
     # agreement with the other channels and the model is
     few = sum(faulty) <= 2
-    blind = sum(frozen) >= NZ
     recon_sd = [ca.sqrt(post[c][1][c, c]) for c in range(NZ)]
     # (precise: its std within reconstruction_sd_max noise stds, or within precision_ratio of the
     # correction it implies: a large fault present from the start is replaced by an estimate
