@@ -75,6 +75,24 @@ def _noisy(lap, harness, seed, faults=()):
     return harness.measure(lap, np.random.default_rng(seed), faults=faults)
 
 
+def _only(channel):
+    """The faulty set holding ``channel`` alone."""
+    expected = np.zeros(6, bool)
+    expected[channel] = True
+    return expected
+
+
+def _tracking_rms(err):
+    """RMS tracking error after 1 s (deg) of a closed-loop run; inf if it diverged."""
+    return float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2)))) if len(err) == N * 10 else np.inf
+
+
+@pytest.fixture(scope="module")
+def free_rms(block, harness):
+    """The fault-free numpy closed loop's tracking RMS after 1 s (seed 3)."""
+    return _tracking_rms(harness.simulate_closed_loop(block, seed=3, n_samples=N)[2])
+
+
 #: the torque arrives at the same instant as the measurements: the lag is known to be 0
 NO_LAG = {"delay0": 0.0, "delay_std0": 1e-9, "sigma_delay": 0.0}
 
@@ -124,9 +142,7 @@ def test_each_channel_bias_is_detected_and_isolated(biased, channel):
     alarm, faulty = res["alarm"][channel, ON:OFF], res["faulty"][channel, ON:OFF]
     assert alarm.all(), f"channel {channel + 1}: missed samples {np.flatnonzero(~alarm) + ON}"
     assert (res["sensor"][channel, ON:OFF] == channel + 1).all()
-    expected = np.zeros(6, bool)
-    expected[channel] = True
-    assert (faulty == expected).all(), "the faulty set must be exactly the faulty channel"
+    assert (faulty == _only(channel)).all(), "the faulty set must be exactly the faulty channel"
 
 
 @pytest.mark.parametrize("channel", range(6))
@@ -313,9 +329,7 @@ def test_a_frozen_reading_is_isolated_from_its_third_repeat(frozen, channel):
     over 200 ms after the reading moves again. Without the rule the same faults are found
     only once the motion has carried the truth away from the held value."""
     res, on = frozen[None], ON + 3
-    expected = np.zeros(6, bool)
-    expected[channel] = True
-    assert (res["faulty"][channel, on:OFF] == expected).all()
+    assert (res["faulty"][channel, on:OFF] == _only(channel)).all()
     assert (res["sensor"][channel, on:OFF] == channel + 1).all()
     assert not res["alarm"][channel, OFF + RECOVERY:].any()
 
@@ -332,19 +346,17 @@ def test_without_the_frozen_rule_a_held_reading_is_found_later(frozen):
 
 
 @pytest.mark.parametrize("channel", [2, 3], ids=["z3", "z4"])
-def test_a_stuck_velocity_in_the_closed_loop_is_replaced(block, harness, channel):
+def test_a_stuck_velocity_in_the_closed_loop_is_replaced(block, harness, free_rms, channel):
     """A velocity stuck for 1 s in the numpy closed loop (the adaptive controller fed zhat):
     the frozen reading is excluded and replaced by its reconstruction, which follows the
     motion, and tracking after 1 s stays within twice the fault-free RMS. Measured: 0.20-0.23
     deg against 0.23 fault-free (seeds 3, 4); without the rule (n_frozen = 0), and on raw z,
     the same four runs diverge."""
-    _, _, err, _ = harness.simulate_closed_loop(block, seed=3, n_samples=N)
-    free = float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2))))
     _, _, err, _ = harness.simulate_closed_loop(block, faults=[(channel, 0.0, 150, 250, "stuck")],
                                                 seed=3, n_samples=N)
     assert len(err) == N * 10, f"diverged at step {len(err)}"
-    rms = float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2))))
-    assert rms <= 2 * free, (rms, free)
+    rms = _tracking_rms(err)
+    assert rms <= 2 * free_rms, (rms, free_rms)
 
 
 @pytest.mark.parametrize("pair", [(0, 2), (1, 3), (2, 3)], ids=["z1+z3", "z2+z4", "z3+z4"])
@@ -356,8 +368,7 @@ def test_two_stuck_readings_in_the_closed_loop_never_diverge(block, harness, pai
     _, _, err, _ = harness.simulate_closed_loop(block, faults=[(c, 0.0, 150, 250, "stuck") for c in pair],
                                                 seed=3, n_samples=N)
     assert len(err) == N * 10, f"diverged at step {len(err)}"
-    assert float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2)))) < 1.0
-
+    assert _tracking_rms(err) < 1.0
 
 
 # ---------------------------------------------------------------- hostile readings
@@ -383,11 +394,9 @@ def test_a_non_finite_reading_is_faulty_at_once_and_never_passed_on(non_finite, 
     z exactly, NaN included; the alarm is over 200 ms after the readings are finite again."""
     Z, runs = non_finite
     first = ON + (timing == "jacobi")      # (Jacobi reads the outputs one sample late)
+    res = runs[timing, True]
     for r, c in enumerate((3, 1, 5)):
-        res = runs[timing, True]
-        expected = np.zeros(6, bool)
-        expected[c] = True
-        assert (res["faulty"][r, first:OFF] == expected).all(), (r, c)
+        assert (res["faulty"][r, first:OFF] == _only(c)).all(), (r, c)
         assert (res["sensor"][r, first:OFF] == c + 1).all()
         assert np.isfinite(res["zhat"][r]).all()
         assert not res["alarm"][r, OFF + RECOVERY:].any()
@@ -396,15 +405,21 @@ def test_a_non_finite_reading_is_faulty_at_once_and_never_passed_on(non_finite, 
     np.testing.assert_array_equal(raw, expected)
 
 
+@pytest.fixture(scope="module")
+def dead_bus(lap, harness):
+    """A noisy lap whose six readings are all held from ON to OFF."""
+    z = _noisy(lap, harness, 600)[0]
+    z[ON:OFF] = z[ON]
+    return z
+
+
 @pytest.mark.parametrize("timing", ["gauss-seidel", "jacobi"])
-def test_a_dead_bus_is_detected_and_forgotten(block, lap, harness, timing):
+def test_a_dead_bus_is_detected_and_forgotten(block, lap, dead_bus, timing):
     """Every reading held at once (a dead bus: the detector is handed the same sample at every
     instant, which it must not take for the last one seen again): all six channels are in the
     set within 60 ms (measured: 30 ms) and stay there, zhat follows the model instead of the
     held readings, and the alarm is over 200 ms after the bus comes back."""
-    z = _noisy(lap, harness, 600)[0]
-    truth = np.hstack([lap["q"], lap["dq"], lap["ddq"]])
-    z[ON:OFF] = z[ON]
+    z, truth = dead_bus, np.hstack([lap["q"], lap["dq"], lap["ddq"]])
     res = run(block, z[None], lap["tau"], timing=timing)
     assert res["faulty"][0, ON + 6:OFF].all()
     assert res["alarm"][0, ON + 6:OFF].all()
@@ -415,16 +430,13 @@ def test_a_dead_bus_is_detected_and_forgotten(block, lap, harness, timing):
     assert (model_error < held_error).all(), (model_error, held_error)
 
 
-
-def test_the_fmu_takes_a_dead_bus_as_the_block_does(block, lap, harness):
+def test_the_fmu_takes_a_dead_bus_as_the_block_does(block, lap, dead_bus):
     """The FMU (its instants at t_start + k Ts, here from 0.5 s) under a dead bus, driven as a
     Gauss-Seidel master does (inputs set, outputs read, step): the same alarm, set and zhat,
     bit for bit, as the block's own functions, the instants measured from 0."""
     from fmi_harness import harness as fmu_harness
     from workflows.artifacts import ensure_fmus
-    z = _noisy(lap, harness, 601)[0][:260]
-    z[ON:OFF] = z[ON]
-    tau = lap["tau"][:260]
+    z, tau = dead_bus[:260], lap["tau"][:260]
     expected = run(block, z[None], tau)
     names = ["alarm", "sensor"] + [f"faulty[{i}]" for i in range(1, 7)] + [f"zhat[{i}]" for i in range(1, 7)]
     got = []
@@ -446,56 +458,49 @@ def test_the_fmu_takes_a_dead_bus_as_the_block_does(block, lap, harness):
 def test_a_detector_stepped_over_two_sample_periods_takes_every_other_sample(block, lap, harness, timing):
     """A master that steps the detector at 2 Ts holds its inputs over the second sample instant
     of each step: that repeated sample is no measurement and no dead bus, and the next one is
-    predicted over the 2 Ts since the last one taken. Fault-free laps do
-    not alarm after the start-up, a 10-sigma bias is isolated as before, and its alarm ends.
-    (Before, the repeated instant was skipped and the observers predicted Ts where 2 Ts had
-    passed: `armcosim run` with the fdi component stepped at 20 ms alarmed on 100 % of the
-    fault-free samples, now 0.64 %.)"""
+    predicted over the 2 Ts since the last one taken. Fault-free laps do not alarm after the
+    start-up, a 10-sigma bias is isolated as before, and its alarm ends. (Before, the next
+    sample was predicted over Ts where 2 Ts had passed: `armcosim run` with the fdi
+    component stepped at 20 ms alarmed on 100 % of the fault-free samples, now 0.64 %.)"""
     hold = np.arange(N) // 2 * 2
     Z = [_noisy(lap, harness, 700 + r)[0] for r in range(2)]
     Z += [_noisy(lap, harness, 710 + c, [(c, 10 * SIGMA[c], ON, OFF)])[0] for c in range(6)]
     res = run(block, np.stack(Z)[:, hold], lap["tau"][hold], timing=timing)
     assert not res["alarm"][:2, 50:].any()
     for c in range(6):
-        expected = np.zeros(6, bool)
-        expected[c] = True
-        assert (res["faulty"][2 + c, ON + 4:OFF] == expected).all(), c
+        assert (res["faulty"][2 + c, ON + 4:OFF] == _only(c)).all(), c
         assert not res["alarm"][2 + c, OFF + RECOVERY:].any()
 
-def test_a_non_finite_reading_in_the_closed_loop_is_replaced(block, harness):
+
+def test_a_non_finite_reading_in_the_closed_loop_is_replaced(block, harness, free_rms):
     """NaN on the angle z1 and on the velocity z4 for 1 s in the numpy closed loop: tracking
     after 1 s stays within twice the fault-free RMS. Measured (seeds 3, 4): 0.22-0.25 deg
     against 0.23 fault-free; on raw z the controller is fed NaN and the loop fails at once."""
-    _, _, err, _ = harness.simulate_closed_loop(block, seed=3, n_samples=N)
-    free = float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2))))
     for c in (0, 3):
         _, _, err, _ = harness.simulate_closed_loop(block, faults=[(c, np.nan, 150, 250, "value")],
                                                     seed=3, n_samples=N)
         assert len(err) == N * 10, f"z{c + 1}: diverged at step {len(err)}"
-        assert float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2)))) <= 2 * free
+        assert _tracking_rms(err) <= 2 * free_rms
     _, _, err, _ = harness.simulate_closed_loop(block, params={"accommodate": False},
                                                 faults=[(3, np.nan, 150, 250, "value")], seed=3, n_samples=N)
     assert len(err) < N * 10
 
 
-def test_a_dead_bus_in_the_closed_loop_is_bridged_by_the_model(block, harness):
+def test_a_dead_bus_in_the_closed_loop_is_bridged_by_the_model(block, harness, free_rms):
     """Every reading held in the numpy closed loop: the observers run on the model and the
     torque, and their estimates feed the controller. A 100 ms outage stays within twice the
     fault-free RMS after 1 s (measured, seeds 3 and 4: 0.22-0.23 deg against 0.23; raw z, the
     held readings: 0.98-1.01 deg); a 200 ms one does not diverge (0.48 deg; raw z diverges).
     (The model's open-loop prediction drifts: 300 ms costs 1.2 deg, 500 ms 4.0 deg.)"""
-    _, _, err, _ = harness.simulate_closed_loop(block, seed=3, n_samples=N)
-    free = float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2))))
-
     def rms(length, accommodate):
         dead = [(c, 0.0, 150, 150 + length, "stuck") for c in range(6)]
-        _, _, err, _ = harness.simulate_closed_loop(block, params={"accommodate": accommodate}, faults=dead,
-                                                    seed=3, n_samples=N)
-        return float(np.degrees(np.sqrt(np.mean(err[1000:] ** 2)))) if len(err) == N * 10 else np.inf
+        return _tracking_rms(harness.simulate_closed_loop(block, params={"accommodate": accommodate},
+                                                          faults=dead, seed=3, n_samples=N)[2])
 
-    assert rms(10, True) <= 2 * free < rms(10, False)
+    assert rms(10, True) <= 2 * free_rms < rms(10, False)
     assert rms(20, True) < 1.0
     assert rms(20, False) == np.inf
+
 
 def _observers(n_states=8):
     """Six distinguishable observer states: observer j holds j + 1 everywhere."""
