@@ -231,7 +231,14 @@ Known limits (measured, see benchmarks/eval_fdi_model.py)
   acceleration at the first sample is predicted only within the acceleration
   step allowed then (``jump_max``). Measured on the test lap: dq1 = 0 at the
   first sample (126 noise stds off) alarms on 18 % of the remaining samples,
-  dq2 + 2 rad/s on 72 %, q2'' + 400 rad/s2 on 14 %.
+  dq2 + 2 rad/s on 72 %, q2'' + 400 rad/s2 on 14 %. A gross fault held from the
+  first sample through the start-up is learnt the same way: z4 or z6 at 1e3 to
+  1e306 (times 1 + t) for the first 0.4 or 1.05 s keeps the alarm on for the
+  rest of the run, z1 on 22-100 % of it; the same values after the start-up are
+  isolated and forgotten.
+- A reading that is non-finite on every other sample is in the set on those
+  samples only (50-64 % of the dropout): its finite readings are judged on their
+  residuals, which are those of a healthy sensor.
 - Under a Jacobi master with the sampled blocks exchanging faster than they
   sample (``fdi_closed_loop``, 1 ms), the wrapper shows one sample at the
   instant (from the inputs held since the last step) and commits another (from
