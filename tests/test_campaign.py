@@ -233,6 +233,20 @@ def test_offline_sweep_at_T_limit_gives_the_recorded_rates(env, tmp_path):
         assert min(s["t"] for s in mine if s["truth"]) == pytest.approx(grid.onsets[0])
 
 
+def test_a_grid_of_start_up_faults_only_reports_without_figures(env, tmp_path):
+    """Every figure shows single faults after start-up: a grid whose onsets are all inside the
+    start-up writes its tables and says why there are no figures (it used to stop with a
+    matplotlib ValueError after the runs were stored)."""
+    grid = Grid(seeds=(1,), sensors=(2,), kinds=("bias",), sizes=(10,), pairs=(), detectors=("fdi_model",),
+                algorithms=("gauss-seidel",), stop_time=1.5, onsets=(0.2,), duration=0.5, skip=0.5)
+    result = run_campaign(grid, tmp_path / "s", serial=True, figures=True, verbose=False)
+    assert result.failed == 0, [r["error"] for r in result.runs]
+    text = (tmp_path / "s" / "summary.md").read_text()
+    assert "## Single faults during start-up" in text
+    assert "No figures: they show single faults after start-up, and this grid has none" in text
+    assert not (tmp_path / "s" / "figures").exists()
+
+
 def test_pairs_start_up_faults_and_both_masters(env, tmp_path):
     """The grid's other axes: two faults at once, an onset during start-up, the Jacobi master."""
     grid = Grid(seeds=(1,), sensors=(4,), kinds=("bias",), sizes=(10,), pairs=((2, 4),), pair_sizes=(10,),

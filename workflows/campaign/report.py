@@ -228,12 +228,15 @@ def write_report(out_dir, runs: list, samples_path, *, far: float = 0.01, figure
     if pairs:
         lines += ["## Two faults at once (after start-up)", ""] + pairs_markdown(pairs) + [""]
     lines += floor_markdown(floor or {})
+    if figures and not after:
+        lines += ["No figures: they show single faults after start-up, and this grid has none "
+                  "(every onset is before --skip, or every fault is a pair).", ""]
     lines.append(f"Thresholds at a false-alarm rate of {far:g} (pooled fault-free samples after start-up): "
                  + ", ".join(f"{d} ({a}) T > {c:.4g}" for (d, a), c in thresholds.items()))
     md = out_dir / "summary.md"
     md.write_text("\n".join(lines) + "\n")
     paths["summary_md"] = md
-    if figures:
+    if figures and after:
         from workflows.campaign import figures as drawing
         paths.update(drawing.draw(out_dir / "figures", runs, samples, coarse, fine, far, floor or {}))
     return paths
