@@ -95,6 +95,33 @@ start-up), it restarts from the others' last estimate (a transient threw it
 off). While an alarm names a channel with a consistent observer, every
 inconsistent observer restarts from that one.
 
+Faults inside the start-up: until ``anchor_start`` an angle's own observer
+knows it from the dynamics alone (to 20-30 noise stds), too loosely to see a
+fault begin. Every other observer has used the angle at full weight: an angle
+outside the set whose reading lies beyond the limit from *every* other
+observer's estimate (before this sample's channels; one that used a faulty
+velocity of the joint has integrated it into the angle, the one without it
+has not) enters the set, and its own observer restarts its channel from the
+others' last estimate, the value before the step (measured: 10-sigma biases
+and a gain of 1.2 on z1 or z2 from 0.2 s are isolated on every sample and
+forgotten at once; before, found on 0-14 % of the samples, and the alarm then
+lasted until ``max_exclusion``). A fault that was never isolated, e.g. one
+present from the first sample and learnt by every observer that used it into
+its disturbance torques, misleads the bank when it ends: those observers
+contradict their channels (innovation averages ``K`` beyond ``K_misled``,
+at least two of them) while an observer that never used it agrees with its
+channels and with its own reading (``DF`` within 1, outside the set). Every
+observer that does not vouch for its channel (``K`` beyond ``K_limit``)
+adopts the agreeing observer with the smallest ``K`` (measured: a 10-sigma
+bias on z6 from the first sample to 0.4 or 1.05 s left a healthy channel
+excluded, and an alarm on 98 % of the rest of the run on average; now none,
+seeds 11-13 and 700-709, both timings). Over every channel x {10- and
+5-sigma bias, 10 sigma/s drift, stuck, gain 1.2, 1000-sigma bias}
+(``python benchmarks/sweep_start_up_faults.py``, seeds 11-13): from 0.2 s,
+the alarm after the fault 13.3 -> 5.0 % of the samples (mean of the 36
+cases; 7 cases of 36 alarm at all, 12 before), isolation 54.8 -> 64.4 %;
+from the first sample (``--onset 0 --ends 0.4,1.05``) 32.4 -> 23.4 %.
+
 A derivative's fault seen in its integral: the observer without an angle
 integrates a slowly drifting velocity of its joint into its angle (an
 acceleration into both), so the healthy angle may look faulty before the
@@ -122,7 +149,10 @@ encoder on a slow joint) repeats healthy readings, and so does noise-free data
 where a channel holds still (a constant acceleration).
 
 Readings that are not numbers, and a dead bus: a NaN or infinite reading is
-faulty at once (frozen, whatever ``n_frozen``), its last finite reading stands
+faulty at once (frozen, whatever ``n_frozen``), and stays so for ``n_frozen``
+finite readings after it (a sensor that drops out intermittently delivers
+healthy-looking readings in between: NaN on every other sample was in the set
+on its NaN samples only, 50-64 % of the dropout), its last finite reading stands
 in for it inside the detector, and with accommodation zhat never passes it on
 (a non-finite torque input is taken as the last finite one). The FMU refuses
 non-finite inputs at ``fmi2SetReal`` (an error naming the variable), so this
@@ -236,9 +266,17 @@ Known limits (measured, see benchmarks/eval_fdi_model.py)
   1e306 (times 1 + t) for the first 0.4 or 1.05 s keeps the alarm on for the
   rest of the run, z1 on 22-100 % of it; the same values after the start-up are
   isolated and forgotten.
-- A reading that is non-finite on every other sample is in the set on those
-  samples only (50-64 % of the dropout): its finite readings are judged on their
-  residuals, which are those of a healthy sensor.
+- A fault present from the first sample that ends inside the start-up looks
+  like one starting then: nothing tells which of the two levels is the
+  plant's. On an angle (10 sigma, z1 or z2, from the first sample to 0.4 or
+  1.05 s) the channel then stays in the set until ``max_exclusion``: an alarm
+  on 59 % of the rest of the test lap (37-39 % before the step rule, which
+  takes the end for an onset). Other faults present from the first sample
+  that still latch in some seeds (``python benchmarks/sweep_start_up_faults.py
+  --onset 0 --ends 0.4,1.05``, seeds 11-13, share of the rest of the lap): a
+  5-sigma bias on z1, z2 or z6 (28-46 %), a 10 sigma/s drift on z1, z2 or z6
+  (33-35 %), a gain of 1.2 on z1 (89 %), a stuck z1 (8.5 %; 0.9 % before), a
+  5-sigma bias on z4 or a 10-sigma one on z5 (6-9 %).
 - Under a Jacobi master with the sampled blocks exchanging faster than they
   sample (``fdi_closed_loop``, 1 ms), the wrapper shows one sample at the
   instant (from the inputs held since the last step) and commits another (from
@@ -392,6 +430,12 @@ def _parameters():
                Variable("K_adopt", "a channel entering the faulty set hands its observer's state to "
                         "the others only if each of them has an innovation average (as for K_limit) "
                         "larger than its own by at least this: they all show its fault", "1", 2.0, tunable=True),
+               Variable("K_misled", "once at least two observers' innovation averages (as for "
+                        "K_limit) exceed this, every observer beyond K_limit adopts the state of "
+                        "the consistent observer, outside the faulty set and agreeing with its own "
+                        "reading, with the smallest average (K_adopt below its own): they followed "
+                        "a fault that was never isolated and has ended (0: never)",
+                        "1", 25.0, tunable=True),
                Variable("K_trust", "a trusted reconstruction is dropped (zhat falls back to z) "
                         "when its observer's innovation average K exceeds this (it no longer agrees "
                         "with the other channels)", "1", 25.0, tunable=True),
@@ -487,6 +531,8 @@ def _discrete_states():
                                "{i} (before the accommodate switch and the bound)")
     states += vector_variables("repeats", NZ, "sample periods over which channel {i}'s reading "
                                "has repeated the last one exactly")
+    states += vector_variables("unreliable", NZ, "samples channel {i} stays faulty after its last "
+                               "reading that was not a finite number")
     states += [Variable("stable", "samples since the faulty set last changed"),
                Variable("T", "detection statistic"), Variable("Q", "sum of decision functions"),
                Variable("alarm", "fault detected"), Variable("sensor", "isolated channel, 0 = none")]
@@ -849,7 +895,7 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
 _STATE_TAIL = (("e", NZ), ("r", NZ), ("nu", NZ), ("ze", NZ), ("g", NZ * NG), ("correction_prev", NZ),
                ("correction", NZ), ("zest", NZ), ("DF", NZ), ("C", NZ), ("tau1", 2), ("tau2", 2),
                ("rough", 2), ("faulty", NZ), ("run", NZ), ("peak", NZ), ("trusted", NZ), ("repeats", NZ),
-               ("stable", 1), ("T", 1), ("Q", 1), ("alarm", 1), ("sensor", 1))
+               ("unreliable", NZ), ("stable", 1), ("T", 1), ("Q", 1), ("alarm", 1), ("sensor", 1))
 
 
 def _unpack(zs):
@@ -943,8 +989,12 @@ def fdi_model_block() -> Block:
     # is faulty whatever its residual, which is small while the motion passes the held value
     same = [zin[c] == st["z_last"][c] for c in range(NZ)]
     repeats = [ca.if_else(first, 0, same[c] * (st["repeats"][c] + par["elapsed"])) for c in range(NZ)]
-    frozen = [ca.logic_or((P_["n_frozen"] > 0) * (repeats[c] >= P_["n_frozen"]), invalid[c])
-              for c in range(NZ)]
+    # (and a channel whose readings were not numbers is trusted again after n_frozen finite ones:
+    # a sensor that drops out intermittently delivers healthy-looking readings in between)
+    unreliable = [ca.if_else(invalid[c], P_["n_frozen"], ca.fmax(st["unreliable"][c] - 1, 0))
+                  for c in range(NZ)]
+    frozen = [ca.logic_or(ca.logic_or((P_["n_frozen"] > 0) * (repeats[c] >= P_["n_frozen"]), invalid[c]),
+                          st["unreliable"][c] > 0) for c in range(NZ)]
     # every reading frozen: nothing is measured (a dead bus)
     blind = sum(frozen) >= NZ
     # a sample identical to the last one processed changes nothing: at its own instant it is
@@ -1063,6 +1113,27 @@ def fdi_model_block() -> Block:
         DF.append(ca.fmax(nu**2, ze**2))
         persistent.append(ze**2 > T_limit)
         C.append(ca.if_else(first, 1, (1 - P_["lambda_c"]) * st["C"][j] + P_["lambda_c"] * nis))
+    # an angle's step during the start-up: until anchor_start an angle's own observer knows it
+    # from the dynamics alone (to 20-30 noise stds; a rate's is pinned by the angles'
+    # differences), too loosely to see a fault begin, but every other observer has used the
+    # channel at full weight: a reading off their estimate, before this sample's channels, is a
+    # fault starting now (an angle outside the faulty set; after the warm-up)
+    stepped = [0] * NZ
+    for c in (c for c in range(NZ) if ORDER[c] == 0):
+        # (off the estimate of every one of them: one that used a faulty velocity of the joint
+        # has integrated it into the angle, the one without it has not)
+        others = [j for j in range(NZ) if j != c]
+        step2 = ca.mmin(ca.vertcat(*[(zin[c] - mid[j][0][c]) ** 2 / (mid[j][1][c, c] + par["sigma"][c] ** 2)
+                                     for j in others]))
+        # (not a frozen reading: in the set anyway, and the others have followed the held value)
+        stepped[c] = ((k + 1 > P_["n_warmup"]) * (k + 1 <= P_["anchor_start"]) * (1 - excluded[c])
+                      * (1 - frozen[c]) * (step2 > T_limit))
+        DF[c] = ca.fmax(DF[c], stepped[c] * step2)
+        # (the channel is judged from now on against the value before the step, see the hand-over
+        # below: its last residual, which the end rule compares the next one with, is the step)
+        step = zin[c] - sum(priors[j][0][c] for j in others) / len(others)
+        r_new[c] = ca.if_else(stepped[c], step / par["sigma"][c], r_new[c])
+        nu_new[c] = ca.if_else(stepped[c], ca.sign(step) * ca.sqrt(step2), nu_new[c])
     # 2. the verdict on this sample
     T = ca.mmax(ca.vertcat(*DF))
     # (an alarm also lasts while a channel of the set is kept, see _isolate)
@@ -1106,7 +1177,30 @@ def fdi_model_block() -> Block:
                  >= P_["K_adopt"])
               for c in range(NZ)]
     post = _adopt(post, source)
-    post = _hand_over(post, priors, [entered[c] * (1 - consistent[c]) * started
+    # observers misled by a fault that was never isolated (one present from the start, learnt
+    # into their disturbances) and has ended: they show a persistent offset of their
+    # innovations, while an observer that never used the channel agrees with every channel it
+    # uses and with its own reading (outside the faulty set; its residual and their average
+    # within one std: a fault still on, seen weakly, keeps them above). Left alone they would
+    # judge their own channels by the model they learnt from the fault, and exclude a healthy
+    # one. They adopt the state of the agreeing observer with the smallest offset
+    eligible = [(1 - faulty[c]) * (1 - excluded[c]) * consistent[c] * (DF[c] <= 1) for c in range(NZ)]
+    K_src = ca.mmin(ca.vertcat(*[ca.if_else(eligible[c], K[c], 1e30) for c in range(NZ)]))
+    src = _argmax([ca.if_else(eligible[c], -K[c], -1e30) for c in range(NZ)])
+    # (only once at least two are grossly off, beyond K_misled: one observer off on its own is
+    # the business of the isolation rules. Every observer that then does not vouch for its
+    # channel, K beyond K_limit, adopts: one that used the fault without the channel that
+    # contradicts it, e.g. a velocity bias integrated into the angle by the observer without the
+    # angle, is off in its own channel only)
+    split = sum(K[j] >= P_["K_misled"] for j in range(NZ)) >= 2
+    misled = [(P_["K_misled"] > 0) * (K_src < 1e29) * split * (K[j] > P_["K_limit"])
+              * (K[j] - K_src >= P_["K_adopt"]) for j in range(NZ)]
+    post = _take_states(post, [[(c, misled[j] * (src == c + 1)) for c in range(NZ) if c != j]
+                               for j in range(NZ)])
+    # (and a channel entering on a step during the start-up: its own observer's estimate is
+    # too loose to judge it by, the others' last estimate is the value before the step)
+    post = _hand_over(post, priors, [entered[c] * ca.logic_or((1 - consistent[c]) * started,
+                                                              stepped[c])
                                      for c in range(NZ)])
     post = _adopt_from_derivative(post, faulty, entered, strong)
     # the observers' disturbance estimates may have absorbed part of a fault before it was
@@ -1126,7 +1220,8 @@ def fdi_model_block() -> Block:
             for j, (xj, Pj) in enumerate(post)]
     # an observer that took another's state starts its consistency afresh
     for j in range(NZ):
-        fresh_j = ca.logic_or(resets[j], sum(source[c] for c in range(NZ) if c != j) > 0)
+        fresh_j = ca.logic_or(ca.logic_or(resets[j], misled[j]),
+                              sum(source[c] for c in range(NZ) if c != j) > 0)
         C[j] = _select(fresh_j, 1, C[j])
         # (and the EWMA of its channel's residual: that history is of the state it dropped)
         e_new[j] = _select(fresh_j, 0, e_new[j])
@@ -1220,7 +1315,7 @@ def fdi_model_block() -> Block:
         corr.append(ca.if_else(blind, wanted, ca.if_else(fading, P_["correction_fade"] * prev, new)))
     z_next = ca.vertcat(k + 1, t, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
                         *e_new, *r_new, *nu_new, *ze_new, *g_new, st["correction"], *corr, *zest, *DF, *C, tau, st["tau1"], rough, *faulty, *run, *peak, *trusted,
-                        *repeats, stable, T, sum(DF), alarm, sensor)
+                        *repeats, *unreliable, stable, T, sum(DF), alarm, sensor)
     z_next = _select(fresh, z_next, zs)
 
     # outputs read the (updated) discrete state; zhat needs the current input

@@ -405,6 +405,20 @@ def test_a_non_finite_reading_is_faulty_at_once_and_never_passed_on(non_finite, 
     np.testing.assert_array_equal(raw, expected)
 
 
+@pytest.mark.parametrize("timing", ["gauss-seidel", "jacobi"])
+def test_a_reading_that_drops_out_intermittently_stays_faulty_in_between(block, lap, harness, timing):
+    """NaN on every other sample of z2 (a flaky connector): the finite readings in between look
+    healthy, but the channel stays in the set, alone, for n_frozen finite readings after each
+    non-finite one, so over the whole dropout (before: on its NaN samples only, 50-64 %); the
+    alarm is over 200 ms after the last NaN."""
+    Z = np.stack([_noisy(lap, harness, 520 + s)[0] for s in range(2)])
+    Z[:, ON:OFF:2, 1] = np.nan
+    res = run(block, Z, lap["tau"], timing=timing)
+    first = ON + (timing == "jacobi")
+    assert (res["faulty"][:, first:OFF] == _only(1)).all()
+    assert not res["alarm"][:, OFF + RECOVERY:].any()
+
+
 @pytest.fixture(scope="module")
 def dead_bus(lap, harness):
     """A noisy lap whose six readings are all held from ON to OFF."""
@@ -539,6 +553,57 @@ def test_no_alarm_under_unknown_constant_disturbance(block, harness):
     assert not res["alarm"][0].any()
     assert res["DF"][0, 20:].max() < 1
     assert res["alarm"][1:, 50:].sum() <= 2
+
+
+# ---------------------------------------------------------------- faults inside the start-up
+START_ON, START_OFF = 20, 60   # an angle fault from 0.2 s (inside the 0.5 s start-up) to 0.6 s
+
+#: (channel, kind code, size): 10-sigma biases on both angles, a gain of 1.2 on q1
+START_UP_ANGLE_FAULTS = [(0, 1, 10 * SIGMA[0]), (1, 1, 10 * SIGMA[1]), (0, 4, 0.2)]
+
+
+def _injected(lap, harness, seed, faults):
+    """A noisy lap with ``faults`` ``(channel, kind code, size, k_on, k_off)`` injected as the
+    sensors block does (benchmarks/eval_fdi_model.py's ``inject``)."""
+    z = _noisy(lap, harness, seed)[0]
+    return harness.inject(z, lap["time"], [(c, kind, size, on * 0.01, off * 0.01)
+                                           for c, kind, size, on, off in faults])[0]
+
+
+@pytest.mark.parametrize("timing", ["gauss-seidel", "jacobi"])
+def test_an_angle_fault_starting_inside_the_start_up_is_isolated_and_forgotten(block, lap, harness,
+                                                                               timing):
+    """Until anchor_start an angle's own observer knows it from the dynamics alone (to 20-30
+    noise stds), too loosely to see a 10-sigma step; every other observer has used it at full
+    weight and sees it. The set is exactly the channel from the fault's fourth sample to its
+    end, and the alarm is over 200 ms after it (before: found on 0-14 % of the samples, and
+    the alarm then stayed on until max_exclusion)."""
+    cases = [(c, kind, size, seed) for c, kind, size in START_UP_ANGLE_FAULTS for seed in (700, 701)]
+    Z = np.stack([_injected(lap, harness, seed, [(c, kind, size, START_ON, START_OFF)])
+                  for c, kind, size, seed in cases])
+    res = run(block, Z, lap["tau"], timing=timing)
+    first = START_ON + 3 + (timing == "jacobi")
+    for r, (c, kind, size, seed) in enumerate(cases):
+        assert (res["faulty"][r, first:START_OFF] == _only(c)).all(), (c, kind, seed)
+        assert not res["alarm"][r, START_OFF + RECOVERY:].any(), (c, kind, seed)
+
+
+@pytest.mark.parametrize("timing", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("channel", [2, 4, 5], ids=["z3", "z5", "z6"])
+def test_observers_misled_by_a_fault_present_from_the_start_recover(block, lap, harness, channel,
+                                                                    timing):
+    """A 10-sigma rate bias present from the first sample is learnt by every observer that uses
+    it (into its disturbance torques) before it can be told from them; when it ends (inside
+    the start-up or after it) those observers contradict their channels while the one that
+    never used it agrees. They adopt its state: 200 ms after the fault no alarm is sustained
+    (before, an acceleration bias ending at 1.05 s left a healthy channel excluded, and an
+    alarm on up to 100 % of the rest of the run)."""
+    cases = [(off, seed) for off in (40, 105) for seed in (700, 701, 702)]
+    Z = np.stack([_injected(lap, harness, seed, [(channel, 1, 10 * SIGMA[channel], 0, off)])
+                  for off, seed in cases])
+    res = run(block, Z, lap["tau"], timing=timing)
+    for r, (off, seed) in enumerate(cases):
+        assert _no_latched_alarm(res["alarm"][r, off + RECOVERY:]), (off, seed)
 
 
 # ---------------------------------------------------------------- timing of the inputs
