@@ -807,6 +807,60 @@ def _adopt_from_derivative(post, faulty, entered, strong):
                                  * (1 - strong[j])) for c in _derivatives(j)] for j in range(NZ)])
 
 
+def _angle_steps(zin, mid, priors, excluded, frozen, during, T_limit, par):
+    """Angles whose reading steps off every other observer's estimate during the start-up.
+
+    Until ``anchor_start`` an angle's own observer knows it from the dynamics
+    alone (to 20-30 noise stds; a rate's is pinned by the angles' differences),
+    too loosely to see a fault begin, but every other observer has used the
+    channel at full weight: a reading off their estimates (``mid``, before this
+    sample's channels) is a fault starting now. Off the estimate of *every* one
+    of them: one that used a faulty velocity of the joint has integrated it
+    into the angle, the one without it has not. Only for an angle outside the
+    faulty set and not frozen (a frozen one is in the set anyway, and the others
+    have followed the held value), while ``during``. Returns per channel (0 for
+    the rates) whether it stepped, the squared normalised step (against the
+    nearest estimate) and the step against the others' mean prior (the value
+    before it, which :func:`_hand_over` gives the channel's observer).
+    """
+    stepped, step2, step = [0] * NZ, [0] * NZ, [0] * NZ
+    for c in (c for c in range(NZ) if ORDER[c] == 0):
+        others = [j for j in range(NZ) if j != c]
+        step2[c] = ca.mmin(ca.vertcat(*[(zin[c] - mid[j][0][c]) ** 2 / (mid[j][1][c, c] + par["sigma"][c] ** 2)
+                                        for j in others]))
+        stepped[c] = during * (1 - excluded[c]) * (1 - frozen[c]) * (step2[c] > T_limit)
+        step[c] = zin[c] - sum(priors[j][0][c] for j in others) / len(others)
+    return stepped, step2, step
+
+
+def _misled(K, consistent, DF, faulty, excluded, P_):
+    """Observers misled by a fault that was never isolated, and the observer they adopt.
+
+    A fault learnt by every observer that used it (one present from the start,
+    into their disturbance torques) that has ended: those observers show a
+    persistent offset of their innovations (``K``), while an observer that never
+    used the channel agrees with every channel it uses and with its own reading
+    (outside the faulty set; its residual and their average within one std: a
+    fault still on, seen weakly, keeps them above). Left alone they would judge
+    their own channels by the model they learnt from the fault, and exclude a
+    healthy one. Only once at least two are grossly off (beyond ``K_misled``):
+    one observer off on its own is the business of the isolation rules. Every
+    observer that then does not vouch for its channel (``K`` beyond ``K_limit``,
+    and ``K_adopt`` beyond the source's) adopts the agreeing observer with the
+    smallest ``K``: one that used the fault without the channel that contradicts
+    it (a velocity bias integrated into the angle by the observer without the
+    angle) is off in its own channel only. Returns ``(misled, source)``, the
+    source 1-based.
+    """
+    eligible = [(1 - faulty[c]) * (1 - excluded[c]) * consistent[c] * (DF[c] <= 1) for c in range(NZ)]
+    K_src = ca.mmin(ca.vertcat(*[ca.if_else(eligible[c], K[c], 1e30) for c in range(NZ)]))
+    src = _argmax([ca.if_else(eligible[c], -K[c], -1e30) for c in range(NZ)])
+    split = sum(K[j] >= P_["K_misled"] for j in range(NZ)) >= 2
+    misled = [(P_["K_misled"] > 0) * (K_src < 1e29) * split * (K[j] > P_["K_limit"])
+              * (K[j] - K_src >= P_["K_adopt"]) for j in range(NZ)]
+    return misled, src
+
+
 def _restart_inconsistent(post, consistent, calm, alarm, sensor):
     """Restart inconsistent observers from the isolated channel's (consistent) observer.
 
@@ -1113,27 +1167,15 @@ def fdi_model_block() -> Block:
         DF.append(ca.fmax(nu**2, ze**2))
         persistent.append(ze**2 > T_limit)
         C.append(ca.if_else(first, 1, (1 - P_["lambda_c"]) * st["C"][j] + P_["lambda_c"] * nis))
-    # an angle's step during the start-up: until anchor_start an angle's own observer knows it
-    # from the dynamics alone (to 20-30 noise stds; a rate's is pinned by the angles'
-    # differences), too loosely to see a fault begin, but every other observer has used the
-    # channel at full weight: a reading off their estimate, before this sample's channels, is a
-    # fault starting now (an angle outside the faulty set; after the warm-up)
-    stepped = [0] * NZ
+    # an angle's step during the start-up enters the set on its own evidence (_angle_steps)
+    during = (k + 1 > P_["n_warmup"]) * (k + 1 <= P_["anchor_start"])
+    stepped, step2, step = _angle_steps(zin, mid, priors, excluded, frozen, during, T_limit, par)
     for c in (c for c in range(NZ) if ORDER[c] == 0):
-        # (off the estimate of every one of them: one that used a faulty velocity of the joint
-        # has integrated it into the angle, the one without it has not)
-        others = [j for j in range(NZ) if j != c]
-        step2 = ca.mmin(ca.vertcat(*[(zin[c] - mid[j][0][c]) ** 2 / (mid[j][1][c, c] + par["sigma"][c] ** 2)
-                                     for j in others]))
-        # (not a frozen reading: in the set anyway, and the others have followed the held value)
-        stepped[c] = ((k + 1 > P_["n_warmup"]) * (k + 1 <= P_["anchor_start"]) * (1 - excluded[c])
-                      * (1 - frozen[c]) * (step2 > T_limit))
-        DF[c] = ca.fmax(DF[c], stepped[c] * step2)
+        DF[c] = ca.fmax(DF[c], stepped[c] * step2[c])
         # (the channel is judged from now on against the value before the step, see the hand-over
         # below: its last residual, which the end rule compares the next one with, is the step)
-        step = zin[c] - sum(priors[j][0][c] for j in others) / len(others)
-        r_new[c] = ca.if_else(stepped[c], step / par["sigma"][c], r_new[c])
-        nu_new[c] = ca.if_else(stepped[c], ca.sign(step) * ca.sqrt(step2), nu_new[c])
+        r_new[c] = ca.if_else(stepped[c], step[c] / par["sigma"][c], r_new[c])
+        nu_new[c] = ca.if_else(stepped[c], ca.sign(step[c]) * ca.sqrt(step2[c]), nu_new[c])
     # 2. the verdict on this sample
     T = ca.mmax(ca.vertcat(*DF))
     # (an alarm also lasts while a channel of the set is kept, see _isolate)
@@ -1177,24 +1219,8 @@ def fdi_model_block() -> Block:
                  >= P_["K_adopt"])
               for c in range(NZ)]
     post = _adopt(post, source)
-    # observers misled by a fault that was never isolated (one present from the start, learnt
-    # into their disturbances) and has ended: they show a persistent offset of their
-    # innovations, while an observer that never used the channel agrees with every channel it
-    # uses and with its own reading (outside the faulty set; its residual and their average
-    # within one std: a fault still on, seen weakly, keeps them above). Left alone they would
-    # judge their own channels by the model they learnt from the fault, and exclude a healthy
-    # one. They adopt the state of the agreeing observer with the smallest offset
-    eligible = [(1 - faulty[c]) * (1 - excluded[c]) * consistent[c] * (DF[c] <= 1) for c in range(NZ)]
-    K_src = ca.mmin(ca.vertcat(*[ca.if_else(eligible[c], K[c], 1e30) for c in range(NZ)]))
-    src = _argmax([ca.if_else(eligible[c], -K[c], -1e30) for c in range(NZ)])
-    # (only once at least two are grossly off, beyond K_misled: one observer off on its own is
-    # the business of the isolation rules. Every observer that then does not vouch for its
-    # channel, K beyond K_limit, adopts: one that used the fault without the channel that
-    # contradicts it, e.g. a velocity bias integrated into the angle by the observer without the
-    # angle, is off in its own channel only)
-    split = sum(K[j] >= P_["K_misled"] for j in range(NZ)) >= 2
-    misled = [(P_["K_misled"] > 0) * (K_src < 1e29) * split * (K[j] > P_["K_limit"])
-              * (K[j] - K_src >= P_["K_adopt"]) for j in range(NZ)]
+    # observers misled by a fault that was never isolated, which has ended, adopt one that agrees
+    misled, src = _misled(K, consistent, DF, faulty, excluded, P_)
     post = _take_states(post, [[(c, misled[j] * (src == c + 1)) for c in range(NZ) if c != j]
                                for j in range(NZ)])
     # (and a channel entering on a step during the start-up: its own observer's estimate is
