@@ -861,6 +861,16 @@ def _misled(K, consistent, DF, faulty, excluded, P_):
     return misled, src
 
 
+def _state_of(post, which):
+    """Observer ``which``'s (1-based) state and covariance from ``post``, selected
+    arithmetically (observer 1's when ``which`` names none)."""
+    src_x, src_P = post[0]
+    for c in range(1, NZ):
+        src_x = _select(which == c + 1, post[c][0], src_x)
+        src_P = _select(which == c + 1, post[c][1], src_P)
+    return src_x, src_P
+
+
 def _restart_inconsistent(post, consistent, calm, alarm, sensor):
     """Restart inconsistent observers from the isolated channel's (consistent) observer.
 
@@ -873,10 +883,7 @@ def _restart_inconsistent(post, consistent, calm, alarm, sensor):
     excluded, so a second fault's observer is never overwritten by one that
     used it. Returns the observers and which of them restarted.
     """
-    src_x, src_P = post[0]
-    for c in range(1, NZ):
-        src_x = _select(sensor == c + 1, post[c][0], src_x)
-        src_P = _select(sensor == c + 1, post[c][1], src_P)
+    src_x, src_P = _state_of(post, sensor)
     source_ok = sum((sensor == c + 1) * consistent[c] for c in range(NZ))
     new_obs, resets = [], []
     for j in range(NZ):
@@ -1221,8 +1228,8 @@ def fdi_model_block() -> Block:
     post = _adopt(post, source)
     # observers misled by a fault that was never isolated, which has ended, adopt one that agrees
     misled, src = _misled(K, consistent, DF, faulty, excluded, P_)
-    post = _take_states(post, [[(c, misled[j] * (src == c + 1)) for c in range(NZ) if c != j]
-                               for j in range(NZ)])
+    src_x, src_P = _state_of(post, src)
+    post = [(_select(misled[j], src_x, xj), _select(misled[j], src_P, Pj)) for j, (xj, Pj) in enumerate(post)]
     # (and a channel entering on a step during the start-up: its own observer's estimate is
     # too loose to judge it by, the others' last estimate is the value before the step)
     post = _hand_over(post, priors, [entered[c] * ca.logic_or((1 - consistent[c]) * started,
