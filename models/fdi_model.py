@@ -96,7 +96,7 @@ off). While an alarm names a channel with a consistent observer, every
 inconsistent observer restarts from that one.
 
 Faults inside the start-up: until ``anchor_start`` an angle's own observer
-knows it from the dynamics alone (to 20-30 noise stds), too loosely to see a
+knows it from the dynamics alone (q1 to 17-30 noise stds, q2 to 5-6), too loosely to see a
 fault begin. Every other observer has used the angle at full weight: an angle
 outside the set whose reading lies beyond the limit from *every* other
 observer's estimate (before this sample's channels; one that used a faulty
@@ -811,7 +811,7 @@ def _angle_steps(zin, mid, priors, excluded, frozen, during, T_limit, par):
     """Angles whose reading steps off every other observer's estimate during the start-up.
 
     Until ``anchor_start`` an angle's own observer knows it from the dynamics
-    alone (to 20-30 noise stds; a rate's is pinned by the angles' differences),
+    alone (q1 to 17-30 noise stds, q2 to 5-6; a rate's is pinned by the angles' differences),
     too loosely to see a fault begin, but every other observer has used the
     channel at full weight: a reading off their estimates (``mid``, before this
     sample's channels) is a fault starting now. Off the estimate of *every* one
