@@ -80,7 +80,12 @@ def main(argv=None):
     p.add_argument("--ends", default="0.6,1.2", help="fault ends, s (default 0.6,1.2)")
     p.add_argument("--seeds", type=int, default=3, help="number of seeds (from 11; default 3)")
     args = p.parse_args(argv)
-    ends = [float(e) for e in args.ends.split(",")]
+    try:
+        ends = [float(e) for e in args.ends.split(",")]
+    except ValueError:
+        p.error(f"--ends {args.ends!r}: expected seconds separated by commas, e.g. 0.6,1.2")
+    if args.seeds < 1:
+        p.error(f"--seeds {args.seeds}: need at least 1")
     if not 0 <= args.onset < min(ends) <= N * 0.01 - 0.3:
         p.error(f"need 0 <= --onset < every end <= {N * 0.01 - 0.3:g} s")
     start = time.perf_counter()
