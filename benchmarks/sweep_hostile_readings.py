@@ -104,6 +104,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=3, help="number of seeds (from 11; default 3)")
     args = p.parse_args(argv)
+    if args.seeds < 1:
+        p.error(f"--seeds {args.seeds}: need at least 1")
     n_runs, flagged = sweep(tuple(range(11, 11 + args.seeds)))
     print(f"{n_runs} runs, {len(flagged)} flagged")
     for timing, name, seed, share, finite, after, before, exact in flagged:
