@@ -733,6 +733,12 @@ def _restart_channel(j, x, P, zj, r, when):
     return x, P
 
 
+def _others_prior(priors, c):
+    """The mean of every other observer's prior estimate of channel ``c``: the channel's last
+    value that passed their tests (what :func:`_hand_over` gives its own observer)."""
+    return sum(priors[j][0][c] for j in range(NZ) if j != c) / (NZ - 1)
+
+
 def _hand_over(post, priors, entered):
     """Observer ``c``'s estimate of its own channel when ``c`` has just entered the faulty set.
 
@@ -749,7 +755,7 @@ def _hand_over(post, priors, entered):
     out = []
     for c, (xc, Pc) in enumerate(post):
         others = [j for j in range(NZ) if j != c]
-        mean = sum(priors[j][0][c] for j in others) / len(others)
+        mean = _others_prior(priors, c)
         # (the priors' variance carries the whole jerk allowance of a sample; the precision
         # the others had is their posterior one)
         var = sum(post[j][1][c, c] for j in others) / len(others)
@@ -829,7 +835,7 @@ def _angle_steps(zin, mid, priors, excluded, frozen, during, T_limit, par):
         step2[c] = ca.mmin(ca.vertcat(*[(zin[c] - mid[j][0][c]) ** 2 / (mid[j][1][c, c] + par["sigma"][c] ** 2)
                                         for j in others]))
         stepped[c] = during * (1 - excluded[c]) * (1 - frozen[c]) * (step2[c] > T_limit)
-        step[c] = zin[c] - sum(priors[j][0][c] for j in others) / len(others)
+        step[c] = zin[c] - _others_prior(priors, c)
     return stepped, step2, step
 
 
