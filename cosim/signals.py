@@ -120,7 +120,12 @@ def ignored():
         yield
     finally:
         for s, handler in old.items():
-            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+            try:
+                signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+            except KeyboardInterrupt:
+                # (a Ctrl-C landing the instant SIGINT's handler is back, while the rest are
+                # restored: the run is already stopping for the first one; finish restoring)
+                signal.signal(s, handler if handler is not None else signal.SIG_DFL)
 
 
 __all__ = ["Terminated", "terminate_like_interrupt", "deferred", "ignored"]
