@@ -413,32 +413,34 @@ static Status get_doubles(Instance *c, const char *function, const unsigned int 
     GATE(function, InitializationMode | AFTER_INIT);
     if (n > 0 && (!vr || !out)) return FAIL(c, "%s: NULL array for %u values", function, (unsigned)n);
     for (i = 0; i < n; i++) {
-        if (vr[i] >= NVR || CODE_TYPE(c->code[vr[i]]) != (int)type) {
-            (void)lookup(c, function, vr[i], type);   /* logs why */
+        unsigned int r = vr[i];
+        int code = r < NVR ? c->code[r] : -1;
+        if (code < 0 || CODE_TYPE(code) != (int)type) {
+            (void)lookup(c, function, r, type);   /* logs why */
             return StatusError;
         }
-        need |= CODE_NEED(c->code[vr[i]]);
+        need |= code;
     }
+    need = CODE_NEED(need);
     COMPUTE(c, function, need);
     for (i = 0; i < n; i++) out[i] = *c->get_slot[vr[i]];
     return StatusOK;
 }
 
-static Status set_doubles(Instance *c, const char *function, const unsigned int vr[], size_t n,
-                             VariableType type, const double *in) {
+/* The full rules of set_doubles, for a call that is not all finite inputs. */
+static Status set_checked(Instance *c, const char *function, const unsigned int vr[], size_t n,
+                          VariableType type, const double *in) {
     size_t i;
     int changed = 0;   /* bit 1: a parameter, 2: a state, 4: an input */
     const VariableInfo *v;
-    int before_init = c && (c->s.state & (Instantiated | InitializationMode));
+    int before_init = c->s.state & (Instantiated | InitializationMode);
     /* Continuous states are settable by fmiXSetReal in model exchange's event and
      * continuous-time modes, as in FMI 3 and the Reference-FMUs (FMI 2's table is
      * ambiguous there); CasADi's FMU import sets states this way. */
-    int states_settable = c && c->type == ModelExchange && (c->s.state & (EventMode | ContinuousTimeMode));
-    GATE(function, SETTABLE);
-    if (n > 0 && (!vr || !in)) return FAIL(c, "%s: NULL array for %u values", function, (unsigned)n);
+    int states_settable = c->type == ModelExchange && (c->s.state & (EventMode | ContinuousTimeMode));
     for (i = 0; i < n; i++) {
         if (vr[i] < NVR && (c->code[vr[i]] & (CODE_INPUT | 3)) == (CODE_INPUT | (int)type) && isfinite(in[i]))
-            continue;   /* an input: the common case */
+            continue;
         if (!(v = lookup(c, function, vr[i], type))) return StatusError;
         if (v->state >= 0 && !states_settable)
             return FAIL(c, "%s: variable %s is not an input or parameter and cannot be set (a continuous state "
@@ -461,6 +463,28 @@ static Status set_doubles(Instance *c, const char *function, const unsigned int 
     if (changed & 1) c->valid = 0;
     else if ((changed & 2) || (changed && c->s.state == InitializationMode)) c->valid &= VALID_W;
     else if (changed) c->valid &= ~(VALID_Y1 | VALID_XDOT | VALID_ZEVAL);
+    return StatusOK;
+}
+
+/* Every value is checked before any is stored, so a refused call changes nothing. The
+ * common call (finite inputs only, a master's every step) takes the short path. */
+static Status set_doubles(Instance *c, const char *function, const unsigned int vr[], size_t n,
+                             VariableType type, const double *in) {
+    size_t i;
+    int changed = 0;
+    GATE(function, SETTABLE);
+    if (n > 0 && (!vr || !in)) return FAIL(c, "%s: NULL array for %u values", function, (unsigned)n);
+    for (i = 0; i < n; i++)
+        if (!(vr[i] < NVR && (c->code[vr[i]] & (CODE_INPUT | 3)) == (CODE_INPUT | (int)type) && isfinite(in[i])))
+            return set_checked(c, function, vr, n, type, in);
+    for (i = 0; i < n; i++) {   /* a value set again bit for bit changes nothing */
+        double *slot = c->set_slot[vr[i]];
+        if (memcmp(slot, &in[i], sizeof *slot) != 0) {
+            *slot = in[i];
+            changed = 1;
+        }
+    }
+    if (changed) c->valid &= c->s.state == InitializationMode ? VALID_W : ~(VALID_Y1 | VALID_XDOT | VALID_ZEVAL);
     return StatusOK;
 }
 
@@ -670,12 +694,12 @@ Status terminate(Instance *c, const char *function) {
  * in chunks so that no call needs a buffer sized by the caller's count. */
 #define CHUNK 64
 
-Status get_values(Instance *c, const char *function, const unsigned int vr[], size_t n, VariableType type,
-                  Representation rep, void *out) {
+/* Integer and Boolean values, through a double buffer. */
+static Status get_converted(Instance *c, const char *function, const unsigned int vr[], size_t n,
+                            VariableType type, Representation rep, void *out) {
     double buf[CHUNK];
     size_t done = 0, k, i;
     Status st;
-    if (rep == AS_DOUBLE) return get_doubles(c, function, vr, n, type, (double *)out);
     if (n > 0 && !out) return get_doubles(c, function, vr, n, type, NULL);
     do {
         k = n - done > CHUNK ? CHUNK : n - done;
@@ -699,12 +723,18 @@ Status get_values(Instance *c, const char *function, const unsigned int vr[], si
     return StatusOK;
 }
 
-Status set_values(Instance *c, const char *function, const unsigned int vr[], size_t n, VariableType type,
-                  Representation rep, const void *in) {
+Status get_values(Instance *c, const char *function, const unsigned int vr[], size_t n, VariableType type,
+                  Representation rep, void *out) {
+    /* Reals go straight through: the converting path's buffer would cost every call. */
+    return rep == AS_DOUBLE ? get_doubles(c, function, vr, n, type, (double *)out)
+                            : get_converted(c, function, vr, n, type, rep, out);
+}
+
+static Status set_converted(Instance *c, const char *function, const unsigned int vr[], size_t n,
+                            VariableType type, Representation rep, const void *in) {
     double buf[CHUNK];
     size_t done = 0, k, i;
     Status st;
-    if (rep == AS_DOUBLE) return set_doubles(c, function, vr, n, type, (const double *)in);
     if (n > 0 && !in) return set_doubles(c, function, vr, n, type, NULL);
     do {
         k = n - done > CHUNK ? CHUNK : n - done;
@@ -719,6 +749,12 @@ Status set_values(Instance *c, const char *function, const unsigned int vr[], si
         done += k;
     } while (done < n);
     return StatusOK;
+}
+
+Status set_values(Instance *c, const char *function, const unsigned int vr[], size_t n, VariableType type,
+                  Representation rep, const void *in) {
+    return rep == AS_DOUBLE ? set_doubles(c, function, vr, n, type, (const double *)in)
+                            : set_converted(c, function, vr, n, type, rep, in);
 }
 
 /* ---- co-simulation step ----------------------------------------------------------- */
