@@ -124,6 +124,27 @@ def test_refuses_non_finite_inputs_and_setting_outputs(block_fmu):
                 h.fmu.setReal, [fixed[0].valueReference], [1.0])
 
 
+def test_a_refused_set_changes_none_of_its_values(block_fmu):
+    """Every value of a call is checked before any is stored, whichever one is bad."""
+    name, path = block_fmu
+    with harness(path) as h:
+        h.setup()
+        real_inputs = [v for v in h.md.modelVariables if v.causality == "input" and v.type == "Real"]
+        if not real_inputs:
+            pytest.skip(f"{name} has no Real inputs")
+        refs = [v.valueReference for v in real_inputs]
+        before = h.fmu.getReal(refs)
+        changed = [x + 0.125 for x in before]
+        out = _outputs(h.md)[0]
+        for bad_ref, bad_value, message in ((refs[-1], float("inf"), "refusing non-finite value"),
+                                            (out.valueReference, 1.0, "is not an input or parameter"),
+                                            (99999, 1.0, "unknown value reference 99999")):
+            assert message in h.expect_error(h.fmu.setReal, refs + [bad_ref], changed + [bad_value])
+            assert h.fmu.getReal(refs) == before
+        h.fmu.setReal(refs, changed)
+        assert h.fmu.getReal(refs) == changed
+
+
 def test_guid_mismatch_is_refused(block_fmu):
     name, path = block_fmu
     from fmpy.fmi2 import FMU2Slave
