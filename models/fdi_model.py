@@ -131,7 +131,16 @@ observer adopts the derivative's observer, which never used the derivative: the
 lower channel is then tested against an estimate free of the fault, and leaves
 unless its residual is large on its own. Not while the lower channel has been
 clearly beyond the limit (``strong``): two faults on one joint (z2 + z4
-biases) keep their own evidence.
+biases) keep their own evidence. When the velocity never entered, or its observer had
+by then taken in the integral through the angle's prior, the angle stayed out after the
+drift until ``max_exclusion``. The drift's end is then a step back of the velocity's
+residual across zero, to the sign of the angle's: a channel in the set that did not
+enter on a step (``sharp``) is tested again there, restarted from its measurement in
+every observer, and the velocity's step is taken as its own fault's end
+(:func:`_derivative_stepped`; measured, held-out set under Jacobi, q2' drift: false
+alarms outside the post-fault window 11.8 -> 0 %, post-fault 22.1 -> 7.5 %; on the
+tests' 6 s lap, seeds 920-935, 5-20 sigma/s drifts on q1' and q2', both timings: runs
+whose alarm outlasts the drift 27 -> 16 of 288, isolation during it unchanged).
 
 Frozen readings: a channel whose reading repeats its last value exactly at
 ``n_frozen`` (3) consecutive samples while other channels deliver new ones is
@@ -527,6 +536,8 @@ def _discrete_states():
                                "faulty set")
     states += vector_variables("peak", NZ, "largest |normalised residual| of channel {i} since "
                                "it entered the faulty set")
+    states += vector_variables("sharp", NZ, "channel {i} entered the faulty set on a step (its "
+                               "squared residual beyond twice the limit at once)")
     states += vector_variables("trusted", NZ, "observer {i}'s reconstruction may replace channel "
                                "{i} (before the accommodate switch and the bound)")
     states += vector_variables("repeats", NZ, "sample periods over which channel {i}'s reading "
@@ -813,6 +824,37 @@ def _adopt_from_derivative(post, faulty, entered, strong):
                                  * (1 - strong[j])) for c in _derivatives(j)] for j in range(NZ)])
 
 
+def _derivative_stepped(nu, nu_prev, excluded, sharp, frozen, T_limit):
+    """A derivative's drift that ended: its integral's exclusion re-tested.
+
+    The observer without an angle integrates its joint's velocity: under a slow velocity
+    fault (a drift) the angle's residual creeps past the limit and the angle enters the
+    set, while the velocity's own observer, anchored to its reading, follows much of the
+    drift. When the drift ends, every observer keeps the angle it integrated (the others
+    through the angle's prior while it is out) and the angle stayed excluded until
+    ``max_exclusion``; but the velocity's residual steps back across zero, from the side of
+    the drift to the sign of the angle's residual (the integrated drift's). So a channel in
+    the set that did not enter on a step (``sharp``) is re-tested when the residual of the
+    next derivative of its coordinate (an angle's velocity, a velocity's acceleration), not
+    frozen, jumps that way by more than 1.22 limits (``1.5 T_limit`` in squares; the end of
+    a 10 sigma/s drift jumped 5.5-7 noise stds in one or two samples): its exclusion ends
+    and every observer restarts it from the measurement, and the derivative's fault is taken
+    to end there too (its observer restarts it, and the jump is not judged). A fault that
+    entered on a step keeps its evidence (two faults on one joint); so does one whose next
+    derivative's residual did not cross over (an angle's own drift: its velocity's residual
+    only jumps on noise, measured to re-test a q1 drift on its acceleration's noise when
+    every higher derivative was allowed).
+
+    Returns per channel whether it is re-tested as the lower one, and as the derivative.
+    """
+    pair = {(j, c): excluded[j] * (1 - sharp[j]) * (1 - frozen[c])
+            * ((nu[c] - nu_prev[c]) ** 2 > 1.5 * T_limit) * (nu_prev[c] * nu[j] < 0) * (nu[c] * nu[j] > 0)
+            for j in range(NZ) for c in _derivatives(j) if ORDER[c] == ORDER[j] + 1}
+    lower = [sum(v for (j2, c), v in pair.items() if j2 == j) > 0 for j in range(NZ)]
+    upper = [sum(v for (j, c2), v in pair.items() if c2 == c) > 0 for c in range(NZ)]
+    return lower, upper
+
+
 def _angle_steps(zin, mid, priors, excluded, frozen, during, T_limit, par):
     """Angles whose reading steps off every other observer's estimate during the start-up.
 
@@ -961,7 +1003,7 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
 #: The discrete state after the observers, in order: (name, size).
 _STATE_TAIL = (("e", NZ), ("r", NZ), ("nu", NZ), ("ze", NZ), ("g", NZ * NG), ("correction_prev", NZ),
                ("correction", NZ), ("zest", NZ), ("DF", NZ), ("C", NZ), ("tau1", 2), ("tau2", 2),
-               ("rough", 2), ("faulty", NZ), ("run", NZ), ("peak", NZ), ("trusted", NZ), ("repeats", NZ),
+               ("rough", 2), ("faulty", NZ), ("run", NZ), ("peak", NZ), ("sharp", NZ), ("trusted", NZ), ("repeats", NZ),
                ("unreliable", NZ), ("stable", 1), ("T", 1), ("Q", 1), ("alarm", 1), ("sensor", 1))
 
 
@@ -1126,9 +1168,13 @@ def fdi_model_block() -> Block:
     # 1. every observer's torque balance, and its residual and consistency on this sample
     #    before any channel of it is used
     mid, e_new, r_new, DF, C, ended, g_new, K, J, persistent, nu_new, ze_new = ([] for _ in range(12))
+    innovations = [_innovations(j, *priors[j], zin, tau, rate, excluded, par) for j in range(NZ)]
+    # (every normalised residual first: a derivative's drift that ends re-tests its integral's
+    # exclusion, _derivative_stepped)
+    nu_step = [inn[2] / (scale[c] * ca.sqrt(par["sigma"][c] ** 2 + inn[3])) for c, inn in enumerate(innovations)]
+    retest_lower, retest_upper = _derivative_stepped(nu_step, st["nu"], excluded, st["sharp"], frozen, T_limit)
     for j in range(NZ):
-        xj, Pj, residual, variance, nis, innov = _innovations(j, *priors[j], zin, tau, rate,
-                                                              excluded, par)
+        xj, Pj, residual, variance, nis, innov = innovations[j]
         # the signed innovations' EWMA: a slow fault on a channel the observer uses shows as a
         # persistent offset of its innovations long before it raises their mean square
         lc = P_["lambda_g"]
@@ -1141,7 +1187,7 @@ def fdi_model_block() -> Block:
         J.append(sum(g**2 for g in g_j) * (2 - lc) / lc)
         mid.append((xj, Pj))
         noise, sd2 = par["sigma"][j] ** 2, par["sigma"][j] ** 2 + variance
-        nu_raw = residual / (scale[j] * ca.sqrt(sd2))
+        nu_raw = nu_step[j]
         nu = ca.fmin(ca.fmax(nu_raw, -P_["clip"]), P_["clip"])
         # variance of the EWMA of nu: the noise part is averaged, the estimation error (slowly
         # varying) is not
@@ -1163,6 +1209,7 @@ def fdi_model_block() -> Block:
         # (an exclusion that never saw a clear fault, strong, after retest samples)
         longest = ca.if_else(st["peak"][j] ** 2 > 4 * T_limit, P_["max_exclusion"], P_["retest"])
         end = ca.logic_or(end, excluded[j] * (st["run"][j] >= longest))
+        end = ca.logic_or(end, ca.logic_or(retest_lower[j], retest_upper[j]))
         # a set of more than two channels, unchanged for overfull_hold samples, is beyond what
         # the bank tells apart (it is built for one or two faults; e.g. an acceleration drift
         # integrated into its joint's velocity and angle): every exclusion is re-tested
@@ -1171,13 +1218,14 @@ def fdi_model_block() -> Block:
         # (a frozen channel's fault has not ended, however long it lasts)
         ended.append(end * (1 - frozen[j]))
         r_new.append(ca.if_else(first, 0, r_raw))
-        ej = ca.if_else(first, 0, ca.if_else(end, lam * nu, (1 - lam) * st["e"][j] + lam * nu))
+        ej = ca.if_else(ca.logic_or(first, retest_upper[j]), 0,
+                        ca.if_else(end, lam * nu, (1 - lam) * st["e"][j] + lam * nu))
         e_new.append(ej)
         # the sample alone or the EWMA, whichever says more (T_limit is Bonferroni over both)
         ze = ej / (scale_e[j] * ca.sqrt(v_e))
         nu_new.append(ca.if_else(first, 0, nu_raw))
         ze_new.append(ze)
-        DF.append(ca.fmax(nu**2, ze**2))
+        DF.append(ca.fmax(nu**2 * (1 - retest_upper[j]), ze**2))
         persistent.append(ze**2 > T_limit)
         C.append(ca.if_else(first, 1, (1 - P_["lambda_c"]) * st["C"][j] + P_["lambda_c"] * nis))
     # an angle's step during the start-up enters the set on its own evidence (_angle_steps)
@@ -1211,6 +1259,11 @@ def fdi_model_block() -> Block:
         held = ca.fabs(nu_new[j]) < P_["anchor_gate"]
         xj, Pj = _channel_updates(j, *mid[j], first, zin, faulty, anchor * held, par)
         post.append(_restart_channel(j, xj, Pj, zin[j], par["sigma"][j] ** 2, ended[j]))
+    # (a channel re-tested for its derivative's drift restarts in every observer: each one took
+    # in the drift's integral, the others through the channel's prior while it was out)
+    for j in (j for j in range(NZ) if _derivatives(j)):
+        post = [(xi, Pi) if i == j else _restart_channel(j, xi, Pi, zin[j], par["sigma"][j] ** 2, retest_lower[j])
+                for i, (xi, Pi) in enumerate(post)]
     # a channel entering the faulty set: if its own observer is consistent it is the one to
     # believe (the others used the channel, and may have followed a slow fault or one present
     # from the start): the others adopt its state; if it is not, after the start-up (a
@@ -1269,6 +1322,9 @@ def fdi_model_block() -> Block:
     zest = [post[j][0][j] for j in range(NZ)]
     run = [faulty[c] * (st["run"][c] + 1) for c in range(NZ)]
     peak = [faulty[c] * ca.fmax(st["peak"][c], ca.fabs(nu_new[c])) * (1 - ended[c]) for c in range(NZ)]
+    # (whether a channel entered on a step, beyond 1.41 limits at once: see _derivative_stepped)
+    sharp = [faulty[c] * ca.if_else(entered[c], nu_new[c] ** 2 > 2 * T_limit, st["sharp"][c]) * (1 - ended[c])
+             for c in range(NZ)]
     stable = ca.if_else(changed, 0, st["stable"] + 1)
     # accommodation: a channel's reconstruction is trusted after a confirmed, unchanged
     # isolation with a consistent observer (its innovations on every other channel and on the
@@ -1353,8 +1409,8 @@ def fdi_model_block() -> Block:
         # however far the arm has moved from them)
         corr.append(ca.if_else(blind, wanted, ca.if_else(fading, P_["correction_fade"] * prev, new)))
     z_next = ca.vertcat(k + 1, t, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
-                        *e_new, *r_new, *nu_new, *ze_new, *g_new, st["correction"], *corr, *zest, *DF, *C, tau, st["tau1"], rough, *faulty, *run, *peak, *trusted,
-                        *repeats, *unreliable, stable, T, sum(DF), alarm, sensor)
+                        *e_new, *r_new, *nu_new, *ze_new, *g_new, st["correction"], *corr, *zest, *DF, *C,
+                        tau, st["tau1"], rough, *faulty, *run, *peak, *sharp, *trusted, *repeats, *unreliable, stable, T, sum(DF), alarm, sensor)
     z_next = _select(fresh, z_next, zs)
 
     # outputs read the (updated) discrete state; zhat needs the current input

@@ -258,7 +258,7 @@ DRIFT_N = 600
 VELOCITY_DRIFTS = [(c, rate, window) for c in (2, 3) for rate in (5.0, 10.0)
                    for window in ((100, 250), (300, 450))]
 DRIFT_LATCHES = {(2, 5.0, (100, 250)): "seed 906", (2, 10.0, (100, 250)): "seed 900",
-                 (3, 5.0, (300, 450)): "seeds 900-902", (3, 10.0, (300, 450)): "seed 902"}
+                 (3, 5.0, (300, 450)): "seeds 900-902"}
 
 
 @pytest.fixture(scope="module")
@@ -307,6 +307,41 @@ def test_a_velocity_drift_that_ends_leaves_no_alarm_200_ms_later(velocity_drifts
     alarm = velocity_drifts[case]["alarm"]
     for r in range(alarm.shape[0]):
         assert _no_latched_alarm(alarm[r, off + RECOVERY:]), f"seed {900 + r}"
+
+
+#: velocity drifts (channel, rate in noise stds per second, window in samples) whose angle
+#: was named and whose alarm outlasted the drift in these seeds, before the re-test of an
+#: angle on its velocity's step back (_derivative_stepped): 22 of the 64 runs of these cases
+#: with seeds 920-935 latched then, 8 now; the ten listed are released
+RELEASED_DRIFTS = {(2, 5.0, (60, 200)): (920, 926, 927, 932), (3, 5.0, (300, 420)): (921, 922, 928, 931),
+                   (3, 10.0, (60, 200)): (934,), (3, 10.0, (300, 420)): (922,)}
+
+
+@pytest.fixture(scope="module")
+def released_drifts(block, harness):
+    lap = harness.simulate_lap(n_samples=DRIFT_N)
+    t = np.arange(DRIFT_N) * harness.TS
+    Z, keys = [], []
+    for (c, rate, (on, off)), seeds in RELEASED_DRIFTS.items():
+        for seed in seeds:
+            z = _noisy(lap, harness, seed)[0]
+            z[on:off, c] += rate * SIGMA[c] * (t[on:off] - t[on])
+            Z.append(z)
+            keys.append((c, on, off, seed))
+    return keys, run(block, np.stack(Z), lap["tau"])
+
+
+def test_an_angle_named_for_its_velocitys_drift_is_released_when_the_drift_ends(released_drifts):
+    """The observer without the angle integrates the drifting velocity, so the angle is named
+    (and every observer takes in the integral through its prior); when the drift ends the
+    velocity's residual steps back across zero and the angle is tested again, restarted from
+    its measurement in every observer. Before, in these runs, the angle stayed out until
+    ``max_exclusion`` and the alarm outlasted the drift by up to 1.5 s."""
+    keys, res = released_drifts
+    for i, (c, on, off, seed) in enumerate(keys):
+        angle = c - 2
+        assert res["faulty"][i, on:off, angle].any(), f"z{c + 1} from {on}, seed {seed}: angle never named"
+        assert _no_latched_alarm(res["alarm"][i, off + RECOVERY:]), f"z{c + 1} from {on}, seed {seed}"
 
 
 @pytest.fixture(scope="module")
