@@ -193,7 +193,14 @@ clipped EWMA forgets a large fault in 4-5 samples). When its residual, above
 twice the limit at the last sample, falls at once below ``end_ratio`` (0.25)
 of it, the fault has switched off: the EWMA restarts and its observer
 restarts its channel from the measurement, whatever error its model-only
-estimate carried. A channel whose fault did not end with a step (it was
+estimate carried. So does a residual that jumps across zero by more than
+1.73 limits (``3 T_limit`` in squares): the end of a drift, whose residual had
+grown only partly beyond the limit before it (the observer followed the rest),
+and which ended with a jump back that the first rule does not see (measured,
+``benchmarks/eval_fdi_model.py``: a q1 drift under Jacobi on the held-out set
+kept its alarm for the rest of the lap in one seed, 6.6 % false alarms outside
+the post-fault window, now 0; failed checks 12 -> 10; every post-fault figure
+equal or lower). A channel whose fault did not end with a step (it was
 excluded in place of another, faulty, channel whose effect its observer
 integrated) would stay out: after ``max_exclusion`` (150) samples in the set
 its observer trusts the measurement again, so no exclusion outlives 1.5 s
@@ -1202,6 +1209,8 @@ def fdi_model_block() -> Block:
         r_prev = st["r"][j]
         end = (excluded[j] * (r_prev**2 > 4 * T_limit)
                * (r_raw * ca.sign(r_prev) < P_["end_ratio"] * ca.fabs(r_prev)))
+        # (or a smaller one, a drift's at its end, that jumps across zero by more than 1.73 limits)
+        end = ca.logic_or(end, excluded[j] * (r_raw * r_prev < 0) * ((r_raw - r_prev) ** 2 > 3 * T_limit))
         # an exclusion is re-tested after max_exclusion samples: the observer trusts the
         # measurement again. A constant fault that long is then forgotten (its alarm ends);
         # an observer that drifted while the channel was out (its own estimate carries a

@@ -315,14 +315,20 @@ def test_a_velocity_drift_that_ends_leaves_no_alarm_200_ms_later(velocity_drifts
 #: with seeds 920-935 latched then, 8 now; the ten listed are released
 RELEASED_DRIFTS = {(2, 5.0, (60, 200)): (920, 926, 927, 932), (3, 5.0, (300, 420)): (921, 922, 928, 931),
                    (3, 10.0, (60, 200)): (934,), (3, 10.0, (300, 420)): (922,)}
+#: drifts on the angles themselves whose alarm outlasted them in these seeds before the end
+#: rule took a residual jumping across zero (by more than 1.73 limits) as the fault's end
+#: (on the lap from samples 60, 70, 300, 5 and 10 sigma/s, seeds 920-935: 28 of 192 runs latched, 21 now)
+RELEASED_ANGLE_DRIFTS = {(0, 5.0, (60, 200)): (922, 935), (0, 10.0, (60, 200)): (921, 925, 932),
+                         (1, 5.0, (60, 200)): (933, 935)}
 
 
 @pytest.fixture(scope="module")
 def released_drifts(block, harness):
+    """Every run of RELEASED_DRIFTS and RELEASED_ANGLE_DRIFTS, at once: keys and results."""
     lap = harness.simulate_lap(n_samples=DRIFT_N)
     t = np.arange(DRIFT_N) * harness.TS
     Z, keys = [], []
-    for (c, rate, (on, off)), seeds in RELEASED_DRIFTS.items():
+    for (c, rate, (on, off)), seeds in (*RELEASED_DRIFTS.items(), *RELEASED_ANGLE_DRIFTS.items()):
         for seed in seeds:
             z = _noisy(lap, harness, seed)[0]
             z[on:off, c] += rate * SIGMA[c] * (t[on:off] - t[on])
@@ -339,8 +345,22 @@ def test_an_angle_named_for_its_velocitys_drift_is_released_when_the_drift_ends(
     ``max_exclusion`` and the alarm outlasted the drift by up to 1.5 s."""
     keys, res = released_drifts
     for i, (c, on, off, seed) in enumerate(keys):
+        if c not in (2, 3):
+            continue
         angle = c - 2
         assert res["faulty"][i, on:off, angle].any(), f"z{c + 1} from {on}, seed {seed}: angle never named"
+        assert _no_latched_alarm(res["alarm"][i, off + RECOVERY:]), f"z{c + 1} from {on}, seed {seed}"
+
+
+def test_an_angle_drift_whose_residual_jumps_back_across_zero_has_ended(released_drifts):
+    """A drift's residual at its end is often below twice the limit (the observer followed
+    part of it), so the step-back rule missed it and the residual's remainder kept the channel
+    in the set; a jump across zero by more than 1.73 limits is the end too."""
+    keys, res = released_drifts
+    for i, (c, on, off, seed) in enumerate(keys):
+        if c not in (0, 1):
+            continue
+        assert res["faulty"][i, on:off, c].any(), f"z{c + 1} from {on}, seed {seed}: drift never named"
         assert _no_latched_alarm(res["alarm"][i, off + RECOVERY:]), f"z{c + 1} from {on}, seed {seed}"
 
 
