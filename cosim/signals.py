@@ -120,12 +120,13 @@ def ignored():
         yield
     finally:
         for s, handler in old.items():
+            restore = handler if handler is not None else signal.SIG_DFL
             try:
-                signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+                signal.signal(s, restore)
             except KeyboardInterrupt:
                 # (a Ctrl-C landing the instant SIGINT's handler is back, while the rest are
                 # restored: the run is already stopping for the first one; finish restoring)
-                signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+                signal.signal(s, restore)
 
 
 __all__ = ["Terminated", "terminate_like_interrupt", "deferred", "ignored"]

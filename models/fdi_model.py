@@ -818,6 +818,12 @@ def _derivatives(j):
     return [c for c in _same_joint(j) if ORDER[c] > ORDER[j]]
 
 
+def _next_derivative(j):
+    """The channel (0-based) measuring the next derivative of channel ``j``'s coordinate (an
+    angle's velocity, a velocity's acceleration), or None for an acceleration."""
+    return next((c for c in _derivatives(j) if ORDER[c] == ORDER[j] + 1), None)
+
+
 def _adopt_from_derivative(post, faulty, entered, strong):
     """An observer of a channel in the faulty set adopts the state of the observer of a
     derivative of the same joint's coordinate in the set too, when either has just entered.
@@ -854,11 +860,13 @@ def _derivative_stepped(nu, nu_prev, excluded, sharp, frozen, T_limit):
 
     Returns per channel whether it is re-tested as the lower one, and as the derivative.
     """
-    pair = {(j, c): excluded[j] * (1 - sharp[j]) * (1 - frozen[c])
-            * ((nu[c] - nu_prev[c]) ** 2 > 1.5 * T_limit) * (nu_prev[c] * nu[j] < 0) * (nu[c] * nu[j] > 0)
-            for j in range(NZ) for c in _derivatives(j) if ORDER[c] == ORDER[j] + 1}
-    lower = [sum(v for (j2, c), v in pair.items() if j2 == j) > 0 for j in range(NZ)]
-    upper = [sum(v for (j, c2), v in pair.items() if c2 == c) > 0 for c in range(NZ)]
+    lower, upper = [0] * NZ, [0] * NZ
+    for j in range(NZ):
+        c = _next_derivative(j)
+        if c is not None:
+            lower[j] = upper[c] = (excluded[j] * (1 - sharp[j]) * (1 - frozen[c])
+                                   * ((nu[c] - nu_prev[c]) ** 2 > 1.5 * T_limit)
+                                   * (nu_prev[c] * nu[j] < 0) * (nu[c] * nu[j] > 0))
     return lower, upper
 
 
@@ -1269,8 +1277,9 @@ def fdi_model_block() -> Block:
         xj, Pj = _channel_updates(j, *mid[j], first, zin, faulty, anchor * held, par)
         post.append(_restart_channel(j, xj, Pj, zin[j], par["sigma"][j] ** 2, ended[j]))
     # (a channel re-tested for its derivative's drift restarts in every observer: each one took
-    # in the drift's integral, the others through the channel's prior while it was out)
-    for j in (j for j in range(NZ) if _derivatives(j)):
+    # in the drift's integral, the others through the channel's prior while it was out; its own
+    # observer restarted it above, the re-test being one of its ends)
+    for j in (j for j in range(NZ) if _next_derivative(j) is not None):
         post = [(xi, Pi) if i == j else _restart_channel(j, xi, Pi, zin[j], par["sigma"][j] ** 2, retest_lower[j])
                 for i, (xi, Pi) in enumerate(post)]
     # a channel entering the faulty set: if its own observer is consistent it is the one to
@@ -1419,7 +1428,8 @@ def fdi_model_block() -> Block:
         corr.append(ca.if_else(blind, wanted, ca.if_else(fading, P_["correction_fade"] * prev, new)))
     z_next = ca.vertcat(k + 1, t, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
                         *e_new, *r_new, *nu_new, *ze_new, *g_new, st["correction"], *corr, *zest, *DF, *C,
-                        tau, st["tau1"], rough, *faulty, *run, *peak, *sharp, *trusted, *repeats, *unreliable, stable, T, sum(DF), alarm, sensor)
+                        tau, st["tau1"], rough, *faulty, *run, *peak, *sharp, *trusted, *repeats, *unreliable,
+                        stable, T, sum(DF), alarm, sensor)
     z_next = _select(fresh, z_next, zs)
 
     # outputs read the (updated) discrete state; zhat needs the current input
