@@ -426,7 +426,7 @@ class NativeLoop:
         for i, sl in enumerate(slaves):
             cs[i] = CSlave(sl.instance, grid.k[i], *_slave_functions(sl.lib))
         # the ops in C: made once per cached schedule (cached_schedule), unless an event patches them
-        patched = any(e.kind == EV_PATCH for e in schedule.events)
+        patched = bool(schedule.events) and any(e.kind == EV_PATCH for e in schedule.events)
         shared = None if patched else schedule.__dict__.get("_compiled")
         compiled = shared.get("ops") if shared is not None else None
         if compiled is None:
@@ -445,7 +445,15 @@ class NativeLoop:
         ctx.n_ops, ctx.ops = len(schedule.ops), ctypes.cast(ops, ctypes.c_void_p)
         ctx.n_slots, ctx.buf = schedule.n_slots, self.buf.ctypes.data_as(POINTER(c_double))
         ctx.n_rec = len(schedule.rec_slots)
-        ctx.rec = self._arr(c_int, schedule.rec_slots or [0])
+        # the recorded slots in C: made once per cached schedule (they are not patched by events)
+        rec_shared = schedule.__dict__.get("_compiled")
+        rec = rec_shared.get("rec") if rec_shared is not None else None
+        if rec is None:
+            rec = _c_array(c_int, schedule.rec_slots or [0])
+            if rec_shared is not None:
+                rec_shared["rec"] = rec
+        self._keep.append(rec)
+        ctx.rec = rec
         ctx.n_events, ctx.events, ctx.next_event = len(schedule.events), ctypes.cast(evs, ctypes.c_void_p), 0
         ctx.t0_ns, ctx.h_ns, ctx.n_total = grid.t0_ns, grid.h_ns, grid.n_total
         ctx.timing = int(timing)

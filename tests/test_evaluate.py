@@ -617,3 +617,31 @@ def test_held_rows_shortcut_equals_the_search():
         last = np.searchsorted(time, t_k + 0.01 - 1e-8, side="left") - 1
         expected = np.where((time[np.maximum(last, 0)] > t_k + 1e-8) & (last > rows), last, rows)
         np.testing.assert_array_equal(held(time, rows), expected)
+
+
+def test_sustained_start_and_channel_runs_equal_their_definitions():
+    """The vectorized forms against a sample-by-sample reading, on random masks of every density."""
+    from workflows.evaluate import channel_runs, runs_of
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        n = int(rng.integers(0, 40))
+        hit = rng.random(n) < rng.random()
+        for m in (1, 2, 3, 5):
+            need = min(m, n)
+            expected = next((i for i in range(n - need + 1) if need and hit[i:i + need].all()), None)
+            assert sustained_start(hit, m) == expected, (hit.astype(int).tolist(), m)
+        truth = rng.random((n, 6)) < rng.random()
+        assert channel_runs(truth) == [runs_of(truth[:, c]) for c in range(6)]
+
+
+def test_columns_read_at_rows_that_changed_since_the_last_read():
+    """The stretch shortcut of columns_at trusts only arrays nobody can write to."""
+    from workflows.evaluate import columns_at
+    res = paper_pattern()
+    rows = np.arange(0, 20)
+    first = columns_at(res, TRUTH, rows).copy()
+    rows[:] = rows[::-1]                               # the same array, now not a stretch
+    np.testing.assert_array_equal(columns_at(res, TRUTH, rows), first[::-1])
+    frozen = np.arange(5, 25)
+    frozen.flags.writeable = False
+    np.testing.assert_array_equal(columns_at(res, TRUTH, frozen), columns_at(res, TRUTH, np.arange(5, 25)))

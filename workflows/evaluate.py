@@ -90,9 +90,11 @@ figures are NaN and the table says what to record.
 """
 from __future__ import annotations
 
+import bisect
 import json
 import math
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -395,9 +397,12 @@ def sustained_start(hit, m: int) -> int | None:
     need = min(int(m), hit.size)
     if need == 0:
         return None
-    starts, stops = _run_edges(hit)
-    long = np.flatnonzero(stops - starts >= need)
-    return int(starts[long[0]]) if long.size else None
+    # where need values in a row start (the first such place starts a run: nothing true precedes it)
+    run = hit[:hit.size - need + 1].copy()
+    for k in range(1, need):
+        run &= hit[k:hit.size - need + 1 + k]
+    first = int(run.argmax())
+    return first if run[first] else None
 
 
 def _run_edges(mask) -> tuple[np.ndarray, np.ndarray]:
@@ -417,11 +422,21 @@ def runs_of(mask) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), stops.tolist()))
 
 
-def channel_runs(truth) -> list[list[tuple[int, int]]]:
-    """:func:`runs_of` each channel (column) of ``truth``: the episodes, per channel."""
+def channel_runs(truth, codes=None) -> list[list[tuple[int, int]]]:
+    """:func:`runs_of` each channel (column) of ``truth``: the episodes, per channel.
+
+    ``codes`` is ``_codes(truth)`` when the caller has it (it tells which channels are ever true).
+    """
     truth = np.asarray(truth, dtype=bool)
-    active = truth.any(axis=0).tolist()
-    return [runs_of(truth[:, c]) if active[c] else [] for c in range(truth.shape[1])]
+    ever = int(np.bitwise_or.reduce(_codes(truth) if codes is None else codes)) if len(truth) else 0
+    out = []
+    for c in range(truth.shape[1]):
+        if ever >> c & 1:
+            starts, stops = _run_edges(truth[:, c])
+            out.append(list(zip(starts.tolist(), stops.tolist())))
+        else:
+            out.append([])
+    return out
 
 
 #: A row of six channel flags as one byte (bit c: channel c + 1), its number of set bits and its lowest one.
@@ -467,9 +482,8 @@ def _windows(t, faulty, rules, runs):
     n = len(t)
     startup = (~faulty) & (t < rules.startup - 1e-9)
     post = np.zeros(n, bool)
-    onsets = np.flatnonzero(faulty[1:] & ~faulty[:-1]) + 1
-    if n and faulty[0]:
-        onsets = np.concatenate([[0], onsets])
+    # the onsets of "some channel faulty": the episodes' starts that follow a fault-free sample
+    onsets = sorted({a for episodes in runs for a, _ in episodes if a == 0 or not faulty[a - 1]})
     width = int(round(rules.post_window / rules.ts))
     spans = {}
     for c, episodes in enumerate(runs):
@@ -477,8 +491,8 @@ def _windows(t, faulty, rules, runs):
             if b >= n or faulty[b]:
                 spans[(c + 1, a)] = (b, b)
                 continue
-            nxt = onsets[np.searchsorted(onsets, b, side="right"):]
-            e = min(b + width, n, int(nxt[0]) if nxt.size else n)
+            nxt = bisect.bisect_right(onsets, b)
+            e = min(b + width, n, onsets[nxt] if nxt < len(onsets) else n)
             spans[(c + 1, a)] = (b, e)
             post[b:e] = True
     post &= ~startup
@@ -559,22 +573,32 @@ def residuals(series: Series, calm, lags=None) -> tuple[np.ndarray, list]:
     return res, lags
 
 
+@lru_cache(maxsize=256)
+def _moving_window(n: int, width: int) -> tuple:
+    """Bounds ``lo, hi`` (read-only) of the centred window of each of ``n`` samples, and ``hi - lo``."""
+    h = width // 2
+    i = np.arange(n)
+    lo, hi = np.maximum(i - h, 0), np.minimum(i + h + 1, n)
+    counts = hi - lo
+    for a in (lo, hi, counts):
+        a.flags.writeable = False
+    return lo, hi, counts
+
+
 def effects(res, truth, width: int = EFFECT_WINDOW, runs=None) -> np.ndarray:
     """Fault effect estimates: centred moving mean of ``res`` over ``width`` samples inside each episode.
 
     ``runs`` is :func:`channel_runs` of ``truth`` (computed if not given).
     """
     out = np.full(res.shape, np.nan)
-    h = width // 2
     for c, episodes in enumerate(channel_runs(truth) if runs is None else runs):
         for a, b in episodes:
             seg = res[a:b, c]
-            i = np.arange(b - a)
-            lo, hi = np.maximum(i - h, 0), np.minimum(i + h + 1, b - a)
+            lo, hi, counts = _moving_window(b - a, width)
             s = np.zeros(b - a + 1)
             if np.isfinite(seg).all():        # the usual case: every window counts all its samples
                 np.cumsum(seg, out=s[1:])
-                out[a:b, c] = (s[hi] - s[lo]) / (hi - lo)
+                out[a:b, c] = (s[hi] - s[lo]) / counts
                 continue
             ok = np.isfinite(seg)
             np.cumsum(np.where(ok, seg, 0.0), out=s[1:])
@@ -634,7 +658,7 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
     true_set, named_set = _codes(truth), _codes(named)
     faulty = true_set != 0
     n_active = _POPCOUNT[true_set]
-    runs = channel_runs(truth)
+    runs = channel_runs(truth, true_set)
     startup, post, spans = _windows(t, faulty, rules, runs)
     free_after = ~(faulty | startup)
     nominal = free_after & ~post
@@ -680,8 +704,11 @@ def compute(series: Series, detector: str = "fdi", rules: Rules | None = None, *
     # every count in one pass: a row per sample set, its size and its alarmed samples
     sets = np.array([faulty, free_after, startup, nominal, post, right, healthy, settled,
                      settled & ((true_set & ~named_set) == 0), settled & healthy, vis_any, right & vis_any])
-    size = np.count_nonzero(sets, axis=1).tolist()
-    hits = np.count_nonzero(sets & alarm, axis=1).tolist()
+    # (one product counts both: every set's samples and its alarmed samples, exact in float64)
+    weights = np.ones((len(t), 2))
+    weights[:, 1] = alarm
+    counts = (sets.astype(np.float64) @ weights).astype(np.int64).T.tolist()
+    size, hits = counts[0], counts[1]
     (n_faulty, n_free_after, n_startup, n_nominal, n_post, n_right, n_healthy, n_settled, _, n_settled_healthy,
      n_vis_any, n_right_vis) = size
     a_faulty, a_free_after, a_startup, a_nominal, a_post, _, _, _, a_all_named, _, a_vis_any, _ = hits
@@ -770,6 +797,21 @@ def reference_columns(columns, truth: str = "sensors", reference: str | None = N
     return None
 
 
+#: The last rows :func:`columns_at` found to be one stretch (a read-only array cannot have changed since).
+_STRETCH: list = [None]
+
+
+def _is_stretch(rows) -> bool:
+    """Whether ``rows`` (intp) are consecutive and increasing."""
+    if rows is _STRETCH[0]:
+        return True
+    if not (rows.size and rows[-1] - rows[0] == rows.size - 1 and np.all(rows[1:] > rows[:-1])):
+        return False
+    if not rows.flags.writeable and rows.flags.owndata:
+        _STRETCH[0] = rows
+    return True
+
+
 def columns_at(results, names, rows) -> np.ndarray:
     """``(len(rows), len(names))`` float array of the columns ``names`` at ``rows``.
 
@@ -785,7 +827,7 @@ def columns_at(results, names, rows) -> np.ndarray:
             cols = None
         if cols is not None:
             rows = np.asarray(rows, dtype=np.intp)
-            if rows.size and rows[-1] - rows[0] == rows.size - 1 and np.all(rows[1:] > rows[:-1]):
+            if _is_stretch(rows):
                 block = data[rows[0]:rows[-1] + 1]            # a contiguous stretch of rows: a slice
                 if cols and cols == list(range(cols[0], cols[0] + len(cols))):
                     view = block[:, cols[0]:cols[0] + len(cols)]
@@ -794,6 +836,34 @@ def columns_at(results, names, rows) -> np.ndarray:
                 return block[:, cols]
             return data[np.ix_(rows, cols)]
     return np.column_stack([np.asarray(results[n], dtype=float)[rows] for n in names])
+
+
+@lru_cache(maxsize=64)
+def _column_plan(columns: tuple, detector: str, truth: str, reference: str | None, origin: str) -> tuple:
+    """What :func:`series_of` reads from a record with these columns (a campaign's records share them).
+
+    Returns ``(ref, has_faulty, at_rows, at_held)``: the reference component (None if the record has
+    no ``z``), whether the detector's ``faulty[1..6]`` are recorded, and the columns read at the sample
+    rows and at the rows holding the verdict.
+
+    Raises
+    ------
+    EvaluateError
+        Missing columns (naming the option that fixes it).
+    """
+    cols = set(columns)
+    _check_columns(cols, list(columns), detector, truth, origin)
+    truth_names = [f"{truth}.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]
+    faulty_names = [f"{detector}.faulty[{i}]" for i in range(1, N_CHANNELS + 1)]
+    z_names = [f"{truth}.z[{i}]" for i in range(1, N_CHANNELS + 1)]
+    ref = reference_columns(cols, truth, reference) if all(n in cols for n in z_names) else None
+    has_faulty = all(n in cols for n in faulty_names)
+    if reference and not reference_columns(cols, truth, reference):
+        raise EvaluateError(f"{origin}: --reference {reference}: the record has no columns "
+                            f"{reference}.q[1..2], dq[1..2], ddq[1..2]")
+    at_rows = truth_names + (z_names + [f"{ref}.{s}" for s in CHANNELS] if ref else [])
+    at_held = [f"{detector}.sensor", f"{detector}.alarm"] + (faulty_names if has_faulty else [])
+    return ref, has_faulty, tuple(at_rows), tuple(at_held)
 
 
 def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float = SAMPLE_PERIOD,
@@ -809,30 +879,19 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
         ``sensor`` value outside 0..6.
     """
     origin = str(getattr(results, "path", "results"))
-    cols = set(results.columns)
-    _check_columns(cols, results.columns, detector, truth, origin)
+    ref, has_faulty, at_rows, at_held = _column_plan(tuple(results.columns), detector, truth, reference, origin)
     rows = lap_rows(results.time, ts) if rows is None else np.asarray(rows, dtype=int)
     if rows.size == 0:
         raise EvaluateError(f"{origin}: no rows at the sample instants k * {ts:g} s before the end of the record")
     held = held_rows(results.time, rows, ts)
     t = np.asarray(results.time, dtype=float)[rows]
-    truth_names = [f"{truth}.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]
-    faulty_names = [f"{detector}.faulty[{i}]" for i in range(1, N_CHANNELS + 1)]
-    z_names = [f"{truth}.z[{i}]" for i in range(1, N_CHANNELS + 1)]
-    ref = reference_columns(cols, truth, reference) if all(n in cols for n in z_names) else None
-    has_faulty = all(n in cols for n in faulty_names)
     # the measured columns at the sample rows, the verdict at the rows holding it
-    at_rows = truth_names + (z_names + [f"{ref}.{s}" for s in CHANNELS] if ref else [])
-    at_held = [f"{detector}.sensor", f"{detector}.alarm"] + (faulty_names if has_faulty else [])
     measured, verdict = columns_at(results, at_rows, rows), columns_at(results, at_held, held)
     sensor = np.rint(verdict[:, 0]).astype(int)
     if sensor.size and (sensor.min() < 0 or sensor.max() > N_CHANNELS):
         bad = np.flatnonzero((sensor < 0) | (sensor > N_CHANNELS))
         raise EvaluateError(f"{origin}: {detector}.sensor = {sensor[bad[0]]} at t = {t[bad[0]]:g} s "
                             f"is not a channel 0..{N_CHANNELS}")
-    if reference and not reference_columns(cols, truth, reference):
-        raise EvaluateError(f"{origin}: --reference {reference}: the record has no columns "
-                            f"{reference}.q[1..2], dq[1..2], ddq[1..2]")
     n = N_CHANNELS
     series = Series(t=t, truth=measured[:, :n] > 0.5, alarm=verdict[:, 1] > 0.5, sensor=sensor,
                     faulty=verdict[:, 2:] > 0.5 if has_faulty else None,

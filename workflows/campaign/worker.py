@@ -31,27 +31,33 @@ from pathlib import Path
 import numpy as np
 
 from models.channels import CHANNELS, N_CHANNELS, SAMPLE_PERIOD
-from workflows.evaluate import Rules, best_lags, columns_at, evaluate, first_channel, lap_rows
+from workflows.evaluate import Rules, best_lags, columns_at, compute, first_channel, lap_rows, series_of
 
 _SYSTEMS: dict = {}
 
 #: Recorded columns of a run (everything the metrics and the offline sweep need); the
-#: detector's ``faulty[1..6]`` are added when it has them (:func:`record_columns`).
+#: detector's ``faulty[1..6]`` are added when it has them (:func:`record_columns`). The order
+#: makes each group the metrics read at once one stretch of columns, read as a view
+#: (:func:`workflows.evaluate.columns_at`): the truth, z and reference; the verdict; T and DF.
+_VERDICT = ["fdi.sensor", "fdi.alarm"]
+_STATISTIC = ["fdi.T"] + [f"fdi.DF[{i}]" for i in range(1, N_CHANNELS + 1)] + ["fdi.T_limit"]
 RECORD = ([f"sensors.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]
           + [f"sensors.z[{i}]" for i in range(1, N_CHANNELS + 1)]
           + [f"sensors.{s}" for s in CHANNELS]                 # the true values the sensors sampled
-          + ["fdi.alarm", "fdi.sensor", "fdi.T", "fdi.T_limit"]
-          + [f"fdi.DF[{i}]" for i in range(1, N_CHANNELS + 1)])
+          + _VERDICT + _STATISTIC)
 FAULTY = [f"fdi.faulty[{i}]" for i in range(1, N_CHANNELS + 1)]
 #: The columns :func:`samples_of` reads, in its order.
-_SAMPLED = ([f"fdi.DF[{i}]" for i in range(1, N_CHANNELS + 1)]
-            + [f"sensors.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)] + ["fdi.T", "fdi.alarm"])
+_SAMPLED = _STATISTIC[:-1]
+_TRUTH = [f"sensors.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]
 
 
 def record_columns(system) -> list[str]:
     """:data:`RECORD`, plus ``fdi.faulty[1..6]`` if the system's detector has them."""
     names = set(system.variables("fdi", "output"))
-    return RECORD + (FAULTY if all(n.split(".", 1)[1] in names for n in FAULTY) else [])
+    if not all(n.split(".", 1)[1] in names for n in FAULTY):
+        return list(RECORD)
+    at = RECORD.index(_VERDICT[-1]) + 1
+    return RECORD[:at] + FAULTY + RECORD[at:]
 
 
 def sample_points(system) -> int:
@@ -115,10 +121,11 @@ def run_settings(data: bytes) -> tuple[list[str], int]:
     return _loaded(data)[1:]
 
 
-def samples_of(results, rows=None) -> dict:
+def samples_of(results, rows=None, truth=None) -> dict:
     """Per-sample arrays for the offline threshold sweep (every sample of the run).
 
-    ``rows`` are the record's :func:`workflows.evaluate.lap_rows` if the caller has them.
+    ``rows`` are the record's :func:`workflows.evaluate.lap_rows` if the caller has them, and
+    ``truth`` its ``(n, 6)`` bool faulty channels at those rows (read here if not given).
 
     Returns
     -------
@@ -129,27 +136,47 @@ def samples_of(results, rows=None) -> dict:
     """
     rows = lap_rows(results.time, SAMPLE_PERIOD) if rows is None else rows
     x = columns_at(results, _SAMPLED, rows)
-    df, truth = x[:, :N_CHANNELS], x[:, N_CHANNELS:2 * N_CHANNELS] > 0.5
-    return {"t": np.asarray(results.time, dtype=float)[rows], "T": x[:, -2],
-            "isolated": (np.argmax(df, axis=1) + 1).astype(np.int8),
+    if truth is None:
+        truth = columns_at(results, _TRUTH, rows) > 0.5
+    alarm = columns_at(results, ["fdi.alarm"], rows)[:, 0]
+    return {"t": np.asarray(results.time, dtype=float)[rows], "T": x[:, 0],
+            "isolated": (np.argmax(x[:, 1:], axis=1) + 1).astype(np.int8),
             "truth": first_channel(truth).astype(np.int8),
-            "alarm": (x[:, -1] > 0.5).astype(np.int8)}
+            "alarm": (alarm > 0.5).astype(np.int8)}
 
 
 def _nan(v):
     return float("nan") if v is None else float(v)
 
 
+#: The last record time axis seen and its sample rows: a campaign's runs of one system share them.
+_LAST_ROWS: list = [None, None]
+
+
+def _rows_of(time) -> np.ndarray:
+    """:func:`workflows.evaluate.lap_rows` of ``time``, reused while the time axis is the same."""
+    time = np.asarray(time, dtype=float)
+    last, rows = _LAST_ROWS
+    if last is not None and last.shape == time.shape and np.array_equal(last, time):
+        return rows
+    rows = lap_rows(time, SAMPLE_PERIOD)
+    rows.flags.writeable = False
+    _LAST_ROWS[:] = [time.copy(), rows]
+    return rows
+
+
 def _metrics(results, spec) -> dict:
     """The run's record fields from :func:`workflows.evaluate.evaluate` (see :mod:`workflows.campaign.store`)."""
-    rows = lap_rows(results.time, SAMPLE_PERIOD)
-    m = evaluate(results, detector="fdi", rules=Rules(startup=spec["skip"]), sigma=spec.get("sigma"),
-                 reference="sensors", lags=spec.get("lags"), rows=rows)
+    rows = _rows_of(results.time)
+    # evaluate's steps, without its checks of sigma and lags (the reference lap fitted them)
+    series, ref = series_of(results, "fdi", "sensors", SAMPLE_PERIOD, "sensors", rows)
+    m = compute(series, "fdi", Rules(startup=spec["skip"]), sigma=spec.get("sigma"), reference=ref,
+                lags=spec.get("lags"))
     channels = spec["channels"]
     episode = next((e for e in m.episodes if e.channel == channels[0]
                     and e.t_on >= spec["t_on"] - 1e-9), None)
     ch = [m.channels.get(c) for c in channels] + [None] * (2 - len(channels))
-    samples = samples_of(results, rows)
+    samples = samples_of(results, rows, series.truth)
     t_limit = np.asarray(results["fdi.T_limit"], dtype=float)
     T, alarm = samples["T"], samples["alarm"].astype(bool)
     limit = float(t_limit[-1]) if t_limit.size else float("nan")
@@ -170,7 +197,7 @@ def _metrics(results, spec) -> dict:
             "isolation_delay": None if episode is None else episode.isolation_delay,
             "alarm_end": end, "named_by": m.named_by, "T_limit": limit,
             # samples where "alarm = T > T_limit" does not hold (e.g. a warm-up suppression):
-            "sweep_mismatch": int(np.sum(alarm != (T > limit))),
+            "sweep_mismatch": int(np.count_nonzero(alarm != (T > limit))),
             "samples": samples}
 
 
