@@ -356,7 +356,8 @@ TARGETS = {
     "false": "nominal false alarms <= 0.1 % per sample after start-up (FA_nom) and the alarm over "
              "<= 200 ms after t_off (end_ms); FA_all also counts the alarmed samples of that "
              "recovery and any later one in the 0.5 s post-fault window",
-    "pair": "both flagged >= 90 % after 100 ms; healthy flagged <= 1 %",
+    "pair": "both flagged >= 90 % after 100 ms; healthy flagged <= 1 %; the alarm over <= 200 ms "
+            "after t_off and nominal false alarms <= 0.1 %, as for one fault",
     "loop": "never diverges; RMS(t > 1 s) <= max(2x fault-free, 1.2x accommodate=false)",
 }
 
@@ -402,6 +403,12 @@ def print_open_loop(table, set_, algorithm, kinds, channels, out=print):
         f"({100 * table[('pair', (a, b))]['healthy_flagged']:.1f})" for a, b in PAIRS))
     out(f"  worst: both {100 * worst_both:.1f} %, healthy {100 * worst_healthy:.2f} % "
         f"{verdict(worst_both >= 0.9 and worst_healthy <= 0.01, 'two faults')}")
+    # (the recovery of a pair is held to the single faults' rule: both faults end together)
+    worst_end = max(table[("pair", p)]["alarm_end_max_ms"] for p in PAIRS)
+    worst_fa = max(table[("pair", p)]["false_alarms_nominal"] for p in PAIRS)
+    out(f"  after two faults: alarm over <= {worst_end:.0f} ms after t_off, false alarms outside the "
+        f"post-fault window <= {100 * worst_fa:.3f} % "
+        f"{verdict(worst_end <= 200 and worst_fa <= 1e-3, 'two faults false alarms')}")
     return failed
 
 

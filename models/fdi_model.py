@@ -263,8 +263,14 @@ Known limits (measured, see benchmarks/eval_fdi_model.py)
 - An undetected near-threshold bias on an acceleration channel is integrated
   by the observer without the velocity of that joint; the velocity can then be
   excluded instead and the error spreads (strict xfail in the tests).
-- q2 and q2' faulty at once leave q2 pinned by the dynamics only: the alarm
-  on q2 may outlast the fault (strict xfail in the tests).
+- q2 and q2' faulty at once leave q2 pinned by the dynamics only: its estimate
+  is the integral of the velocity's, which wanders by a few noise stds per
+  second. A clear fault on a channel whose next derivative is in the set too
+  therefore stays in the set (its residual fading is no sign of recovery) until
+  its step back or a re-test; before, the angle left the set mid-fault, was
+  learnt, and its fault's end was named as a new fault for ``max_exclusion``
+  (measured on a 6 s lap, 10-sigma biases on q2 and q2' for 1.5 s from 2.5 s,
+  seeds 920-927: 5 of 8 alarms outlasted the fault, none now).
 - In the closed loop on ``zhat`` (controller steps at every sample) velocity
   faults of 10 sigma are near the noise of what the observer without that
   velocity knows; they are detected late or named as the position, and are not
@@ -1002,6 +1008,11 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
     """
     above = [DF[j] > T_limit for j in range(NZ)]
     kept = [excluded[j] * (DF[j] > ca.if_else(strong[j], T_stay, T_limit)) for j in range(NZ)]
+    # (a clear fault on a channel whose next derivative is in the set too stays: its estimate is
+    # then the integral of the derivative's estimate, which wanders, and its residual fading is
+    # no sign of recovery; it ends with its step back, or when re-tested)
+    kept = [ca.logic_or(kept[j], excluded[j] * strong[j] * excluded[d]) if d is not None else kept[j]
+            for j, d in ((j, _next_derivative(j)) for j in range(NZ))]
     # (while a channel of the set is kept, the most likely one is one of them)
     held = sum(kept) > 0
     cost = [ca.if_else(ca.if_else(held, kept[j], DF[j] > T_candidate), J[j], 1e30)

@@ -241,15 +241,37 @@ def test_two_simultaneous_faults_are_both_flagged(two_faults):
     assert settled[:, :, others].any(axis=2).mean() <= 0.01
 
 
-def test_two_faults_that_clear_leave_no_alarm_200_ms_later(two_faults, request):
+def test_two_faults_that_clear_leave_no_alarm_200_ms_later(two_faults):
     pair, res = two_faults
-    if pair == (1, 3):
-        request.applymarker(pytest.mark.xfail(strict=True, reason=(
-            "known limit, see the module docstring: with q2 and q2' out at once the observer "
-            "without q2 integrates q2'' for the whole fault, and its alarm may outlast the fault "
-            "(1 of these 10 seeds, 408)")))
     for r in range(res["alarm"].shape[0]):
         assert _no_latched_alarm(res["alarm"][r, OFF + RECOVERY:])
+
+
+#: an angle and its velocity biased at once (10 sigma, 1.5 s from 2.5 s on the 6 s lap): the angle's
+#: estimate is then the integral of the velocity's, which wanders
+ANGLE_AND_VELOCITY = ((0, 2), (1, 3))
+
+
+@pytest.fixture(scope="module")
+def angle_and_velocity(block, harness):
+    lap = harness.simulate_lap(n_samples=DRIFT_N)
+    Z, keys = [], []
+    for pair in ANGLE_AND_VELOCITY:
+        for seed in range(920, 928):
+            Z.append(_noisy(lap, harness, seed, [(c, 10 * SIGMA[c], 250, 400) for c in pair])[0])
+            keys.append((pair, seed))
+    return keys, run(block, np.stack(Z), lap["tau"])
+
+
+def test_an_angle_whose_velocity_is_out_too_stays_in_the_set_until_its_fault_ends(angle_and_velocity):
+    """With its velocity out as well, an angle's residual fades as the estimate wanders toward the
+    biased reading; the angle used to leave the set mid-fault, be learnt, and have its fault's
+    end named as a new fault until max_exclusion (5 of the 8 q2 + q2' runs here)."""
+    keys, res = angle_and_velocity
+    for i, (pair, seed) in enumerate(keys):
+        both = res["faulty"][i, 260:400][:, list(pair)].all(axis=1).mean()
+        assert both >= 0.9, f"z{pair[0] + 1}+z{pair[1] + 1}, seed {seed}: both flagged on {both:.0%}"
+        assert _no_latched_alarm(res["alarm"][i, 400 + RECOVERY:]), f"z{pair[0] + 1}+z{pair[1] + 1}, seed {seed}"
 
 
 #: slow drifts on a velocity channel (channel, rate in noise stds per second, window in
