@@ -1010,8 +1010,10 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
     kept = [excluded[j] * (DF[j] > ca.if_else(strong[j], T_stay, T_limit)) for j in range(NZ)]
     # (a clear fault on a channel whose next derivative is in the set too stays: its estimate is
     # then the integral of the derivative's estimate, which wanders, and its residual fading is
-    # no sign of recovery; it ends with its step back, or when re-tested)
-    kept = [ca.logic_or(kept[j], excluded[j] * strong[j] * excluded[d]) if d is not None else kept[j]
+    # no sign of recovery; it ends with its step back, or when re-tested. Only in a set of two:
+    # a larger one is beyond what the bank tells apart, and is re-tested as a whole)
+    pair = ca.sum1(excluded) <= 2
+    kept = [ca.logic_or(kept[j], excluded[j] * strong[j] * excluded[d] * pair) if d is not None else kept[j]
             for j, d in ((j, _next_derivative(j)) for j in range(NZ))]
     # (while a channel of the set is kept, the most likely one is one of them)
     held = sum(kept) > 0
