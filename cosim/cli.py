@@ -312,9 +312,38 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             ep.load()(sub)
         except Exception as exc:  # noqa: BLE001 - a broken workflow must not break run
+            interrupt = _interrupt_behind(exc)
+            if interrupt is not None:
+                raise interrupt from None
             print(f"armcosim: warning: command {ep.name!r} unavailable ({type(exc).__name__}: {exc})",
                   file=sys.stderr)
     return parser
+
+
+def _stopped(exc: KeyboardInterrupt) -> int:
+    """Report a run stopped by Ctrl-C or SIGTERM; the exit status (130, 143)."""
+    from .signals import Terminated
+
+    terminated = isinstance(exc, Terminated)
+    print(f"armcosim: {'terminated (SIGTERM)' if terminated else 'interrupted'}", file=sys.stderr)
+    return 143 if terminated else 130
+
+
+def _interrupt_behind(exc: BaseException) -> KeyboardInterrupt | None:
+    """The Ctrl-C or SIGTERM an exception stands for, if one caused it.
+
+    A signal arriving while a command's module is imported can surface wrapped: Python 3.11
+    turns an exception raised while a class body's descriptors are set up (``__set_name__``,
+    e.g. a dataclass field) into a RuntimeError caused by it. The signal must still stop the
+    program, not make the command "unavailable".
+    """
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 def _one_line(msg: str) -> str:
@@ -391,11 +420,12 @@ def _main(argv) -> int:
         _drop_stdout()
         return 141
     except KeyboardInterrupt as exc:
-        from .signals import Terminated
-
-        terminated = isinstance(exc, Terminated)
-        print(f"armcosim: {'terminated (SIGTERM)' if terminated else 'interrupted'}", file=sys.stderr)
-        return 143 if terminated else 130
+        return _stopped(exc)
+    except Exception as exc:
+        interrupt = _interrupt_behind(exc)      # (a signal that surfaced wrapped, see there)
+        if interrupt is None:
+            raise
+        return _stopped(interrupt)
     finally:
         logger.removeHandler(announce)
         logger.setLevel(old_level)

@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 import cosim
+from cosim.signals import Terminated
 from tiny_systems import system_file
 
 #: Ctrl-C must end a run within a second; the bound leaves room for a busy 2-core machine.
@@ -152,3 +153,53 @@ def test_a_truncated_binary_is_a_line_not_a_crash(tiny_fmus, tmp_path, command):
                           cwd=tmp_path, timeout=120)
     assert proc.returncode == 1, proc
     assert "Traceback" not in proc.stderr and "gain.fmu" in proc.stderr and "truncated" in proc.stderr
+
+
+@pytest.mark.parametrize("signalled", [KeyboardInterrupt, Terminated])
+def test_a_signal_while_a_command_is_imported_stops_the_program(monkeypatch, capsys, signalled):
+    """Python 3.11 wraps an exception raised while a class's descriptors are set up (a dataclass
+    field's __set_name__) in a RuntimeError: a SIGTERM landing there while the campaign command
+    was imported made it "unavailable" and the run went on (exit 0)."""
+    from importlib import metadata
+
+    from cosim import cli
+
+    class Field:
+        def __set_name__(self, owner, name):
+            raise signalled("signal")
+
+    class EntryPoint:
+        name = "campaign"
+
+        def load(self):
+            class Metrics:          # noqa: F841 - the class statement is what raises
+                rules = Field()
+
+    monkeypatch.setattr(metadata, "entry_points", lambda group: [EntryPoint()])
+    code = cli.main(["scenarios"])
+    err = capsys.readouterr().err
+    assert code == (143 if signalled is Terminated else 130)
+    assert "unavailable" not in err and "Traceback" not in err
+
+
+def test_a_wrapped_signal_anywhere_in_the_cli_is_an_interrupt(monkeypatch, capsys):
+    """The same wrapped SIGTERM outside the guarded command loop (e.g. while a built-in command's
+    module is imported) exits 143 with one line, not a traceback; other errors still propagate."""
+    from cosim import cli
+
+    def wrapped(*_):
+        try:
+            raise Terminated("signal")
+        except Terminated as exc:
+            raise RuntimeError("Error calling __set_name__") from exc
+
+    monkeypatch.setattr(cli, "build_parser", wrapped)
+    assert cli.main(["scenarios"]) == 143
+    assert capsys.readouterr().err.strip() == "armcosim: terminated (SIGTERM)"
+
+    def broken(*_):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(cli, "build_parser", broken)
+    with pytest.raises(RuntimeError, match="a bug"):
+        cli.main(["scenarios"])
