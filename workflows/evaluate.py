@@ -429,14 +429,7 @@ def channel_runs(truth, codes=None) -> list[list[tuple[int, int]]]:
     """
     truth = np.asarray(truth, dtype=bool)
     ever = int(np.bitwise_or.reduce(_codes(truth) if codes is None else codes)) if len(truth) else 0
-    out = []
-    for c in range(truth.shape[1]):
-        if ever >> c & 1:
-            starts, stops = _run_edges(truth[:, c])
-            out.append(list(zip(starts.tolist(), stops.tolist())))
-        else:
-            out.append([])
-    return out
+    return [runs_of(truth[:, c]) if ever >> c & 1 else [] for c in range(truth.shape[1])]
 
 
 #: A row of six channel flags as one byte (bit c: channel c + 1), its number of set bits and its lowest one.

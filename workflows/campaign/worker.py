@@ -39,16 +39,15 @@ _SYSTEMS: dict = {}
 #: detector's ``faulty[1..6]`` are added when it has them (:func:`record_columns`). The order
 #: makes each group the metrics read at once one stretch of columns, read as a view
 #: (:func:`workflows.evaluate.columns_at`): the truth, z and reference; the verdict; T and DF.
+_TRUTH = [f"sensors.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]
 _VERDICT = ["fdi.sensor", "fdi.alarm"]
 _STATISTIC = ["fdi.T"] + [f"fdi.DF[{i}]" for i in range(1, N_CHANNELS + 1)] + ["fdi.T_limit"]
-RECORD = ([f"sensors.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]
-          + [f"sensors.z[{i}]" for i in range(1, N_CHANNELS + 1)]
+RECORD = (_TRUTH + [f"sensors.z[{i}]" for i in range(1, N_CHANNELS + 1)]
           + [f"sensors.{s}" for s in CHANNELS]                 # the true values the sensors sampled
           + _VERDICT + _STATISTIC)
 FAULTY = [f"fdi.faulty[{i}]" for i in range(1, N_CHANNELS + 1)]
 #: The columns :func:`samples_of` reads, in its order.
 _SAMPLED = _STATISTIC[:-1]
-_TRUTH = [f"sensors.fault_active[{i}]" for i in range(1, N_CHANNELS + 1)]
 
 
 def record_columns(system) -> list[str]:
