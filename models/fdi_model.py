@@ -787,6 +787,27 @@ def _hand_over(post, priors, entered):
     return out
 
 
+def _sources(faulty, excluded, run, consistent, persistent, K_prev, P_):
+    """Channels whose observer every other observer adopts now (:func:`_adopt`).
+
+    A channel that has just entered the faulty set (its first ``n_confirm`` samples) with a
+    consistent observer and persistent evidence (the EWMA beyond the limit, not one wild
+    sample), when every other observer shows the fault in its innovation averages (``K``, as
+    they were before this sample) by ``K_adopt`` more than this one: an entry on ambiguous
+    evidence (an angle drifting or its velocity biased, a slow fault on another channel
+    integrated into this one) must not spread. And only a channel alone in the set, now and
+    at the last sample: the innovation averages of a channel in the set start afresh, so the
+    observer whose evidence was against *another* channel of the set looks the cleanest (a
+    10 sigma/s q1'' drift on the eval's tuning laps, seed 4, went {q1''} -> {q1'} -> {q1',
+    q1''}, and every observer adopted the q1' observer, which had integrated the drift: the
+    drift was named q1' and q1 on 99 % of its samples, and the alarm outlasted it by 0.5 s).
+    """
+    alone = [sum(faulty[i] + excluded[i] for i in range(NZ) if i != c) == 0 for c in range(NZ)]
+    return [faulty[c] * (run[c] < P_["n_confirm"]) * consistent[c] * persistent[c] * alone[c]
+            * (ca.mmin(ca.vertcat(*[K_prev[j] for j in range(NZ) if j != c])) - K_prev[c] >= P_["K_adopt"])
+            for c in range(NZ)]
+
+
 def _adopt(post, entered):
     """Every observer adopts the state of the observer of a channel that has just entered
     the faulty set with a consistent observer.
@@ -1304,17 +1325,9 @@ def fdi_model_block() -> Block:
     entered = [faulty[c] * (1 - excluded[c]) for c in range(NZ)]
     changed = sum(ca.fabs(faulty[c] - excluded[c]) for c in range(NZ)) > 0
     started = k + 1 > P_["anchor_start"]
-    # (only when every other observer shows the fault in its innovations clearly more than
-    # this one: an entry on ambiguous evidence, e.g. an angle drifting or its velocity biased,
-    # or a slow fault on another channel integrated into this one, must not spread)
-    # (and only on persistent evidence: the EWMA above the limit, the innovation averages as
-    # they were before this sample, not one wild sample)
     K_prev = [ca.mmax(ca.vertcat(*[st["g"][NG * j + i] ** 2 for i in range(NG)]))
               * (2 - P_["lambda_g"]) / P_["lambda_g"] for j in range(NZ)]
-    source = [faulty[c] * (st["run"][c] < P_["n_confirm"]) * consistent[c] * persistent[c]
-              * (ca.mmin(ca.vertcat(*[K_prev[j] for j in range(NZ) if j != c])) - K_prev[c]
-                 >= P_["K_adopt"])
-              for c in range(NZ)]
+    source = _sources(faulty, excluded, st["run"], consistent, persistent, K_prev, P_)
     post = _adopt(post, source)
     # observers misled by a fault that was never isolated, which has ended, adopt one that agrees
     misled, src = _misled(K, consistent, DF, faulty, excluded, P_)

@@ -21,7 +21,7 @@ from scipy.stats import binom
 
 from models import arm
 from models.channels import SIGMA_DEFAULT
-from models.fdi_model import (CalibrationError, _adopt_from_derivative, analytic_residuals,
+from models.fdi_model import (CalibrationError, _adopt_from_derivative, _sources, analytic_residuals,
                               calibrate_fdi_model, fdi_model_block, parameter_vector, run)
 
 SIGMA = np.array(SIGMA_DEFAULT)
@@ -162,19 +162,20 @@ def _no_latched_alarm(alarm):
     return runs.max(initial=0) < 3 and alarm.sum() <= _false_alarm_bound(alarm.size)
 
 
-@pytest.mark.parametrize("channel, size", [(2, 4.0), (3, 4.0), (4, 4.0),
-                                           pytest.param(5, 4.0, marks=pytest.mark.xfail(
-                                               strict=True, reason="known limit, see the module "
-                                               "docstring: an undetected 4-sigma bias on q2'' is "
-                                               "integrated by the observer without q2' into a "
-                                               "velocity error, q2' is excluded and the error "
-                                               "spreads"))])
+@pytest.mark.parametrize("channel, size, seeds", [(2, 4.0, 3), (3, 4.0, 3), (4, 4.0, 3),
+                                                  pytest.param(5, 4.0, 16, marks=pytest.mark.xfail(
+                                                      strict=True, reason="known limit, see the module "
+                                                      "docstring: an undetected 4-sigma bias on q2'' is "
+                                                      "integrated by the observer without q2' into a "
+                                                      "velocity error, q2' is excluded and the error "
+                                                      "spreads (7 of these 16 seeds)"))])
 def test_a_near_threshold_velocity_or_acceleration_fault_does_not_latch(block, lap, harness,
-                                                                        channel, size):
+                                                                        channel, size, seeds):
     """The issue's case: a 3-5 noise-std bias on a velocity or acceleration channel clears;
-    200 ms later no alarm is sustained on any channel."""
+    200 ms later no alarm is sustained on any channel. (The q2'' case runs 16 seeds: with
+    three its verdict turned on which three.)"""
     Z = np.stack([_noisy(lap, harness, 300 + s, [(channel, size * SIGMA[channel], ON, OFF)])[0]
-                  for s in range(3)])
+                  for s in range(seeds)])
     res = run(block, Z, lap["tau"])
     for r in range(Z.shape[0]):
         assert _no_latched_alarm(res["alarm"][r, OFF + RECOVERY:])
@@ -279,8 +280,9 @@ def test_an_angle_whose_velocity_is_out_too_stays_in_the_set_until_its_fault_end
 DRIFT_N = 600
 VELOCITY_DRIFTS = [(c, rate, window) for c in (2, 3) for rate in (5.0, 10.0)
                    for window in ((100, 250), (300, 450))]
-DRIFT_LATCHES = {(2, 5.0, (100, 250)): "seed 906", (2, 10.0, (100, 250)): "seed 900",
-                 (3, 5.0, (300, 450)): "seeds 900-902"}
+#: (a 5 sd/s drift on q1' from 100 in seed 906 and on q2' from 300 in seeds 900-902 latched
+#: too until an observer was handed to the others only for a channel alone in the set)
+DRIFT_LATCHES = {(2, 10.0, (100, 250)): "seed 900"}
 
 
 @pytest.fixture(scope="module")
@@ -384,6 +386,25 @@ def test_an_angle_drift_whose_residual_jumps_back_across_zero_has_ended(released
             continue
         assert res["faulty"][i, on:off, c].any(), f"z{c + 1} from {on}, seed {seed}: drift never named"
         assert _no_latched_alarm(res["alarm"][i, off + RECOVERY:]), f"z{c + 1} from {on}, seed {seed}"
+
+
+def test_an_observer_is_handed_to_the_others_only_for_a_channel_alone_in_the_set():
+    """The innovation averages of a channel in the set start afresh, so with another channel
+    in the set (now, or at the last sample) the observer that looks cleanest may be the one
+    whose evidence was against that channel: no hand-over then."""
+    P_ = {"n_confirm": 3, "K_adopt": 2.0}
+    K_prev = [5.0, 5.0, 0.5, 5.0, 5.0, 5.0]           # observer 3 the cleanest
+    ones, zeros = [1] * 6, [0] * 6
+
+    def sources(faulty, excluded):
+        return [bool(float(v)) for v in _sources(faulty, excluded, zeros, ones, ones, K_prev, P_)]
+
+    assert sources([0, 0, 1, 0, 0, 0], zeros) == [False, False, True, False, False, False]
+    assert not any(sources([0, 0, 1, 0, 1, 0], zeros))               # z5 entering with it
+    assert not any(sources([0, 0, 1, 0, 0, 0], [0, 0, 0, 0, 1, 0]))  # z5 leaving as it enters
+    assert not any(sources([0, 0, 1, 0, 1, 0], [0, 0, 1, 0, 0, 0]))  # z5 joining it
+    K_prev[2] = 4.0                                   # not clearly the cleanest: none alone either
+    assert not any(sources([0, 0, 1, 0, 0, 0], zeros))
 
 
 @pytest.fixture(scope="module")
