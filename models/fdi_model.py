@@ -257,7 +257,7 @@ Known limits (measured, see benchmarks/eval_fdi_model.py)
   for a few hundred ms (both say the integral of ``q'`` does not match ``q``),
   and so are a velocity drift and an acceleration bias; only gravity and the
   torque balance tell them apart. Drifts are isolated late (visible-sample
-  isolation 86-92 % on the worst channel, detection of z1 drifts 91-95 %), and
+  isolation 86-90 % on the worst channel, detection of z1 drifts 91-95 %), and
   in a few seeds the wrong channel's exclusion outlasts the fault (docs/FDI.md,
   *fdi_model against issue #9's targets*).
 - An undetected near-threshold bias on an acceleration channel is integrated
