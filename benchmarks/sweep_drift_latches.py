@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import eval_fdi_model as harness  # noqa: E402
 from models.fdi_model import fdi_model_block, run  # noqa: E402
+from workflows.evaluate import SUSTAIN, sustained_start  # noqa: E402
 
 N = 600
 RATES = (5.0, 10.0)
@@ -34,8 +35,8 @@ RECOVERY = 20       # samples (200 ms) after the drift before a sustained alarm 
 
 
 def _latched(alarm):
-    """A run of three alarmed samples anywhere in ``alarm``."""
-    return np.convolve(alarm.astype(int), np.ones(3, int), "valid").max(initial=0) >= 3
+    """A sustained alarm (``SUSTAIN`` alarmed samples in a row, evaluate's rule) in ``alarm``."""
+    return sustained_start(alarm, SUSTAIN) is not None
 
 
 def main(argv=None):

@@ -787,6 +787,12 @@ def _hand_over(post, priors, entered):
     return out
 
 
+def _innovation_peak(g, lc):
+    """``K``: the largest squared EWMA (weight ``lc``) of an observer's normalised innovations
+    ``g``, in units of its noise-only variance ``lc / (2 - lc)``."""
+    return ca.mmax(ca.vertcat(*[v**2 for v in g])) * (2 - lc) / lc
+
+
 def _sources(faulty, excluded, run, consistent, persistent, K_prev, P_):
     """Channels whose observer every other observer adopts now (:func:`_adopt`).
 
@@ -802,7 +808,8 @@ def _sources(faulty, excluded, run, consistent, persistent, K_prev, P_):
     q1''}, and every observer adopted the q1' observer, which had integrated the drift: the
     drift was named q1' and q1 on 99 % of its samples, and the alarm outlasted it by 0.5 s).
     """
-    alone = [sum(faulty[i] + excluded[i] for i in range(NZ) if i != c) == 0 for c in range(NZ)]
+    members = sum(faulty[i] + excluded[i] for i in range(NZ))
+    alone = [members - faulty[c] - excluded[c] == 0 for c in range(NZ)]
     return [faulty[c] * (run[c] < P_["n_confirm"]) * consistent[c] * persistent[c] * alone[c]
             * (ca.mmin(ca.vertcat(*[K_prev[j] for j in range(NZ) if j != c])) - K_prev[c] >= P_["K_adopt"])
             for c in range(NZ)]
@@ -1232,7 +1239,7 @@ def fdi_model_block() -> Block:
         g_j = [ca.if_else(first, 0, use[i] * ((1 - lc) * st["g"][NG * j + i] + lc * innov[i]))
                for i in range(NG)]
         g_new += g_j
-        K.append(ca.mmax(ca.vertcat(*[g**2 for g in g_j])) * (2 - lc) / lc)
+        K.append(_innovation_peak(g_j, lc))
         J.append(sum(g**2 for g in g_j) * (2 - lc) / lc)
         mid.append((xj, Pj))
         noise, sd2 = par["sigma"][j] ** 2, par["sigma"][j] ** 2 + variance
@@ -1325,8 +1332,7 @@ def fdi_model_block() -> Block:
     entered = [faulty[c] * (1 - excluded[c]) for c in range(NZ)]
     changed = sum(ca.fabs(faulty[c] - excluded[c]) for c in range(NZ)) > 0
     started = k + 1 > P_["anchor_start"]
-    K_prev = [ca.mmax(ca.vertcat(*[st["g"][NG * j + i] ** 2 for i in range(NG)]))
-              * (2 - P_["lambda_g"]) / P_["lambda_g"] for j in range(NZ)]
+    K_prev = [_innovation_peak([st["g"][NG * j + i] for i in range(NG)], P_["lambda_g"]) for j in range(NZ)]
     source = _sources(faulty, excluded, st["run"], consistent, persistent, K_prev, P_)
     post = _adopt(post, source)
     # observers misled by a fault that was never isolated, which has ended, adopt one that agrees
