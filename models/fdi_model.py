@@ -69,8 +69,8 @@ this sample (a fault appearing now elsewhere cannot disturb it);
 ``DF_j = max(nu_j^2, e_j^2 / v_j)`` with ``v_j`` the variance of ``e_j``
 (the noise share is averaged by the EWMA, the estimation error ``P_jj`` is
 not). ``T = max_j DF_j`` against ``T_limit``, the chi-square(1) quantile at
-``alpha / 12`` (Bonferroni over 2 tests x 6 channels; ``alpha`` = 3e-3 is the
-nominal rate for white Gaussian residuals; measured after start-up: 0 to
+``alpha / 12`` (Bonferroni over 2 tests x 6 channels; ``alpha`` = 2e-4 is the
+nominal rate for white Gaussian residuals, ``T_limit`` = 18.5; measured after start-up: 0 to
 3.5e-4 per sample on the fault-free laps). ``scale_j`` comes from
 :func:`calibrate_fdi_model` (``armcosim fit-fdi``). ``Q = sum_j DF_j``
 against the chi-square(6) quantile at ``alpha`` (reported only).
