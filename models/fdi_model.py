@@ -262,7 +262,12 @@ Known limits (measured, see benchmarks/eval_fdi_model.py)
   *fdi_model against issue #9's targets*).
 - An undetected near-threshold bias on an acceleration channel is integrated
   by the observer without the velocity of that joint; the velocity can then be
-  excluded instead and the error spreads (strict xfail in the tests).
+  excluded instead and the error spreads. An acceleration named the most likely
+  channel on the other observers' evidence now stays in the set (:func:`_isolate`):
+  on q2'' the alarm outlasts a 4-sigma bias in 1 of 16 seeds (8 before), a 5-sigma
+  one in 1 (4), a 3-sigma one in 10 (11); a 3-sigma q2' bias in 7 (integrated into
+  q2, which is then named: an angle drift reads the same); strict xfail in the
+  tests, figures from ``python benchmarks/sweep_near_threshold_biases.py``.
 - q2 and q2' faulty at once leave q2 pinned by the dynamics only: its estimate
   is the integral of the velocity's, which wanders by a few noise stds per
   second. A clear fault on a channel whose next derivative is in the set too
@@ -793,6 +798,12 @@ def _innovation_peak(g, lc):
     return ca.mmax(ca.vertcat(*[v**2 for v in g])) * (2 - lc) / lc
 
 
+def _clearly_cleanest(K_prev, c, margin):
+    """Whether observer ``c``'s innovation peak ``K`` is below every other observer's by
+    ``margin`` (it alone shows no sign of a fault on the channels it uses)."""
+    return ca.mmin(ca.vertcat(*[K_prev[j] for j in range(NZ) if j != c])) - K_prev[c] >= margin
+
+
 def _sources(faulty, excluded, run, consistent, persistent, K_prev, P_):
     """Channels whose observer every other observer adopts now (:func:`_adopt`).
 
@@ -811,8 +822,7 @@ def _sources(faulty, excluded, run, consistent, persistent, K_prev, P_):
     members = sum(faulty[i] + excluded[i] for i in range(NZ))
     alone = [members - faulty[c] - excluded[c] == 0 for c in range(NZ)]
     return [faulty[c] * (run[c] < P_["n_confirm"]) * consistent[c] * persistent[c] * alone[c]
-            * (ca.mmin(ca.vertcat(*[K_prev[j] for j in range(NZ) if j != c])) - K_prev[c] >= P_["K_adopt"])
-            for c in range(NZ)]
+            * _clearly_cleanest(K_prev, c, P_["K_adopt"]) for c in range(NZ)]
 
 
 def _adopt(post, entered):
@@ -1008,7 +1018,8 @@ def _argmax(values):
     return best
 
 
-def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, T_stay, alarm):
+def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, T_stay, alarm,
+             sensor_prev, K_prev, K_adopt):
     """The faulty set and the most likely channel.
 
     The most likely channel is the hypothesis that explains the data best:
@@ -1030,12 +1041,34 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
     less well, e.g. an angle whose velocity is out too only through the
     dynamics, and a clear fault is kept on weaker evidence than it took to
     raise it; it ends with the step back, see "Recovery"); while one does,
-    the most likely channel is chosen among those. A frozen channel (its reading
-    repeats exactly) is in the set, and is the most likely one (the frozen one
-    with the largest DF, if several are).
+    the most likely channel is chosen among those.
+
+    *Named on the others' evidence.* An acceleration can be the most likely channel while
+    its own ``DF`` is below the limit: an undetected bias of 4-5 noise stds on q2'' (its
+    observer knows q2'' to about 1.5 noise variances without it) is integrated by the
+    observer without q2' into a velocity error, q2' raises the alarm, and the observer
+    without q2'' is the consistent one. Once the acceleration is in the set every observer
+    drops its innovations on it (they start afresh), so the evidence that named it is gone
+    at the next sample, where it would leave the set and the velocity take its place (then
+    every observer integrates the bias, and the alarm outlasted it by about 1 s). So an
+    acceleration that was the most likely channel at the last sample stays in the set while
+    it is a candidate (``DF`` above ``T_candidate``) and its observer is clearly the
+    cleanest (``K`` below every other observer's by ``K_adopt``, as they were before this
+    sample); the velocity then enters beside it and adopts its observer
+    (:func:`_adopt_from_derivative`). Only for accelerations: the same rule on velocities
+    (a velocity drift reads like an acceleration bias of a tenth of its rate) and angles
+    kept near-threshold angle biases in the set after they ended (docs/NOTES.md).
+
+    A frozen channel (its reading repeats exactly) is in the set, and is the most likely
+    one (the frozen one with the largest DF, if several are).
     """
     above = [DF[j] > T_limit for j in range(NZ)]
     kept = [excluded[j] * (DF[j] > ca.if_else(strong[j], T_stay, T_limit)) for j in range(NZ)]
+    # (an acceleration named the most likely channel at the last sample, whose observer is clearly
+    # the cleanest, stays while it is a candidate: see "named on the others' evidence" above)
+    kept = [ca.logic_or(kept[j], excluded[j] * (sensor_prev == j + 1) * (DF[j] > T_candidate)
+                        * _clearly_cleanest(K_prev, j, K_adopt)) if ORDER[j] == 2 else kept[j]
+            for j in range(NZ)]
     # (a clear fault on a channel whose next derivative is in the set too stays: its estimate is
     # then the integral of the derivative's estimate, which wanders, and its residual fading is
     # no sign of recovery; it ends with its step back, or when re-tested. Only in a set of two:
@@ -1306,8 +1339,10 @@ def fdi_model_block() -> Block:
         T > T_limit, sum(excluded[j] * strong[j] * (DF[j] > T_stay) for j in range(NZ)) > 0),
         sum(frozen) > 0)
     consistent = [ca.logic_and(C[j] <= P_["C_limit"], K[j] <= P_["K_limit"]) for j in range(NZ)]
+    # (the observers' innovation peaks before this sample: an exclusion restarts them)
+    K_prev = [_innovation_peak([st["g"][NG * j + i] for i in range(NG)], P_["lambda_g"]) for j in range(NZ)]
     faulty, sensor = _isolate(DF, consistent, J, excluded, strong, frozen, T_limit,
-                              P_["T_candidate"], T_stay, alarm)
+                              P_["T_candidate"], T_stay, alarm, st["sensor"], K_prev, P_["K_adopt"])
     # 3. the channels, without those judged faulty now (a fault found on this sample does not
     #    enter any observer)
     post = []
@@ -1332,7 +1367,6 @@ def fdi_model_block() -> Block:
     entered = [faulty[c] * (1 - excluded[c]) for c in range(NZ)]
     changed = sum(ca.fabs(faulty[c] - excluded[c]) for c in range(NZ)) > 0
     started = k + 1 > P_["anchor_start"]
-    K_prev = [_innovation_peak([st["g"][NG * j + i] for i in range(NG)], P_["lambda_g"]) for j in range(NZ)]
     source = _sources(faulty, excluded, st["run"], consistent, persistent, K_prev, P_)
     post = _adopt(post, source)
     # observers misled by a fault that was never isolated, which has ended, adopt one that agrees

@@ -21,7 +21,7 @@ from scipy.stats import binom
 
 from models import arm
 from models.channels import SIGMA_DEFAULT
-from models.fdi_model import (CalibrationError, _adopt_from_derivative, _sources, analytic_residuals,
+from models.fdi_model import (CalibrationError, _adopt_from_derivative, _isolate, _sources, analytic_residuals,
                               calibrate_fdi_model, fdi_model_block, parameter_vector, run)
 
 SIGMA = np.array(SIGMA_DEFAULT)
@@ -168,7 +168,9 @@ def _no_latched_alarm(alarm):
                                                       "docstring: an undetected 4-sigma bias on q2'' is "
                                                       "integrated by the observer without q2' into a "
                                                       "velocity error, q2' is excluded and the error "
-                                                      "spreads (7 of these 16 seeds)"))])
+                                                      "spreads (seed 303 of these 16; 7 before an "
+                                                      "acceleration named on the others' evidence "
+                                                      "stayed in the set)"))])
 def test_a_near_threshold_velocity_or_acceleration_fault_does_not_latch(block, lap, harness,
                                                                         channel, size, seeds):
     """The issue's case: a 3-5 noise-std bias on a velocity or acceleration channel clears;
@@ -405,6 +407,33 @@ def test_an_observer_is_handed_to_the_others_only_for_a_channel_alone_in_the_set
     assert not any(sources([0, 0, 1, 0, 1, 0], [0, 0, 1, 0, 0, 0]))  # z5 joining it
     K_prev[2] = 4.0                                   # not clearly the cleanest: none alone either
     assert not any(sources([0, 0, 1, 0, 0, 0], zeros))
+
+
+def test_an_acceleration_named_on_the_others_evidence_stays_in_the_set():
+    """q2'' named the most likely channel at the last sample while its own DF is below the
+    limit (its observer the one consistent: q2' raised the alarm): it stays while it is a
+    candidate and its observer is clearly the cleanest, and q2' enters beside it; without
+    that evidence, or for a velocity, the smallest J decides as before."""
+    T_limit, T_candidate, T_stay, K_adopt = 18.5, 4.0, 5.6, 2.0
+    ones, zeros = [1] * 6, [0] * 6
+    J = [5.0, 5.0, 5.0, 2.0, 5.0, 3.0]               # the exclusion wiped the evidence: q2' looks best
+
+    def isolate(DF, excluded, sensor_prev, K_prev):
+        faulty, best = _isolate(DF, ones, J, excluded, zeros, zeros, T_limit, T_candidate, T_stay, 1,
+                                sensor_prev, K_prev, K_adopt)
+        return [bool(float(f)) for f in faulty], int(float(best))
+
+    clean6 = [30.0, 30.0, 30.0, 30.0, 30.0, 1.0]
+    DF = [0.5, 0.3, 1.0, 25.0, 0.4, 9.0]             # q2' above the limit, q2'' a candidate only
+    q2dd = [0, 0, 0, 0, 0, 1]
+    assert isolate(DF, q2dd, 6, clean6) == ([False, False, False, True, False, True], 6)
+    assert isolate(DF, q2dd, 6, [30.0] * 5 + [29.0]) == ([False, False, False, True, False, False], 4)
+    assert isolate(DF[:5] + [3.0], q2dd, 6, clean6) == ([False, False, False, True, False, False], 4)
+    # a velocity named so does not stay: q2' in the set on J, q2 above the limit
+    clean4 = [30.0, 30.0, 30.0, 1.0, 30.0, 30.0]
+    DF_v = [0.5, 25.0, 1.0, 9.0, 0.4, 0.3]
+    J[1], J[3] = 2.0, 3.0
+    assert isolate(DF_v, [0, 0, 0, 1, 0, 0], 4, clean4) == ([False, True, False, False, False, False], 2)
 
 
 @pytest.fixture(scope="module")
