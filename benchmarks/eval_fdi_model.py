@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import difflib
 import hashlib
 import json
 import sys
@@ -515,6 +516,10 @@ def main(argv=None):
     args = ap.parse_args(argv)
     t0 = time.time()
     sets = {s.name: s for s in (TUNING, HELD_OUT)}
+    unknown = [n for n in args.sets.split(",") if n not in sets]
+    if unknown:
+        ap.error(f"--sets {args.sets!r}: no set {', '.join(map(repr, unknown))}; the sets are "
+                 f"{', '.join(sets)}")
     chosen = [sets[n] for n in args.sets.split(",")]
     algorithms = args.algorithms.split(",")
     kinds, channels = list(KINDS), list(range(6))
@@ -530,11 +535,10 @@ def main(argv=None):
     print("Jacobi figures are aligned to the master's one-sample input latency (see metrics_of); "
           "the key figures as recorded follow each Jacobi table.")
     block = fdi_model_block()
+    overrides = detector_overrides(ap, args.set, block, prefix="fdi.")
     params = calibration(args.cache)
     print("calibration (fit-fdi's laps):", {k: round(v, 4) for k, v in params.items()})
-    for kv in args.set:
-        name, _, value = kv.partition("=")
-        params[name.removeprefix("fdi.")] = float(value)
+    params.update(overrides)
     failed, report = [], {"params": params}
     for set_ in chosen:
         for algorithm in algorithms:
@@ -566,6 +570,30 @@ def main(argv=None):
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(report, indent=1, default=float))
     return failed
+
+
+def detector_overrides(parser, items, block, prefix=""):
+    """``{name: value}`` from ``--set [prefix]NAME=VALUE`` items, checked against ``block``'s
+    parameters; a malformed item or an unknown name ends the program through ``parser.error``
+    (exit 2, the item and what would fix it)."""
+    names = [v.name for v in block.parameters]
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        name = name.strip().removeprefix(prefix)
+        try:
+            number = float(value)
+        except ValueError:
+            number = None
+        if not sep or number is None:
+            parser.error(f"--set {item!r}: expected {prefix}NAME=NUMBER, e.g. --set {prefix}alpha=1e-4")
+        if name not in names:
+            close = difflib.get_close_matches(name, names, n=3)
+            parser.error(f"--set {item!r}: {block.name} has no parameter {name!r}"
+                         + (f" (did you mean {', '.join(close)}?)" if close
+                            else "; its parameters are listed in docs/blocks.md"))
+        out[name] = number
+    return out
 
 
 def replace_seeds(set_, seeds):

@@ -46,10 +46,7 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override a detector parameter")
     args = ap.parse_args(argv)
-    params = {}
-    for kv in args.set:
-        name, _, value = kv.partition("=")
-        params[name] = float(value)
+    params = harness.detector_overrides(ap, args.set, fdi_model_block())
     t0 = time.time()
     lap = harness.simulate_lap(n_samples=N)
     t = np.arange(N) * harness.TS

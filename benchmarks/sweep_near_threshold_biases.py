@@ -59,13 +59,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.seeds < 1:
         ap.error(f"--seeds {args.seeds}: give at least 1")
-    params = {}
-    for kv in args.set:
-        name, sep, value = kv.partition("=")
-        try:
-            params[name] = float(value)
-        except ValueError:
-            ap.error(f"--set {kv!r}: expected NAME=NUMBER, e.g. --set alpha=1e-4")
+    params = harness.detector_overrides(ap, args.set, fdi_model_block())
     t0 = time.time()
     lap = harness.simulate_lap(n_samples=N)
     sigma = np.asarray(harness.SIGMA)

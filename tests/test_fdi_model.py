@@ -938,3 +938,22 @@ def test_calibration_subsamples_and_refuses_short_records(lap, harness):
     with pytest.raises(CalibrationError, match=r"record 0 has 5 samples, needs more than 50 "
                                                r"\(the start-up window skip = 0.5 s is left out\)"):
         calibrate_fdi_model([short])
+
+
+@pytest.mark.parametrize("item, message", [
+    ("fdi.alhpa=1e-4", r"fdi_model has no parameter 'alhpa' \(did you mean alpha\?\)"),
+    ("fdi.nosuch=1", r"no parameter 'nosuch'; its parameters are listed in docs/blocks.md"),
+    ("fdi.alpha", r"expected fdi.NAME=NUMBER, e.g. --set fdi.alpha=1e-4"),
+    ("fdi.alpha=often", r"expected fdi.NAME=NUMBER"),
+])
+def test_the_benchmarks_refuse_an_unknown_or_malformed_override(harness, block, capsys, item, message):
+    """``--set`` of eval_fdi_model and the sweeps: a clear error and exit 2, not a KeyError
+    from deep inside the replay."""
+    import argparse
+    parser = argparse.ArgumentParser(prog="eval_fdi_model.py")
+    with pytest.raises(SystemExit) as stop:
+        harness.detector_overrides(parser, [item], block, prefix="fdi.")
+    assert stop.value.code == 2
+    assert re.search(message, capsys.readouterr().err)
+    assert harness.detector_overrides(parser, ["fdi.alpha=1e-4", "accommodate=0"], block,
+                                      prefix="fdi.") == {"alpha": 1e-4, "accommodate": 0.0}
