@@ -263,11 +263,12 @@ Known limits (measured, see benchmarks/eval_fdi_model.py)
 - An undetected near-threshold bias on an acceleration channel is integrated
   by the observer without the velocity of that joint; the velocity can then be
   excluded instead and the error spreads. An acceleration named the most likely
-  channel on the other observers' evidence now stays in the set (:func:`_isolate`):
-  on q2'' the alarm outlasts a 4-sigma bias in 1 of 16 seeds (8 before), a 5-sigma
-  one in 1 (4), a 3-sigma one in 10 (11); a 3-sigma q2' bias in 7 (integrated into
-  q2, which is then named: an angle drift reads the same); strict xfail in the
-  tests, figures from ``python benchmarks/sweep_near_threshold_biases.py``.
+  channel on the other observers' evidence now stays in the set, and is a candidate
+  on that evidence alone (:func:`_isolate`): on q2'' the alarm outlasts a 4-sigma
+  bias in 1 of 16 seeds (8 before), a 5-sigma one in 1 (4), a 3-sigma one in 4 (11);
+  a 3-sigma q2' bias in 7 (integrated into q2, which is then named: an angle drift
+  reads the same); strict xfail in the tests, figures from ``python
+  benchmarks/sweep_near_threshold_biases.py``.
 - q2 and q2' faulty at once leave q2 pinned by the dynamics only: its estimate
   is the integral of the velocity's, which wanders by a few noise stds per
   second. A clear fault on a channel whose next derivative is in the set too
@@ -1019,11 +1020,12 @@ def _argmax(values):
 
 
 def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, T_stay, alarm,
-             sensor_prev, K_prev, K_adopt):
+             sensor_prev, K_prev, K_adopt, started=1):
     """The faulty set and the most likely channel.
 
     The most likely channel is the hypothesis that explains the data best:
-    among the candidates (``DF_j`` above ``T_candidate``: the data speak
+    among the candidates (``DF_j`` above ``T_candidate``, or an acceleration named on the
+    others' evidence, below: the data speak
     against the channel at all), the one whose observer's innovations on the
     channels it uses are the most consistent (smallest ``J_j``, the sum of
     their squared averages). Under a fault on channel c every observer but c's
@@ -1043,19 +1045,23 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
     raise it; it ends with the step back, see "Recovery"); while one does,
     the most likely channel is chosen among those.
 
-    *Named on the others' evidence.* An acceleration can be the most likely channel while
-    its own ``DF`` is below the limit: an undetected bias of 4-5 noise stds on q2'' (its
-    observer knows q2'' to about 1.5 noise variances without it) is integrated by the
-    observer without q2' into a velocity error, q2' raises the alarm, and the observer
-    without q2'' is the consistent one. Once the acceleration is in the set every observer
-    drops its innovations on it (they start afresh), so the evidence that named it is gone
-    at the next sample, where it would leave the set and the velocity take its place (then
-    every observer integrates the bias, and the alarm outlasted it by about 1 s). So an
-    acceleration that was the most likely channel at the last sample stays in the set while
-    it is a candidate (``DF`` above ``T_candidate``) and its observer is clearly the
-    cleanest (``K`` below every other observer's by ``K_adopt``, as they were before this
-    sample); the velocity then enters beside it and adopts its observer
-    (:func:`_adopt_from_derivative`). Only for accelerations: the same rule on velocities
+    *Named on the others' evidence.* An acceleration's own residual is its weakest evidence
+    (its observer knows q'' to about 1.5 noise variances without it): an undetected bias of
+    3-5 noise stds on q2'' is integrated by the observer without q2' into a velocity error,
+    q2' raises the alarm, and what points at q2'' is that its observer alone shows no
+    persistent innovation (``K``) while every other one does. So an acceleration whose
+    observer is clearly the cleanest (``K`` below every other observer's by ``K_adopt``, as
+    they were before this sample) is a candidate whatever its ``DF``. And once the
+    acceleration is in the set every observer drops its innovations on it (they start
+    afresh), so the evidence that named it is gone at the next sample, where it would leave
+    the set and the velocity take its place (then every observer integrates the bias, and
+    the alarm outlasted it by about 1 s): an acceleration that was the most likely channel at
+    the last sample stays in the set while it is a candidate and its observer is still
+    clearly the cleanest; the velocity then enters beside it and adopts its observer
+    (:func:`_adopt_from_derivative`). Only after the start-up (``anchor_start``: before it the
+    innovation averages carry the start transient; the shipped scenarios' q2 bias from the
+    first sample was named q1'' on its first alarmed sample). Only for accelerations: the
+    same rules on velocities
     (a velocity drift reads like an acceleration bias of a tenth of its rate) and angles
     kept near-threshold angle biases in the set after they ended (docs/NOTES.md).
 
@@ -1066,8 +1072,12 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
     kept = [excluded[j] * (DF[j] > ca.if_else(strong[j], T_stay, T_limit)) for j in range(NZ)]
     # (an acceleration named the most likely channel at the last sample, whose observer is clearly
     # the cleanest, stays while it is a candidate: see "named on the others' evidence" above)
-    kept = [ca.logic_or(kept[j], excluded[j] * (sensor_prev == j + 1) * (DF[j] > T_candidate)
-                        * _clearly_cleanest(K_prev, j, K_adopt)) if ORDER[j] == 2 else kept[j]
+    # (an acceleration whose observer is clearly the cleanest is a candidate whatever its own DF,
+    # and once named the most likely channel stays while it is one: see "named on the others'
+    # evidence" above)
+    cleanest = [started * _clearly_cleanest(K_prev, j, K_adopt) if ORDER[j] == 2 else 0 for j in range(NZ)]
+    candidate = [ca.logic_or(DF[j] > T_candidate, cleanest[j]) for j in range(NZ)]
+    kept = [ca.logic_or(kept[j], excluded[j] * (sensor_prev == j + 1) * candidate[j] * cleanest[j])
             for j in range(NZ)]
     # (a clear fault on a channel whose next derivative is in the set too stays: its estimate is
     # then the integral of the derivative's estimate, which wanders, and its residual fading is
@@ -1078,7 +1088,7 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
             for j, d in ((j, _next_derivative(j)) for j in range(NZ))]
     # (while a channel of the set is kept, the most likely one is one of them)
     held = sum(kept) > 0
-    cost = [ca.if_else(ca.if_else(held, kept[j], DF[j] > T_candidate), J[j], 1e30)
+    cost = [ca.if_else(ca.if_else(held, kept[j], candidate[j]), J[j], 1e30)
             for j in range(NZ)]
     any_candidate = ca.mmin(ca.vertcat(*cost)) < 1e29
     best = alarm * ca.if_else(sum(frozen) > 0, _argmax([frozen[j] * (1 + DF[j]) for j in range(NZ)]),
@@ -1342,7 +1352,8 @@ def fdi_model_block() -> Block:
     # (the observers' innovation peaks before this sample: an exclusion restarts them)
     K_prev = [_innovation_peak([st["g"][NG * j + i] for i in range(NG)], P_["lambda_g"]) for j in range(NZ)]
     faulty, sensor = _isolate(DF, consistent, J, excluded, strong, frozen, T_limit,
-                              P_["T_candidate"], T_stay, alarm, st["sensor"], K_prev, P_["K_adopt"])
+                              P_["T_candidate"], T_stay, alarm, st["sensor"], K_prev, P_["K_adopt"],
+                              k + 1 > P_["anchor_start"])
     # 3. the channels, without those judged faulty now (a fault found on this sample does not
     #    enter any observer)
     post = []

@@ -411,14 +411,14 @@ def test_an_observer_is_handed_to_the_others_only_for_a_channel_alone_in_the_set
 
 def test_an_acceleration_named_on_the_others_evidence_stays_in_the_set():
     """q2'' named the most likely channel at the last sample while its own DF is below the
-    limit (its observer the one consistent: q2' raised the alarm): it stays while it is a
-    candidate and its observer is clearly the cleanest, and q2' enters beside it; without
-    that evidence, or for a velocity, the smallest J decides as before."""
+    limit (its observer the one consistent: q2' raised the alarm): it stays while its
+    observer is clearly the cleanest, whatever its DF, and q2' enters beside it; without that
+    evidence, or for a velocity, the smallest J among the DF candidates decides as before."""
     T_limit, T_candidate, T_stay, K_adopt = 18.5, 4.0, 5.6, 2.0
     ones, zeros = [1] * 6, [0] * 6
     J = [5.0, 5.0, 5.0, 2.0, 5.0, 3.0]               # the exclusion wiped the evidence: q2' looks best
 
-    def isolate(DF, excluded, sensor_prev, K_prev):
+    def isolate(DF, excluded, sensor_prev, K_prev, J=J):
         faulty, best = _isolate(DF, ones, J, excluded, zeros, zeros, T_limit, T_candidate, T_stay, 1,
                                 sensor_prev, K_prev, K_adopt)
         return [bool(float(f)) for f in faulty], int(float(best))
@@ -428,7 +428,12 @@ def test_an_acceleration_named_on_the_others_evidence_stays_in_the_set():
     q2dd = [0, 0, 0, 0, 0, 1]
     assert isolate(DF, q2dd, 6, clean6) == ([False, False, False, True, False, True], 6)
     assert isolate(DF, q2dd, 6, [30.0] * 5 + [29.0]) == ([False, False, False, True, False, False], 4)
-    assert isolate(DF[:5] + [3.0], q2dd, 6, clean6) == ([False, False, False, True, False, False], 4)
+    assert isolate(DF[:5] + [0.5], q2dd, 6, clean6) == ([False, False, False, True, False, True], 6)
+    # ... and, outside the set, it is a candidate on that evidence alone (the smallest J wins)
+    J_q2dd = J[:5] + [1.0]
+    assert isolate(DF[:5] + [0.5], zeros, 0, clean6, J_q2dd) == ([False, False, False, False, False, True], 6)
+    assert isolate(DF[:5] + [0.5], zeros, 0, [30.0] * 5 + [29.0], J_q2dd) == (
+        [False, False, False, True, False, False], 4)
     # a velocity named so does not stay: q2' in the set on J, q2 above the limit
     clean4 = [30.0, 30.0, 30.0, 1.0, 30.0, 30.0]
     DF_v = [0.5, 25.0, 1.0, 9.0, 0.4, 0.3]
