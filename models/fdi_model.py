@@ -1061,24 +1061,21 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
     (:func:`_adopt_from_derivative`). Only after the start-up (``anchor_start``: before it the
     innovation averages carry the start transient; the shipped scenarios' q2 bias from the
     first sample was named q1'' on its first alarmed sample). Only for accelerations: the
-    same rules on velocities
-    (a velocity drift reads like an acceleration bias of a tenth of its rate) and angles
-    kept near-threshold angle biases in the set after they ended (docs/NOTES.md).
+    same rules on velocities (a velocity drift reads like an acceleration bias of a tenth of
+    its rate) and angles kept near-threshold angle biases in the set after they ended
+    (docs/NOTES.md).
 
     A frozen channel (its reading repeats exactly) is in the set, and is the most likely
     one (the frozen one with the largest DF, if several are).
     """
     above = [DF[j] > T_limit for j in range(NZ)]
     kept = [excluded[j] * (DF[j] > ca.if_else(strong[j], T_stay, T_limit)) for j in range(NZ)]
-    # (an acceleration named the most likely channel at the last sample, whose observer is clearly
-    # the cleanest, stays while it is a candidate: see "named on the others' evidence" above)
     # (an acceleration whose observer is clearly the cleanest is a candidate whatever its own DF,
-    # and once named the most likely channel stays while it is one: see "named on the others'
-    # evidence" above)
+    # and, named the most likely channel at the last sample, stays in the set while it is so:
+    # see "named on the others' evidence" above)
     cleanest = [started * _clearly_cleanest(K_prev, j, K_adopt) if ORDER[j] == 2 else 0 for j in range(NZ)]
     candidate = [ca.logic_or(DF[j] > T_candidate, cleanest[j]) for j in range(NZ)]
-    kept = [ca.logic_or(kept[j], excluded[j] * (sensor_prev == j + 1) * candidate[j] * cleanest[j])
-            for j in range(NZ)]
+    kept = [ca.logic_or(kept[j], excluded[j] * (sensor_prev == j + 1) * cleanest[j]) for j in range(NZ)]
     # (a clear fault on a channel whose next derivative is in the set too stays: its estimate is
     # then the integral of the derivative's estimate, which wanders, and its residual fading is
     # no sign of recovery; it ends with its step back, or when re-tested. Only in a set of two:
