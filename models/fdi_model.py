@@ -1348,9 +1348,9 @@ def fdi_model_block() -> Block:
     consistent = [ca.logic_and(C[j] <= P_["C_limit"], K[j] <= P_["K_limit"]) for j in range(NZ)]
     # (the observers' innovation peaks before this sample: an exclusion restarts them)
     K_prev = [_innovation_peak([st["g"][NG * j + i] for i in range(NG)], P_["lambda_g"]) for j in range(NZ)]
+    started = k + 1 > P_["anchor_start"]
     faulty, sensor = _isolate(DF, consistent, J, excluded, strong, frozen, T_limit,
-                              P_["T_candidate"], T_stay, alarm, st["sensor"], K_prev, P_["K_adopt"],
-                              k + 1 > P_["anchor_start"])
+                              P_["T_candidate"], T_stay, alarm, st["sensor"], K_prev, P_["K_adopt"], started)
     # 3. the channels, without those judged faulty now (a fault found on this sample does not
     #    enter any observer)
     post = []
@@ -1374,7 +1374,6 @@ def fdi_model_block() -> Block:
     # present from the start, which the others followed)
     entered = [faulty[c] * (1 - excluded[c]) for c in range(NZ)]
     changed = sum(ca.fabs(faulty[c] - excluded[c]) for c in range(NZ)) > 0
-    started = k + 1 > P_["anchor_start"]
     source = _sources(faulty, excluded, st["run"], consistent, persistent, K_prev, P_)
     post = _adopt(post, source)
     # observers misled by a fault that was never isolated, which has ended, adopt one that agrees
