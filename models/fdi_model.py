@@ -140,7 +140,11 @@ every observer, and the velocity's step is taken as its own fault's end
 (:func:`_derivative_stepped`; measured, held-out set under Jacobi, q2' drift: false
 alarms outside the post-fault window 11.8 -> 0 %, post-fault 22.1 -> 7.5 %; on the
 tests' 6 s lap, seeds 920-935, 5-20 sigma/s drifts on q1' and q2', both timings: runs
-whose alarm outlasts the drift 27 -> 16 of 288, isolation during it unchanged).
+whose alarm outlasts the drift 27 -> 16 of 288, isolation during it unchanged). A rate's
+fault too small to step back beyond the noise (a 3-sigma q2' bias integrated into q2) ends
+with the rate's residual average settling beyond the limit on the angle's side: the same
+re-test (near-threshold biases whose alarm outlasted them 37 -> 28 of 576 runs, rate drifts
+47 -> 28 of 576).
 
 Frozen readings: a channel whose reading repeats its last value exactly at
 ``n_frozen`` (3) consecutive samples while other channels deliver new ones is
@@ -265,9 +269,10 @@ Known limits (measured, see benchmarks/eval_fdi_model.py)
   excluded instead and the error spreads. An acceleration named the most likely
   channel on the other observers' evidence now stays in the set, and is a candidate
   on that evidence alone (:func:`_isolate`): on q2'' the alarm outlasts a 4-sigma
-  bias in 1 of 16 seeds (8 before), a 5-sigma one in 1 (4), a 3-sigma one in 4 (11);
-  a 3-sigma q2' bias in 7 (integrated into q2, which is then named: an angle drift
-  reads the same); strict xfail in the tests, figures from ``python
+  bias in 1 of 16 seeds (8 before), a 5-sigma one in 1 (4), a 3-sigma one in 0 (11);
+  a 3-sigma q2' bias in 4 (7 before its end re-tested the angle, see "A derivative's
+  fault seen in its integral": integrated into q2, which is then named, and learnt
+  partly before it ends); strict xfail in the tests, figures from ``python
   benchmarks/sweep_near_threshold_biases.py``.
 - q2 and q2' faulty at once leave q2 pinned by the dynamics only: its estimate
   is the integral of the velocity's, which wanders by a few noise stds per
@@ -882,7 +887,7 @@ def _adopt_from_derivative(post, faulty, entered, strong):
                                  * (1 - strong[j])) for c in _derivatives(j)] for j in range(NZ)])
 
 
-def _derivative_stepped(nu, nu_prev, excluded, sharp, frozen, T_limit):
+def _derivative_stepped(nu, nu_prev, ze_prev, excluded, sharp, frozen, run, settle, T_limit):
     """A derivative's drift that ended: its integral's exclusion re-tested.
 
     The observer without an angle integrates its joint's velocity: under a slow velocity
@@ -903,6 +908,17 @@ def _derivative_stepped(nu, nu_prev, excluded, sharp, frozen, T_limit):
     only jumps on noise, measured to re-test a q1 drift on its acceleration's noise when
     every higher derivative was allowed).
 
+    A smaller fault of the derivative ends without a jump beyond the noise (a 3-sigma bias on
+    q2', too small to be named itself, integrated into q2, which was named): its residual
+    *average* (``ze``, at the last sample) then settles beyond the limit on the side of the
+    lower channel's (the integral stays, the rate's offset has gone; while the rate's fault is
+    on, its average is near zero or on the other side). The same re-test then, once the lower
+    channel has been in the set for ``settle`` samples (the average has forgotten the samples
+    before its entry, when it could lie on either side). Measured: near-threshold biases
+    (``benchmarks/sweep_near_threshold_biases.py``) whose alarm outlasted them 37 -> 28 of 576
+    runs, 5 and 10 sigma/s rate drifts (``sweep_drift_latches.py``) 47 -> 28 of 576, under
+    either timing.
+
     Returns per channel whether it is re-tested as the lower one, and as the derivative.
     """
     lower, upper = [0] * NZ, [0] * NZ
@@ -910,9 +926,17 @@ def _derivative_stepped(nu, nu_prev, excluded, sharp, frozen, T_limit):
         c = _next_derivative(j)
         if c is not None:
             lower[j] = upper[c] = (excluded[j] * (1 - sharp[j]) * (1 - frozen[c])
-                                   * ((nu[c] - nu_prev[c]) ** 2 > 1.5 * T_limit)
-                                   * (nu_prev[c] * nu[j] < 0) * (nu[c] * nu[j] > 0))
+                                   * ca.logic_or(((nu[c] - nu_prev[c]) ** 2 > 1.5 * T_limit)
+                                                 * (nu_prev[c] * nu[j] < 0) * (nu[c] * nu[j] > 0),
+                                                 (run[j] >= settle) * (ze_prev[c] ** 2 > T_limit)
+                                                 * (ze_prev[c] * ze_prev[j] > 0)))
     return lower, upper
+
+
+def _forgotten(lam, share=0.03):
+    """Samples after which an EWMA of weight ``lam`` keeps less than ``share`` of what it held
+    (10 at ``lambda`` = 0.3)."""
+    return ca.log(share) / ca.log(1 - lam)
 
 
 def _angle_steps(zin, mid, priors, excluded, frozen, during, T_limit, par):
@@ -1268,7 +1292,8 @@ def fdi_model_block() -> Block:
     # (every normalised residual first: a derivative's drift that ends re-tests its integral's
     # exclusion, _derivative_stepped)
     nu_step = [inn[2] / (scale[c] * ca.sqrt(par["sigma"][c] ** 2 + inn[3])) for c, inn in enumerate(innovations)]
-    retest_lower, retest_upper = _derivative_stepped(nu_step, st["nu"], excluded, st["sharp"], frozen, T_limit)
+    retest_lower, retest_upper = _derivative_stepped(nu_step, st["nu"], st["ze"], excluded, st["sharp"], frozen,
+                                                     st["run"], _forgotten(lam), T_limit)
     for j in range(NZ):
         xj, Pj, residual, variance, nis, innov = innovations[j]
         # the signed innovations' EWMA: a slow fault on a channel the observer uses shows as a

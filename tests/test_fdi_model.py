@@ -390,6 +390,37 @@ def test_an_angle_drift_whose_residual_jumps_back_across_zero_has_ended(released
         assert _no_latched_alarm(res["alarm"][i, off + RECOVERY:]), f"z{c + 1} from {on}, seed {seed}"
 
 
+#: faults on a rate (channel, size, window, kind: a bias in noise stds or a drift in noise stds
+#: per second) whose alarm outlasted them in these seeds before an excluded angle or velocity was
+#: re-tested on its next derivative's residual average settling on its side (_derivative_stepped):
+#: the rate's fault, too small to be named itself, was integrated into the lower channel, which
+#: was named and kept until max_exclusion. The sweeps (benchmarks/sweep_near_threshold_biases.py,
+#: sweep_drift_latches.py, seeds 300-315 and 920-935) latched in 37 and 47 of 576 runs then, 28 now
+RELEASED_RATE_FAULTS = {(3, 3.0, (150, 230), "bias"): (301, 308, 314), (3, 4.0, (150, 230), "bias"): (308,),
+                        (3, 3.0, (300, 420), "bias"): (302,), (5, 3.0, (150, 230), "bias"): (307, 309, 312),
+                        (3, 5.0, (300, 420), "drift"): (920, 925, 927), (5, 5.0, (70, 150), "drift"): (921, 930)}
+
+
+def test_a_rate_fault_integrated_into_the_lower_channel_releases_it_when_it_ends(block, harness):
+    """A 3-4 noise-std bias on q2' is integrated by the observer without q2 into the angle, and
+    q2 is named; when the bias ends the velocity's residual average settles beyond the limit on
+    the side of the angle's (the integral stays, the rate's offset has gone). That is the rate's
+    fault ending: the angle is tested again, restarted from its measurement in every observer.
+    Before, q2 stayed in the set until max_exclusion, 0.8-2 s after the bias."""
+    lap = harness.simulate_lap(n_samples=DRIFT_N)
+    t = np.arange(DRIFT_N) * harness.TS
+    Z, keys = [], []
+    for (c, size, (on, off), kind), seeds in RELEASED_RATE_FAULTS.items():
+        for seed in seeds:
+            z = _noisy(lap, harness, seed)[0]
+            z[on:off, c] += size * SIGMA[c] * ((t[on:off] - t[on]) if kind == "drift" else 1.0)
+            Z.append(z)
+            keys.append((c, size, kind, off, seed))
+    res = run(block, np.stack(Z), lap["tau"])
+    for i, (c, size, kind, off, seed) in enumerate(keys):
+        assert _no_latched_alarm(res["alarm"][i, off + RECOVERY:]), f"z{c + 1} {size:g} {kind}, seed {seed}"
+
+
 def test_an_observer_is_handed_to_the_others_only_for_a_channel_alone_in_the_set():
     """The innovation averages of a channel in the set start afresh, so with another channel
     in the set (now, or at the last sample) the observer that looks cleanest may be the one
