@@ -914,7 +914,9 @@ def _derivative_stepped(nu, nu_prev, ze_prev, excluded, sharp, frozen, run, sett
     lower channel's (the integral stays, the rate's offset has gone; while the rate's fault is
     on, its average is near zero or on the other side). The same re-test then, once the lower
     channel has been in the set for ``settle`` samples (the average has forgotten the samples
-    before its entry, when it could lie on either side). Measured: near-threshold biases
+    before its entry, when it could lie on either side). Never for a frozen channel (its
+    fault has not ended: a stuck q2 from the first sample was restarted in every observer
+    from its held reading). Measured: near-threshold biases
     (``benchmarks/sweep_near_threshold_biases.py``) whose alarm outlasted them 37 -> 28 of 576
     runs, 5 and 10 sigma/s rate drifts (``sweep_drift_latches.py``) 47 -> 28 of 576, under
     either timing.
@@ -925,7 +927,7 @@ def _derivative_stepped(nu, nu_prev, ze_prev, excluded, sharp, frozen, run, sett
     for j in range(NZ):
         c = _next_derivative(j)
         if c is not None:
-            lower[j] = upper[c] = (excluded[j] * (1 - sharp[j]) * (1 - frozen[c])
+            lower[j] = upper[c] = (excluded[j] * (1 - sharp[j]) * (1 - frozen[j]) * (1 - frozen[c])
                                    * ca.logic_or(((nu[c] - nu_prev[c]) ** 2 > 1.5 * T_limit)
                                                  * (nu_prev[c] * nu[j] < 0) * (nu[c] * nu[j] > 0),
                                                  (run[j] >= settle) * (ze_prev[c] ** 2 > T_limit)

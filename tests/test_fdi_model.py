@@ -21,7 +21,8 @@ from scipy.stats import binom
 
 from models import arm
 from models.channels import SIGMA_DEFAULT
-from models.fdi_model import (CalibrationError, _adopt_from_derivative, _isolate, _sources, analytic_residuals,
+from models.fdi_model import (CalibrationError, _adopt_from_derivative, _derivative_stepped, _isolate, _sources,
+                              analytic_residuals,
                               calibrate_fdi_model, fdi_model_block, parameter_vector, run)
 
 SIGMA = np.array(SIGMA_DEFAULT)
@@ -419,6 +420,30 @@ def test_a_rate_fault_integrated_into_the_lower_channel_releases_it_when_it_ends
     res = run(block, np.stack(Z), lap["tau"])
     for i, (c, size, kind, off, seed) in enumerate(keys):
         assert _no_latched_alarm(res["alarm"][i, off + RECOVERY:]), f"z{c + 1} {size:g} {kind}, seed {seed}"
+
+
+def test_the_rate_s_settled_average_re_tests_only_a_channel_that_can_have_ended():
+    """q2 in the set for 12 samples, not on a step; q2' outside it with its residual average
+    beyond the limit on q2's side: q2 is re-tested (and q2' taken to end). Not when the average
+    is on the other side (the rate's fault still on), not before the angle's entry is forgotten
+    (10 samples), and never for a frozen angle (a stuck q2 from the first sample was restarted
+    in every observer from its held reading, and its alarm then lasted 13.5 % of the rest of
+    the lap, 53 % in one seed: benchmarks/sweep_start_up_faults.py --onset 0)."""
+    T_limit, zeros = 18.5, [0] * 6
+    nu = [0.0, -9.0, 0.0, -1.0, 0.0, 0.0]
+    excluded = [0, 1, 0, 0, 0, 0]
+    run_ = [0, 12, 0, 0, 0, 0]
+
+    def retested(ze_prev, frozen=zeros, run=run_):
+        lower, upper = _derivative_stepped(nu, nu, ze_prev, excluded, zeros, frozen, run, 10, T_limit)
+        return bool(float(lower[1])), bool(float(upper[3]))
+
+    settled = [0.0, -13.0, 0.0, -4.6, 0.0, 0.0]
+    assert retested(settled) == (True, True)
+    assert retested([0.0, -13.0, 0.0, 4.6, 0.0, 0.0]) == (False, False)   # the other side
+    assert retested([0.0, -13.0, 0.0, -3.0, 0.0, 0.0]) == (False, False)  # within the limit
+    assert retested(settled, run=[0, 5, 0, 0, 0, 0]) == (False, False)      # entry not forgotten
+    assert retested(settled, frozen=[0, 1, 0, 0, 0, 0]) == (False, False)   # a stuck angle
 
 
 def test_an_observer_is_handed_to_the_others_only_for_a_channel_alone_in_the_set():
