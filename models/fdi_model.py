@@ -306,10 +306,10 @@ Known limits (measured, see benchmarks/eval_fdi_model.py)
   on 59 % of the rest of the test lap (37-39 % before the step rule, which
   takes the end for an onset). Other faults present from the first sample
   that still latch in some seeds (``python benchmarks/sweep_start_up_faults.py
-  --onset 0 --ends 0.4,1.05``, seeds 11-13, share of the rest of the lap): a
-  5-sigma bias on z1, z2 or z6 (28-46 %), a 10 sigma/s drift on z1, z2 or z6
-  (33-35 %), a gain of 1.2 on z1 (89 %), a stuck z1 (8.5 %; 0.9 % before), a
-  5-sigma bias on z4 or a 10-sigma one on z5 (6-9 %).
+  --onset 0 --ends 0.4,1.05``, seeds 11-13, share of the rest of the lap, both
+  timings alike): a 5-sigma bias on z1, z2 or z6 (28-47 %), a 10 sigma/s drift on z1
+  or z6 (21-23 %), a gain of 1.2 on z1 (61 %), a stuck z1 (8.5 %), a 10-sigma bias on
+  z5 (6 %), a 5-sigma one on z4 (2 %).
 - Under a Jacobi master with the sampled blocks exchanging faster than they
   sample (``fdi_closed_loop``, 1 ms), the wrapper shows one sample at the
   instant (from the inputs held since the last step) and commits another (from
