@@ -120,7 +120,9 @@ seeds 11-13 and 700-709, both timings). Over every channel x {10- and
 (``python benchmarks/sweep_start_up_faults.py``, seeds 11-13): from 0.2 s,
 the alarm after the fault 13.3 -> 5.0 % of the samples (mean of the 36
 cases; 7 cases of 36 alarm at all, 12 before), isolation 54.8 -> 64.4 %;
-from the first sample (``--onset 0 --ends 0.4,1.05``) 32.4 -> 23.4 %.
+from the first sample (``--onset 0 --ends 0.4,1.05``) 32.4 -> 23.4 %. With the
+rules since (re-measured at stop 29, Gauss-Seidel): from 0.2 s 1.7 % (5 cases of 36),
+isolation 65.4 %; from the first sample 20.3 % (16 of 36), isolation 38.9 %.
 
 A derivative's fault seen in its integral: the observer without an angle
 integrates a slowly drifting velocity of its joint into its angle (an
