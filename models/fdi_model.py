@@ -812,13 +812,14 @@ def _clearly_cleanest(K_prev, c, margin):
     return ca.mmin(ca.vertcat(*[K_prev[j] for j in range(NZ) if j != c])) - K_prev[c] >= margin
 
 
-def _sources(faulty, excluded, run, consistent, persistent, K_prev, P_):
+def _sources(faulty, excluded, run, consistent, persistent, cleanest, P_):
     """Channels whose observer every other observer adopts now (:func:`_adopt`).
 
     A channel that has just entered the faulty set (its first ``n_confirm`` samples) with a
     consistent observer and persistent evidence (the EWMA beyond the limit, not one wild
     sample), when every other observer shows the fault in its innovation averages (``K``, as
-    they were before this sample) by ``K_adopt`` more than this one: an entry on ambiguous
+    they were before this sample) by ``K_adopt`` more than this one (``cleanest``, per channel,
+    :func:`_clearly_cleanest`): an entry on ambiguous
     evidence (an angle drifting or its velocity biased, a slow fault on another channel
     integrated into this one) must not spread. And only a channel alone in the set, now and
     at the last sample: the innovation averages of a channel in the set start afresh, so the
@@ -830,7 +831,7 @@ def _sources(faulty, excluded, run, consistent, persistent, K_prev, P_):
     members = sum(faulty[i] + excluded[i] for i in range(NZ))
     alone = [members - faulty[c] - excluded[c] == 0 for c in range(NZ)]
     return [faulty[c] * (run[c] < P_["n_confirm"]) * consistent[c] * persistent[c] * alone[c]
-            * _clearly_cleanest(K_prev, c, P_["K_adopt"]) for c in range(NZ)]
+            * cleanest[c] for c in range(NZ)]
 
 
 def _adopt(post, entered):
@@ -1048,7 +1049,7 @@ def _argmax(values):
 
 
 def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, T_stay, alarm,
-             sensor_prev, K_prev, K_adopt, started=1):
+             sensor_prev, cleanest, started=1):
     """The faulty set and the most likely channel.
 
     The most likely channel is the hypothesis that explains the data best:
@@ -1078,8 +1079,8 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
     3-5 noise stds on q2'' is integrated by the observer without q2' into a velocity error,
     q2' raises the alarm, and what points at q2'' is that its observer alone shows no
     persistent innovation (``K``) while every other one does. So an acceleration whose
-    observer is clearly the cleanest (``K`` below every other observer's by ``K_adopt``, as
-    they were before this sample) is a candidate whatever its ``DF``. And once the
+    observer is clearly the cleanest (``cleanest``: ``K`` below every other observer's by
+    ``K_adopt``, as they were before this sample) is a candidate whatever its ``DF``. And once the
     acceleration is in the set every observer drops its innovations on it (they start
     afresh), so the evidence that named it is gone at the next sample, where it would leave
     the set and the velocity take its place (then every observer integrates the bias, and
@@ -1101,9 +1102,9 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
     # (an acceleration whose observer is clearly the cleanest is a candidate whatever its own DF,
     # and, named the most likely channel at the last sample, stays in the set while it is so:
     # see "named on the others' evidence" above)
-    cleanest = [started * _clearly_cleanest(K_prev, j, K_adopt) if ORDER[j] == 2 else 0 for j in range(NZ)]
-    candidate = [ca.logic_or(DF[j] > T_candidate, cleanest[j]) for j in range(NZ)]
-    kept = [ca.logic_or(kept[j], excluded[j] * (sensor_prev == j + 1) * cleanest[j]) for j in range(NZ)]
+    named_on_others = [started * cleanest[j] if ORDER[j] == 2 else 0 for j in range(NZ)]
+    candidate = [ca.logic_or(DF[j] > T_candidate, named_on_others[j]) for j in range(NZ)]
+    kept = [ca.logic_or(kept[j], excluded[j] * (sensor_prev == j + 1) * named_on_others[j]) for j in range(NZ)]
     # (a clear fault on a channel whose next derivative is in the set too stays: its estimate is
     # then the integral of the derivative's estimate, which wanders, and its residual fading is
     # no sign of recovery; it ends with its step back, or when re-tested. Only in a set of two:
@@ -1377,9 +1378,12 @@ def fdi_model_block() -> Block:
     consistent = [ca.logic_and(C[j] <= P_["C_limit"], K[j] <= P_["K_limit"]) for j in range(NZ)]
     # (the observers' innovation peaks before this sample: an exclusion restarts them)
     K_prev = [_innovation_peak([st["g"][NG * j + i] for i in range(NG)], P_["lambda_g"]) for j in range(NZ)]
+    # (observers that alone show no sign of a fault, by K_adopt: evidence for the isolation and
+    # for the hand-over, _isolate and _sources)
+    cleanest = [_clearly_cleanest(K_prev, c, P_["K_adopt"]) for c in range(NZ)]
     started = k + 1 > P_["anchor_start"]
     faulty, sensor = _isolate(DF, consistent, J, excluded, strong, frozen, T_limit,
-                              P_["T_candidate"], T_stay, alarm, st["sensor"], K_prev, P_["K_adopt"], started)
+                              P_["T_candidate"], T_stay, alarm, st["sensor"], cleanest, started)
     # 3. the channels, without those judged faulty now (a fault found on this sample does not
     #    enter any observer)
     post = []
@@ -1403,7 +1407,7 @@ def fdi_model_block() -> Block:
     # present from the start, which the others followed)
     entered = [faulty[c] * (1 - excluded[c]) for c in range(NZ)]
     changed = sum(ca.fabs(faulty[c] - excluded[c]) for c in range(NZ)) > 0
-    source = _sources(faulty, excluded, st["run"], consistent, persistent, K_prev, P_)
+    source = _sources(faulty, excluded, st["run"], consistent, persistent, cleanest, P_)
     post = _adopt(post, source)
     # observers misled by a fault that was never isolated, which has ended, adopt one that agrees
     misled, src = _misled(K, consistent, DF, faulty, excluded, P_)

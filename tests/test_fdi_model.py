@@ -21,8 +21,8 @@ from scipy.stats import binom
 
 from models import arm
 from models.channels import SIGMA_DEFAULT
-from models.fdi_model import (CalibrationError, _adopt_from_derivative, _derivative_stepped, _isolate, _sources,
-                              analytic_residuals,
+from models.fdi_model import (CalibrationError, _adopt_from_derivative, _clearly_cleanest, _derivative_stepped,
+                              _isolate, _sources, analytic_residuals,
                               calibrate_fdi_model, fdi_model_block, parameter_vector, run)
 
 SIGMA = np.array(SIGMA_DEFAULT)
@@ -455,7 +455,8 @@ def test_an_observer_is_handed_to_the_others_only_for_a_channel_alone_in_the_set
     ones, zeros = [1] * 6, [0] * 6
 
     def sources(faulty, excluded):
-        return [bool(float(v)) for v in _sources(faulty, excluded, zeros, ones, ones, K_prev, P_)]
+        cleanest = [_clearly_cleanest(K_prev, c, P_["K_adopt"]) for c in range(6)]
+        return [bool(float(v)) for v in _sources(faulty, excluded, zeros, ones, ones, cleanest, P_)]
 
     assert sources([0, 0, 1, 0, 0, 0], zeros) == [False, False, True, False, False, False]
     assert not any(sources([0, 0, 1, 0, 1, 0], zeros))               # z5 entering with it
@@ -476,7 +477,7 @@ def test_an_acceleration_named_on_the_others_evidence_stays_in_the_set():
 
     def isolate(DF, excluded, sensor_prev, K_prev, J=J):
         faulty, best = _isolate(DF, ones, J, excluded, zeros, zeros, T_limit, T_candidate, T_stay, 1,
-                                sensor_prev, K_prev, K_adopt)
+                                sensor_prev, [_clearly_cleanest(K_prev, c, K_adopt) for c in range(6)])
         return [bool(float(f)) for f in faulty], int(float(best))
 
     clean6 = [30.0, 30.0, 30.0, 30.0, 30.0, 1.0]
