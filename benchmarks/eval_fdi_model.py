@@ -7,6 +7,7 @@ the measured value, the target and pass/fail::
     python benchmarks/eval_fdi_model.py --full          # more seeds, every kind and pair in closed loop
     python benchmarks/eval_fdi_model.py --quick         # smoke run
     python benchmarks/eval_fdi_model.py --set fdi.alpha=1e-4 --out r.json
+    python benchmarks/eval_fdi_model.py --seeds 201-205 --windows 0.9:1.8,3.2:4.1   # a set of your own
 
 Open loop (the ``fdi_model`` scenario: controller on the true state)
 --------------------------------------------------------------------
@@ -504,6 +505,10 @@ def main(argv=None):
                     help="full table: closed loop with every kind, channel and pair, 2 seeds")
     ap.add_argument("--quick", action="store_true", help="smoke run (2 seeds, few cases)")
     ap.add_argument("--sets", default="tuning,held-out", help="evaluation sets to run")
+    ap.add_argument("--seeds", help="an evaluation set of your own: sensor seeds, e.g. 201-205 or 7,11,13 "
+                    "(with --windows; replaces --sets)")
+    ap.add_argument("--windows", help="its fault windows t_on:t_off,... in s, e.g. 0.9:1.8,3.2:4.1; the "
+                    "first holds the two-fault and closed-loop cases")
     ap.add_argument("--algorithms", default=",".join(ALGORITHMS))
     ap.add_argument("--no-closed-loop", action="store_true", help="open-loop table only")
     ap.add_argument("--set", action="append", default=[], metavar="fdi.NAME=VALUE",
@@ -516,11 +521,14 @@ def main(argv=None):
     args = ap.parse_args(argv)
     t0 = time.time()
     sets = {s.name: s for s in (TUNING, HELD_OUT)}
-    unknown = [n for n in args.sets.split(",") if n not in sets]
-    if unknown:
-        ap.error(f"--sets {args.sets!r}: no set {', '.join(map(repr, unknown))}; the sets are "
-                 f"{', '.join(sets)}")
-    chosen = [sets[n] for n in args.sets.split(",")]
+    if args.seeds or args.windows:
+        chosen = [custom_set(ap, args.seeds, args.windows)]
+    else:
+        unknown = [n for n in args.sets.split(",") if n not in sets]
+        if unknown:
+            ap.error(f"--sets {args.sets!r}: no set {', '.join(map(repr, unknown))}; the sets are "
+                     f"{', '.join(sets)}")
+        chosen = [sets[n] for n in args.sets.split(",")]
     algorithms = args.algorithms.split(",")
     kinds, channels = list(KINDS), list(range(6))
     loop_kinds, loop_pairs, loop_seeds = ["bias10", "stuck"], [(1, 3)], 1
@@ -594,6 +602,40 @@ def detector_overrides(parser, items, block, prefix=""):
                             else "; its parameters are listed in docs/blocks.md"))
         out[name] = number
     return out
+
+
+def custom_set(parser, seeds, windows):
+    """The evaluation set of ``--seeds`` and ``--windows``; a malformed or missing item ends the
+    program through ``parser.error`` (exit 2, the item and what would fix it). Windows start
+    after the start-up window, end within the lap and leave a post-fault window between them."""
+    from workflows.evaluate import POST_WINDOW, STARTUP
+    if not seeds or not windows:
+        parser.error("--seeds and --windows go together, e.g. --seeds 201-205 --windows 0.9:1.8,3.2:4.1")
+    try:
+        chosen = []
+        for item in seeds.split(","):
+            first, dash, last = item.strip().partition("-")
+            chosen += list(range(int(first), int(last) + 1)) if dash else [int(first)]
+    except ValueError:
+        parser.error(f"--seeds {seeds!r}: expected integers or ranges, e.g. 201-205 or 7,11,13")
+    if not chosen or any(s < 0 for s in chosen):
+        parser.error(f"--seeds {seeds!r}: expected at least one seed >= 0")
+    spans = []
+    for item in windows.split(","):
+        try:
+            on, off = (float(x) for x in item.split(":"))
+        except ValueError:
+            parser.error(f"--windows {windows!r}: {item!r} is not t_on:t_off in seconds, e.g. 0.9:1.8")
+        if not (STARTUP <= on < off <= LAP):
+            parser.error(f"--windows {windows!r}: {item!r} must satisfy {STARTUP:g} <= t_on < t_off <= "
+                         f"{LAP:g} (after the start-up window, within the lap)")
+        spans.append((on, off))
+    spans.sort()
+    for (_, off), (on, _) in zip(spans, spans[1:]):
+        if on < off + POST_WINDOW:
+            parser.error(f"--windows {windows!r}: windows must be {POST_WINDOW:g} s apart (a post-fault "
+                         "window between them), not overlap")
+    return CaseSet("custom", tuple(chosen), tuple(spans), spans[0], spans[0])
 
 
 def replace_seeds(set_, seeds):

@@ -1019,3 +1019,29 @@ def test_the_benchmarks_refuse_an_unknown_or_malformed_override(harness, block, 
     assert re.search(message, capsys.readouterr().err)
     assert harness.detector_overrides(parser, ["fdi.alpha=1e-4", "accommodate=0"], block,
                                       prefix="fdi.") == {"alpha": 1e-4, "accommodate": 0.0}
+
+
+@pytest.mark.parametrize("seeds, windows, message", [
+    ("201-205", None, r"--seeds and --windows go together"),
+    ("a-b", "1:2", r"--seeds 'a-b': expected integers or ranges"),
+    ("7", "1-2", r"'1-2' is not t_on:t_off in seconds"),
+    ("7", "0.2:1", r"'0.2:1' must satisfy 0.5 <= t_on < t_off <= 6.28"),
+    ("7", "2:1", r"'2:1' must satisfy"),
+    ("7", "1:2,2.3:3", r"windows must be 0.5 s apart"),
+])
+def test_an_evaluation_set_of_one_s_own_is_checked_before_any_lap_runs(harness, capsys, seeds, windows, message):
+    """``--seeds`` / ``--windows`` of eval_fdi_model: a clear error and exit 2."""
+    import argparse
+    parser = argparse.ArgumentParser(prog="eval_fdi_model.py")
+    with pytest.raises(SystemExit) as stop:
+        harness.custom_set(parser, seeds, windows)
+    assert stop.value.code == 2
+    assert re.search(message, capsys.readouterr().err)
+
+
+def test_an_evaluation_set_of_one_s_own_takes_its_seeds_and_sorted_windows(harness):
+    import argparse
+    made = harness.custom_set(argparse.ArgumentParser(), "201-203,9", "3.2:4.1,0.9:1.8")
+    assert made.seeds == (201, 202, 203, 9)
+    assert made.windows == ((0.9, 1.8), (3.2, 4.1))
+    assert made.pair_window == made.loop_window == (0.9, 1.8)
