@@ -924,17 +924,34 @@ def _derivative_stepped(nu, nu_prev, ze_prev, excluded, sharp, frozen, run, sett
     runs, 5 and 10 sigma/s rate drifts (``sweep_drift_latches.py``) 47 -> 28 of 576, under
     either timing.
 
+    The mirror case: the lower channel's own drift named as the derivative's fault (a 10
+    sigma/s q1 drift read as a q1' offset: the observer without q1' follows the ramp as a
+    velocity offset, and every observer takes in the drifted angle). At the drift's end the
+    angle steps back and enters the set on a step, and only its own reading knows where it is
+    (its velocity is out of every observer): it was kept until ``max_exclusion``. So a channel
+    that entered on a step at the last sample, while the next derivative has been in the set
+    for more than ``settle`` samples (not entered with it: two faults on one joint keep their
+    evidence) and the step lies on the side of the derivative's residual average (the drift's
+    end undoes what the derivative's observer saw), is re-tested at once, and the derivative
+    taken to end. Measured: a fresh evaluation set (`eval_fdi_model.py --seeds 201-205
+    --windows 0.9:1.8,3.2:4.1,5.0:5.6`, Gauss-Seidel) q1 drift alarm end inf -> 130 ms, its
+    false alarms outside the post-fault window 13.8 -> 0 %; `sweep_drift_latches.py` 28 -> 26 of
+    576; the tuning and held-out sets, the near-threshold and start-up sweeps unchanged.
+
     Returns per channel whether it is re-tested as the lower one, and as the derivative.
     """
     lower, upper = [0] * NZ, [0] * NZ
     for j in range(NZ):
         c = _next_derivative(j)
         if c is not None:
-            lower[j] = upper[c] = (excluded[j] * (1 - sharp[j]) * (1 - frozen[j]) * (1 - frozen[c])
-                                   * ca.logic_or(((nu[c] - nu_prev[c]) ** 2 > 1.5 * T_limit)
-                                                 * (nu_prev[c] * nu[j] < 0) * (nu[c] * nu[j] > 0),
-                                                 (run[j] >= settle) * (ze_prev[c] ** 2 > T_limit)
-                                                 * (ze_prev[c] * ze_prev[j] > 0)))
+            rate_ended = (excluded[j] * (1 - sharp[j])
+                          * ca.logic_or(((nu[c] - nu_prev[c]) ** 2 > 1.5 * T_limit)
+                                        * (nu_prev[c] * nu[j] < 0) * (nu[c] * nu[j] > 0),
+                                        (run[j] >= settle) * (ze_prev[c] ** 2 > T_limit)
+                                        * (ze_prev[c] * ze_prev[j] > 0)))
+            own_drift_ended = (excluded[j] * sharp[j] * (run[j] == 1) * excluded[c] * (run[c] > settle)
+                               * (nu_prev[j] * ze_prev[c] > 0))
+            lower[j] = upper[c] = (1 - frozen[j]) * (1 - frozen[c]) * ca.logic_or(rate_ended, own_drift_ended)
     return lower, upper
 
 

@@ -446,6 +446,43 @@ def test_the_rate_s_settled_average_re_tests_only_a_channel_that_can_have_ended(
     assert retested(settled, frozen=[0, 1, 0, 0, 0, 0]) == (False, False)   # a stuck angle
 
 
+def test_an_angle_s_step_while_its_rate_is_out_ends_the_angle_s_own_drift():
+    """A 10 sigma/s q1 drift named q1' (the observer without q1' follows the ramp as a velocity
+    offset, every observer takes in the drifted angle); when the drift ends q1 steps back and
+    enters the set, and was kept until max_exclusion (1.5 s; seed 201 of a set of fresh laps,
+    `eval_fdi_model.py --seeds 201-205 --windows 0.9:1.8,...`). q1 in the set since the last
+    sample, on a step, with q1' in it for longer than the averages' memory and the step on the
+    side of q1''s average (the drift's): q1 is re-tested, restarted from its measurement in every
+    observer, and q1' taken to end. Not for a rate that entered with it (two faults on one
+    joint), a step against the rate's average, later samples, or a frozen channel."""
+    T_limit, zeros = 18.5, [0] * 6
+    nu_prev = [-9.0, 0.0, -4.6, 0.0, 0.0, 0.0]      # q1's step at the last sample
+    excluded = [1, 0, 1, 0, 0, 0]
+    sharp = [1, 0, 0, 0, 0, 0]
+
+    def retested(ze_prev=(0.0, 0.0, -4.6, 0.0, 0.0, 0.0), run=(1, 0, 40, 0, 0, 0), frozen=zeros):
+        lower, upper = _derivative_stepped(nu_prev, nu_prev, list(ze_prev), excluded, sharp, frozen,
+                                           list(run), 10, T_limit)
+        return bool(float(lower[0])), bool(float(upper[2]))
+
+    assert retested() == (True, True)
+    assert retested(run=(1, 0, 2, 0, 0, 0)) == (False, False)                  # entered together
+    assert retested(ze_prev=(0.0, 0.0, 4.6, 0.0, 0.0, 0.0)) == (False, False)  # the other side
+    assert retested(run=(2, 0, 41, 0, 0, 0)) == (False, False)                 # not just entered
+    assert retested(frozen=[0, 0, 1, 0, 0, 0]) == (False, False)               # a stuck rate
+
+
+def test_an_angle_drift_named_as_its_rate_does_not_latch_when_it_ends(block, harness):
+    """The same on the tests' lap: a 10 sigma/s q2 drift from 0.6 s (seed 934) was kept in the
+    set for 1.3 s after it ended."""
+    lap = harness.simulate_lap(n_samples=DRIFT_N)
+    t = np.arange(DRIFT_N) * harness.TS
+    z = _noisy(lap, harness, 934)[0]
+    z[60:150, 1] += 10.0 * SIGMA[1] * (t[60:150] - t[60])
+    res = run(block, z[None], lap["tau"])
+    assert _no_latched_alarm(res["alarm"][0, 150 + RECOVERY:])
+
+
 def test_an_observer_is_handed_to_the_others_only_for_a_channel_alone_in_the_set():
     """The innovation averages of a channel in the set start afresh, so with another channel
     in the set (now, or at the last sample) the observer that looks cleanest may be the one
