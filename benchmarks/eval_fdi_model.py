@@ -250,16 +250,20 @@ def open_loop(block, params, laps, set_, algorithm, kinds, channels, chunk=60):
     with the truth one input latency later (:data:`LATENCY`, see :func:`metrics_of`), and as
     recorded; the same table twice under Gauss-Seidel.
     """
+    from workflows.evaluate import STARTUP
     lags = sorted({LATENCY[algorithm], 0}, reverse=True)
     t = laps["time"]
     cases = _batch(laps, set_, kinds, channels)
     found = {lag: {} for lag in lags}
+    free_alarms = []     # (seed, instant) of every alarmed sample of the fault-free laps after start-up
     for start in range(0, len(cases), chunk):
         part = cases[start:start + chunk]
         Z, truths = zip(*[inject(laps["Z"][r], t, faults) for _, _, r, faults in part])
         res = run(block, np.stack(Z), np.stack([laps["TAU"][r] for _, _, r, _ in part]), params,
                   TS, timing=algorithm)
         for i, (kind, chans, r, _) in enumerate(part):
+            if kind == "free":
+                free_alarms += [(set_.seeds[r], float(v)) for v in t[res["alarm"][i] & (t >= STARTUP - 1e-9)]]
             for lag in lags:
                 m = metrics_of(t, truths[i], res, i, Z[i], laps["Z"][r], lag)
                 found[lag].setdefault((kind, chans), []).append((m, res["faulty"][i], truths[i]))
@@ -271,8 +275,24 @@ def open_loop(block, params, laps, set_, algorithm, kinds, channels, chunk=60):
             if kind == "pair":
                 fig.update(_pair_figures(t, runs, set_.pair_window, lag))
             table[(kind, chans)] = fig
+        table[("free", None)]["alarmed_at"] = free_alarms
         tables.append(table)
     return tables[0], tables[-1]
+
+
+def _alarmed_at(instants, most=12):
+    """Where the fault-free laps alarmed, ``(seed, instant)`` pairs grouped by seed: the fault runs
+    of a seed see the same data outside their fault windows, so a lone fault-free blip can fail
+    every row's nominal false-alarm check of a small set."""
+    if not instants:
+        return ""
+    by_seed = {}
+    for seed, t in instants:
+        by_seed.setdefault(seed, []).append(f"{t:.2f}")
+    text = "; ".join(f"seed {seed} at {', '.join(ts)} s" for seed, ts in list(by_seed.items())[:most])
+    return (f" (alarmed: {text}{'; ...' if len(by_seed) > most else ''}; the fault runs of that seed "
+            "see the same data outside their fault windows, and count such samples as nominal false "
+            "alarms where they recur)")
 
 
 def _pair_figures(t, runs, window, lag=0, settle=0.1):
@@ -397,7 +417,7 @@ def print_open_loop(table, set_, algorithm, kinds, channels, out=print):
                 f"{verdict(ok, f'{kind} z[{c + 1}]')}/{verdict(ok_fa, f'{kind} z[{c + 1}] false alarms')}")
     free = table[("free", None)]
     out(f"fault-free laps: false alarms after start-up {100 * free['false_alarms']:.3f} % "
-        f"{verdict(free['false_alarms'] <= 1e-3, 'fault-free false alarms')}")
+        f"{verdict(free['false_alarms'] <= 1e-3, 'fault-free false alarms')}" + _alarmed_at(free["alarmed_at"]))
     worst_both = min(table[("pair", p)]["both_flagged"] for p in PAIRS)
     worst_healthy = max(table[("pair", p)]["healthy_flagged"] for p in PAIRS)
     out("two simultaneous 10-sigma biases, both flagged % (healthy flagged %): " + ", ".join(

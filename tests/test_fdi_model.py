@@ -1082,3 +1082,9 @@ def test_an_evaluation_set_of_one_s_own_takes_its_seeds_and_sorted_windows(harne
     assert made.seeds == (201, 202, 203, 9)
     assert made.windows == ((0.9, 1.8), (3.2, 4.1))
     assert made.pair_window == made.loop_window == (0.9, 1.8)
+
+
+def test_the_fault_free_laps_alarms_are_named_by_seed_and_instant(harness):
+    assert harness._alarmed_at([]) == ""
+    text = harness._alarmed_at([(204, 2.42), (204, 2.44), (7, 1.0)])
+    assert text.startswith(" (alarmed: seed 204 at 2.42, 2.44 s; seed 7 at 1.00 s; the fault runs")
