@@ -122,7 +122,8 @@ the alarm after the fault 13.3 -> 5.0 % of the samples (mean of the 36
 cases; 7 cases of 36 alarm at all, 12 before), isolation 54.8 -> 64.4 %;
 from the first sample (``--onset 0 --ends 0.4,1.05``) 32.4 -> 23.4 %. With the
 rules since (re-measured at stop 29, Gauss-Seidel): from 0.2 s 1.7 % (5 cases of 36),
-isolation 65.4 %; from the first sample 20.3 % (16 of 36), isolation 38.9 %.
+isolation 65.4 %; from the first sample 20.3 % (16 of 36), isolation 38.9 %; at stop 30
+from the first sample the z6 drift 21.2 -> 7.4 % (the mirror re-test below).
 
 A derivative's fault seen in its integral: the observer without an angle
 integrates a slowly drifting velocity of its joint into its angle (an
@@ -146,7 +147,10 @@ whose alarm outlasts the drift 27 -> 16 of 288, isolation during it unchanged). 
 fault too small to step back beyond the noise (a 3-sigma q2' bias integrated into q2) ends
 with the rate's residual average settling beyond the limit on the angle's side: the same
 re-test (near-threshold biases whose alarm outlasted them 37 -> 28 of 576 runs, rate drifts
-47 -> 28 of 576).
+47 -> 28 of 576). And the mirror case: an angle's own drift named as its velocity's fault,
+whose end steps the angle into the set while the velocity has been in it for longer than the
+averages' memory, on the side of the velocity's average: the angle is re-tested at once (it
+was kept until ``max_exclusion``; drift sweep 28 -> 26 of 576).
 
 Frozen readings: a channel whose reading repeats its last value exactly at
 ``n_frozen`` (3) consecutive samples while other channels deliver new ones is
