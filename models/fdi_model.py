@@ -959,6 +959,27 @@ def _derivative_stepped(nu, nu_prev, ze_prev, excluded, sharp, frozen, run, sett
     return lower, upper
 
 
+def _overfull(excluded, peak, stable, hold, T_limit):
+    """Exclusions re-tested because the set has grown beyond what the bank tells apart.
+
+    The bank is built for one or two faults: a set of more than two channels, unchanged for
+    ``hold`` samples (``overfull_hold``; e.g. an acceleration drift integrated into its joint's
+    velocity and angle), has its exclusions re-tested. Not a clear fault's (its residual beyond
+    twice the limit since it entered, ``peak``) while some channel of the set is not one: two
+    10-sigma biases on q1 and q1' are clear, a healthy q2' that enters beside them is not, and
+    re-testing the biases restarted every observer from the biased readings; at their end q1
+    was kept until max_exclusion, the rest of the lap in alarm (seed 305 of a fresh set under
+    Jacobi, `eval_fdi_model.py --seeds 301-305 --windows 1.2:2.0,...`; also the z1+z5 pair).
+    With every channel of the set clear, every one is re-tested, as before.
+
+    Returns per channel whether its exclusion ends for this.
+    """
+    clear = [peak[c] ** 2 > 4 * T_limit for c in range(NZ)]
+    unclear = sum(excluded[c] * (1 - clear[c]) for c in range(NZ)) > 0
+    crowded = (sum(excluded[c] for c in range(NZ)) > 2) * (stable >= hold)
+    return [excluded[j] * crowded * (1 - clear[j] * unclear) for j in range(NZ)]
+
+
 def _forgotten(lam, share=0.03):
     """Samples after which an EWMA of weight ``lam`` keeps less than ``share`` of what it held
     (10 at ``lambda`` = 0.3)."""
@@ -1320,6 +1341,7 @@ def fdi_model_block() -> Block:
     nu_step = [inn[2] / (scale[c] * ca.sqrt(par["sigma"][c] ** 2 + inn[3])) for c, inn in enumerate(innovations)]
     retest_lower, retest_upper = _derivative_stepped(nu_step, st["nu"], st["ze"], excluded, st["sharp"], frozen,
                                                      st["run"], _forgotten(lam), T_limit)
+    overfull = _overfull(excluded, st["peak"], st["stable"], P_["overfull_hold"], T_limit)
     for j in range(NZ):
         xj, Pj, residual, variance, nis, innov = innovations[j]
         # the signed innovations' EWMA: a slow fault on a channel the observer uses shows as a
@@ -1359,11 +1381,8 @@ def fdi_model_block() -> Block:
         longest = ca.if_else(st["peak"][j] ** 2 > 4 * T_limit, P_["max_exclusion"], P_["retest"])
         end = ca.logic_or(end, excluded[j] * (st["run"][j] >= longest))
         end = ca.logic_or(end, ca.logic_or(retest_lower[j], retest_upper[j]))
-        # a set of more than two channels, unchanged for overfull_hold samples, is beyond what
-        # the bank tells apart (it is built for one or two faults; e.g. an acceleration drift
-        # integrated into its joint's velocity and angle): every exclusion is re-tested
-        end = ca.logic_or(end, excluded[j] * (ca.sum1(excluded) > 2)
-                          * (st["stable"] >= P_["overfull_hold"]))
+        # a set of more than two channels is beyond what the bank tells apart (_overfull)
+        end = ca.logic_or(end, overfull[j])
         # (a frozen channel's fault has not ended, however long it lasts)
         ended.append(end * (1 - frozen[j]))
         r_new.append(ca.if_else(first, 0, r_raw))

@@ -22,7 +22,7 @@ from scipy.stats import binom
 from models import arm
 from models.channels import SIGMA_DEFAULT
 from models.fdi_model import (CalibrationError, _adopt_from_derivative, _clearly_cleanest, _derivative_stepped,
-                              _isolate, _sources, analytic_residuals,
+                              _isolate, _overfull, _sources, analytic_residuals,
                               calibrate_fdi_model, fdi_model_block, parameter_vector, run)
 
 SIGMA = np.array(SIGMA_DEFAULT)
@@ -481,6 +481,26 @@ def test_an_angle_drift_named_as_its_rate_does_not_latch_when_it_ends(block, har
     z[60:150, 1] += 10.0 * SIGMA[1] * (t[60:150] - t[60])
     res = run(block, z[None], lap["tau"])
     assert _no_latched_alarm(res["alarm"][0, 150 + RECOVERY:])
+
+
+def test_an_overfull_set_re_tests_its_unclear_channels_before_its_clear_faults():
+    """Three channels in the set for a sample: two clear faults (10-sigma biases on q1 and q1',
+    their residuals beyond twice the limit) and q2', which entered beside them on weaker
+    evidence. Only q2' is re-tested: re-testing the biases too restarted every observer from
+    the biased readings, and at their end q1 stayed in the set until max_exclusion. With every
+    channel of the set clear (or none), all are re-tested; a set of two never is."""
+    T_limit = 18.5
+    excluded = [1, 0, 1, 1, 0, 0]
+    clear, weak = 11.0, 3.8                     # |residual| peaks, in std (twice the limit: 8.6)
+
+    def retested(peak, excluded=excluded, stable=1):
+        return [bool(float(v)) for v in _overfull(excluded, peak, stable, 1, T_limit)]
+
+    assert retested([clear, 0, clear, weak, 0, 0]) == [False, False, False, True, False, False]
+    assert retested([clear, 0, clear, clear, 0, 0]) == [True, False, True, True, False, False]
+    assert retested([weak, 0, weak, weak, 0, 0]) == [True, False, True, True, False, False]
+    assert not any(retested([clear, 0, clear, weak, 0, 0], stable=0))      # the set just changed
+    assert not any(retested([clear, 0, clear, 0, 0, 0], excluded=[1, 0, 1, 0, 0, 0]))
 
 
 def test_an_observer_is_handed_to_the_others_only_for_a_channel_alone_in_the_set():
