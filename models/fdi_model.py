@@ -445,7 +445,8 @@ def _parameters():
                         "sensor, or noise-free data, repeats healthy readings)", "1", 3, "Integer",
                         tunable=True),
                Variable("overfull_hold", "samples a faulty set of more than two channels may stay "
-                        "unchanged before every exclusion is re-tested", "1", 1, "Integer",
+                        "unchanged before its exclusions are re-tested (its clear faults only when "
+                        "every channel of it is one)", "1", 1, "Integer",
                         tunable=True),
                Variable("lambda_c", "EWMA weight of the newest sample in the observers' "
                         "consistency C", "1", 0.2, tunable=True),
