@@ -200,10 +200,17 @@ Recovery (no latching)
 ----------------------
 A channel leaves the set as soon as its ``DF`` falls below the limit (the
 clipped EWMA forgets a large fault in 4-5 samples). When its residual, above
-twice the limit at the last sample, falls at once below ``end_ratio`` (0.25)
+twice the limit at the last sample, falls at once below ``end_ratio`` (0.3)
 of it, the fault has switched off: the EWMA restarts and its observer
 restarts its channel from the measurement, whatever error its model-only
-estimate carried. So does a residual that jumps across zero by more than
+estimate carried. (0.25 until stop 30: with the joint's other channel out too, an
+angle's estimate is the dynamics' alone, and at the end of two 10-sigma biases on
+q2 and q2' both residuals fell to 25.4 and 25.7 % of themselves, the pair's alarm
+ending 270 ms later; at 0.3 140 ms. Measured with ``--set fdi.end_ratio=0.3`` on
+the tuning, held-out and two fresh sets of ``benchmarks/eval_fdi_model.py``: only
+pairs changed, each ending as early or earlier, and one gain fault, held-out
+Jacobi z1 detection 99.49 -> 99.13 %; the drift and near-threshold sweeps line for
+line.) So does a residual that jumps across zero by more than
 1.73 limits (``3 T_limit`` in squares): the end of a drift, whose residual had
 grown only partly beyond the limit before it (the observer followed the rest),
 and which ended with a jump back that the first rule does not see (measured,
@@ -431,7 +438,7 @@ def _parameters():
                Variable("end_ratio", "a channel judged faulty whose normalised residual (above "
                         "twice the limit at the last sample) falls at once below this share of it is "
                         "taken as recovered: its EWMA restarts, and its observer restarts its "
-                        "channel from the measurement", "1", 0.25, tunable=True),
+                        "channel from the measurement", "1", 0.3, tunable=True),
                Variable("max_exclusion", "samples after which a channel in the faulty set is "
                         "re-tested: its observer restarts from its measurement (a constant fault "
                         "longer than this is forgotten; an exclusion that outlived its cause ends)",
