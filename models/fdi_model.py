@@ -123,7 +123,8 @@ cases; 7 cases of 36 alarm at all, 12 before), isolation 54.8 -> 64.4 %;
 from the first sample (``--onset 0 --ends 0.4,1.05``) 32.4 -> 23.4 %. With the
 rules since (re-measured at stop 29, Gauss-Seidel): from 0.2 s 1.7 % (5 cases of 36),
 isolation 65.4 %; from the first sample 20.3 % (16 of 36), isolation 38.9 %; at stop 30
-from the first sample the z6 drift 21.2 -> 7.4 % (the mirror re-test below).
+from the first sample the z6 drift 21.2 -> 7.7 % (the mirror re-test below, then
+``_overfull``).
 
 A derivative's fault seen in its integral: the observer without an angle
 integrates a slowly drifting velocity of its joint into its angle (an
@@ -948,7 +949,8 @@ def _derivative_stepped(nu, nu_prev, ze_prev, excluded, sharp, frozen, run, sett
     taken to end. Measured: a fresh evaluation set (`eval_fdi_model.py --seeds 201-205
     --windows 0.9:1.8,3.2:4.1,5.0:5.6`, Gauss-Seidel) q1 drift alarm end inf -> 130 ms, its
     false alarms outside the post-fault window 13.8 -> 0 %; `sweep_drift_latches.py` 28 -> 26 of
-    576; the tuning and held-out sets, the near-threshold and start-up sweeps unchanged.
+    576; the tuning and held-out sets, the near-threshold sweep and the start-up sweep from 0.2 s
+    unchanged, from the first sample the z6 drift's alarm after it 21.2 -> 7.4 %.
 
     Returns per channel whether it is re-tested as the lower one, and as the derivative.
     """
