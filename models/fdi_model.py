@@ -969,13 +969,13 @@ def _derivative_stepped(nu, nu_prev, ze_prev, excluded, sharp, frozen, run, sett
     return lower, upper
 
 
-def _overfull(excluded, peak, stable, hold, T_limit):
+def _overfull(excluded, strong, stable, hold):
     """Exclusions re-tested because the set has grown beyond what the bank tells apart.
 
     The bank is built for one or two faults: a set of more than two channels, unchanged for
     ``hold`` samples (``overfull_hold``; e.g. an acceleration drift integrated into its joint's
     velocity and angle), has its exclusions re-tested. Not a clear fault's (its residual beyond
-    twice the limit since it entered, ``peak``) while some channel of the set is not one: two
+    twice the limit since it entered, ``strong``) while some channel of the set is not one: two
     10-sigma biases on q1 and q1' are clear, a healthy q2' that enters beside them is not, and
     re-testing the biases restarted every observer from the biased readings; at their end q1
     was kept until max_exclusion, the rest of the lap in alarm (seed 305 of a fresh set under
@@ -984,10 +984,9 @@ def _overfull(excluded, peak, stable, hold, T_limit):
 
     Returns per channel whether its exclusion ends for this.
     """
-    clear = [peak[c] ** 2 > 4 * T_limit for c in range(NZ)]
-    unclear = sum(excluded[c] * (1 - clear[c]) for c in range(NZ)) > 0
+    unclear = sum(excluded[c] * (1 - strong[c]) for c in range(NZ)) > 0
     crowded = (sum(excluded[c] for c in range(NZ)) > 2) * (stable >= hold)
-    return [excluded[j] * crowded * (1 - clear[j] * unclear) for j in range(NZ)]
+    return [excluded[j] * crowded * (1 - strong[j] * unclear) for j in range(NZ)]
 
 
 def _forgotten(lam, share=0.03):
@@ -1351,7 +1350,10 @@ def fdi_model_block() -> Block:
     nu_step = [inn[2] / (scale[c] * ca.sqrt(par["sigma"][c] ** 2 + inn[3])) for c, inn in enumerate(innovations)]
     retest_lower, retest_upper = _derivative_stepped(nu_step, st["nu"], st["ze"], excluded, st["sharp"], frozen,
                                                      st["run"], _forgotten(lam), T_limit)
-    overfull = _overfull(excluded, st["peak"], st["stable"], P_["overfull_hold"], T_limit)
+    # a channel of the set is a clear fault once its residual has been beyond twice the limit
+    # (in std) since it entered
+    strong = [st["peak"][j] ** 2 > 4 * T_limit for j in range(NZ)]
+    overfull = _overfull(excluded, strong, st["stable"], P_["overfull_hold"])
     for j in range(NZ):
         xj, Pj, residual, variance, nis, innov = innovations[j]
         # the signed innovations' EWMA: a slow fault on a channel the observer uses shows as a
@@ -1388,7 +1390,7 @@ def fdi_model_block() -> Block:
         # an observer that drifted while the channel was out (its own estimate carries a
         # fault of another channel, which has ended) stops latching the channel
         # (an exclusion that never saw a clear fault, strong, after retest samples)
-        longest = ca.if_else(st["peak"][j] ** 2 > 4 * T_limit, P_["max_exclusion"], P_["retest"])
+        longest = ca.if_else(strong[j], P_["max_exclusion"], P_["retest"])
         end = ca.logic_or(end, excluded[j] * (st["run"][j] >= longest))
         end = ca.logic_or(end, ca.logic_or(retest_lower[j], retest_upper[j]))
         # a set of more than two channels is beyond what the bank tells apart (_overfull)
@@ -1419,9 +1421,6 @@ def fdi_model_block() -> Block:
     T = ca.mmax(ca.vertcat(*DF))
     # (an alarm also lasts while a channel of the set is kept, see _isolate)
     T_stay = P_["stay_ratio"] * T_limit
-    # a channel of the set is a clear fault once its residual has been beyond twice the limit
-    # (in std) since it entered
-    strong = [st["peak"][j] ** 2 > 4 * T_limit for j in range(NZ)]
     alarm = (k + 1 > P_["n_warmup"]) * ca.logic_or(ca.logic_or(
         T > T_limit, sum(excluded[j] * strong[j] * (DF[j] > T_stay) for j in range(NZ)) > 0),
         sum(frozen) > 0)

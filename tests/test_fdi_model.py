@@ -494,7 +494,8 @@ def test_an_overfull_set_re_tests_its_unclear_channels_before_its_clear_faults()
     clear, weak = 11.0, 3.8                     # |residual| peaks, in std (twice the limit: 8.6)
 
     def retested(peak, excluded=excluded, stable=1):
-        return [bool(float(v)) for v in _overfull(excluded, peak, stable, 1, T_limit)]
+        strong = [float(v) ** 2 > 4 * T_limit for v in peak]    # as the block derives it
+        return [bool(float(v)) for v in _overfull(excluded, strong, stable, 1)]
 
     assert retested([clear, 0, clear, weak, 0, 0]) == [False, False, False, True, False, False]
     assert retested([clear, 0, clear, clear, 0, 0]) == [True, False, True, True, False, False]
