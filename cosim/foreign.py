@@ -26,6 +26,7 @@ nanoseconds and ``N_STEPS`` steps::
 """
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -84,7 +85,9 @@ def run(engine: str, ssp, step: float, stop_time: float, *, timeout: float = 600
         out = Path(tmp) / "run.npz"
         cmd = [sys.executable, "-m", ENGINES[engine], str(ssp), str(h_ns), str(n), str(out)]
         try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+            # Ecos unpacks the archive under the temporary directory and leaves it there.
+            env = {**os.environ, "TMPDIR": tmp}
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
         except subprocess.TimeoutExpired:
             raise EngineError(f"{engine} did not finish {ssp} within {timeout:g} s") from None
         if proc.returncode != 0 or not out.is_file():

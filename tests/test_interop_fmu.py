@@ -191,3 +191,16 @@ def test_ecos_runs_the_fmu_alone_like_our_master(shipped_fmu, tmp_path, record_p
     # Ecos sums its time in floating point (t += h), we count integer steps: last-bit differences
     assert worst <= SAME_RUN
     cell(record_property, "Ecos", f"{name}.fmu", f"= ours to {fmt(worst)}")
+
+
+def test_ecos_leaves_no_unpacked_archive_in_the_temporary_directory(build_block, tmp_path, monkeypatch):
+    """Ecos unpacks every archive it runs under TMPDIR and keeps it; the child's TMPDIR is ours."""
+    import tempfile
+    (tmp_path / "system").mkdir()
+    _, ssp = alone("pd", build_block("pd"), tmp_path / "system")
+    watched = tmp_path / "tmp"
+    watched.mkdir()
+    monkeypatch.setenv("TMPDIR", str(watched))
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    assert foreign.run("ecos", ssp, STEP, STOP, timeout=120).complete
+    assert sorted(p.name for p in watched.iterdir()) == []
