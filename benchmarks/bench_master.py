@@ -22,6 +22,7 @@ recorded every 10 s, so the results stay small and any growth is a leak).
 from __future__ import annotations
 
 import argparse
+import atexit
 import ctypes
 import os
 import resource
@@ -41,6 +42,10 @@ sys.path.insert(0, str(ROOT))
 import cosim  # noqa: E402
 from cosim.ssp import extract_ssp  # noqa: E402
 
+#: Where a run's archives, stand-in parameter sets and the compiled C loop go; removed at exit.
+SCRATCH = Path(tempfile.mkdtemp(prefix="bench-master-"))
+atexit.register(shutil.rmtree, SCRATCH, ignore_errors=True)
+
 
 def load_system():
     """The fdi_paper system, with stand-in parameter sets if the real ones are missing."""
@@ -51,7 +56,7 @@ def load_system():
     from cosim.ssv import write_ssv
     from cosim.system import build_root
 
-    tmp = Path(tempfile.mkdtemp(prefix="bench-build-"))
+    tmp = Path(tempfile.mkdtemp(prefix="build-", dir=SCRATCH))
     (tmp / "params").mkdir()
     for name in ("trajectory", "adaptive", "arm2dof", "sensors", "fdi_pca"):
         src = build_root() / "fmus" / f"{name}.fmu"
@@ -127,7 +132,7 @@ def bench_fmpy(ssp, n, h):
 
 def compile_c_loop():
     src = ROOT / "benchmarks" / "c_loop.c"
-    out = Path(tempfile.mkdtemp()) / "c_loop.so"
+    out = Path(tempfile.mkdtemp(dir=SCRATCH)) / "c_loop.so"
     subprocess.run(["gcc", "-O2", "-fPIC", "-shared", "-o", str(out), str(src), "-ldl"], check=True)
     lib = ctypes.CDLL(str(out))
     lib.c_loop.restype = c_long
@@ -231,7 +236,7 @@ def main(argv=None):
     h = 0.001
     n = round(args.seconds / h)
     print(f"system: {label}; {len(system.components)} FMUs; {args.seconds:g} s at 1 ms = {n} base steps")
-    ssp = system.export(Path(tempfile.mkdtemp()) / "bench.ssp")
+    ssp = system.export(Path(tempfile.mkdtemp(dir=SCRATCH)) / "bench.ssp")
     ssp_dir = extract_ssp(ssp)
     rows = {}
     rows["ours (native core)"] = (bench_ours(system, n, h, True), None)
@@ -255,7 +260,7 @@ def main(argv=None):
         print(f"libcosim / ours = {min(lc) / ours:.1f} (best libcosim; goal >= 10)")
     try:  # the 3-FMU PD loop: the smallest closed loop, where a master's fixed cost per step shows most
         pd = cosim.load("pd")
-        pd_ssp = extract_ssp(pd.export(Path(tempfile.mkdtemp()) / "pd.ssp"))
+        pd_ssp = extract_ssp(pd.export(Path(tempfile.mkdtemp(dir=SCRATCH)) / "pd.ssp"))
         a = bench_ours(pd, n, h, True)
         b, err = bench_libcosim(pd_ssp, n, h, pin=True)
         print(f"\npd loop (3 FMUs): ours {a * 1e6:.3f} us/step, libcosim pinned "

@@ -185,9 +185,17 @@ def run_fmpy_ssp(ssp, step: float, stop_time: float, *, bindings: bool = True) -
     from fmpy.ssp.ssd import Parameter, ParameterSet
 
     ps = ParameterSet(parameters=[Parameter(name=k, value=v) for k, v in flat_parameters(ssp).items()])
-    try:
-        res = simulate_ssp(str(ssp), stop_time=stop_time, step_size=step, parameter_set=ps if bindings else None)
-    except Exception as exc:  # fmpy raises plain Exceptions for FMU errors
-        raise EngineError(f"fmpy.ssp failed on {ssp}: {exc}") from exc
+    # fmpy.ssp unpacks the archive and its FMUs with tempfile.mkdtemp and removes them only when
+    # the run succeeds: they go under a directory of ours, removed either way
+    saved = tempfile.tempdir
+    with tempfile.TemporaryDirectory(prefix="armcosim-fmpy-ssp-") as tmp:
+        tempfile.tempdir = tmp
+        try:
+            res = simulate_ssp(str(ssp), stop_time=stop_time, step_size=step,
+                               parameter_set=ps if bindings else None)
+        except Exception as exc:  # fmpy raises plain Exceptions for FMU errors
+            raise EngineError(f"fmpy.ssp failed on {ssp}: {exc}") from exc
+        finally:
+            tempfile.tempdir = saved
     cols = [c for c in res.dtype.names if c != "time"]
     return Results(res["time"] + step, np.column_stack([res[c].astype(float) for c in cols]), cols)

@@ -204,3 +204,19 @@ def test_ecos_leaves_no_unpacked_archive_in_the_temporary_directory(build_block,
     monkeypatch.setattr(tempfile, "tempdir", None)
     assert foreign.run("ecos", ssp, STEP, STOP, timeout=120).complete
     assert sorted(p.name for p in watched.iterdir()) == []
+
+
+def test_a_failed_fmpy_ssp_run_leaves_no_unpacked_archive(tmp_path, monkeypatch):
+    """fmpy.ssp removes what it unpacked only when the run succeeds; a failed run's goes too."""
+    import os
+    import tempfile
+    ssp = cosim.load("fdi_closed_loop").export(tmp_path / "fdi_closed_loop.ssp")
+    watched = tmp_path / "tmp"
+    watched.mkdir()
+    monkeypatch.setenv("TMPDIR", str(watched))
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    # (fmpy.ssp starts every connector at 0: this loop's plant state becomes NaN within 0.1 s)
+    with pytest.raises(foreign.EngineError, match="fmpy.ssp failed on .*discard"):
+        foreign.run_fmpy_ssp(ssp, STEP, 1.0)
+    assert os.listdir(watched) == []
+    assert tempfile.gettempdir() == str(watched)
