@@ -624,13 +624,9 @@ def detector_overrides(parser, items, block, prefix=""):
     return out
 
 
-def custom_set(parser, seeds, windows):
-    """The evaluation set of ``--seeds`` and ``--windows``; a malformed or missing item ends the
-    program through ``parser.error`` (exit 2, the item and what would fix it). Windows start
-    after the start-up window, end within the lap and leave a post-fault window between them."""
-    from workflows.evaluate import POST_WINDOW, STARTUP
-    if not seeds or not windows:
-        parser.error("--seeds and --windows go together, e.g. --seeds 201-205 --windows 0.9:1.8,3.2:4.1")
+def parse_seeds(parser, seeds):
+    """The seeds of ``--seeds`` (``201-205``, ``7,11,13`` or both) as a list; a malformed item ends
+    the program through ``parser.error`` (exit 2)."""
     try:
         chosen = []
         for item in seeds.split(","):
@@ -640,6 +636,17 @@ def custom_set(parser, seeds, windows):
         parser.error(f"--seeds {seeds!r}: expected integers or ranges, e.g. 201-205 or 7,11,13")
     if not chosen or any(s < 0 for s in chosen):
         parser.error(f"--seeds {seeds!r}: expected at least one seed >= 0")
+    return chosen
+
+
+def custom_set(parser, seeds, windows):
+    """The evaluation set of ``--seeds`` and ``--windows``; a malformed or missing item ends the
+    program through ``parser.error`` (exit 2, the item and what would fix it). Windows start
+    after the start-up window, end within the lap and leave a post-fault window between them."""
+    from workflows.evaluate import POST_WINDOW, STARTUP
+    if not seeds or not windows:
+        parser.error("--seeds and --windows go together, e.g. --seeds 201-205 --windows 0.9:1.8,3.2:4.1")
+    chosen = parse_seeds(parser, seeds)
     spans = []
     for item in windows.split(","):
         try:
