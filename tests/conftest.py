@@ -1,11 +1,23 @@
 """Shared fixtures: FMUs built once per test session (through the build cache)."""
 from __future__ import annotations
 
+import tempfile
+
 import pytest
 
 #: the tiny test FMUs and SSP helpers of the master's tests (fixture tiny_fmus); foreign FMUs
 #: of the contract tests; the interop tests' cell naming and per-block fixture (shipped_fmu)
 pytest_plugins = ["tiny_systems", "foreign_fmus", "interop_support"]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _temporary_files_under_pytest(tmp_path_factory):
+    """This process's temporary files go under pytest's base directory, which pytest prunes:
+    fmpy leaves what it unpacked when a simulation raises, and several tests expect one to."""
+    saved = tempfile.tempdir
+    tempfile.tempdir = str(tmp_path_factory.mktemp("tmp"))
+    yield
+    tempfile.tempdir = saved
 
 
 @pytest.fixture(scope="session")

@@ -151,8 +151,11 @@ def environment(tmp: Path) -> dict:
     env = dict(os.environ)
     for name in ("ARMCOSIM_BUILD", "ARMCOSIM_NO_ENSURE", "PYTEST_ADDOPTS"):
         env.pop(name, None)
+    # (the documents' own snippets run tools that leave files in TMPDIR: Ecos keeps every archive
+    # it unpacked there)
+    (tmp / "tmp").mkdir(exist_ok=True)
     env.update(XDG_DATA_HOME=str(tmp / "user-data"), MPLBACKEND="Agg", PYTHONDONTWRITEBYTECODE="1", COLUMNS="120",
-               PATH=f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}")
+               PATH=f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}", TMPDIR=str(tmp / "tmp"))
     return env
 
 
