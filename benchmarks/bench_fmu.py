@@ -38,6 +38,7 @@ takes the best), instruction counts do not.
 from __future__ import annotations
 
 import argparse
+import atexit
 import ctypes as C
 import os
 import re
@@ -433,6 +434,8 @@ def main(argv=None) -> int:
         ap.error(f"unknown block {unknown[0]!r}; known: {', '.join(CASES)}")
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     tmp = Path(tempfile.mkdtemp(prefix="bench-fmu-"))
+    if not args.keep:       # (at exit: also after an error or Ctrl-C)
+        atexit.register(shutil.rmtree, tmp, ignore_errors=True)
     loops = compile_loops(tmp)
     runs = {}
     rows = []
@@ -482,8 +485,6 @@ def main(argv=None) -> int:
             ir = cg["ir_per_call"].get(f.name(), float("nan")) if cg else float("nan")
             print(f"  {case.block:<16}{f.name():<20}{calls:>6.2f}/step{alone.get(f.name(), 0):>9.1f} ns"
                   f"{ir:>9.0f} Ir{n_ops:>8d} ops{n_trans:>5d} transc.")
-    if not args.keep:
-        shutil.rmtree(tmp, ignore_errors=True)
     return 0
 
 
