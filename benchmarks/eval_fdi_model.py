@@ -250,7 +250,7 @@ def open_loop(block, params, laps, set_, algorithm, kinds, channels, chunk=60):
     with the truth one input latency later (:data:`LATENCY`, see :func:`metrics_of`), and as
     recorded; the same table twice under Gauss-Seidel.
     """
-    from workflows.evaluate import STARTUP
+    from workflows.evaluate import in_startup
     lags = sorted({LATENCY[algorithm], 0}, reverse=True)
     t = laps["time"]
     cases = _batch(laps, set_, kinds, channels)
@@ -263,7 +263,7 @@ def open_loop(block, params, laps, set_, algorithm, kinds, channels, chunk=60):
                   TS, timing=algorithm)
         for i, (kind, chans, r, _) in enumerate(part):
             if kind == "free":
-                free_alarms += [(set_.seeds[r], float(v)) for v in t[res["alarm"][i] & (t >= STARTUP - 1e-9)]]
+                free_alarms += [(set_.seeds[r], float(v)) for v in t[res["alarm"][i] & ~in_startup(t)]]
             for lag in lags:
                 m = metrics_of(t, truths[i], res, i, Z[i], laps["Z"][r], lag)
                 found[lag].setdefault((kind, chans), []).append((m, res["faulty"][i], truths[i]))

@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import eval_fdi_model as harness  # noqa: E402
 from models.fdi_model import fdi_model_block  # noqa: E402
-from workflows.evaluate import STARTUP  # noqa: E402
+from workflows.evaluate import STARTUP, in_startup  # noqa: E402
 
 TARGET = 1e-3       # issue #9: false alarms per sample after the start-up
 CONFIDENCE = 0.95
@@ -68,11 +68,11 @@ def chance_of_failed_set(per_seed, samples_per_seed: int, size: int = SET_SIZE, 
     return float(np.mean(per_seed[picks].sum(axis=1) > target * size * samples_per_seed))
 
 
-def measure(algorithm, seeds, params, cache):
+def measure(block, algorithm, seeds, params, cache):
     """``(alarmed per seed, samples per seed, channels named at alarmed samples)`` after the start-up."""
     laps = harness.record_laps(algorithm, seeds, cache)
-    res = harness.run(fdi_model_block(), laps["Z"], laps["TAU"], params, harness.TS, timing=algorithm)
-    after = laps["time"] >= STARTUP
+    res = harness.run(block, laps["Z"], laps["TAU"], params, harness.TS, timing=algorithm)
+    after = ~in_startup(laps["time"])
     alarm = np.asarray(res["alarm"], bool)[:, after]
     named = np.asarray(res["sensor"], int)[:, after][alarm]
     return alarm.sum(axis=1), int(after.sum()), np.bincount(named, minlength=7)[1:]
@@ -93,14 +93,15 @@ def main(argv=None):
     if unknown:
         ap.error(f"--algorithms {args.algorithms!r}: no algorithm {', '.join(map(repr, unknown))}; "
                  f"the algorithms are {', '.join(harness.ALGORITHMS)}")
-    overrides = harness.detector_overrides(ap, args.set, fdi_model_block())
+    block = fdi_model_block()
+    overrides = harness.detector_overrides(ap, args.set, block)
     t0 = time.time()
     params = {**harness.calibration(args.cache), **overrides}
     print(f"fdi_model, fault-free laps, seeds {args.seeds} ({len(seeds)} laps), samples after the "
           f"{STARTUP:g} s start-up; target <= {100 * TARGET:g} % per sample, {100 * CONFIDENCE:g} % "
           "Clopper-Pearson intervals")
     for algorithm in algorithms:
-        per_seed, n_seed, named = measure(algorithm, seeds, params, args.cache)
+        per_seed, n_seed, named = measure(block, algorithm, seeds, params, args.cache)
         k, n = int(per_seed.sum()), n_seed * len(seeds)
         low, high = clopper_pearson(k, n)
         print(f"\n{algorithm}: {k} alarmed of {n} samples = {100 * k / n:.3f} % "

@@ -176,6 +176,9 @@ def run_fmpy_ssp(ssp, step: float, stop_time: float, *, bindings: bool = True) -
     they are relabelled here to the time they hold (``t = h .. n h``, as the
     other engines' rows).
 
+    What fmpy.ssp unpacks goes to a temporary directory removed after the call, through
+    ``tempfile.tempdir`` (process-wide for the call's duration: not for concurrent threads).
+
     Raises
     ------
     EngineError

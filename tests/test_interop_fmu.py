@@ -193,30 +193,32 @@ def test_ecos_runs_the_fmu_alone_like_our_master(shipped_fmu, tmp_path, record_p
     cell(record_property, "Ecos", f"{name}.fmu", f"= ours to {fmt(worst)}")
 
 
-def test_ecos_leaves_no_unpacked_archive_in_the_temporary_directory(build_block, tmp_path, monkeypatch):
-    """Ecos unpacks every archive it runs under TMPDIR and keeps it; the child's TMPDIR is ours."""
+@pytest.fixture
+def watched_tmpdir(tmp_path, monkeypatch):
+    """An empty directory made this process's TMPDIR (and its children's) for the test."""
     import tempfile
-    (tmp_path / "system").mkdir()
-    _, ssp = alone("pd", build_block("pd"), tmp_path / "system")
     watched = tmp_path / "tmp"
     watched.mkdir()
     monkeypatch.setenv("TMPDIR", str(watched))
     monkeypatch.setattr(tempfile, "tempdir", None)
+    return watched
+
+
+def test_ecos_leaves_no_unpacked_archive_in_the_temporary_directory(build_block, tmp_path, watched_tmpdir):
+    """Ecos unpacks every archive it runs under TMPDIR and keeps it; the child's TMPDIR is ours."""
+    (tmp_path / "system").mkdir()
+    _, ssp = alone("pd", build_block("pd"), tmp_path / "system")
     assert foreign.run("ecos", ssp, STEP, STOP, timeout=120).complete
-    assert sorted(p.name for p in watched.iterdir()) == []
+    assert sorted(p.name for p in watched_tmpdir.iterdir()) == []
 
 
-def test_a_failed_fmpy_ssp_run_leaves_no_unpacked_archive(tmp_path, monkeypatch):
+def test_a_failed_fmpy_ssp_run_leaves_no_unpacked_archive(tmp_path, watched_tmpdir):
     """fmpy.ssp removes what it unpacked only when the run succeeds; a failed run's goes too."""
     import os
     import tempfile
     ssp = cosim.load("fdi_closed_loop").export(tmp_path / "fdi_closed_loop.ssp")
-    watched = tmp_path / "tmp"
-    watched.mkdir()
-    monkeypatch.setenv("TMPDIR", str(watched))
-    monkeypatch.setattr(tempfile, "tempdir", None)
     # (fmpy.ssp starts every connector at 0: this loop's plant state becomes NaN within 0.1 s)
     with pytest.raises(foreign.EngineError, match="fmpy.ssp failed on .*discard"):
         foreign.run_fmpy_ssp(ssp, STEP, 1.0)
-    assert os.listdir(watched) == []
-    assert tempfile.gettempdir() == str(watched)
+    assert os.listdir(watched_tmpdir) == []
+    assert tempfile.gettempdir() == str(watched_tmpdir)

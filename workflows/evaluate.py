@@ -471,9 +471,15 @@ def windows(t, truth, rules: Rules, runs=None) -> tuple[np.ndarray, np.ndarray, 
                     channel_runs(truth) if runs is None else runs)
 
 
+def in_startup(t, startup: float = STARTUP):
+    """Which sample instants ``t`` lie in the start-up window ``t < startup`` (to a nanosecond:
+    an instant that rounds a hair below ``startup`` is not in it)."""
+    return np.asarray(t, dtype=float) < startup - 1e-9
+
+
 def _windows(t, faulty, rules, runs):
     n = len(t)
-    startup = (~faulty) & (t < rules.startup - 1e-9)
+    startup = (~faulty) & in_startup(t, rules.startup)
     post = np.zeros(n, bool)
     # the onsets of "some channel faulty": the episodes' starts that follow a fault-free sample
     onsets = sorted({a for episodes in runs for a, _ in episodes if a == 0 or not faulty[a - 1]})
