@@ -564,6 +564,7 @@ def main(argv=None):
           "the key figures as recorded follow each Jacobi table.")
     block = fdi_model_block()
     overrides = detector_overrides(ap, args.set, block, prefix="fdi.")
+    cache_directory(ap, args.cache)
     params = calibration(args.cache)
     print("calibration (fit-fdi's laps):", {k: round(v, 4) for k, v in params.items()})
     params.update(overrides)
@@ -631,12 +632,25 @@ def parse_seeds(parser, seeds):
         chosen = []
         for item in seeds.split(","):
             first, dash, last = item.strip().partition("-")
+            if dash and int(last) < int(first):
+                parser.error(f"--seeds {seeds!r}: the range {item.strip()!r} is empty (write it low-high)")
             chosen += list(range(int(first), int(last) + 1)) if dash else [int(first)]
     except ValueError:
         parser.error(f"--seeds {seeds!r}: expected integers or ranges, e.g. 201-205 or 7,11,13")
     if not chosen or any(s < 0 for s in chosen):
         parser.error(f"--seeds {seeds!r}: expected at least one seed >= 0")
     return chosen
+
+
+def cache_directory(parser, path):
+    """``--cache`` made if missing; one that cannot be made ends the program through
+    ``parser.error`` (exit 2) before any lap runs."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        parser.error(f"--cache {str(path)!r}: cannot make the directory for the recorded laps "
+                     f"({exc.strerror or exc}); pass a writable one")
+    return path
 
 
 def custom_set(parser, seeds, windows):

@@ -93,6 +93,7 @@ def main(argv=None):
     if unknown:
         ap.error(f"--algorithms {args.algorithms!r}: no algorithm {', '.join(map(repr, unknown))}; "
                  f"the algorithms are {', '.join(harness.ALGORITHMS)}")
+    harness.cache_directory(ap, args.cache)
     block = fdi_model_block()
     overrides = harness.detector_overrides(ap, args.set, block)
     t0 = time.time()

@@ -1082,6 +1082,7 @@ def test_the_benchmarks_refuse_an_unknown_or_malformed_override(harness, block, 
 @pytest.mark.parametrize("seeds, windows, message", [
     ("201-205", None, r"--seeds and --windows go together"),
     ("a-b", "1:2", r"--seeds 'a-b': expected integers or ranges"),
+    ("205-201", "1:2", r"--seeds '205-201': the range '205-201' is empty \(write it low-high\)"),
     ("7", "1-2", r"'1-2' is not t_on:t_off in seconds"),
     ("7", "0.2:1", r"'0.2:1' must satisfy 0.5 <= t_on < t_off <= 6.28"),
     ("7", "2:1", r"'2:1' must satisfy"),
@@ -1095,6 +1096,19 @@ def test_an_evaluation_set_of_one_s_own_is_checked_before_any_lap_runs(harness, 
         harness.custom_set(parser, seeds, windows)
     assert stop.value.code == 2
     assert re.search(message, capsys.readouterr().err)
+
+
+def test_a_cache_directory_that_cannot_be_made_is_an_error_before_any_lap_runs(harness, capsys, tmp_path):
+    import argparse
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    with pytest.raises(SystemExit) as stop:
+        harness.cache_directory(argparse.ArgumentParser(prog="eval_fdi_model.py"), blocker / "laps")
+    assert stop.value.code == 2
+    assert re.search(r"--cache '.*a-file/laps': cannot make the directory for the recorded laps "
+                     r"\(Not a directory\); pass a writable one", capsys.readouterr().err)
+    made = harness.cache_directory(argparse.ArgumentParser(), tmp_path / "new" / "laps")
+    assert made.is_dir()
 
 
 def test_an_evaluation_set_of_one_s_own_takes_its_seeds_and_sorted_windows(harness):
