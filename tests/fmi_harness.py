@@ -4,7 +4,10 @@ Shared by the FMU contract tests of every block.
 """
 from __future__ import annotations
 
+import atexit
 import contextlib
+import shutil
+import tempfile
 from pathlib import Path
 
 from fmpy import extract, read_model_description
@@ -14,13 +17,18 @@ from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi
 from fmpy.fmi2 import calloc, free  # noqa: F401  (fmpy's own allocator callbacks)
 
 _UNZIPPED: dict[str, str] = {}
+_ROOT: list[Path] = []
 
 
 def unzipped(path) -> str:
-    """Extract an FMU once per process (under the session's temporary directory, tests/conftest.py)."""
+    """Extract an FMU once per process, under a directory removed when the process exits (not
+    only pytest's: tests/sanitizer_driver.py drives the fuzz harness in a child Python)."""
     key = str(path)
     if key not in _UNZIPPED:
-        _UNZIPPED[key] = extract(key)
+        if not _ROOT:
+            _ROOT.append(Path(tempfile.mkdtemp(prefix="armcosim-tests-")))
+            atexit.register(shutil.rmtree, _ROOT[0], ignore_errors=True)
+        _UNZIPPED[key] = extract(key, unzipdir=tempfile.mkdtemp(dir=_ROOT[0]))
     return _UNZIPPED[key]
 
 

@@ -18,6 +18,7 @@ import shutil
 import subprocess
 import sys
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -222,3 +223,15 @@ def test_a_failed_fmpy_ssp_run_leaves_no_unpacked_archive(tmp_path, watched_tmpd
         foreign.run_fmpy_ssp(ssp, STEP, 1.0)
     assert os.listdir(watched_tmpdir) == []
     assert tempfile.gettempdir() == str(watched_tmpdir)
+
+
+def test_the_harness_removes_what_it_unpacked_in_a_child_process_too(build_block, watched_tmpdir):
+    """tests/sanitizer_driver.py drives the fuzz harness in a child Python, outside pytest's
+    temporary directory: the harness's own extraction directory goes when that process ends."""
+    code = ("import sys; sys.path.insert(0, sys.argv[2]); from fmi_harness import unzipped; "
+            "print(unzipped(sys.argv[1]))")
+    tests = str(Path(__file__).resolve().parent)
+    out = subprocess.run([sys.executable, "-c", code, str(build_block("pd")), tests],
+                         capture_output=True, text=True, check=True).stdout.strip()
+    assert out.startswith(str(watched_tmpdir))
+    assert list(watched_tmpdir.iterdir()) == []
