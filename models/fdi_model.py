@@ -75,6 +75,20 @@ nominal rate for white Gaussian residuals, ``T_limit`` = 18.5; measured after st
 :func:`calibrate_fdi_model` (``armcosim fit-fdi``). ``Q = sum_j DF_j``
 against the chi-square(6) quantile at ``alpha`` (reported only).
 
+What the outputs report: a detection is reported (``alarm``, ``sensor``,
+``faulty[1..6]``, and any accommodation in ``zhat``) once it has lasted
+``n_alarm`` = 2 consecutive samples, or at once when ``T`` is beyond
+``alarm_now`` = 2 ``T_limit`` (6.1 std; a 10-sigma bias is reported on its
+first sample; the largest lone fault-free alarm below had 1.2 ``T_limit``) or
+on a frozen or non-finite reading (wrong beyond doubt); it then stays
+reported while it lasts. The detector's own
+rules (the faulty set, the exclusions, the restarts) act on the detection
+itself, at once. A lone sample beyond the limit is the residuals' tail far
+more often than a fault: on fault-free laps 35 of the 44 alarm runs after the
+start-up were single samples (seeds 401-440, 501-540, 601-640, both masters),
+and every nominal false alarm of an evaluation set recurs in each of its
+fault runs. The price is one sample of delay for faults below ``alarm_now``.
+
 Set-valued isolation (``faulty[1..6]``, ``sensor``)
 ---------------------------------------------------
 Each observer's consistency ``C_j`` (EWMA of its normalised innovation
@@ -510,6 +524,13 @@ def _parameters():
                Variable("accommodate", "replace channels judged faulty in zhat by their "
                         "reconstruction (false: zhat = z exactly)", "1", 1, "Boolean",
                         tunable=True),
+               Variable("n_alarm", "a fault is reported (alarm, sensor, faulty, zhat) once it has "
+                        "been detected on this many consecutive samples (1: at once; a lone sample "
+                        "beyond the limit is the residuals' tail far more often than a fault), or at "
+                        "once beyond alarm_now or on a frozen or non-finite reading", "1", 2,
+                        "Integer", tunable=True),
+               Variable("alarm_now", "a detection with T beyond this many times T_limit is "
+                        "reported at once (n_alarm waived)", "1", 2.0, tunable=True),
                Variable("n_confirm", "a channel is replaced in zhat only after this many "
                         "consecutive samples in the faulty set, with the set unchanged as long",
                         "1", 3, "Integer", tunable=True),
@@ -585,12 +606,15 @@ def _discrete_states():
                                "reading that was not a finite number")
     states += [Variable("stable", "samples since the faulty set last changed"),
                Variable("T", "detection statistic"), Variable("Q", "sum of decision functions"),
-               Variable("alarm", "fault detected"), Variable("sensor", "isolated channel, 0 = none")]
+               Variable("alarm", "fault detected"), Variable("sensor", "isolated channel, 0 = none"),
+               Variable("alarm_run", "consecutive samples with a fault detected"),
+               Variable("reported", "the detected fault is reported on the outputs (n_alarm, alarm_now)")]
     return states
 
 
 def _outputs():
-    return ([Variable("alarm", "a sensor fault is detected", type="Boolean"),
+    return ([Variable("alarm", "a sensor fault is detected (and has lasted n_alarm samples, or is "
+                      "beyond alarm_now)", type="Boolean"),
              Variable("sensor", "most likely faulty channel (1..6), 0 = none", type="Integer"),
              Variable("T", "detection statistic max_j DF_j"),
              Variable("T_limit", "limit of T: chi-square(1) quantile at alpha/12"),
@@ -1180,7 +1204,8 @@ def _isolate(DF, consistent, J, excluded, strong, frozen, T_limit, T_candidate, 
 _STATE_TAIL = (("e", NZ), ("r", NZ), ("nu", NZ), ("ze", NZ), ("g", NZ * NG), ("correction_prev", NZ),
                ("correction", NZ), ("zest", NZ), ("DF", NZ), ("C", NZ), ("tau1", 2), ("tau2", 2),
                ("rough", 2), ("faulty", NZ), ("run", NZ), ("peak", NZ), ("sharp", NZ), ("trusted", NZ), ("repeats", NZ),
-               ("unreliable", NZ), ("stable", 1), ("T", 1), ("Q", 1), ("alarm", 1), ("sensor", 1))
+               ("unreliable", NZ), ("stable", 1), ("T", 1), ("Q", 1), ("alarm", 1), ("sensor", 1),
+               ("alarm_run", 1), ("reported", 1))
 
 
 def _unpack(zs):
@@ -1433,6 +1458,12 @@ def fdi_model_block() -> Block:
     started = k + 1 > P_["anchor_start"]
     faulty, sensor = _isolate(DF, consistent, J, excluded, strong, frozen, T_limit,
                               P_["T_candidate"], T_stay, alarm, st["sensor"], cleanest, started)
+    # what the outputs report: a detection lasting n_alarm samples, one far beyond the limit, or
+    # a frozen or non-finite reading (wrong beyond doubt). The set's own rules above act at once;
+    # a lone sample beyond the limit, the residuals' tail, is not reported
+    alarm_run = alarm * (st["alarm_run"] + 1)
+    reported = alarm * ca.logic_or(ca.logic_or(alarm_run >= P_["n_alarm"], st["reported"]),
+                                   ca.logic_or(T > P_["alarm_now"] * T_limit, sum(frozen) > 0))
     # 3. the channels, without those judged faulty now (a fault found on this sample does not
     #    enter any observer)
     post = []
@@ -1584,7 +1615,7 @@ def fdi_model_block() -> Block:
     z_next = ca.vertcat(k + 1, t, zin, *[ca.vertcat(xj, ca.vec(Pj)) for xj, Pj in post],
                         *e_new, *r_new, *nu_new, *ze_new, *g_new, st["correction"], *corr, *zest, *DF, *C,
                         tau, st["tau1"], rough, *faulty, *run, *peak, *sharp, *trusted, *repeats, *unreliable,
-                        stable, T, sum(DF), alarm, sensor)
+                        stable, T, sum(DF), alarm, sensor, alarm_run, reported)
     z_next = _select(fresh, z_next, zs)
 
     # outputs read the (updated) discrete state; zhat needs the current input
@@ -1602,9 +1633,11 @@ def fdi_model_block() -> Block:
         for j in range(NZ)]
     # (a non-finite reading is never passed on while accommodating: its estimate replaces it
     # when trusted, else its last finite reading)
-    zhat = [ca.if_else(P_["accommodate"] > 0.5, zin[j] + applied[j], z_raw[j]) for j in range(NZ)]
-    y = ca.vertcat(st["alarm"], st["sensor"], st["T"], T_lim, st["Q"], Q_lim, st["DF"], *zhat,
-                   st["faulty"])
+    # (and only while a fault is reported: zhat is z whenever alarm is false, whatever n_alarm)
+    shown = st["reported"]
+    zhat = [ca.if_else(P_["accommodate"] > 0.5, zin[j] + shown * applied[j], z_raw[j]) for j in range(NZ)]
+    y = ca.vertcat(shown, shown * st["sensor"], st["T"], T_lim, st["Q"], Q_lim, st["DF"], *zhat,
+                   shown * st["faulty"])
 
     functions = make_functions(t, x, zs, u, p, y=y, z_next=z_next,
                                z0=ca.DM([v.start for v in discrete]))

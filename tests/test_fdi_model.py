@@ -228,6 +228,48 @@ def test_zhat_equals_z_without_alarm(large):
     assert (res["sensor"][quiet] == 0).all() and not res["faulty"][quiet].any()
 
 
+@pytest.fixture(scope="module")
+def spikes(block, lap, harness):
+    """z3 with one 4-sigma sample (beyond the limit, below alarm_now), two 5-sigma samples, and
+    one 20-sigma sample, at ON, reported at once (n_alarm 1), by default, and by count alone
+    (alarm_now out of reach); with the detection's own state ``alarm`` beside the outputs."""
+    c = 2
+    cases = [[(c, 4 * SIGMA[c], ON, ON + 1)], [(c, 5 * SIGMA[c], ON, ON + 2)], [(c, 20 * SIGMA[c], ON, ON + 1)]]
+    Z = np.stack([_noisy(lap, harness, 7, faults)[0] for faults in cases])
+    settings = {"at once": {"n_alarm": 1}, "default": {}, "by count": {"alarm_now": 1e3}}
+    return {name: run(block, Z, lap["tau"], params, states=["alarm"]) for name, params in settings.items()}
+
+
+def test_a_lone_sample_beyond_the_limit_is_detected_but_not_reported(spikes):
+    """n_alarm = 2 (the default): one sample beyond T_limit is the residuals' tail far more often
+    than a fault (on fault-free laps most alarms were such lone samples); with n_alarm = 1 the
+    same sample is reported."""
+    once, default = spikes["at once"], spikes["default"]
+    assert once["T_limit"] < once["T"][0, ON] < 2 * once["T_limit"]    # (below alarm_now)
+    assert once["alarm"][0, ON] and once["sensor"][0, ON] == 3
+    assert default["states"]["alarm"][0, ON] == 1                 # detected ...
+    assert not default["alarm"][0].any() and not default["faulty"][0].any()   # ... never reported
+    assert (default["sensor"][0] == 0).all()
+
+
+def test_a_detection_lasting_n_alarm_samples_is_reported_from_its_last(spikes):
+    res = spikes["by count"]
+    assert res["states"]["alarm"][1, ON:ON + 2].all()
+    assert not res["alarm"][1, ON] and res["alarm"][1, ON + 1]
+    assert res["faulty"][1, ON + 1].tolist() == _only(2).tolist() and res["sensor"][1, ON + 1] == 3
+
+
+def test_a_sample_far_beyond_the_limit_is_reported_at_once(spikes):
+    res = spikes["default"]
+    assert res["T"][2, ON] > 2 * res["T_limit"] and res["alarm"][2, ON] and res["sensor"][2, ON] == 3
+
+
+def test_the_outputs_report_exactly_the_detection_with_n_alarm_1(spikes):
+    once, default = spikes["at once"], spikes["default"]
+    np.testing.assert_array_equal(once["alarm"], once["states"]["alarm"] > 0.5)
+    assert not (default["alarm"] & ~(default["states"]["alarm"] > 0.5)).any()   # (a subset of it)
+
+
 @pytest.fixture(scope="module", params=[(1, 3), (0, 4), (2, 5)], ids=lambda p: f"z{p[0] + 1}+z{p[1] + 1}")
 def two_faults(request, block, lap, harness):
     pair = request.param
