@@ -138,7 +138,8 @@ from the first sample (``--onset 0 --ends 0.4,1.05``) 32.4 -> 23.4 %. With the
 rules since (re-measured at stop 29, Gauss-Seidel): from 0.2 s 1.7 % (5 cases of 36),
 isolation 65.4 %; from the first sample 20.3 % (16 of 36), isolation 38.9 %; at stop 30
 from the first sample the z6 drift 21.2 -> 7.7 % (the mirror re-test below, then
-``_overfull``).
+``_overfull``); at stop 32 (a reported alarm lasting two samples, ``n_alarm``) from 0.2 s
+1.6 % (5 of 36), isolation 64.5 % (Jacobi 1.7 %, 63.7 %).
 
 A derivative's fault seen in its integral: the observer without an angle
 integrates a slowly drifting velocity of its joint into its angle (an
