@@ -97,8 +97,8 @@ squares, ``lambda_c``) says whether it can vouch for its verdict
 ``DF_j > T_limit`` and its observer is consistent; it *stays* while
 ``DF_j > T_limit``. The most likely channel (largest ``DF`` among consistent
 observers above the limit, else overall) is always in the set when ``T``
-exceeds the limit: ``alarm`` is the set being non-empty, ``sensor`` that
-channel. Two simultaneous faults corrupt every observer but none: the first
+exceeds the limit: the detection is the set being non-empty, ``sensor`` that
+channel (both reported once the detection has lasted ``n_alarm`` samples, above). Two simultaneous faults corrupt every observer but none: the first
 enters as the most likely, the second a few samples later, once the first
 is excluded everywhere and its observer is consistent again. A channel in
 the set is replaced in the other observers by its own observer's prior (value
