@@ -473,9 +473,10 @@ def print_closed_loop(rows, set_, algorithm, out=print):
     return failed
 
 
-def calibration(cache_dir):
+def calibration(cache_dir, base=None):
     """The detector's residual scales, calibrated as ``armcosim fit-fdi`` does (GS laps,
-    seeds 1001..1005), so the table measures what users get."""
+    seeds 1001..1005), so the table measures what users get; for the parameters ``base``
+    (``--recalibrate``: the ``--set`` values) instead of the defaults if given."""
     laps = record_laps("gauss-seidel", CAL_SEEDS, cache_dir)
     recs = []
     for r in range(len(CAL_SEEDS)):
@@ -483,7 +484,7 @@ def calibration(cache_dir):
         rec.update({f"sensors.z[{i + 1}]": laps["Z"][r, :, i] for i in range(6)})
         rec.update({f"controller.tau[{i + 1}]": laps["TAU"][r, :, i] for i in range(2)})
         recs.append(rec)
-    return calibrate_fdi_model(recs)
+    return calibrate_fdi_model(recs, base=base)
 
 
 def cosim_check(block, params, algorithm, cache_dir, cases=((1, "bias10"), (3, "stuck"))):
@@ -533,6 +534,9 @@ def main(argv=None):
     ap.add_argument("--no-closed-loop", action="store_true", help="open-loop table only")
     ap.add_argument("--set", action="append", default=[], metavar="fdi.NAME=VALUE",
                     help="override a detector parameter (after the calibration)")
+    ap.add_argument("--recalibrate", action="store_true",
+                    help="calibrate the residual scales for the --set values (a parameter of the "
+                         "observers changes the residuals' spread) instead of the defaults")
     ap.add_argument("--cosim", action="store_true",
                     help="check the numpy replay against the FMUs on a few cases")
     ap.add_argument("--cache", type=Path, default=Path("build/eval_fdi_model"),
@@ -565,8 +569,9 @@ def main(argv=None):
     block = fdi_model_block()
     overrides = detector_overrides(ap, args.set, block, prefix="fdi.")
     cache_directory(ap, args.cache)
-    params = calibration(args.cache)
-    print("calibration (fit-fdi's laps):", {k: round(v, 4) for k, v in params.items()})
+    params = calibration(args.cache, overrides if args.recalibrate else None)
+    print("calibration (fit-fdi's laps" + (", for the --set values" if args.recalibrate else "") + "):",
+          {k: round(v, 4) for k, v in params.items()})
     params.update(overrides)
     failed, report = [], {"params": params}
     for set_ in chosen:

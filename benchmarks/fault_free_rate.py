@@ -1,7 +1,7 @@
 """fdi_model's false-alarm rate on fault-free laps, over many seeds, with its uncertainty.
 
     python benchmarks/fault_free_rate.py [--seeds 401-440] [--algorithms gauss-seidel,jacobi]
-                                         [--set NAME=VALUE] [--cache DIR]
+                                         [--set NAME=VALUE [--recalibrate]] [--cache DIR]
 
 Issue #9's target is a *rate*: false alarms <= 0.1 % per sample after the start-up. An
 evaluation set of five seeds holds about 2900 such samples, where a single alarmed
@@ -84,6 +84,8 @@ def main(argv=None):
     ap.add_argument("--algorithms", default=",".join(harness.ALGORITHMS))
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override a detector parameter (after the calibration)")
+    ap.add_argument("--recalibrate", action="store_true",
+                    help="calibrate the residual scales for the --set values instead of the defaults")
     ap.add_argument("--cache", type=Path, default=Path("build/eval_fdi_model"),
                     help="where recorded fault-free laps are kept")
     args = ap.parse_args(argv)
@@ -97,7 +99,7 @@ def main(argv=None):
     block = fdi_model_block()
     overrides = harness.detector_overrides(ap, args.set, block)
     t0 = time.time()
-    params = {**harness.calibration(args.cache), **overrides}
+    params = {**harness.calibration(args.cache, overrides if args.recalibrate else None), **overrides}
     print(f"fdi_model, fault-free laps, seeds {args.seeds} ({len(seeds)} laps), samples after the "
           f"{STARTUP:g} s start-up; target <= {100 * TARGET:g} % per sample, {100 * CONFIDENCE:g} % "
           "Clopper-Pearson intervals")

@@ -69,3 +69,26 @@ def test_an_unknown_algorithm_ends_with_a_clear_error(rate, capsys):
         rate.main(["--algorithms", "gauss-seidel,libcosim"])
     assert stop.value.code == 2
     assert "no algorithm 'libcosim'; the algorithms are gauss-seidel, jacobi" in capsys.readouterr().err
+
+
+class _Calibrated(Exception):
+    """Raised by the stand-in calibration: the test needs its arguments, not a calibration."""
+
+
+@pytest.mark.parametrize("tool", ["fault_free_rate", "eval_fdi_model"])
+@pytest.mark.parametrize("flags, base", [([], None), (["--recalibrate"], {"own_weight": 0.2})])
+def test_recalibrate_calibrates_for_the_set_values(rate, monkeypatch, tmp_path, tool, flags, base):
+    """Without --recalibrate the --set values override the default calibration; with it the
+    scales are calibrated for them (an observer's parameter changes the residuals' spread)."""
+    seen = []
+
+    def calibration(cache, base=None):
+        seen.append(base)
+        raise _Calibrated
+
+    monkeypatch.setattr(rate.harness, "calibration", calibration)
+    main = rate.main if tool == "fault_free_rate" else rate.harness.main
+    value = "own_weight=0.2" if tool == "fault_free_rate" else "fdi.own_weight=0.2"
+    with pytest.raises(_Calibrated):
+        main(["--set", value, "--cache", str(tmp_path), *flags])
+    assert seen == [base]
