@@ -81,9 +81,8 @@ What the outputs report: a detection is reported (``alarm``, ``sensor``,
 ``alarm_now`` = 2 ``T_limit`` (6.1 std; a 10-sigma bias is reported on its
 first sample; the largest lone fault-free alarm below had 1.2 ``T_limit``) or
 on a frozen or non-finite reading (wrong beyond doubt); it then stays
-reported while it lasts. The detector's own
-rules (the faulty set, the exclusions, the restarts) act on the detection
-itself, at once. A lone sample beyond the limit is the residuals' tail far
+reported while it lasts. The detector's own rules (the faulty set, the
+exclusions, the restarts) act on the detection itself, at once. A lone sample beyond the limit is the residuals' tail far
 more often than a fault: on fault-free laps 35 of the 44 alarm runs after the
 start-up were single samples (seeds 401-440, 501-540, 601-640, both masters),
 and every nominal false alarm of an evaluation set recurs in each of its
@@ -98,7 +97,8 @@ squares, ``lambda_c``) says whether it can vouch for its verdict
 ``DF_j > T_limit``. The most likely channel (largest ``DF`` among consistent
 observers above the limit, else overall) is always in the set when ``T``
 exceeds the limit: the detection is the set being non-empty, ``sensor`` that
-channel (both reported once the detection has lasted ``n_alarm`` samples, above). Two simultaneous faults corrupt every observer but none: the first
+channel (both reported once the detection has lasted ``n_alarm`` samples,
+above). Two simultaneous faults corrupt every observer but none: the first
 enters as the most likely, the second a few samples later, once the first
 is excluded everywhere and its observer is consistent again. A channel in
 the set is replaced in the other observers by its own observer's prior (value
