@@ -532,11 +532,7 @@ def main(argv=None):
                     "first holds the two-fault and closed-loop cases")
     ap.add_argument("--algorithms", default=",".join(ALGORITHMS))
     ap.add_argument("--no-closed-loop", action="store_true", help="open-loop table only")
-    ap.add_argument("--set", action="append", default=[], metavar="fdi.NAME=VALUE",
-                    help="override a detector parameter (after the calibration)")
-    ap.add_argument("--recalibrate", action="store_true",
-                    help="calibrate the residual scales for the --set values (a parameter of the "
-                         "observers changes the residuals' spread) instead of the defaults")
+    add_override_options(ap, prefix="fdi.")
     ap.add_argument("--cosim", action="store_true",
                     help="check the numpy replay against the FMUs on a few cases")
     ap.add_argument("--cache", type=Path, default=Path("build/eval_fdi_model"),
@@ -569,10 +565,9 @@ def main(argv=None):
     block = fdi_model_block()
     overrides = detector_overrides(ap, args.set, block, prefix="fdi.")
     cache_directory(ap, args.cache)
-    params = calibration(args.cache, overrides if args.recalibrate else None)
+    scales, params = detector_params(args.cache, overrides, args.recalibrate)
     print("calibration (fit-fdi's laps" + (", for the --set values" if args.recalibrate else "") + "):",
-          {k: round(v, 4) for k, v in params.items()})
-    params.update(overrides)
+          {k: round(v, 4) for k, v in scales.items()})
     failed, report = [], {"params": params}
     for set_ in chosen:
         for algorithm in algorithms:
@@ -604,6 +599,24 @@ def main(argv=None):
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(report, indent=1, default=float))
     return failed
+
+
+def add_override_options(parser, prefix=""):
+    """``--set [prefix]NAME=VALUE`` (repeatable) and ``--recalibrate``, as the fdi_model
+    benchmarks take them (:func:`detector_overrides`, :func:`detector_params`)."""
+    parser.add_argument("--set", action="append", default=[], metavar=f"{prefix}NAME=VALUE",
+                        help="override a detector parameter (after the default calibration; see "
+                             "--recalibrate)")
+    parser.add_argument("--recalibrate", action="store_true",
+                        help="calibrate the residual scales for the --set values (a parameter of the "
+                             "observers changes the residuals' spread) instead of the defaults")
+
+
+def detector_params(cache_dir, overrides, recalibrate=False):
+    """``(scales, params)``: the calibrated residual scales (for ``overrides`` if ``recalibrate``,
+    else for the defaults) and the detector parameters, the scales with ``overrides`` on top."""
+    scales = calibration(cache_dir, overrides if recalibrate else None)
+    return scales, {**scales, **overrides}
 
 
 def detector_overrides(parser, items, block, prefix=""):

@@ -82,10 +82,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="401-440", help="sensor seeds, e.g. 401-440 or 7,11,13 (default 401-440)")
     ap.add_argument("--algorithms", default=",".join(harness.ALGORITHMS))
-    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                    help="override a detector parameter (after the calibration)")
-    ap.add_argument("--recalibrate", action="store_true",
-                    help="calibrate the residual scales for the --set values instead of the defaults")
+    harness.add_override_options(ap)
     ap.add_argument("--cache", type=Path, default=Path("build/eval_fdi_model"),
                     help="where recorded fault-free laps are kept")
     args = ap.parse_args(argv)
@@ -99,7 +96,7 @@ def main(argv=None):
     block = fdi_model_block()
     overrides = harness.detector_overrides(ap, args.set, block)
     t0 = time.time()
-    params = {**harness.calibration(args.cache, overrides if args.recalibrate else None), **overrides}
+    _, params = harness.detector_params(args.cache, overrides, args.recalibrate)
     print(f"fdi_model, fault-free laps, seeds {args.seeds} ({len(seeds)} laps), samples after the "
           f"{STARTUP:g} s start-up; target <= {100 * TARGET:g} % per sample, {100 * CONFIDENCE:g} % "
           "Clopper-Pearson intervals")
