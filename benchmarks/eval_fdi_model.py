@@ -388,6 +388,28 @@ def _pct(x):
     return "  n/a " if not np.isfinite(x) else f"{100 * x:6.2f}"
 
 
+def drift_floor_of(laps, set_, alpha):
+    """The drift floor (:func:`models.detectability.drift_floor`) of the table's drift on the
+    set's first lap, at the set's onsets and the detector's ``alpha``."""
+    from models.detectability import drift_floor
+    rate = KINDS["drift10"][1](0) / SIGMA[0]
+    horizon = min(b - a for a, b in set_.windows)
+    return drift_floor(laps["time"], laps["REF"][0], laps["TAU"][0], SIGMA, rate=rate, alpha=alpha,
+                       horizon=horizon, onsets=[a for a, _ in set_.windows])
+
+
+def print_drift_floor(table, floor, channels, out=print):
+    """One line per channel: the earliest detection of the table's drift any test can make,
+    against the visible-sample rule and the run's delay."""
+    from workflows.evaluate import VISIBLE_K
+    visible_ms = 1e3 * VISIBLE_K / floor.rate
+    out(f"drift floor (models.detectability.drift_floor; onset known, alpha {floor.alpha:g}, power "
+        f"{floor.power:g}): the earliest any test detects a {floor.rate:g} sigma/s drift, against "
+        f"visible from {visible_ms:.0f} ms and this table's delay (max over seeds and windows):")
+    out("  " + ", ".join(f"z{c + 1} {1e3 * floor.high[c]:.0f} ms ({floor.rate * floor.high[c]:.1f} sigma) "
+                         f"vs {table[('drift10', (c,))]['delay_max_ms']:.0f}" for c in channels))
+
+
 def print_open_loop(table, set_, algorithm, kinds, channels, out=print):
     """Print the open-loop figures with pass/fail; return the list of failed checks."""
     failed = []
@@ -574,6 +596,10 @@ def main(argv=None):
             laps = record_laps(algorithm, set_.seeds, args.cache)
             table, literal = open_loop(block, params, laps, set_, algorithm, kinds, channels)
             failed += print_open_loop(table, set_, algorithm, kinds, channels)
+            if "drift10" in kinds:
+                floor = drift_floor_of(laps, set_, float(parameter_vector(block, params)[block.index("p", "alpha")]))
+                print_drift_floor(table, floor, channels)
+                report[f"drift-floor/{set_.name}/{algorithm}"] = floor.to_dict()
             if LATENCY[algorithm]:
                 print_literal(literal, table)
             report[f"open/{set_.name}/{algorithm}"] = {f"{k}/{c}": v for (k, c), v in table.items()}

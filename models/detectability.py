@@ -37,6 +37,19 @@ The floor depends on where on the lap the fault starts (the torque balance
 ties q1 to the gravity torque more or less strongly as the arm moves): it is
 computed for onsets every ``step`` samples from ``start`` on and reported as
 its median and range per channel.
+
+Drifts
+------
+A drift of rate ``s`` on channel ``j`` from sample ``k0`` adds ``s (t_k - t_k0)``
+to ``z_j``: the same filter with the rate as the ninth state (its regressor
+``t_k - t_k0``) gives after ``m`` samples the smallest variance ``P_ss(m)`` of
+any unbiased estimate of the rate. The earliest detection any test can make at
+``alpha`` and ``power`` is the first ``m`` with ``s >= (z_a + z_power)
+sqrt(P_ss(m))`` (:func:`drift_floor`), the drift then ``s m Ts`` in size. It
+assumes the onset known: a test that must also find it can only be later. Set
+beside the sample where the drift becomes *visible* (``k`` noise stds, as
+``workflows/evaluate.py`` counts it), it says whether a detector's late
+detection of a drift is its own or the data's.
 """
 from __future__ import annotations
 
@@ -122,6 +135,62 @@ def _update(P, H, R):
     return 0.5 * (P + P.T)
 
 
+def _fault_free(t, x, sigma, sigma_tau, sigma_jerk, sigma_d, start, model):
+    """The fault-free filter along the trajectory: its matrices and its posterior covariances."""
+    n = len(t)
+    ts = float(np.median(np.diff(t)))
+    if model is None:
+        model = tuple(arm.NOMINAL[k] for k in ("m1", "m2", "l1", "l2", "g"))
+    if sigma_jerk is None:                         # the acceleration's own change per sample, after start
+        a = x[t >= start - 1e-9, 4:6]
+        sigma_jerk = float(np.sqrt(np.mean(np.diff(a, axis=0) ** 2)) / ts)
+    F, Gj = (np.array(ca.DM(m)) for m in observer.transition_matrix(ts))
+    Q = sigma_jerk**2 * Gj @ Gj.T
+    Q[6, 6] += sigma_d**2
+    Q[7, 7] += sigma_d**2
+    H_tau = _torque_jacobian(model)
+    Hz = np.hstack([np.eye(NZ), np.zeros((NZ, NX - NZ))])
+    R = np.diag(np.concatenate([sigma**2, [sigma_tau**2] * 2]))
+    state = np.concatenate([x, np.zeros((n, 2))], axis=1)
+    H = [np.vstack([Hz, np.array(H_tau(state[k]))]) for k in range(n)]
+    # every channel and the torque balance from the first sample
+    P = np.diag(np.concatenate([(10 * sigma) ** 2, [D_STD0**2] * 2]))
+    posterior = []
+    for k in range(n):
+        if k:
+            P = F @ P @ F.T + Q
+        P = _update(P, H[k], R)
+        posterior.append(P)
+    return F, Q, H, R, posterior, ts, sigma_jerk
+
+
+def _fault_sd(filt, k0, j, shape, samples, prior_sd):
+    """Posterior std of a fault's size on channel ``j`` from onset ``k0``, after each of
+    ``samples`` samples: the fault adds ``size * shape(m)`` to ``z_j`` at the m-th sample
+    (m = 0 at the onset), ``size`` a constant unknown with prior std ``prior_sd``."""
+    F, Q, H, R, posterior, _, _ = filt
+    Fa = np.eye(NX + 1)
+    Fa[:NX, :NX] = F
+    Qa = np.zeros((NX + 1, NX + 1))
+    Qa[:NX, :NX] = Q
+    P = np.zeros((NX + 1, NX + 1))
+    P[:NX, :NX] = posterior[k0 - 1]
+    P[NX, NX] = prior_sd**2
+    sd = []
+    for m, k in enumerate(range(k0, k0 + samples)):
+        P = Fa @ P @ Fa.T + Qa
+        Ha = np.hstack([H[k], np.zeros((NZ + 2, 1))])
+        Ha[j, NX] = shape(m)
+        P = _update(P, Ha, R)
+        sd.append(np.sqrt(P[NX, NX]))
+    return np.array(sd)
+
+
+def _factor(alpha, power):
+    """``z_a + z_power``: two-sided, Bonferroni over the six channels."""
+    return float(stats.norm.ppf(1 - alpha / (2 * NZ)) + stats.norm.ppf(power))
+
+
 def bias_floor(t, x, tau, sigma, *, window: int = WINDOW, alpha: float = ALPHA, power: float = POWER,
                sigma_tau: float = SIGMA_TAU, sigma_jerk: float | None = None, sigma_d: float = SIGMA_D,
                start: float = START, step: int = STEP, model=None) -> Floor:
@@ -148,51 +217,125 @@ def bias_floor(t, x, tau, sigma, *, window: int = WINDOW, alpha: float = ALPHA, 
     Floor
     """
     t, x, sigma = np.asarray(t, float), np.asarray(x, float), np.asarray(sigma, float)
-    n = len(t)
-    ts = float(np.median(np.diff(t)))
-    if model is None:
-        model = tuple(arm.NOMINAL[k] for k in ("m1", "m2", "l1", "l2", "g"))
-    if sigma_jerk is None:                         # the acceleration's own change per sample, after start
-        a = x[t >= start - 1e-9, 4:6]
-        sigma_jerk = float(np.sqrt(np.mean(np.diff(a, axis=0) ** 2)) / ts)
-    F, Gj = (np.array(ca.DM(m)) for m in observer.transition_matrix(ts))
-    Q = sigma_jerk**2 * Gj @ Gj.T
-    Q[6, 6] += sigma_d**2
-    Q[7, 7] += sigma_d**2
-    H_tau = _torque_jacobian(model)
-    Hz = np.hstack([np.eye(NZ), np.zeros((NZ, NX - NZ))])
-    R = np.diag(np.concatenate([sigma**2, [sigma_tau**2] * 2]))
-    state = np.concatenate([x, np.zeros((n, 2))], axis=1)
-    H = [np.vstack([Hz, np.array(H_tau(state[k]))]) for k in range(n)]
-    # the fault-free filter: every channel and the torque balance from the first sample
-    P = np.diag(np.concatenate([(10 * sigma) ** 2, [D_STD0**2] * 2]))
-    posterior = []
-    for k in range(n):
-        if k:
-            P = F @ P @ F.T + Q
-        P = _update(P, H[k], R)
-        posterior.append(P)
-    Fa = np.eye(NX + 1)
-    Fa[:NX, :NX] = F
-    Qa = np.zeros((NX + 1, NX + 1))
-    Qa[:NX, :NX] = Q
-    onsets = [k for k in range(1, n - window + 1, int(step)) if t[k] >= start - 1e-9]
+    filt = _fault_free(t, x, sigma, sigma_tau, sigma_jerk, sigma_d, start, model)
+    onsets = [k for k in range(1, len(t) - window + 1, int(step)) if t[k] >= start - 1e-9]
     sd = np.full((len(onsets), NZ), np.nan)
     for i, k0 in enumerate(onsets):
         for j in range(NZ):
-            P = np.zeros((NX + 1, NX + 1))
-            P[:NX, :NX] = posterior[k0 - 1]
-            P[NX, NX] = (1e4 * sigma[j]) ** 2
-            for k in range(k0, k0 + window):
-                P = Fa @ P @ Fa.T + Qa
-                Ha = np.hstack([H[k], np.zeros((NZ + 2, 1))])
-                Ha[j, NX] = 1.0
-                P = _update(P, Ha, R)
-            sd[i, j] = np.sqrt(P[NX, NX])
-    factor = float(stats.norm.ppf(1 - alpha / (2 * NZ)) + stats.norm.ppf(power))
+            sd[i, j] = _fault_sd(filt, k0, j, lambda m: 1.0, window, 1e4 * sigma[j])[-1]
+    factor = _factor(alpha, power)
     floor = factor * sd
     return Floor(bias=np.median(floor, axis=0), bias_noise=np.median(floor / sigma, axis=0),
                  low=np.min(floor / sigma, axis=0), high=np.max(floor / sigma, axis=0),
                  onsets=t[onsets], sd=sd, window=int(window), alpha=float(alpha), power=float(power),
-                 factor=factor, sigma=sigma, sigma_tau=float(sigma_tau), sigma_jerk=float(sigma_jerk),
-                 sigma_d=float(sigma_d), ts=ts)
+                 factor=factor, sigma=sigma, sigma_tau=float(sigma_tau), sigma_jerk=float(filt[6]),
+                 sigma_d=float(sigma_d), ts=filt[5])
+
+
+@dataclass
+class DriftFloor:
+    """Earliest detection of a drift on each channel (see "Drifts" in the module docstring).
+
+    Attributes
+    ----------
+    delay : ndarray (6,)
+        Median over the onsets of the earliest detection delay (s); ``nan`` where a drift
+        of ``rate`` is not detectable within ``horizon``.
+    low, high : ndarray (6,)
+        Smallest and largest delay over the onsets (s).
+    size_noise : ndarray (6,)
+        The drift's size at the median delay, noise stds (``rate * delay``).
+    onsets : ndarray
+        Onset times (s).
+    delays : ndarray (n_onsets, 6)
+        The delay at each onset (s).
+    rate : float
+        Drift rate, noise stds per second.
+    horizon, alpha, power, factor, sigma, sigma_tau, sigma_jerk, sigma_d, ts :
+        The settings.
+    """
+
+    delay: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    size_noise: np.ndarray
+    onsets: np.ndarray
+    delays: np.ndarray
+    rate: float
+    horizon: float
+    alpha: float
+    power: float
+    factor: float
+    sigma: np.ndarray
+    sigma_tau: float
+    sigma_jerk: float
+    sigma_d: float
+    ts: float
+
+    def to_dict(self) -> dict:
+        """Plain values (JSON)."""
+        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in vars(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "DriftFloor":
+        return cls(**{k: (np.asarray(v, float) if isinstance(v, list) else v) for k, v in d.items()})
+
+
+def drift_floor(t, x, tau, sigma, *, rate: float = 10.0, horizon: float = 1.0, onsets=None,
+                alpha: float = ALPHA, power: float = POWER, sigma_tau: float = SIGMA_TAU,
+                sigma_jerk: float | None = None, sigma_d: float = SIGMA_D, start: float = START,
+                step: int = STEP, model=None) -> DriftFloor:
+    """The earliest detection of a drift on each channel along a nominal trajectory.
+
+    Parameters
+    ----------
+    t, x, tau, sigma, alpha, power, sigma_tau, sigma_jerk, sigma_d, start, step, model :
+        As :func:`bias_floor`.
+    rate : float
+        The drift's rate, noise stds of its channel per second (positive).
+    horizon : float
+        Longest delay looked for (s); onsets closer than this to the lap's end are left out.
+    onsets : sequence of float, optional
+        Onset times (s) to evaluate (each taken at the first sample at or after it);
+        default every ``step`` samples from ``start`` on.
+
+    Returns
+    -------
+    DriftFloor
+
+    Raises
+    ------
+    ValueError
+        ``rate`` or ``horizon`` not positive, or no onset with ``horizon`` left in the lap.
+    """
+    if not (np.isfinite(rate) and rate > 0):
+        raise ValueError(f"drift_floor: rate={rate!r} must be a positive number of noise stds per second")
+    t, x, sigma = np.asarray(t, float), np.asarray(x, float), np.asarray(sigma, float)
+    filt = _fault_free(t, x, sigma, sigma_tau, sigma_jerk, sigma_d, start, model)
+    ts = filt[5]
+    samples = int(round(horizon / ts))
+    if not (np.isfinite(horizon) and samples >= 1):
+        raise ValueError(f"drift_floor: horizon={horizon!r} s must hold at least one sample of {ts:g} s")
+    last = len(t) - samples
+    if onsets is None:
+        ks = [k for k in range(1, last + 1, int(step)) if t[k] >= start - 1e-9]
+    else:
+        ks = [int(np.searchsorted(t, o - 1e-9)) for o in onsets]
+        ks = [k for k in ks if 1 <= k <= last]
+    if not ks:
+        raise ValueError(f"drift_floor: no onset leaves {horizon:g} s of the {t[-1] - t[0]:g} s lap; "
+                         "pass earlier onsets or a shorter horizon")
+    factor = _factor(alpha, power)
+    delays = np.full((len(ks), NZ), np.nan)
+    for i, k0 in enumerate(ks):
+        for j in range(NZ):
+            sd = _fault_sd(filt, k0, j, lambda m: m * ts, samples + 1, 1e4 * sigma[j])
+            hit = np.flatnonzero(rate * sigma[j] >= factor * sd)
+            if hit.size:
+                delays[i, j] = hit[0] * ts
+    median = np.median(delays, axis=0)
+    return DriftFloor(delay=median, low=np.min(delays, axis=0), high=np.max(delays, axis=0),
+                      size_noise=rate * median, onsets=t[ks], delays=delays, rate=float(rate),
+                      horizon=float(horizon), alpha=float(alpha), power=float(power), factor=factor,
+                      sigma=sigma, sigma_tau=float(sigma_tau), sigma_jerk=float(filt[6]),
+                      sigma_d=float(sigma_d), ts=ts)

@@ -6,7 +6,7 @@ import pytest
 from scipy import stats
 
 from models import arm
-from models.detectability import Floor, bias_floor
+from models.detectability import DriftFloor, Floor, bias_floor, drift_floor
 
 SIGMA = np.array([1e-3, 1e-3, 5e-3, 5e-3, 5e-2, 5e-2])
 TS = 0.01
@@ -58,3 +58,51 @@ def test_onsets_settings_and_round_trip():
     g = Floor.from_dict(f.to_dict())
     np.testing.assert_array_equal(g.bias, f.bias)
     assert g.window == 5
+
+
+def ramp_delay(rate, factor, ts=TS):
+    """The white-noise answer: the first m with rate >= factor / sqrt(sum_{i<=m} (i ts)^2)."""
+    m = 1
+    while rate < factor / np.sqrt(ts**2 * m * (m + 1) * (2 * m + 1) / 6):
+        m += 1
+    return m * ts
+
+
+def test_a_drift_on_a_perfectly_predicted_channel_has_the_ramp_fit_floor():
+    # with the signal pinned by the model, the rate estimate is the least-squares slope of the
+    # channel's residuals from the onset: var = sigma^2 / sum (i ts)^2
+    t, x, tau = trajectory(1000)
+    f = drift_floor(t, x, tau, SIGMA, rate=10.0, horizon=1.0, sigma_jerk=1e-6, sigma_d=1e-9, start=8.0,
+                    step=20)
+    expected = ramp_delay(10.0, f.factor)
+    np.testing.assert_allclose(f.delays[:, 2:], expected, atol=TS / 2)
+    # the angles are pinned a little less well (at most one sample later)
+    assert np.all(f.delays[:, :2] >= expected - TS / 2) and np.all(f.delays[:, :2] <= expected + 1.5 * TS)
+    np.testing.assert_allclose(f.size_noise, 10.0 * f.delay)
+
+
+def test_a_faster_drift_and_a_looser_alpha_are_seen_sooner():
+    t, x, tau = trajectory()
+    base = drift_floor(t, x, tau, SIGMA, onsets=[0.6, 1.0])
+    faster = drift_floor(t, x, tau, SIGMA, rate=40.0, onsets=[0.6, 1.0])
+    looser = drift_floor(t, x, tau, SIGMA, alpha=0.05, onsets=[0.6, 1.0])
+    assert np.all(faster.delay < base.delay) and np.all(looser.delay <= base.delay)
+    np.testing.assert_allclose(base.onsets, [0.6, 1.0])
+    assert np.all(base.low <= base.delay) and np.all(base.delay <= base.high)
+    # too slow to be seen within the horizon: nan, not a number that looks like a delay
+    slow = drift_floor(t, x, tau, SIGMA, rate=1e-3, horizon=0.2, onsets=[1.0])
+    assert np.all(np.isnan(slow.delay))
+    g = DriftFloor.from_dict(base.to_dict())
+    np.testing.assert_array_equal(g.delays, base.delays)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(rate=0.0), "rate=0.0 must be a positive number of noise stds per second"),
+    (dict(rate=float("nan")), "rate=nan must be a positive"),
+    (dict(horizon=0.001), r"horizon=0.001 s must hold at least one sample of 0.01 s"),
+    (dict(onsets=[2.9]), r"no onset leaves 1 s of the 2.99 s lap"),
+])
+def test_drift_floor_refuses_what_it_cannot_compute(kwargs, message):
+    t, x, tau = trajectory()
+    with pytest.raises(ValueError, match=message):
+        drift_floor(t, x, tau, SIGMA, **kwargs)

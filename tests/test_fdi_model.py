@@ -1165,3 +1165,27 @@ def test_the_fault_free_laps_alarms_are_named_by_seed_and_instant(harness):
     assert harness._alarmed_at([]) == ""
     text = harness._alarmed_at([(204, 2.42), (204, 2.44), (7, 1.0)])
     assert text.startswith(" (alarmed: seed 204 at 2.42, 2.44 s; seed 7 at 1.00 s; the fault runs")
+
+
+def test_the_table_sets_each_drift_delay_beside_the_drift_floor(harness):
+    """eval_fdi_model's drift-floor line: the floor at the set's onsets and the detector's alpha,
+    per channel, beside the table's own delay."""
+    from models.detectability import drift_floor
+    t = np.arange(N) * harness.TS
+    q = np.column_stack([0.5 * np.sin(t), 1.0 + 0.3 * np.cos(0.7 * t)])
+    dq = np.column_stack([0.5 * np.cos(t), -0.21 * np.sin(0.7 * t)])
+    ddq = np.column_stack([-0.5 * np.sin(t), -0.147 * np.cos(0.7 * t)])
+    tau = np.array([np.array(arm.inverse_dynamics(q[k], dq[k], ddq[k], *MODEL)).ravel() for k in range(N)])
+    laps = {"time": t, "REF": np.hstack([q, dq, ddq])[None], "TAU": tau[None]}
+    set_ = harness.CaseSet("mine", (7,), ((0.9, 1.8), (2.0, 2.6)), (0.9, 1.8), (0.9, 1.8))
+    floor = harness.drift_floor_of(laps, set_, 2e-4)
+    np.testing.assert_allclose(floor.onsets, [0.9, 2.0])
+    assert floor.alpha == 2e-4 and floor.rate == pytest.approx(10.0) and floor.horizon == pytest.approx(0.6)
+    same = drift_floor(t, laps["REF"][0], tau, SIGMA, rate=10.0, alpha=2e-4, horizon=0.6, onsets=[0.9, 2.0])
+    np.testing.assert_array_equal(floor.delays, same.delays)
+    table = {("drift10", (c,)): {"delay_max_ms": 300.0 + 10 * c} for c in range(6)}
+    lines = []
+    harness.print_drift_floor(table, floor, range(6), out=lines.append)
+    assert "alpha 0.0002" in lines[0] and "10 sigma/s" in lines[0] and "visible from 300 ms" in lines[0]
+    for c in range(6):
+        assert f"z{c + 1} {1e3 * floor.high[c]:.0f} ms ({10 * floor.high[c]:.1f} sigma) vs {300 + 10 * c}" in lines[1]
