@@ -164,10 +164,11 @@ def _fault_free(t, x, sigma, sigma_tau, sigma_jerk, sigma_d, start, model):
     return F, Q, H, R, posterior, ts, sigma_jerk
 
 
-def _fault_sd(filt, k0, j, shape, samples, prior_sd):
+def _fault_sd(filt, k0, j, shape, samples, prior_sd, enough=None):
     """Posterior std of a fault's size on channel ``j`` from onset ``k0``, after each of
     ``samples`` samples: the fault adds ``size * shape(m)`` to ``z_j`` at the m-th sample
-    (m = 0 at the onset), ``size`` a constant unknown with prior std ``prior_sd``."""
+    (m = 0 at the onset), ``size`` a constant unknown with prior std ``prior_sd``. Stops
+    early at the first std for which ``enough(sd)`` is true."""
     F, Q, H, R, posterior, _, _ = filt
     Fa = np.eye(NX + 1)
     Fa[:NX, :NX] = F
@@ -183,6 +184,8 @@ def _fault_sd(filt, k0, j, shape, samples, prior_sd):
         Ha[j, NX] = shape(m)
         P = _update(P, Ha, R)
         sd.append(np.sqrt(P[NX, NX]))
+        if enough is not None and enough(sd[-1]):
+            break
     return np.array(sd)
 
 
@@ -329,8 +332,9 @@ def drift_floor(t, x, tau, sigma, *, rate: float = 10.0, horizon: float = 1.0, o
     delays = np.full((len(ks), NZ), np.nan)
     for i, k0 in enumerate(ks):
         for j in range(NZ):
-            sd = _fault_sd(filt, k0, j, lambda m: m * ts, samples + 1, 1e4 * sigma[j])
-            hit = np.flatnonzero(rate * sigma[j] >= factor * sd)
+            seen = rate * sigma[j] / factor
+            sd = _fault_sd(filt, k0, j, lambda m: m * ts, samples + 1, 1e4 * sigma[j], lambda v: v <= seen)
+            hit = np.flatnonzero(sd <= seen)
             if hit.size:
                 delays[i, j] = hit[0] * ts
     median = np.median(delays, axis=0)

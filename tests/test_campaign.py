@@ -275,6 +275,32 @@ def test_pairs_start_up_faults_and_both_masters(env, tmp_path):
     import json
     floor = json.loads((tmp_path / "p" / "floor.json").read_text())["fdi_pca"]
     assert len(floor["bias_noise"]) == 6 and all(0 < v < 20 for v in floor["bias_noise"])
+    # (no drift in the grid: no drift floor)
+    assert not (tmp_path / "p" / "drift_floor.json").exists() and "## Drift floor" not in text
+
+
+def test_a_grid_with_drifts_reports_the_drift_floor_beside_its_delays(env, tmp_path):
+    """OUT/drift_floor.json and its table: per rate and channel the earliest detection any test
+    could make (models.detectability.drift_floor at power 0.5, over the faults' duration), with
+    the campaign's median delay in brackets."""
+    import json
+    grid = Grid(seeds=(1,), sensors=(2,), kinds=("drift",), sizes=(10, 40), pairs=(), detectors=("fdi_model",),
+                algorithms=("gauss-seidel",), stop_time=2.0, onsets=(1.0,), duration=0.5, skip=0.5)
+    result = run_campaign(grid, tmp_path / "d", serial=True, figures=False, verbose=False)
+    assert result.failed == 0, [r["error"] for r in result.runs]
+    floor = json.loads((tmp_path / "d" / "drift_floor.json").read_text())["fdi_model"]
+    assert set(floor) == {"10", "40"}
+    slow, fast = floor["10"], floor["40"]
+    assert slow["power"] == 0.5 and slow["horizon"] == pytest.approx(0.5) and slow["rate"] == 10
+    assert all(0 < f < s <= 0.5 for f, s in zip(fast["delay"], slow["delay"]))
+    text = (tmp_path / "d" / "summary.md").read_text()
+    assert "## Drift floor: earliest detection any test could make (ms after onset)" in text
+    delays = {float(r["size_noise"]): r["delay"] for r in result.runs}     # (one seed: its median)
+    for rate, f in floor.items():
+        row = next(line for line in text.splitlines() if line.startswith(f"| fdi_model | {rate} |"))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert cells[2] == f"{1000 * f['delay'][0]:.0f}"                 # z[1]: no runs on it
+        assert cells[3] == f"{1000 * f['delay'][1]:.0f} ({1000 * delays[float(rate)]:.0f})"
 
 
 def test_params_bind_another_parameter_set(env, tmp_path):

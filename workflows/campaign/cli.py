@@ -21,7 +21,8 @@ def register(subparsers) -> None:
                     "--t-on for --duration s, sizes in units of the channel's noise std, under each master "
                     "algorithm. Writes OUT/campaign.parquet (one row per run), OUT/samples.parquet "
                     "(per-sample T for the ROC sweep), OUT/summary.{csv,md}, OUT/floor.json (the "
-                    "detectability floor) and OUT/figures/*.png. Finished runs are kept in OUT/runs/: rerun "
+                    "detectability floor), OUT/drift_floor.json (with drifts in the grid: the earliest "
+                    "detection any test could make) and OUT/figures/*.png. Finished runs are kept in OUT/runs/: rerun "
                     "the same command to resume an interrupted campaign. Metrics: docs/FDI.md.")
     p.add_argument("--seeds", type=int, default=5, help="noise seeds 1..N per grid point (default 5)")
     p.add_argument("--sensors", default="1,2,3,4,5,6",

@@ -13,7 +13,7 @@ the rate ``far`` (:mod:`workflows.campaign.sweep`).
 
 Files
 -----
-``summary.md``: the tables below and the detectability floor;
+``summary.md``: the tables below, the detectability floor and the drift floor;
 ``summary.csv``: per detector, algorithm, onset, kind and size (single
 faults); ``summary_by_sensor.csv``: per channel as well; ``summary_pairs.csv``:
 the two-fault runs; figures in ``figures/`` (:mod:`workflows.campaign.figures`).
@@ -193,8 +193,37 @@ def floor_markdown(floor: dict) -> list[str]:
             + _table(head, rows) + [""])
 
 
+def drift_floor_markdown(drift_floor: dict, fine: list) -> list[str]:
+    """The earliest detection of each drift rate any test could make, per channel, beside the
+    campaign's median delay of the drifts after start-up (ms)."""
+    if not drift_floor:
+        return []
+    first = next(iter(next(iter(drift_floor.values())).values()))
+    n = len(first["delay"])
+    measured = {(r["detector"], r["algorithm"], r["sensor"], float(r["size_noise"])): r["delay_median"]
+                for r in fine if r["kind"] == "drift" and r["onset"] == "after start-up"}
+    algorithms = sorted({a for _, a, _, _ in measured})
+    rows = []
+    for det, by_rate in drift_floor.items():
+        for rate, f in by_rate.items():
+            cells = []
+            for c in range(1, n + 1):
+                ours = ", ".join(f"{_ms(measured.get((det, a, c, float(rate))))}" for a in algorithms
+                                 if any((det, b, c, float(rate)) in measured for b in algorithms))
+                cells.append(f"{_ms(f['delay'][c - 1])}" + (f" ({ours})" if ours else ""))
+            rows.append([det, rate, *cells])
+    return (["## Drift floor: earliest detection any test could make (ms after onset)", "",
+             f"With the onset known, at a false-alarm probability {first['alpha']:g} and probability "
+             f"{first['power']:g} (median over onsets; n/a: not within {first['horizon']:g} s); in "
+             f"brackets the campaign's median delay ({', '.join(algorithms) or 'no runs'}). At that "
+             "false-alarm rate no detector's median delay lies below the floor but by chance (an alarm "
+             "that happened to coincide with the onset); one far above it is the detector's weakness "
+             "(models/detectability.py, drift_floor; docs/FDI.md).", ""]
+            + _table(["system of", "rate (noise std/s)", *(f"z[{c}]" for c in range(1, n + 1))], rows) + [""])
+
+
 def write_report(out_dir, runs: list, samples_path, *, far: float = 0.01, figures: bool = True,
-                 floor: dict | None = None, counts: str = "") -> dict:
+                 floor: dict | None = None, drift_floor: dict | None = None, counts: str = "") -> dict:
     """Write the summary files (and figures); returns their paths by name."""
     out_dir = Path(out_dir)
     samples = Samples(runs, samples_path)
@@ -228,6 +257,7 @@ def write_report(out_dir, runs: list, samples_path, *, far: float = 0.01, figure
     if pairs:
         lines += ["## Two faults at once (after start-up)", ""] + pairs_markdown(pairs) + [""]
     lines += floor_markdown(floor or {})
+    lines += drift_floor_markdown(drift_floor or {}, fine)
     if figures and not after:
         lines += ["No figures: they show single faults after start-up, and this grid has none "
                   "(every onset is before --skip, or every fault is a pair).", ""]

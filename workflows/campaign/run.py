@@ -9,7 +9,7 @@
    signal std, which turn sizes in noise-std units into fault parameters and
    into signal-std units (:mod:`workflows.campaign.grid`), and the nominal
    trajectory of the detectability floor (:mod:`models.detectability`,
-   written to ``OUT/floor.json``).
+   written to ``OUT/floor.json``; for drifts ``OUT/drift_floor.json``).
 3. Runs whose record is already in ``OUT/runs/`` are skipped (resume); the
    others run serially or on Dask (:mod:`workflows.campaign.dispatch`), each
    record stored as soon as it arrives; a failed run is a record with its
@@ -36,7 +36,7 @@ from cosim.outputs import ensure_dir
 from workflows.campaign.grid import (DETECTORS, LAP, N_SLOTS, CampaignError, Grid, fault_size, run_key,
                                      run_sets)
 
-__all__ = ["CampaignResult", "run_campaign", "export_systems", "make_specs", "floors"]
+__all__ = ["CampaignResult", "run_campaign", "export_systems", "make_specs", "floors", "drift_floors"]
 
 
 @dataclass
@@ -157,6 +157,27 @@ def floors(references: dict) -> dict:
     return out
 
 
+def drift_floors(references: dict, rates, horizon: float, power: float = 0.5) -> dict:
+    """The earliest detection of a drift of each rate (noise stds per s) any test could make, per
+    detector's system (:func:`models.detectability.drift_floor`): ``{det: {"rate": floor}}``.
+    ``power`` 0.5 by default: the share of runs a median delay stands for."""
+    from models import detectability
+    out = {}
+    for det, ref in references.items():
+        tr = ref["trajectory"]
+        out[det] = {f"{rate:g}": detectability.drift_floor(tr["t"], tr["x"], tr["tau"], ref["sigma"], rate=rate,
+                                                           horizon=horizon, power=power).to_dict()
+                    for rate in rates}
+    return out
+
+
+def _drift_horizon(grid: Grid) -> float:
+    """How long a drift floor looks: the faults' duration, at most half the lap after start-up
+    (so that onsets remain)."""
+    after = grid.stop_time - grid.skip
+    return min(grid.duration if grid.duration is not None else after, after / 2)
+
+
 def run_campaign(grid: Grid, out_dir=None, scheduler: str | None = None, workers: int | None = None,
                  *, serial: bool = False, chunk: int | None = None, progress: bool | None = None,
                  figures: bool = True, far: float = 0.01, verbose: bool = True,
@@ -232,6 +253,10 @@ def run_campaign(grid: Grid, out_dir=None, scheduler: str | None = None, workers
     (out_dir / "reference.json").write_text(json.dumps(references, indent=1))
     floor = floors(references)
     (out_dir / "floor.json").write_text(json.dumps(floor, indent=1))
+    drift_floor = {}
+    if "drift" in grid.kinds and grid.sensors:
+        drift_floor = drift_floors(references, grid.sizes, _drift_horizon(grid))
+        (out_dir / "drift_floor.json").write_text(json.dumps(drift_floor, indent=1))
     fresh = {}
 
     def on_record(record):
@@ -259,7 +284,8 @@ def run_campaign(grid: Grid, out_dir=None, scheduler: str | None = None, workers
                             failed=sum(r["status"] != "ok" for r in runs), workers=n_workers,
                             seconds=seconds, paths={"runs": runs_path, "samples": samples_path})
     result.paths.update(report.write_report(out_dir, runs, samples_path, far=far, figures=figures,
-                                                     floor=floor, counts=grid.count_text()))
+                                                     floor=floor, drift_floor=drift_floor,
+                                                     counts=grid.count_text()))
     if verbose:
         _print_outcome(result)
     return result
