@@ -77,7 +77,30 @@ STEP = 10
 
 
 @dataclass
-class Floor:
+class _Settings:
+    """What a floor was computed with (its fields come first), and its JSON form."""
+
+    alpha: float
+    power: float
+    factor: float
+    sigma: np.ndarray
+    sigma_tau: float
+    sigma_jerk: float
+    sigma_d: float
+    ts: float
+
+    def to_dict(self) -> dict:
+        """Plain values (``floor.json``, ``drift_floor.json``)."""
+        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in vars(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        """The floor back from :meth:`to_dict`'s values."""
+        return cls(**{k: (np.asarray(v, float) if isinstance(v, list) else v) for k, v in d.items()})
+
+
+@dataclass
+class Floor(_Settings):
     """Detectability floor of a bias on each channel (see the module docstring).
 
     Attributes
@@ -103,22 +126,6 @@ class Floor:
     onsets: np.ndarray
     sd: np.ndarray
     window: int
-    alpha: float
-    power: float
-    factor: float
-    sigma: np.ndarray
-    sigma_tau: float
-    sigma_jerk: float
-    sigma_d: float
-    ts: float
-
-    def to_dict(self) -> dict:
-        """Plain values (``floor.json``)."""
-        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in vars(self).items()}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "Floor":
-        return cls(**{k: (np.asarray(v) if isinstance(v, list) else v) for k, v in d.items()})
 
 
 def _torque_jacobian(model):
@@ -236,7 +243,7 @@ def bias_floor(t, x, tau, sigma, *, window: int = WINDOW, alpha: float = ALPHA, 
 
 
 @dataclass
-class DriftFloor:
+class DriftFloor(_Settings):
     """Earliest detection of a drift on each channel (see "Drifts" in the module docstring).
 
     Attributes
@@ -266,22 +273,6 @@ class DriftFloor:
     delays: np.ndarray
     rate: float
     horizon: float
-    alpha: float
-    power: float
-    factor: float
-    sigma: np.ndarray
-    sigma_tau: float
-    sigma_jerk: float
-    sigma_d: float
-    ts: float
-
-    def to_dict(self) -> dict:
-        """Plain values (JSON)."""
-        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in vars(self).items()}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "DriftFloor":
-        return cls(**{k: (np.asarray(v, float) if isinstance(v, list) else v) for k, v in d.items()})
 
 
 def drift_floor(t, x, tau, sigma, *, rate: float = 10.0, horizon: float = 1.0, onsets=None,
