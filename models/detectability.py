@@ -90,8 +90,13 @@ class _Settings:
     ts: float
 
     def to_dict(self) -> dict:
-        """Plain values (``floor.json``, ``drift_floor.json``)."""
-        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in vars(self).items()}
+        """Plain values (``floor.json``, ``drift_floor.json``); NaN (a drift not detectable within
+        the horizon) as None, so that the JSON is strict."""
+        def plain(v):
+            if isinstance(v, list):
+                return [plain(x) for x in v]
+            return None if isinstance(v, float) and np.isnan(v) else v
+        return {k: (plain(v.tolist()) if isinstance(v, np.ndarray) else v) for k, v in vars(self).items()}
 
     @classmethod
     def from_dict(cls, d: dict):

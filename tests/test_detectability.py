@@ -94,6 +94,10 @@ def test_a_faster_drift_and_a_looser_alpha_are_seen_sooner():
     assert np.all(np.isnan(slow.delay))
     g = DriftFloor.from_dict(base.to_dict())
     np.testing.assert_array_equal(g.delays, base.delays)
+    import json
+    strict = json.loads(json.dumps(slow.to_dict(), allow_nan=False))      # nan is written as null
+    assert strict["delay"] == [None] * 6
+    assert np.all(np.isnan(DriftFloor.from_dict(strict).delay))
 
 
 @pytest.mark.parametrize("kwargs, message", [

@@ -256,7 +256,7 @@ def run_campaign(grid: Grid, out_dir=None, scheduler: str | None = None, workers
     drift_floor = {}
     if "drift" in grid.kinds and grid.sensors:
         drift_floor = drift_floors(references, grid.sizes, _drift_horizon(grid))
-        (out_dir / "drift_floor.json").write_text(json.dumps(drift_floor, indent=1))
+        (out_dir / "drift_floor.json").write_text(json.dumps(drift_floor, indent=1, allow_nan=False))
     fresh = {}
 
     def on_record(record):
