@@ -406,8 +406,12 @@ def print_drift_floor(table, floor, channels, out=print):
     out(f"drift floor (models.detectability.drift_floor; onset known, alpha {floor.alpha:g}, power "
         f"{floor.power:g}): the earliest any test detects a {floor.rate:g} sigma/s drift, against "
         f"visible from {visible_ms:.0f} ms and this table's delay (max over seeds and windows):")
-    out("  " + ", ".join(f"z{c + 1} {1e3 * floor.high[c]:.0f} ms ({floor.rate * floor.high[c]:.1f} sigma) "
-                         f"vs {table[('drift10', (c,))]['delay_max_ms']:.0f}" for c in channels))
+    def earliest(c):
+        if np.isnan(floor.high[c]):
+            return f"not within {1e3 * floor.horizon:.0f} ms"
+        return f"{1e3 * floor.high[c]:.0f} ms ({floor.rate * floor.high[c]:.1f} sigma)"
+    out("  " + ", ".join(f"z{c + 1} {earliest(c)} vs {table[('drift10', (c,))]['delay_max_ms']:.0f}"
+                         for c in channels))
 
 
 def print_open_loop(table, set_, algorithm, kinds, channels, out=print):

@@ -1187,5 +1187,10 @@ def test_the_table_sets_each_drift_delay_beside_the_drift_floor(harness):
     lines = []
     harness.print_drift_floor(table, floor, range(6), out=lines.append)
     assert "alpha 0.0002" in lines[0] and "10 sigma/s" in lines[0] and "visible from 300 ms" in lines[0]
+    short = harness.drift_floor_of(laps, harness.CaseSet("short", (7,), ((0.9, 1.0), (2.0, 2.6)), (0.9, 1.0),
+                                                          (0.9, 1.0)), 2e-4)
+    said = []
+    harness.print_drift_floor(table, short, range(6), out=said.append)
+    assert "z1 not within 100 ms vs 300" in said[1]
     for c in range(6):
         assert f"z{c + 1} {1e3 * floor.high[c]:.0f} ms ({10 * floor.high[c]:.1f} sigma) vs {300 + 10 * c}" in lines[1]
