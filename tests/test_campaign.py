@@ -286,8 +286,9 @@ def test_a_grid_with_drifts_reports_the_drift_floor_beside_its_delays(env, tmp_p
     import json
     grid = Grid(seeds=(1,), sensors=(2,), kinds=("drift",), sizes=(10, 40), pairs=(), detectors=("fdi_model",),
                 algorithms=("gauss-seidel",), stop_time=2.0, onsets=(1.0,), duration=0.5, skip=0.5)
-    result = run_campaign(grid, tmp_path / "d", serial=True, figures=False, verbose=False)
+    result = run_campaign(grid, tmp_path / "d", serial=True, figures=True, verbose=False)
     assert result.failed == 0, [r["error"] for r in result.runs]
+    assert (tmp_path / "d" / "figures" / "delays.png").stat().st_size > 0
     floor = json.loads((tmp_path / "d" / "drift_floor.json").read_text())["fdi_model"]
     assert set(floor) == {"10", "40"}
     slow, fast = floor["10"], floor["40"]
@@ -301,6 +302,11 @@ def test_a_grid_with_drifts_reports_the_drift_floor_beside_its_delays(env, tmp_p
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert cells[2] == f"{1000 * f['delay'][0]:.0f}"                 # z[1]: no runs on it
         assert cells[3] == f"{1000 * f['delay'][1]:.0f} ({1000 * delays[float(rate)]:.0f})"
+    # the delays figure's dotted line: the floor's median over the channels that ran
+    from workflows.campaign.figures import drift_floor_ms
+    both = {"fdi_model": {"10": {"delay": [0.2, 0.4, None, 0.1, 0.1, 0.1]}}}
+    assert drift_floor_ms(both, "fdi_model", 10.0, [1, 2, 2, 3]) == pytest.approx(300.0)   # 3: none
+    assert drift_floor_ms(both, "fdi_model", 5.0, [1]) is None and drift_floor_ms({}, "fdi_pca", 10, [1]) is None
 
 
 def test_params_bind_another_parameter_set(env, tmp_path):

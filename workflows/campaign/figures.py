@@ -6,7 +6,8 @@ panels), columns fault kinds; in line plots the Gauss-Seidel master is drawn
 solid, Jacobi dashed. The per-channel bias panels carry the detectability
 floor of :mod:`models.detectability` (a vertical tick per channel, its
 colour), so a curve far right of its tick is a weak detector and a curve
-near it a physical limit. The ROC threshold sweep is explained in
+near it a physical limit; the drift panels of the delay distributions carry
+the drift floor (a dotted line per rate). The ROC threshold sweep is explained in
 :mod:`workflows.campaign.sweep`.
 """
 from __future__ import annotations
@@ -223,19 +224,36 @@ def by_sensor(path: Path, fine: list, x: str = "size_noise", floor: dict | None 
     return _save(fig, path, top=0.93)
 
 
-def delays(path: Path, runs: list) -> Path:
-    """Distribution of detection delays: share of runs detected within a delay (missed never are)."""
+def drift_floor_ms(drift_floor: dict, det: str, size: float, sensors) -> float | None:
+    """The drift floor (``drift_floor.json``) of ``det``'s system at rate ``size``, median over
+    ``sensors`` (1-based channels), in ms; None where there is none."""
+    f = (drift_floor or {}).get(det, {}).get(f"{size:g}")
+    values = [f["delay"][s - 1] for s in sorted(set(sensors)) if f and f["delay"][s - 1] is not None]
+    return 1000 * float(np.median(values)) if values else None
+
+
+def delays(path: Path, runs: list, drift_floor: dict | None = None) -> Path:
+    """Distribution of detection delays: share of runs detected within a delay (missed never are).
+    On the drift panels a dotted line per rate marks its drift floor (``drift_floor``, median over
+    the channels): no test at that false-alarm rate detects half the runs before it."""
     plt = _plt()
     fig, ax, pairs, kinds = _kind_grid(plt, runs)
     for row, (det, alg) in enumerate(pairs):
         for b, kind in enumerate(kinds):
             axis = ax[row][b]
+            marked = False
             for label, rows in _sizes(runs, det, alg, kind):
                 rs = [runs[i] for i in rows]
                 d = np.sort([r["delay"] for r in rs if r["delay"] is not None and np.isfinite(r["delay"])])
                 y = np.arange(1, d.size + 1) / len(rs)
-                axis.step(np.concatenate([[0.0], 1000 * d]), np.concatenate([[0.0], y]), where="post",
-                          label=f"{label} ({100 * d.size / len(rs):.0f} % detected)")
+                line, = axis.step(np.concatenate([[0.0], 1000 * d]), np.concatenate([[0.0], y]), where="post",
+                                  label=f"{label} ({100 * d.size / len(rs):.0f} % detected)")
+                floor = (drift_floor_ms(drift_floor, det, rs[0]["size_noise"], [r["sensor"] for r in rs])
+                         if kind == "drift" else None)
+                if floor is not None:
+                    axis.axvline(floor, color=line.get_color(), ls=":", lw=1.2,
+                                 label=None if marked else "dotted: the drift floor (any test, half the runs)")
+                    marked = True
             _rate_axis(axis, f"{det} ({alg}), {kind}", "delay to a sustained alarm (ms)",
                        "share of runs detected within", loc="lower right")
     return _save(fig, path)
@@ -250,7 +268,8 @@ def _signal_scale(runs: list) -> dict:
     return out
 
 
-def draw(fig_dir, runs: list, samples: Samples, coarse: list, fine: list, far: float, floor: dict) -> dict:
+def draw(fig_dir, runs: list, samples: Samples, coarse: list, fine: list, far: float, floor: dict,
+         drift_floor: dict | None = None) -> dict:
     """Every campaign figure into ``fig_dir``; returns name -> path."""
     fig_dir = Path(fig_dir)
     return {"roc": roc(fig_dir / "roc.png", runs, samples),
@@ -258,4 +277,4 @@ def draw(fig_dir, runs: list, samples: Samples, coarse: list, fine: list, far: f
             "by_sensor": by_sensor(fig_dir / "by_sensor.png", fine, floor=floor),
             "by_sensor_signal": by_sensor(fig_dir / "by_sensor_signal.png", fine, x="size_signal", floor=floor,
                                           signal_scale=_signal_scale(runs)),
-            "delays": delays(fig_dir / "delays.png", runs)}
+            "delays": delays(fig_dir / "delays.png", runs, drift_floor)}

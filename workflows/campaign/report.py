@@ -268,7 +268,8 @@ def write_report(out_dir, runs: list, samples_path, *, far: float = 0.01, figure
     paths["summary_md"] = md
     if figures and after:
         from workflows.campaign import figures as drawing
-        paths.update(drawing.draw(out_dir / "figures", runs, samples, coarse, fine, far, floor or {}))
+        paths.update(drawing.draw(out_dir / "figures", runs, samples, coarse, fine, far, floor or {},
+                                  drift_floor or {}))
     return paths
 
 
