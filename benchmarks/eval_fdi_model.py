@@ -595,13 +595,14 @@ def main(argv=None):
     print("calibration (fit-fdi's laps" + (", for the --set values" if args.recalibrate else "") + "):",
           {k: round(v, 4) for k, v in scales.items()})
     failed, report = [], {"params": params}
+    alpha = float(parameter_vector(block, params)[block.index("p", "alpha")])
     for set_ in chosen:
         for algorithm in algorithms:
             laps = record_laps(algorithm, set_.seeds, args.cache)
             table, literal = open_loop(block, params, laps, set_, algorithm, kinds, channels)
             failed += print_open_loop(table, set_, algorithm, kinds, channels)
             if "drift10" in kinds:
-                floor = drift_floor_of(laps, set_, float(parameter_vector(block, params)[block.index("p", "alpha")]))
+                floor = drift_floor_of(laps, set_, alpha)
                 print_drift_floor(table, floor, channels)
                 report[f"drift-floor/{set_.name}/{algorithm}"] = floor.to_dict()
             if LATENCY[algorithm]:

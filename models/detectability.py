@@ -54,6 +54,7 @@ detection of a drift is its own or the data's.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -147,7 +148,19 @@ def _update(P, H, R):
     return 0.5 * (P + P.T)
 
 
-def _fault_free(t, x, sigma, sigma_tau, sigma_jerk, sigma_d, start, model):
+class _Filter(NamedTuple):
+    """The fault-free filter along a trajectory (:func:`_fault_free`)."""
+
+    F: np.ndarray
+    Q: np.ndarray
+    H: list
+    R: np.ndarray
+    posterior: list
+    ts: float
+    sigma_jerk: float
+
+
+def _fault_free(t, x, sigma, sigma_tau, sigma_jerk, sigma_d, start, model) -> _Filter:
     """The fault-free filter along the trajectory: its matrices and its posterior covariances."""
     n = len(t)
     ts = float(np.median(np.diff(t)))
@@ -173,7 +186,7 @@ def _fault_free(t, x, sigma, sigma_tau, sigma_jerk, sigma_d, start, model):
             P = F @ P @ F.T + Q
         P = _update(P, H[k], R)
         posterior.append(P)
-    return F, Q, H, R, posterior, ts, sigma_jerk
+    return _Filter(F, Q, H, R, posterior, ts, sigma_jerk)
 
 
 def _fault_sd(filt, k0, j, shape, samples, prior_sd, enough=None):
@@ -181,7 +194,7 @@ def _fault_sd(filt, k0, j, shape, samples, prior_sd, enough=None):
     ``samples`` samples: the fault adds ``size * shape(m)`` to ``z_j`` at the m-th sample
     (m = 0 at the onset), ``size`` a constant unknown with prior std ``prior_sd``. Stops
     early at the first std for which ``enough(sd)`` is true."""
-    F, Q, H, R, posterior, _, _ = filt
+    F, Q, H, R, posterior = filt.F, filt.Q, filt.H, filt.R, filt.posterior
     Fa = np.eye(NX + 1)
     Fa[:NX, :NX] = F
     Qa = np.zeros((NX + 1, NX + 1))
@@ -243,8 +256,8 @@ def bias_floor(t, x, tau, sigma, *, window: int = WINDOW, alpha: float = ALPHA, 
     return Floor(bias=np.median(floor, axis=0), bias_noise=np.median(floor / sigma, axis=0),
                  low=np.min(floor / sigma, axis=0), high=np.max(floor / sigma, axis=0),
                  onsets=t[onsets], sd=sd, window=int(window), alpha=float(alpha), power=float(power),
-                 factor=factor, sigma=sigma, sigma_tau=float(sigma_tau), sigma_jerk=float(filt[6]),
-                 sigma_d=float(sigma_d), ts=filt[5])
+                 factor=factor, sigma=sigma, sigma_tau=float(sigma_tau), sigma_jerk=float(filt.sigma_jerk),
+                 sigma_d=float(sigma_d), ts=filt.ts)
 
 
 @dataclass
@@ -311,7 +324,7 @@ def drift_floor(t, x, tau, sigma, *, rate: float = 10.0, horizon: float = 1.0, o
         raise ValueError(f"drift_floor: rate={rate!r} must be a positive number of noise stds per second")
     t, x, sigma = np.asarray(t, float), np.asarray(x, float), np.asarray(sigma, float)
     filt = _fault_free(t, x, sigma, sigma_tau, sigma_jerk, sigma_d, start, model)
-    ts = filt[5]
+    ts = filt.ts
     samples = int(round(horizon / ts))
     if not (np.isfinite(horizon) and samples >= 1):
         raise ValueError(f"drift_floor: horizon={horizon!r} s must hold at least one sample of {ts:g} s")
@@ -337,5 +350,5 @@ def drift_floor(t, x, tau, sigma, *, rate: float = 10.0, horizon: float = 1.0, o
     return DriftFloor(delay=median, low=np.min(delays, axis=0), high=np.max(delays, axis=0),
                       size_noise=rate * median, onsets=t[ks], delays=delays, rate=float(rate),
                       horizon=float(horizon), alpha=float(alpha), power=float(power), factor=factor,
-                      sigma=sigma, sigma_tau=float(sigma_tau), sigma_jerk=float(filt[6]),
+                      sigma=sigma, sigma_tau=float(sigma_tau), sigma_jerk=float(filt.sigma_jerk),
                       sigma_d=float(sigma_d), ts=ts)

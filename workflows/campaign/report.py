@@ -208,9 +208,10 @@ def drift_floor_markdown(drift_floor: dict, fine: list) -> list[str]:
         for rate, f in by_rate.items():
             cells = []
             for c in range(1, n + 1):
-                ours = ", ".join(f"{_ms(measured.get((det, a, c, float(rate))))}" for a in algorithms
-                                 if any((det, b, c, float(rate)) in measured for b in algorithms))
-                cells.append(f"{_ms(f['delay'][c - 1])}" + (f" ({ours})" if ours else ""))
+                keys = [(det, a, c, float(rate)) for a in algorithms]
+                ran = any(key in measured for key in keys)
+                ours = f" ({', '.join(_ms(measured.get(key)) for key in keys)})" if ran else ""
+                cells.append(_ms(f["delay"][c - 1]) + ours)
             rows.append([det, rate, *cells])
     return (["## Drift floor: earliest detection any test could make (ms after onset)", "",
              f"With the onset known, at a false-alarm probability {first['alpha']:g} and probability "
