@@ -53,6 +53,7 @@ detection of a drift is its own or the data's.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -306,7 +307,8 @@ def drift_floor(t, x, tau, sigma, *, rate: float = 10.0, horizon: float = 1.0, o
     rate : float
         The drift's rate, noise stds of its channel per second (positive).
     horizon : float
-        Longest delay looked for (s); onsets closer than this to the lap's end are left out.
+        Longest delay looked for (s, rounded up to whole samples); onsets closer than this to
+        the lap's end are left out.
     onsets : sequence of float, optional
         Onset times (s) to evaluate (each taken at the first sample at or after it);
         default every ``step`` samples from ``start`` on.
@@ -318,16 +320,17 @@ def drift_floor(t, x, tau, sigma, *, rate: float = 10.0, horizon: float = 1.0, o
     Raises
     ------
     ValueError
-        ``rate`` or ``horizon`` not positive, or no onset with ``horizon`` left in the lap.
+        ``rate`` or ``horizon`` not a positive number, or no onset with ``horizon`` left in the lap.
     """
     if not (np.isfinite(rate) and rate > 0):
         raise ValueError(f"drift_floor: rate={rate!r} must be a positive number of noise stds per second")
     t, x, sigma = np.asarray(t, float), np.asarray(x, float), np.asarray(sigma, float)
     filt = _fault_free(t, x, sigma, sigma_tau, sigma_jerk, sigma_d, start, model)
     ts = filt.ts
-    samples = int(round(horizon / ts))
-    if not (np.isfinite(horizon) and samples >= 1):
-        raise ValueError(f"drift_floor: horizon={horizon!r} s must hold at least one sample of {ts:g} s")
+    if not (np.isfinite(horizon) and horizon > 0):
+        raise ValueError(f"drift_floor: horizon={horizon!r} s must be a positive number of seconds")
+    # (every sample that starts within the horizon: a fault shorter than a sample still has one)
+    samples = max(1, int(math.ceil(horizon / ts - 1e-9)))
     last = len(t) - samples
     if onsets is None:
         ks = [k for k in range(1, last + 1, int(step)) if t[k] >= start - 1e-9]

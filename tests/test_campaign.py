@@ -302,6 +302,13 @@ def test_a_grid_with_drifts_reports_the_drift_floor_beside_its_delays(env, tmp_p
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert cells[2] == f"{1000 * f['delay'][0]:.0f}"                 # z[1]: no runs on it
         assert cells[3] == f"{1000 * f['delay'][1]:.0f} ({1000 * delays[float(rate)]:.0f})"
+    # a drift shorter than a sample: its floor is "not within" that sample, not an error
+    brief = Grid(**dict(vars(grid), duration=0.004, sizes=(10,)))
+    result = run_campaign(brief, tmp_path / "b", serial=True, figures=False, verbose=False)
+    assert result.failed == 0, [r["error"] for r in result.runs]
+    short = json.loads((tmp_path / "b" / "drift_floor.json").read_text())["fdi_model"]["10"]
+    assert short["delay"] == [None] * 6 and short["horizon"] == 0.004
+    assert "| fdi_model | 10 | n/a | n/a (" in (tmp_path / "b" / "summary.md").read_text()    # z[2] ran
     # the delays figure's dotted line: the floor's median over the channels that ran
     from workflows.campaign.figures import drift_floor_ms
     both = {"fdi_model": {"10": {"delay": [0.2, 0.4, None, 0.1, 0.1, 0.1]}}}

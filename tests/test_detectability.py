@@ -92,6 +92,9 @@ def test_a_faster_drift_and_a_looser_alpha_are_seen_sooner():
     # too slow to be seen within the horizon: nan, not a number that looks like a delay
     slow = drift_floor(t, x, tau, SIGMA, rate=1e-3, horizon=0.2, onsets=[1.0])
     assert np.all(np.isnan(slow.delay))
+    # a horizon shorter than a sample looks at that sample (a fault of 4 ms still has one)
+    brief = drift_floor(t, x, tau, SIGMA, rate=1e4, horizon=0.004, onsets=[1.0])
+    assert brief.horizon == 0.004 and np.all(brief.delay == pytest.approx(TS))
     g = DriftFloor.from_dict(base.to_dict())
     np.testing.assert_array_equal(g.delays, base.delays)
     import json
@@ -103,7 +106,9 @@ def test_a_faster_drift_and_a_looser_alpha_are_seen_sooner():
 @pytest.mark.parametrize("kwargs, message", [
     (dict(rate=0.0), "rate=0.0 must be a positive number of noise stds per second"),
     (dict(rate=float("nan")), "rate=nan must be a positive"),
-    (dict(horizon=0.001), r"horizon=0.001 s must hold at least one sample of 0.01 s"),
+    (dict(horizon=0.0), r"horizon=0.0 s must be a positive number of seconds"),
+    (dict(horizon=float("nan")), r"horizon=nan s must be a positive"),
+    (dict(horizon=float("inf")), r"horizon=inf s must be a positive"),
     (dict(onsets=[2.9]), r"no onset leaves 1 s of the 2.99 s lap"),
 ])
 def test_drift_floor_refuses_what_it_cannot_compute(kwargs, message):
