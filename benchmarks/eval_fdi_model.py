@@ -295,7 +295,11 @@ def _alarmed_at(instants, most=12):
             "alarms where they recur)")
 
 
-def _pair_figures(t, runs, window, lag=0, settle=0.1):
+#: The two-fault figures start this long (s) after the pair's onset.
+PAIR_SETTLE = 0.1
+
+
+def _pair_figures(t, runs, window, lag=0, settle=PAIR_SETTLE):
     """Two simultaneous faults: share of faulty samples >= ``settle`` s after onset with both
     channels flagged; share of faulty samples with a healthy channel flagged (outputs compared
     ``lag`` samples late, as :func:`metrics_of`)."""
@@ -419,6 +423,8 @@ def print_open_loop(table, set_, algorithm, kinds, channels, out=print):
     failed = []
 
     def verdict(ok, what):
+        if ok is None:          # nothing to judge (no visible sample: windows too short)
+            return "n/a"
         if not ok:
             failed.append(f"{set_.name}/{algorithm}: {what}")
         return "pass" if ok else "FAIL"
@@ -434,7 +440,8 @@ def print_open_loop(table, set_, algorithm, kinds, channels, out=print):
             elif kind == "bias5":
                 ok = f["detection"] >= 0.90
             else:
-                ok = f["detection_visible"] >= 0.95 and f["isolation_visible"] >= 0.95
+                ok = (None if np.isnan(f["detection_visible"])
+                      else f["detection_visible"] >= 0.95 and f["isolation_visible"] >= 0.95)
             ok_fa = f["false_alarms_nominal"] <= 1e-3 and f["alarm_end_max_ms"] <= 200
             out(f"{kind:8s} z[{c + 1}] {_pct(f['detection'])} {_pct(f['isolation'])} "
                 f"{_pct(f['detection_visible'])}   {_pct(f['isolation_visible'])}"
@@ -719,8 +726,14 @@ def custom_set(parser, seeds, windows):
         if not (STARTUP <= on < off <= LAP):
             parser.error(f"--windows {windows!r}: {item!r} must satisfy {STARTUP:g} <= t_on < t_off <= "
                          f"{LAP:g} (after the start-up window, within the lap)")
+        if off - on < TS - 1e-9:
+            parser.error(f"--windows {windows!r}: {item!r} is shorter than one sample ({TS:g} s); "
+                         "a fault needs at least one")
         spans.append((on, off))
     spans.sort()
+    if spans[0][1] - spans[0][0] < PAIR_SETTLE + TS - 1e-9:
+        parser.error(f"--windows {windows!r}: the first window holds the two-fault case, judged from "
+                     f"{PAIR_SETTLE:g} s after its onset: make it at least {PAIR_SETTLE + TS:g} s long")
     for (_, off), (on, _) in zip(spans, spans[1:]):
         if on < off + POST_WINDOW:
             parser.error(f"--windows {windows!r}: windows must be {POST_WINDOW:g} s apart (a post-fault "

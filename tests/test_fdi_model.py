@@ -1129,6 +1129,9 @@ def test_the_benchmarks_refuse_an_unknown_or_malformed_override(harness, block, 
     ("7", "0.2:1", r"'0.2:1' must satisfy 0.5 <= t_on < t_off <= 6.28"),
     ("7", "2:1", r"'2:1' must satisfy"),
     ("7", "1:2,2.3:3", r"windows must be 0.5 s apart"),
+    ("7", "1:2,3:3.005", r"'3:3.005' is shorter than one sample \(0.01 s\)"),
+    ("7", "1:1.05,3:4", r"the first window holds the two-fault case, judged from 0.1 s after its onset: "
+                        r"make it at least 0.11 s long"),
 ])
 def test_an_evaluation_set_of_one_s_own_is_checked_before_any_lap_runs(harness, capsys, seeds, windows, message):
     """``--seeds`` / ``--windows`` of eval_fdi_model: a clear error and exit 2."""
@@ -1194,3 +1197,20 @@ def test_the_table_sets_each_drift_delay_beside_the_drift_floor(harness):
     assert "z1 not within 100 ms vs 300" in said[1]
     for c in range(6):
         assert f"z{c + 1} {1e3 * floor.high[c]:.0f} ms ({10 * floor.high[c]:.1f} sigma) vs {300 + 10 * c}" in lines[1]
+
+
+def test_a_check_with_nothing_visible_to_judge_is_not_failed(harness):
+    """A drift too short to become visible (windows of your own under 300 ms) has no visible
+    samples: its check reads n/a and is not a failed check; one with visible samples is judged."""
+    row = dict(detection=0.0, isolation=float("nan"), detection_visible=float("nan"),
+               isolation_visible=float("nan"), delay_max_ms=float("inf"), false_alarms_nominal=0.0,
+               false_alarms=0.0, alarm_end_max_ms=0.0)
+    pair = dict(both_flagged=1.0, healthy_flagged=0.0, alarm_end_max_ms=0.0, false_alarms_nominal=0.0)
+    table = {("drift10", (0,)): row, ("drift10", (1,)): dict(row, detection_visible=0.5, isolation_visible=1.0),
+             ("free", None): dict(false_alarms=0.0, alarmed_at=[])}
+    table.update({("pair", p): pair for p in harness.PAIRS})
+    set_ = harness.CaseSet("mine", (7,), ((0.9, 1.1),), (0.9, 1.1), (0.9, 1.1))
+    lines = []
+    failed = harness.print_open_loop(table, set_, "gauss-seidel", ["drift10"], [0, 1], out=lines.append)
+    assert failed == ["mine/gauss-seidel: drift10 z[2]"]
+    assert next(line for line in lines if line.startswith("drift10  z[1]")).endswith("n/a/pass")
