@@ -1447,9 +1447,10 @@ def fdi_model_block() -> Block:
     T = ca.mmax(ca.vertcat(*DF))
     # (an alarm also lasts while a channel of the set is kept, see _isolate)
     T_stay = P_["stay_ratio"] * T_limit
+    any_frozen = sum(frozen) > 0
     alarm = (k + 1 > P_["n_warmup"]) * ca.logic_or(ca.logic_or(
         T > T_limit, sum(excluded[j] * strong[j] * (DF[j] > T_stay) for j in range(NZ)) > 0),
-        sum(frozen) > 0)
+        any_frozen)
     consistent = [ca.logic_and(C[j] <= P_["C_limit"], K[j] <= P_["K_limit"]) for j in range(NZ)]
     # (the observers' innovation peaks before this sample: an exclusion restarts them)
     K_prev = [_innovation_peak([st["g"][NG * j + i] for i in range(NG)], P_["lambda_g"]) for j in range(NZ)]
@@ -1464,7 +1465,7 @@ def fdi_model_block() -> Block:
     # a lone sample beyond the limit, the residuals' tail, is not reported
     alarm_run = alarm * (st["alarm_run"] + 1)
     reported = alarm * ca.logic_or(ca.logic_or(alarm_run >= P_["n_alarm"], st["reported"]),
-                                   ca.logic_or(T > P_["alarm_now"] * T_limit, sum(frozen) > 0))
+                                   ca.logic_or(T > P_["alarm_now"] * T_limit, any_frozen))
     # 3. the channels, without those judged faulty now (a fault found on this sample does not
     #    enter any observer)
     post = []
