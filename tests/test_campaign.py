@@ -316,6 +316,27 @@ def test_a_grid_with_drifts_reports_the_drift_floor_beside_its_delays(env, tmp_p
     assert drift_floor_ms(both, "fdi_model", 5.0, [1]) is None and drift_floor_ms({}, "fdi_pca", 10, [1]) is None
 
 
+def test_per_channel_figure_of_a_jacobi_only_grid_names_every_channel(tmp_path, monkeypatch):
+    """by_sensor.png's legend named the channels from their Gauss-Seidel lines only: a grid run
+    under Jacobi alone stopped the campaign with matplotlib's "number sections must be larger
+    than 0" after every run had finished. Its title wraps to a single narrow panel."""
+    import matplotlib.figure
+    from workflows.campaign import figures
+    rows = [{"onset": "after start-up", "detector": "fdi_pca", "kind": "gain", "sensor": s, "algorithm": "jacobi",
+             "size_noise": 3.0, "detection_rate": 0.5} for s in (1, 4)]
+    legends, titles = [], []
+    monkeypatch.setattr(matplotlib.figure.Figure, "legend",
+                        lambda fig, handles, labels, **kw: legends.append(list(labels)))
+    real_suptitle = matplotlib.figure.Figure.suptitle
+    monkeypatch.setattr(matplotlib.figure.Figure, "suptitle",
+                        lambda fig, text, **kw: titles.append(text) or real_suptitle(fig, text, **kw))
+    path = figures.by_sensor(tmp_path / "by_sensor.png", rows)
+    assert path.stat().st_size > 0
+    assert legends == [["z[1]", "z[4]"]]
+    assert len(titles) == 1 and len(titles[0].splitlines()) > 1
+    assert max(len(line) for line in titles[0].splitlines()) < 60
+
+
 def test_params_bind_another_parameter_set(env, tmp_path):
     from cosim.ssv import write_ssv
     deaf = write_ssv(tmp_path / "deaf.ssv", {"T_threshold": 1e12}, name="fdi_pca")

@@ -12,6 +12,7 @@ the drift floor (a dotted line per rate). The ROC threshold sweep is explained i
 """
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,16 @@ def _rate_axis(axis, title: str, xlabel: str, ylabel: str, legend_size: int = 6,
     axis.grid(True, alpha=0.3)
     if loc is not None and axis.get_legend_handles_labels()[0]:
         axis.legend(fontsize=legend_size, loc=loc)
+
+
+def _title(fig, text: str, fontsize: int = 10) -> float:
+    """The figure's title, wrapped to its width (a campaign of one detector, kind and master
+    draws a single narrow panel); returns the share of the figure's height it takes
+    (``tight_layout`` leaves that room by itself, a figure legend below it needs to know)."""
+    chars = max(30, int(fig.get_figwidth() * 72 / (0.55 * fontsize)))
+    lines = textwrap.wrap(text, chars)
+    fig.suptitle("\n".join(lines), fontsize=fontsize, y=0.995, va="top")
+    return len(lines) * 1.3 * fontsize / 72 / fig.get_figheight()
 
 
 def _save(fig, path: Path, top: float = 1.0) -> Path:
@@ -117,8 +128,8 @@ def roc(path: Path, runs: list, samples: Samples) -> Path:
             axis.set_xlim(FAR_FLOOR, 1.05)
             _rate_axis(axis, f"{det} ({alg}), {kind}", "false-alarm rate per sample", "detection rate", 7,
                        "lower right")
-    fig.suptitle("ROC, faults after start-up (threshold swept; dot: the detector's own T_limit; false-alarm "
-                 f"rates after start-up, below {FAR_FLOOR:g} drawn at {FAR_FLOOR:g})", fontsize=10)
+    _title(fig, "ROC, faults after start-up (threshold swept; dot: the detector's own T_limit; false-alarm rates "
+                f"after start-up, below {FAR_FLOOR:g} drawn at {FAR_FLOOR:g})")
     return _save(fig, path)
 
 
@@ -148,8 +159,8 @@ def vs_size(path: Path, coarse: list, far: float) -> Path:
             axis = ax[a][b]
             _size_ticks(axis, [r["size_noise"] for r in coarse])
             _rate_axis(axis, f"{det}: {what}", "fault size (noise std units)", what)
-    fig.suptitle("faults after start-up; solid: Gauss-Seidel, dashed: Jacobi; dotted: threshold at a fixed "
-                 "false-alarm rate", fontsize=10)
+    _title(fig, "faults after start-up; solid: Gauss-Seidel, dashed: Jacobi; dotted: threshold at a fixed "
+                "false-alarm rate")
     return _save(fig, path)
 
 
@@ -196,7 +207,7 @@ def by_sensor(path: Path, fine: list, x: str = "size_noise", floor: dict | None 
                     if rows:
                         line, = axis.plot([r[x] for r in rows], [r["detection_rate"] for r in rows], "o" + style,
                                           ms=3, color=colour_of.get(sensor),
-                                          label=f"z[{sensor}]" if alg == "gauss-seidel" else None)
+                                          label=None if sensor in colour_of else f"z[{sensor}]")
                         colour_of[sensor] = line.get_color()
             drawn = []
             if kind == "bias" and floor:
@@ -217,11 +228,15 @@ def by_sensor(path: Path, fine: list, x: str = "size_noise", floor: dict | None 
     for axis in ax.ravel():                               # one legend for the figure, off the data
         for h, lab in zip(*axis.get_legend_handles_labels()):
             handles.setdefault(lab, h)
-    fig.suptitle("detection per faulty channel, faults after start-up (solid: Gauss-Seidel, dashed: Jacobi; "
-                 "ticks: the detectability floor of a bias)", fontsize=10, y=0.995)
-    fig.legend(list(handles.values()), list(handles), loc="upper center", ncol=len(handles), fontsize=8,
-               bbox_to_anchor=(0.5, 0.965), frameon=False)
-    return _save(fig, path, top=0.93)
+    title = _title(fig, "detection per faulty channel, faults after start-up (solid: Gauss-Seidel, dashed: Jacobi; "
+                        "ticks: the detectability floor of a bias)")
+    top = 1.0
+    if handles:                                           # below the title, in as many rows as the width needs
+        rows = -(-len(handles) // max(1, int(fig.get_figwidth() / 0.9)))
+        fig.legend(list(handles.values()), list(handles), loc="upper center", fontsize=8, frameon=False,
+                   ncol=-(-len(handles) // rows), bbox_to_anchor=(0.5, 1 - title))
+        top -= rows * 1.4 * 8 / 72 / fig.get_figheight()  # (tight_layout leaves room for the title itself)
+    return _save(fig, path, top=top)
 
 
 def drift_floor_ms(drift_floor: dict, det: str, size: float, sensors) -> float | None:
