@@ -1257,6 +1257,31 @@ def _checks(p, P):
         check("correction_max", P["correction_max"] < 0,
               "fdi_model: correction_max=%g must not be negative", P["correction_max"]),
     ]
+    # the rest of the parameters' domains, by kind: a value outside one runs, but as another
+    # detector (lambda_g = 0 or anchor_start = -1 alarmed on 98 % of fdi_model's lap)
+    for name in ("m1", "m2", "l1", "l2", "init_factor", "C_limit", "C_reopen", "K_limit", "alarm_now"):
+        checks.append(check(name, P[name] <= 0, f"fdi_model: {name}=%g must be positive", P[name]))
+    for name in ("tau_timing", "delay_std0", "sigma_delay", "sigma_jerk", "sigma_jump", "jump_gain", "jump_max",
+                 "jump_step", "jump_free", "sigma_d", "d_std0", "b_std0", "sigma_b", "d_release", "own_weight",
+                 "anchor_gate", "end_ratio", "T_candidate", "stay_ratio", "K_adopt", "K_misled", "K_trust",
+                 "reconstruction_sd_max", "precision_ratio", "precision_ratio_rate", "steady_max", "C_trust",
+                 "confirm_now", "correction_min", "correction_rate"):
+        checks.append(check(name, P[name] < 0, f"fdi_model: {name}=%g must not be negative", P[name]))
+    for name in ("lambda_rough", "lambda_c", "lambda_g"):
+        checks.append(check(name, ca.logic_or(P[name] <= 0, P[name] > 1),
+                            f"fdi_model: {name}=%g must lie in (0, 1] (an EWMA weight)", P[name]))
+    checks.append(check("correction_fade", ca.logic_or(P["correction_fade"] < 0, P["correction_fade"] > 1),
+                        "fdi_model: correction_fade=%g must lie in [0, 1] (a factor per sample)",
+                        P["correction_fade"]))
+    for name, least in (("delay_start", 0), ("anchor_start", 0), ("n_frozen", 0), ("overfull_hold", 0),
+                        ("n_warmup", 0), ("trust_window", 0), ("max_exclusion", 1), ("retest", 1),
+                        ("n_alarm", 1), ("n_confirm", 1)):
+        checks.append(check(name, P[name] < least, f"fdi_model: {name}=%g must be at least {least} (samples)",
+                            P[name]))
+    for i in range(1, NZ + 1):
+        checks.append(check(f"scale_e_{i}", P[f"scale_e[{i}]"] <= 0,
+                            "fdi_model: scale_e[%g]=%g must be positive (rerun armcosim fit-fdi)",
+                            i, P[f"scale_e[{i}]"]))
     for i in range(1, NZ + 1):
         checks.append(check(f"sigma_{i}", P[f"sigma[{i}]"] <= 0,
                             "fdi_model: sigma[%g]=%g must be positive (the noise std of channel "

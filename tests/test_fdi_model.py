@@ -1063,11 +1063,30 @@ def test_defaults_pass_the_initialization_checks(block):
     ({"delay_min": 1.0, "delay_max": 0.5}, r"delay_min=1 must not exceed delay_max=0.5"),
     ({"correction_max": -1.0}, r"correction_max=-1 must not be negative"),
     ({"reinit_gate": 0.0}, r"reinit_gate=0 must be positive"),
+    ({"scale_e[2]": 0.0}, r"scale_e\[2\]=0 must be positive \(rerun armcosim fit-fdi\)"),
+    ({"lambda_g": 0.0}, r"lambda_g=0 must lie in \(0, 1\] \(an EWMA weight\)"),
+    ({"lambda_c": 1.5}, r"lambda_c=1.5 must lie in \(0, 1\]"),
+    ({"anchor_start": -1}, r"anchor_start=-1 must be at least 0 \(samples\)"),
+    ({"n_alarm": 0}, r"n_alarm=0 must be at least 1 \(samples\)"),
+    ({"init_factor": 0.0}, r"init_factor=0 must be positive"),
+    ({"m2": -1.0}, r"m2=-1 must be positive"),
+    ({"own_weight": -0.1}, r"own_weight=-0.1 must not be negative"),
+    ({"correction_fade": 2.0}, r"correction_fade=2 must lie in \[0, 1\] \(a factor per sample\)"),
 ])
 def test_initialization_checks_name_the_parameter(block, params, message):
     failed = _failed_checks(block, **params)
     assert len(failed) == 1
     assert re.search(message, failed[0]) and failed[0].startswith("fdi_model: ")
+
+
+def test_every_parameter_at_its_domain_edge_passes_the_initialization_checks(block):
+    """The edges the checks allow are values a user may mean (0: no process noise, no anchor,
+    no hold; 1: an EWMA without memory); each passes alone."""
+    edges = {"lambda_g": 1.0, "lambda_c": 1.0, "lambda_rough": 1.0, "correction_fade": 0.0, "own_weight": 0.0,
+             "sigma_jerk": 0.0, "d_std0": 0.0, "K_misled": 0.0, "n_frozen": 0, "anchor_start": 0, "n_alarm": 1,
+             "max_exclusion": 1, "n_warmup": 0}
+    for name, value in edges.items():
+        assert _failed_checks(block, **{name: value}) == [], name
 
 
 def test_every_unit_is_si(block):
