@@ -306,7 +306,9 @@ def read_results(path) -> Results:
     ------
     cosim.errors.MissingFileError, cosim.errors.BadFileError
         A missing file; a directory, binary data, a corrupt Parquet file or a
-        table that is not numeric or has no ``time`` column, naming the file.
+        table that is not numeric, has no ``time`` column, names a column twice,
+        has a row of another length or a time that is not finite or goes back,
+        naming the file (and the line or column).
     """
     path = Path(path)
     try:
@@ -333,10 +335,17 @@ def read_results(path) -> Results:
     except (UnicodeDecodeError, csv.Error) as exc:
         raise BadFileError(f"{path}: binary data, neither a results CSV nor Parquet; give the file written by "
                            "armcosim run --out") from None
+    _check_header(path, header)
+    for i, row in enumerate(rows):
+        if len(row) != len(header):
+            raise BadFileError(f"{path}: line {i + 2} has {len(row)} field{'' if len(row) == 1 else 's'}, "
+                               f"the header {len(header)}; "
+                               "a results table has one value per column in every row")
     try:
         arr = np.array(rows, dtype=np.float64).reshape(len(rows), len(header))
-    except ValueError as exc:
-        raise BadFileError(f"{path}: not a numeric results table ({exc})") from None
+    except ValueError:
+        raise BadFileError(f"{path}: not a numeric results table ({_first_non_number(rows, header)})") from None
+    _check_time(path, arr[:, 0])
     cols = header[1:]
     types = []
     for i in range(len(cols)):
@@ -345,11 +354,46 @@ def read_results(path) -> Results:
     return Results(arr[:, 0], arr[:, 1:], cols, types)
 
 
+def _check_header(path: Path, names) -> None:
+    """Refuse a column name used twice (which of the two would be read is a guess)."""
+    seen = {}
+    for i, name in enumerate(names):
+        if name in seen:
+            raise BadFileError(f"{path}: column '{name}' appears twice (columns {seen[name] + 1} and {i + 1})")
+        seen[name] = i
+
+
+def _check_time(path: Path, time: np.ndarray, where: str = "line", first: int = 2) -> None:
+    """Refuse a time column that is not a number everywhere or goes back (``where first`` names
+    the first data row: CSV line 2, Parquet row 1)."""
+    bad = np.flatnonzero(~np.isfinite(time))
+    if bad.size:
+        raise BadFileError(f"{path}: time is {time[bad[0]]:g} on {where} {bad[0] + first}; every row needs a "
+                           "finite time")
+    back = np.flatnonzero(np.diff(time) < 0)
+    if back.size:
+        i = back[0] + 1
+        raise BadFileError(f"{path}: time goes back on {where} {i + first} ({time[i]:g} s after {time[i - 1]:g} s); "
+                           "a results table is in time order")
+
+
+def _first_non_number(rows, header) -> str:
+    """Where a CSV table first holds something that is not a number."""
+    for i, row in enumerate(rows):
+        for name, cell in zip(header, row):
+            try:
+                float(cell)
+            except ValueError:
+                return f"line {i + 2}, column '{name}': {cell!r}"
+    return "a cell that is not a number"
+
+
 def _read_parquet(path: Path) -> Results:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     try:
+        _check_header(path, pq.read_schema(path).names)   # (before read_table, which fails on a name twice)
         table = pq.read_table(path)
     except (pa.ArrowException, OSError) as exc:
         text = str(exc).strip().splitlines()
@@ -368,6 +412,7 @@ def _read_parquet(path: Path) -> Results:
         time = table.column("time").to_numpy().astype(np.float64)
     except (pa.ArrowException, TypeError, ValueError) as exc:
         raise BadFileError(f"{path}: not a numeric results table ({exc})") from None
+    _check_time(path, time, "row", 1)
     return Results(time, data, cols, types)
 
 

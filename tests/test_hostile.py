@@ -1023,8 +1023,10 @@ def _(w, t):
     ("binary data", bytes(range(256)) * 8, "binary data, neither a results CSV nor Parquet"),
     ("a truncated Parquet file", b"PAR1" + bytes(100), "unreadable results file (corrupt Parquet"),
     ("no time column", b"t,x\n0,1\n", "expected 'time'"),
-    ("text in a number", b"time,x\n0,one\n", "not a numeric results table"),
-    ("ragged rows", b"time,x\n0,1\n1\n", "not a numeric results table"),
+    ("text in a number", b"time,x\n0,one\n", "not a numeric results table (line 2, column 'x': 'one')"),
+    ("ragged rows", b"time,x\n0,1\n1\n", "line 3 has 1 field, the header 2"),
+    ("a column twice", b"time,x,x\n0,1,2\n", "column 'x' appears twice (columns 2 and 3)"),
+    ("time going back", b"time,x\n0.1,1\n0,2\n", "time goes back on line 3 (0 s after 0.1 s)"),
     ("empty", b"", "empty results file"),
 ])
 def test_reading_results_refuses_hostile_files(tmp_path, name, content, message):
