@@ -488,6 +488,21 @@ def test_sensor_out_of_range_is_refused():
         evaluate(res)
 
 
+@pytest.mark.parametrize("column, value, message", [
+    ("fdi__sensor", np.nan, r"fdi\.sensor = nan at t = 0\.2 s is not a channel 0\.\.6"),
+    ("fdi__sensor", 1.5, r"fdi\.sensor = 1\.5 at t = 0\.2 s is not a channel 0\.\.6"),
+    ("fdi__alarm", np.nan, r"fdi\.alarm = nan at t = 0\.2 s is not a Boolean \(0 or 1\)"),
+    ("fdi__alarm", 2.0, r"fdi\.alarm = 2 at t = 0\.2 s is not a Boolean \(0 or 1\)"),
+    ("sensors__fault_active[3]", 0.5, r"sensors\.fault_active\[3\] = 0\.5 at t = 0\.2 s is not a Boolean"),
+])
+def test_a_verdict_or_truth_that_is_not_a_value_of_its_type_is_refused(column, value, message):
+    """Thresholded at 0.5, a NaN alarm read as no alarm and a sensor of 1.5 as channel 2, silently
+    (a NaN sensor was reported as -9223372036854775808)."""
+    res = modified(paper_pattern(), **{column: lambda s: np.where(np.arange(len(s)) == 20, value, s)})
+    with pytest.raises(EvaluateError, match=message):
+        evaluate(res)
+
+
 @pytest.mark.parametrize("kwargs, message", [
     (dict(sustain=0), r"--sustain 0 must be a positive integer"),
     (dict(startup=-1), r"--startup -1 must be a time >= 0 s"),

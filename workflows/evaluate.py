@@ -865,6 +865,16 @@ def _column_plan(columns: tuple, detector: str, truth: str, reference: str | Non
     return ref, has_faulty, tuple(at_rows), tuple(at_held)
 
 
+def _booleans(values: np.ndarray, names, t: np.ndarray, origin: str) -> None:
+    """Refuse a Boolean column (fault truth, alarm, faulty set) holding anything but 0 or 1:
+    thresholded, a NaN would read as false and a 2 as true without a word."""
+    bad = np.argwhere((values != 0) & (values != 1))
+    if bad.size:
+        r, c = bad[0]
+        raise EvaluateError(f"{origin}: {names[c]} = {values[r, c]:g} at t = {t[r]:g} s is not a Boolean "
+                            "(0 or 1)")
+
+
 def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float = SAMPLE_PERIOD,
               reference: str | None = None, rows=None) -> tuple[Series, str]:
     """The :class:`Series` of a results object, and the reference component used ('' if none).
@@ -874,8 +884,8 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
     Raises
     ------
     EvaluateError
-        Missing columns (naming the option that fixes it), no samples, or a
-        ``sensor`` value outside 0..6.
+        Missing columns (naming the option that fixes it), no samples, a
+        ``sensor`` value outside 0..6, or a Boolean column that is not 0 or 1.
     """
     origin = str(getattr(results, "path", "results"))
     ref, has_faulty, at_rows, at_held = _column_plan(tuple(results.columns), detector, truth, reference, origin)
@@ -886,12 +896,14 @@ def series_of(results, detector: str = "fdi", truth: str = "sensors", ts: float 
     t = np.asarray(results.time, dtype=float)[rows]
     # the measured columns at the sample rows, the verdict at the rows holding it
     measured, verdict = columns_at(results, at_rows, rows), columns_at(results, at_held, held)
-    sensor = np.rint(verdict[:, 0]).astype(int)
-    if sensor.size and (sensor.min() < 0 or sensor.max() > N_CHANNELS):
-        bad = np.flatnonzero((sensor < 0) | (sensor > N_CHANNELS))
-        raise EvaluateError(f"{origin}: {detector}.sensor = {sensor[bad[0]]} at t = {t[bad[0]]:g} s "
+    bad = np.flatnonzero(~np.isin(verdict[:, 0], np.arange(N_CHANNELS + 1)))
+    if bad.size:
+        raise EvaluateError(f"{origin}: {detector}.sensor = {verdict[bad[0], 0]:g} at t = {t[bad[0]]:g} s "
                             f"is not a channel 0..{N_CHANNELS}")
+    sensor = verdict[:, 0].astype(int)
     n = N_CHANNELS
+    _booleans(measured[:, :n], at_rows[:n], t, origin)
+    _booleans(verdict[:, 1:], at_held[1:], t, origin)
     series = Series(t=t, truth=measured[:, :n] > 0.5, alarm=verdict[:, 1] > 0.5, sensor=sensor,
                     faulty=verdict[:, 2:] > 0.5 if has_faulty else None,
                     z=measured[:, n:2 * n] if ref else None, reference=measured[:, 2 * n:] if ref else None)
