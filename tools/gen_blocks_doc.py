@@ -378,7 +378,11 @@ def _results() -> list[str]:
             "- **Parquet** (`.parquet`, `.pq`): the same columns, typed (float64, int32, bool).",
             "- By default every output of every component is recorded; `--record-every K` keeps every K-th row "
             "and the last. A run that fails or is interrupted keeps the rows so far.",
-            "- `cosim.read_results(path)` reads either; `armcosim evaluate` reads an FDI run's record.", ""]
+            "- `cosim.read_results(path)` reads either; `armcosim evaluate` reads an FDI run's record. A file "
+            "written by hand or by another tool is held to the same form: a row of another length, a cell that "
+            "is not a number, a column named twice or a time that goes back is refused by line and column "
+            "(a repeated time is a row, e.g. at an event), and `evaluate` refuses a fault truth, `alarm` or "
+            "`faulty` value other than 0 or 1 and a `sensor` other than 0..6.", ""]
 
 
 def _command_line() -> list[str]:
