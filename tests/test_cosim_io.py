@@ -46,20 +46,16 @@ def test_read_results_errors(tmp_path):
     p.write_text("time,a\n1,x\n")
     with pytest.raises(ValueError, match=r"bad\.csv: not a numeric results table \(line 2, column 'a': 'x'\)"):
         cosim.read_results(p)
-    p.write_text("time,a,b\n0,1,2\n1,2\n")
-    with pytest.raises(ValueError, match=r"bad\.csv: line 3 has 2 fields, the header 3"):
-        cosim.read_results(p)
-    p.write_text("time,a,a\n0,1,2\n")
-    with pytest.raises(ValueError, match=r"bad\.csv: column 'a' appears twice \(columns 2 and 3\)"):
-        cosim.read_results(p)
-    p.write_text("time,a\n0,1\n0.2,2\n0.1,3\n")
-    with pytest.raises(ValueError, match=r"bad\.csv: time goes back on line 4 \(0\.1 s after 0\.2 s\)"):
-        cosim.read_results(p)
-    p.write_text("time,a\n0,1\nnan,2\n")
-    with pytest.raises(ValueError, match=r"bad\.csv: time is nan on line 3; every row needs a finite time"):
-        cosim.read_results(p)
     p.write_text("time,a\n0,1\n0,2\n")            # (a repeated instant is a row, e.g. at an event)
     assert list(cosim.read_results(p).time) == [0.0, 0.0]
+    with pytest.raises(FileNotFoundError, match=r"none\.csv: results file not found"):
+        cosim.read_results(tmp_path / "none.csv")
+    with pytest.raises(KeyError, match=r"no recorded column .a\.y. \(closest: a\.x"):
+        _results()["a.y"]
+
+
+def test_a_parquet_results_file_is_held_to_the_csv_form(tmp_path):
+    """(the CSV cases are in tests/test_hostile.py)"""
     import pyarrow as pa
     import pyarrow.parquet as pq
     q = tmp_path / "bad.parquet"
@@ -69,10 +65,6 @@ def test_read_results_errors(tmp_path):
     pq.write_table(pa.Table.from_arrays([pa.array([0.0]), pa.array([1.0]), pa.array([2.0])], ["time", "a", "a"]), q)
     with pytest.raises(ValueError, match=r"bad\.parquet: column 'a' appears twice \(columns 2 and 3\)"):
         cosim.read_results(q)
-    with pytest.raises(FileNotFoundError, match=r"none\.csv: results file not found"):
-        cosim.read_results(tmp_path / "none.csv")
-    with pytest.raises(KeyError, match=r"no recorded column .a\.y. \(closest: a\.x"):
-        _results()["a.y"]
 
 
 def test_column_numbers_index_the_raw_data():

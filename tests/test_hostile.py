@@ -1027,6 +1027,7 @@ def _(w, t):
     ("ragged rows", b"time,x\n0,1\n1\n", "line 3 has 1 field, the header 2"),
     ("a column twice", b"time,x,x\n0,1,2\n", "column 'x' appears twice (columns 2 and 3)"),
     ("time going back", b"time,x\n0.1,1\n0,2\n", "time goes back on line 3 (0 s after 0.1 s)"),
+    ("a time that is not a number", b"time,x\n0,1\nnan,2\n", "time is nan on line 3; every row needs a finite time"),
     ("empty", b"", "empty results file"),
 ])
 def test_reading_results_refuses_hostile_files(tmp_path, name, content, message):
