@@ -215,6 +215,7 @@ def test_window_without_samples_is_explained(build_root):
     ({"threshold": "t"}, r"fit-fdi: --threshold 't': choose chi2 or empirical"),
     ({"threshold": "empirical", "holdout": 0}, r"fit-fdi: --holdout 0 must be a positive integer"),
     ({"holdoff": -1.0}, r"fit-fdi: --holdoff -1\.0 must be a time >= 0 s"),
+    ({"skip": float("nan")}, r"fit-fdi: --skip nan must be a time >= 0 s"),
 ])
 def test_bad_options(build_root, kwargs, message):
     with pytest.raises(ff.FitError, match=message):

@@ -74,6 +74,8 @@ def test_plot_is_written_beside_the_ssv(tmp_path, plant_fmu):
     (dict(samples=2), r"train: --samples 2 is too few: five parameters need at least three samples"),
     (dict(noise=-1.0), r"train: --noise -1: give one std >= 0 for q, dq and ddq, or three"),
     (dict(noise=(0.1, 0.2)), r"train: --noise 0.1 0.2: give one std"),
+    (dict(noise=float("inf")), r"train: --noise inf: give one std >= 0"),
+    (dict(seed=-1), r"train: --seed -1 must be an integer >= 0"),
     (dict(interval=0.015), r"train: --interval 0.015 must be a positive multiple of the rig step 0.01 s"),
     (dict(plant_values={"mass2": 1.0}), r"arm2dof.fmu: plant has no variable mass2"),
 ])
@@ -81,6 +83,12 @@ def test_bad_options_are_refused(tmp_path, plant_fmu, kw, match):
     with pytest.raises(tr.TrainError, match=match):
         tr.train(tmp_path / "x.ssv", fmu_path=plant_fmu, plot=None, **kw)
     assert not (tmp_path / "x.ssv").exists()
+
+
+def test_a_bad_sweep_level_names_the_sweep_option(plant_fmu):
+    """(it named --noise, an option the user had not given)"""
+    with pytest.raises(tr.TrainError, match=r"train: --sweep -1: give one std >= 0"):
+        tr.noise_sweep([0.0, -1.0], fmu_path=plant_fmu)
 
 
 def test_cli_writes_default_parameter_set_under_armcosim_build(tmp_path, monkeypatch, capsys, plant_fmu):

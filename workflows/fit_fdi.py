@@ -279,6 +279,8 @@ def fit_fdi(out=None, runs: int = 5, alpha: float = pca.ALPHA_DEFAULT, dp: int =
     from cosim.ssv import write_ssv
     _check_options(runs, alpha, dp, lags, threshold, holdout, holdoff)
     skip = SKIP if skip is None else float(skip)
+    if not (np.isfinite(skip) and skip >= 0):             # (before the runs are recorded)
+        raise FitError(f"fit-fdi: --skip {skip:g} must be a time >= 0 s")
     out, model_out = targets(out, model_out)
     restore = _stand_in_placeholder()
     written = False

@@ -158,22 +158,26 @@ def record_excitation(fmu_path, samples: int = DEFAULT_SAMPLES, interval: float 
     return {k: np.array(v) for k, v in rows.items()}
 
 
-def noise_levels(noise) -> tuple[float, float, float]:
+def noise_levels(noise, option: str = "--noise") -> tuple[float, float, float]:
     """Noise std for (q, dq, ddq) from one number (all three) or three numbers.
+
+    ``option`` is the command-line option the value came from, for the message.
 
     Raises
     ------
     TrainError
-        For a negative std or a count other than 1 or 3.
+        For a negative or non-finite std or a count other than 1 or 3.
     """
     given = [float(v) for v in np.atleast_1d(np.asarray(noise, float))]
-    if len(given) not in (1, 3) or not all(v >= 0 for v in given):
-        raise TrainError(f"train: --noise {' '.join(f'{v:g}' for v in given)}: give one std >= 0 for "
+    if len(given) not in (1, 3) or not all(0 <= v < np.inf for v in given):
+        raise TrainError(f"train: {option} {' '.join(f'{v:g}' for v in given)}: give one std >= 0 for "
                          "q, dq and ddq, or three (rad, rad/s, rad/s2)")
     return tuple(given * 3 if len(given) == 1 else given)
 
 
-def _check_options(forgetting, samples, interval):
+def _check_options(forgetting, samples, interval, seed=0):
+    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise TrainError(f"train: --seed {seed} must be an integer >= 0")
     if not 0 < forgetting <= 1:
         raise TrainError(f"train: --forgetting {forgetting} must lie in (0, 1]; use 1 for none")
     if samples < 3:
@@ -245,7 +249,7 @@ def train(out=None, *, noise: float = 0.0, forgetting: float = 1.0, seed: int = 
     from cosim.ssv import write_ssv
 
     sigma = noise_levels(noise)
-    _check_options(forgetting, samples, interval)
+    _check_options(forgetting, samples, interval, seed)
     out = Path(out) if out is not None else default_out()
     fmu_path = Path(fmu_path) if fmu_path is not None else plant_fmu()
     clean = record_excitation(fmu_path, samples, interval, seed, plant_values)
@@ -289,7 +293,7 @@ def noise_sweep(levels, *, seeds=range(5), forgetting=(1.0,), samples: int = DEF
         component), ``spread`` (largest std of a component over the seeds),
         ``residual`` (mean final RMS residual, N.m), ``theta`` (mean estimate).
     """
-    sigmas = [noise_levels(v) for v in levels]
+    sigmas = [noise_levels(v, "--sweep") for v in levels]
     for lam in forgetting:
         _check_options(lam, samples, interval)
     fmu_path = Path(fmu_path) if fmu_path is not None else plant_fmu()
