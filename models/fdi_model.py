@@ -1245,27 +1245,22 @@ def _checks(p, P):
               P["alpha"]),
         check("lambda", ca.logic_or(P["lambda"] <= 0, P["lambda"] > 1),
               "fdi_model: lambda=%g must lie in (0, 1] (1: no EWMA)", P["lambda"]),
-        check("gate", P["gate"] <= 0, "fdi_model: gate=%g must be positive", P["gate"]),
-        check("clip", P["clip"] <= 0, "fdi_model: clip=%g must be positive", P["clip"]),
-        check("reinit_gate", P["reinit_gate"] <= 0,
-              "fdi_model: reinit_gate=%g must be positive", P["reinit_gate"]),
         check("sigma_tau", P["sigma_tau"] <= 0, "fdi_model: sigma_tau=%g N.m must be positive",
               P["sigma_tau"]),
         check("delay_bounds", P["delay_min"] > P["delay_max"],
               "fdi_model: delay_min=%g must not exceed delay_max=%g", P["delay_min"],
               P["delay_max"]),
-        check("correction_max", P["correction_max"] < 0,
-              "fdi_model: correction_max=%g must not be negative", P["correction_max"]),
     ]
-    # the rest of the parameters' domains, by kind: a value outside one runs, but as another
-    # detector (lambda_g = 0 or anchor_start = -1 alarmed on 98 % of fdi_model's lap)
-    for name in ("m1", "m2", "l1", "l2", "init_factor", "C_limit", "C_reopen", "K_limit", "alarm_now"):
+    # the parameters' domains, by kind: a value outside one runs, but as another detector
+    # (lambda_g = 0 or anchor_start = -1 alarmed on 98 % of fdi_model's lap)
+    for name in ("gate", "clip", "reinit_gate", "m1", "m2", "l1", "l2", "init_factor", "C_limit", "C_reopen",
+                 "K_limit", "alarm_now"):
         checks.append(check(name, P[name] <= 0, f"fdi_model: {name}=%g must be positive", P[name]))
     for name in ("tau_timing", "delay_std0", "sigma_delay", "sigma_jerk", "sigma_jump", "jump_gain", "jump_max",
                  "jump_step", "jump_free", "sigma_d", "d_std0", "b_std0", "sigma_b", "d_release", "own_weight",
                  "anchor_gate", "end_ratio", "T_candidate", "stay_ratio", "K_adopt", "K_misled", "K_trust",
                  "reconstruction_sd_max", "precision_ratio", "precision_ratio_rate", "steady_max", "C_trust",
-                 "confirm_now", "correction_min", "correction_rate"):
+                 "confirm_now", "correction_min", "correction_rate", "correction_max"):
         checks.append(check(name, P[name] < 0, f"fdi_model: {name}=%g must not be negative", P[name]))
     for name in ("lambda_rough", "lambda_c", "lambda_g"):
         checks.append(check(name, ca.logic_or(P[name] <= 0, P[name] > 1),
@@ -1279,16 +1274,13 @@ def _checks(p, P):
         checks.append(check(name, P[name] < least, f"fdi_model: {name}=%g must be at least {least} (samples)",
                             P[name]))
     for i in range(1, NZ + 1):
-        checks.append(check(f"scale_e_{i}", P[f"scale_e[{i}]"] <= 0,
-                            "fdi_model: scale_e[%g]=%g must be positive (rerun armcosim fit-fdi)",
-                            i, P[f"scale_e[{i}]"]))
-    for i in range(1, NZ + 1):
         checks.append(check(f"sigma_{i}", P[f"sigma[{i}]"] <= 0,
                             "fdi_model: sigma[%g]=%g must be positive (the noise std of channel "
                             "%g, as the sensors block has it)", i, P[f"sigma[{i}]"], i))
-        checks.append(check(f"scale_{i}", P[f"scale[{i}]"] <= 0,
-                            "fdi_model: scale[%g]=%g must be positive (rerun armcosim fit-fdi)",
-                            i, P[f"scale[{i}]"]))
+        for name in ("scale", "scale_e"):
+            checks.append(check(f"{name}_{i}", P[f"{name}[{i}]"] <= 0,
+                                f"fdi_model: {name}[%g]=%g must be positive (rerun armcosim fit-fdi)",
+                                i, P[f"{name}[{i}]"]))
     return checks
 
 
