@@ -182,7 +182,7 @@ def calibrate_fdi_model_hook(records, out) -> Path | None:
     return write_ssv(out, values, name="fdi_model")
 
 
-def _check_options(runs, alpha, dp, lags, threshold, holdout, holdoff):
+def _check_options(runs, alpha, dp, lags, threshold, holdout, holdoff, skip):
     if int(runs) != runs or runs < 1:
         raise FitError(f"fit-fdi: --runs {runs} must be a positive integer")
     if not 0.0 < alpha < 1.0:
@@ -199,6 +199,8 @@ def _check_options(runs, alpha, dp, lags, threshold, holdout, holdoff):
                        "empirical threshold)")
     if not (np.isfinite(holdoff) and holdoff >= 0):
         raise FitError(f"fit-fdi: --holdoff {holdoff} must be a time >= 0 s")
+    if not (np.isfinite(skip) and skip >= 0):
+        raise FitError(f"fit-fdi: --skip {skip:g} must be a time >= 0 s")
 
 
 def report(model: pca.PCAModel, file=None, fit_rate: float = float("nan")) -> None:
@@ -277,10 +279,8 @@ def fit_fdi(out=None, runs: int = 5, alpha: float = pca.ALPHA_DEFAULT, dp: int =
         Bad options, or results without the sensors' channels.
     """
     from cosim.ssv import write_ssv
-    _check_options(runs, alpha, dp, lags, threshold, holdout, holdoff)
     skip = SKIP if skip is None else float(skip)
-    if not (np.isfinite(skip) and skip >= 0):             # (before the runs are recorded)
-        raise FitError(f"fit-fdi: --skip {skip:g} must be a time >= 0 s")
+    _check_options(runs, alpha, dp, lags, threshold, holdout, holdoff, skip)
     out, model_out = targets(out, model_out)
     restore = _stand_in_placeholder()
     written = False
